@@ -1,0 +1,58 @@
+"""The contract between a domain (box-pushing, AV navigation) and the MB-CLPF core.
+
+The core knows nothing about grids or roads. A domain hands it one
+:class:`Environment` per map or network: a tabular MDP for the nominal task,
+a feature map phi(s, a) for the constraint model, the true constraint set
+(for the simulated human and for scoring only), what an intervention does,
+and how episodes start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from av_clpf.core.mdp import TabularMDP
+
+FeatureFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""phi(states [n], actions [n]) -> float32 [n, F]."""
+InterveneFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+"""Where the human's intervention takes the agent: states [n] -> next states [n]."""
+StartFn = Callable[[np.random.Generator, int], np.ndarray]
+"""Draw n episode start states (with the goal encoded in the state)."""
+
+
+@dataclass(frozen=True)
+class Environment:
+    """One map or network of a domain, lowered to what the core needs."""
+
+    name: str
+    """Short name used as the env key in results (e.g. ``train``, ``test1``)."""
+    mdp: TabularMDP
+    """The nominal MDP <S, A, T, R>; known hard constraints are masked actions."""
+    feature_dim: int
+    """Length F of phi(s, a)."""
+    features: FeatureFn
+    """phi(s, a): must not contain map-specific ids, so models transfer."""
+    constraints: np.ndarray
+    """True constraint set C as a bool [S, A] array (human and scoring only)."""
+    intervene: InterveneFn
+    """The effect of a human intervention in a state."""
+    sample_starts: StartFn
+    """Randomized episode starts (goal reachable by construction)."""
+    max_steps: int
+    """Episode length cap T [steps]."""
+    info: dict = field(default_factory=dict)
+    """Domain-specific extras (e.g. grid geometry for plots); the core ignores it."""
+
+    def __post_init__(self) -> None:
+        if self.constraints.shape != self.mdp.action_mask.shape:
+            raise ValueError("constraints must have shape [S, A]")
+
+    def all_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every valid (s, a) of non-terminal states, as two index arrays."""
+        valid = self.mdp.action_mask & ~self.mdp.terminal[:, None]
+        s, a = np.nonzero(valid)
+        return s, a
