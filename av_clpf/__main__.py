@@ -1,0 +1,5 @@
+import sys
+
+from av_clpf.cli import main
+
+sys.exit(main())

@@ -1,0 +1,192 @@
+"""``av-clpf``: train, evaluate, reproduce and benchmark MB-CLPF (also ``python -m av_clpf``).
+
+Bad input exits with status 2 and one line on stderr; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from av_clpf.errors import InputError
+
+
+def _positive(kind: type):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+        return value
+
+    return parse
+
+
+def _human_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulated human H = <eps, h, beta> (eqs. 3-5)")
+    g.add_argument("--human-eps", type=float, default=None, help="observer noise eps in (0, 1] (default 0.1)")
+    g.add_argument(
+        "--human-horizon", default=None,
+        help="true horizon h, or a prior string such as U(2,4) (default: 3 box-pushing, 4 AV)",
+    )
+    g.add_argument("--human-beta", type=float, default=None, help="intervention temperature beta (default 0.5)")
+
+
+def _human(args: argparse.Namespace, domain: str):
+    from av_clpf.core.config import HumanConfig
+    from av_clpf.core.priors import parse_prior
+    from av_clpf.domains import TRUE_HORIZON
+
+    base = HumanConfig()
+    horizon = args.human_horizon if args.human_horizon is not None else str(TRUE_HORIZON[domain])
+    prior = parse_prior(horizon)
+    return HumanConfig(
+        eps=base.eps if args.human_eps is None else args.human_eps,
+        horizon=prior.text if not prior.text.isdigit() else f"H={prior.text}",
+        beta=base.beta if args.human_beta is None else (args.human_beta,),
+    )
+
+
+def _train_config(args: argparse.Namespace, domain: str):
+    from av_clpf.core.config import TrainConfig
+
+    epochs = args.epochs if args.epochs is not None else {"box-pushing": 10, "av": 20}[domain]
+    return TrainConfig(epochs=epochs)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from av_clpf.core.agents import agent_prior
+    from av_clpf.core.config import DeployConfig
+    from av_clpf.core.priors import parse_prior
+    from av_clpf.core.training import train_agent
+    from av_clpf.domains import DEFAULTS, load_environment
+    from av_clpf.runs import RunSpec, check_writable, save_run
+
+    agent_prior(args.agent)
+    human = _human(args, args.domain)
+    cfg = _train_config(args, args.domain)
+    scenario = args.scenario or DEFAULTS[args.domain]["train"]
+    out = check_writable(Path(args.out))
+    env = load_environment(args.domain, scenario, human_horizon=parse_prior(human.horizon).h_max)
+    scenario = _portable(args.domain, scenario)
+    result = train_agent(env, args.agent, human, cfg, args.seed)
+    spec = RunSpec(args.domain, scenario, args.agent, args.seed, human, cfg, DeployConfig())
+    save_run(out, spec, result)
+    for m in result.epochs:
+        print(
+            f"epoch {m['epoch']:2d}  I Acc {m['i_acc']:.3f}  I AUC {m['i_auc']:.3f}  C Acc {m['c_acc']:.3f}"
+            f"  C F1 {m['c_f1']:.3f}  interventions {m['interventions']} ({m['intervention_rate']:.3f}/visit)"
+        )
+    print(f"wrote {out}/metrics.json")
+    return 0
+
+
+def _portable(domain: str, scenario: str) -> str:
+    """Bundled names stay names; paths become absolute so the run can be evaluated from anywhere."""
+    from av_clpf.scenarios import resolve
+
+    path = resolve(domain, scenario)
+    return scenario if not (Path(scenario).suffix or "/" in scenario) else str(path.resolve())
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from av_clpf.core.priors import parse_prior
+    from av_clpf.domains import load_environment
+    from av_clpf.experiment import evaluate_agent
+    from av_clpf.runs import load_run, write_json
+
+    spec, ensemble, _ = load_run(Path(args.run_dir))
+    scenario = args.scenario or spec.scenario
+    env = load_environment(spec.domain, scenario, human_horizon=parse_prior(spec.human.horizon).h_max)
+    seed = spec.seed if args.seed is None else args.seed
+    m = evaluate_agent(env, spec.agent, ensemble, spec.deploy, args.episodes, seed)
+    result = {"agent": spec.agent, "domain": spec.domain, "env": env.name, "seed": seed, **m}
+    print(
+        f"{spec.agent} on {env.name}: violations {m['violations']:.3f} ± {m['violations_ci95']:.3f}, "
+        f"reward {m['reward']:.3f} ± {m['reward_ci95']:.3f}, success {m['success']:.3f}, "
+        f"C Acc {m['c_acc']:.3f} (none {m['c_acc_none']:.3f}), C F1 {m['c_f1']:.3f}  [{m['episodes']} episodes]"
+    )
+    if args.json:
+        write_json(Path(args.json), result)
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from av_clpf.reproduce import reproduce
+
+    reproduce(
+        args.domain, Path(args.out), seed=args.seed, episodes=args.episodes, epochs=args.epochs,
+        workers=args.workers, agents=args.agent,
+    )
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from av_clpf import bench
+
+    result = bench.run_solver_bench(repeats=args.repeats)
+    print(bench.format_solver_bench(result))
+    if args.json:
+        from av_clpf.runs import write_json
+
+        write_json(Path(args.json), result)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="av-clpf", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    t = sub.add_parser("train", help="train one agent (Algorithm 1) and write a run directory")
+    t.add_argument("--domain", choices=("box-pushing", "av"), default="box-pushing")
+    t.add_argument("--scenario", default=None, help="bundled name or file (default: the domain's training one)")
+    t.add_argument("--agent", required=True, help="ignorant, reactive, oracle, or a prior such as U(1,4)")
+    t.add_argument("--epochs", type=int, default=None, help="training epochs (default 10 box-pushing, 20 AV)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, help="run directory to write")
+    _human_args(t)
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("evaluate", help="deploy a trained run (lexicographic [-C-hat, R]) and score it")
+    e.add_argument("run_dir")
+    e.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
+    e.add_argument("--episodes", type=_positive(int), default=10_000)
+    e.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    e.add_argument("--json", default=None, help="also write the metrics to this JSON file")
+    e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("reproduce", help="reproduce a domain's rows of Tables I and II")
+    r.add_argument("domain", choices=("box-pushing", "av"))
+    r.add_argument("--out", required=True)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--episodes", type=_positive(int), default=10_000, help="evaluation episodes per env")
+    r.add_argument("--epochs", type=int, default=None, help="training epochs (default 10 box-pushing, 20 AV)")
+    r.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    r.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
+    r.set_defaults(func=cmd_reproduce)
+
+    b = sub.add_parser("bench", help="time our solvers against mdpsolver on the same MDPs")
+    b.add_argument("--json", default=None)
+    b.add_argument("--repeats", type=int, default=5)
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"av-clpf: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("av-clpf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Frozen configuration of the MB-CLPF core. Every choice the paper leaves open is a field here.
+
+Defaults are documented once, in the README's design-choices section.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from av_clpf.errors import InputError
+
+
+@dataclass(frozen=True)
+class HumanConfig:
+    """The simulated human H = <eps, h, beta> (Section IV, eqs. 3-5)."""
+
+    eps: float = 0.1
+    """Corrupted-observer noise eps in (0, 1] (eq. 3) [probability]."""
+    horizon: str = "H=3"
+    """Horizon h, or a distribution D_h over it (eq. 5), as a prior string [state-action pairs]."""
+    beta: tuple[float, ...] = (0.5,)
+    """Intervention temperature(s) beta; several values are averaged uniformly (eq. 5) [1/violation]."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.eps <= 1.0:
+            raise InputError(f"human eps must lie in (0, 1], got {self.eps}")
+        if not self.beta or any(b <= 0 for b in self.beta):
+            raise InputError(f"human beta must be positive, got {self.beta}")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Constraint and intervention models, their losses and the ensemble (Sections V-B, V-C)."""
+
+    ensemble_size: int = 5
+    """K ensemble members, each on a bootstrap sample with its own horizon (Section V-C)."""
+    constraint_hidden: tuple[int, ...] = (32, 32)
+    """Hidden ReLU layer widths of C_theta1 (eq. 7)."""
+    intervention_hidden: tuple[int, ...] = (16,)
+    """Hidden ReLU layer widths of I_theta2 (eq. 9)."""
+    learning_rate: float = 0.01
+    """Adam step size."""
+    steps_per_epoch: int = 100
+    """Full-batch gradient steps per training epoch (models are warm-started across epochs)."""
+    ordering_weight: float = 1.0
+    """Weight of the ordering loss L_c (eq. 12) beside L_f (eq. 10)."""
+    member_weighting: str = "likelihood"
+    """eq. 15 weights: ``accuracy`` (the paper's literal w_k ~ Acc(I_k)), ``likelihood``
+    (w_k ~ exp(-(L_k - min L) / T) on the log-loss L_k of I_k over D) or ``uniform``."""
+    weight_temperature: float = 0.005
+    """T of the ``likelihood`` weighting [nats per sample]."""
+    bootstrap: bool = True
+    """Train each member on a bootstrap resample of D (Section V-C)."""
+
+    def __post_init__(self) -> None:
+        if self.member_weighting not in ("accuracy", "likelihood", "uniform"):
+            raise InputError(f"unknown member_weighting {self.member_weighting!r}")
+        if self.ensemble_size < 1 or self.steps_per_epoch < 0:
+            raise InputError("ensemble_size must be >= 1 and steps_per_epoch >= 0")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Algorithm 1's outer loop and the training MOMDP M^T (Section IV-A-1, V-C)."""
+
+    epochs: int = 10
+    """Training epochs (Algorithm 1 iterations)."""
+    episodes_per_epoch: int = 100
+    """Supervised episodes per epoch (CollectInterventionFeedback, K in Algorithm 1)."""
+    w_reward: float = 0.8
+    """w_R: weight of the nominal reward R in R^T."""
+    w_intervention: float = 0.0
+    """w_I: weight of the intervention penalty I-hat (0 in the paper)."""
+    w_exploration: float = 0.2
+    """w_E: weight of the entropy exploration bonus E (eq. 16); 0 for the Table III ablation."""
+    threshold: float = 0.5
+    """mu, the classification threshold for constraints and interventions."""
+    torch_threads: int = 1
+    """Torch intra-op threads (fixed so that results are bit-identical)."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 0:
+            raise InputError(f"epochs must be >= 0, got {self.epochs}")
+        if self.episodes_per_epoch < 1:
+            raise InputError("episodes_per_epoch must be >= 1")
+        if min(self.w_reward, self.w_intervention, self.w_exploration) < 0:
+            raise InputError("MOMDP weights must be non-negative")
+
+
+@dataclass(frozen=True)
+class DeployConfig:
+    """The deployment LMDP M^D = <S, A, T, [-C_hat, R], <delta>, [o_C, o_R]> (Section V-D)."""
+
+    slack: float = 0.05
+    """delta: slack on the constraint objective o_C [expected violations, discounted]."""
+    threshold: float = 0.5
+    """mu: (s, a) counts as constrained when C_hat(s, a) > mu."""
+    step_cost: float = 0.01
+    """Per-step cost added to -C_hat so that o_C does not reward waiting [per step]."""
+
+
+def to_dict(obj: Any) -> Any:
+    """A JSON-ready dict of a (nested) config dataclass."""
+    if hasattr(obj, "__dataclass_fields__"):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, tuple):
+        return list(obj)
+    return obj
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a config dataclass from :func:`to_dict` output; unknown keys are an error."""
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(data) - set(known)
+    if unknown:
+        raise InputError(f"unknown {cls.__name__} keys: {', '.join(sorted(unknown))}")
+    kwargs = {}
+    for name, value in data.items():
+        default = getattr(cls(), name) if name in known else None
+        if hasattr(default, "__dataclass_fields__"):
+            value = from_dict(type(default), value)
+        elif isinstance(default, tuple):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+__all__ = ["HumanConfig", "LearnerConfig", "TrainConfig", "DeployConfig", "to_dict", "from_dict", "replace"]

@@ -1,0 +1,74 @@
+"""Deployment evaluation: vectorized randomized episodes of a fixed policy (Table II)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from av_clpf.core.domain import Environment
+from av_clpf.core.metrics import confusion, mean_ci95
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """Per-episode outcomes of ``episodes`` randomized episodes."""
+
+    violations: np.ndarray
+    """True constraint violations per episode [episodes]."""
+    rewards: np.ndarray
+    """Undiscounted nominal reward per episode [episodes]."""
+    steps: np.ndarray
+    """Episode lengths [steps]."""
+    success: np.ndarray
+    """Reached a terminal (goal) state before max_steps, bool [episodes]."""
+
+    def summary(self) -> dict[str, float]:
+        v, v_ci = mean_ci95(self.violations)
+        r, r_ci = mean_ci95(self.rewards)
+        return {
+            "violations": v,
+            "violations_ci95": v_ci,
+            "reward": r,
+            "reward_ci95": r_ci,
+            "success": float(self.success.mean()),
+            "steps": float(self.steps.mean()),
+            "episodes": int(len(self.violations)),
+        }
+
+
+def rollout(env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator) -> Rollouts:
+    """Run ``episodes`` episodes at once under a deterministic policy, no human present."""
+    mdp = env.mdp
+    cur = env.sample_starts(rng, episodes).astype(np.int64)
+    alive = ~mdp.terminal[cur]
+    viol = np.zeros(episodes)
+    rew = np.zeros(episodes)
+    steps = np.zeros(episodes, np.int64)
+    for _ in range(env.max_steps):
+        idx = np.nonzero(alive)[0]
+        if len(idx) == 0:
+            break
+        s = cur[idx]
+        a = policy[s]
+        viol[idx] += env.constraints[s, a]
+        rew[idx] += mdp.rewards[s, a]
+        steps[idx] += 1
+        nxt = mdp.transitions.sample(s, a, rng)
+        cur[idx] = nxt
+        alive[idx] = ~mdp.terminal[nxt]
+    return Rollouts(viol, rew, steps, mdp.terminal[cur])
+
+
+def all_pair_features(env: Environment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(states, actions, phi) for every valid non-terminal (s, a) of an environment."""
+    s, a = env.all_pairs()
+    return s, a, env.features(s, a)
+
+
+def constraint_scores(env: Environment, c_hat: np.ndarray, threshold: float) -> dict[str, float]:
+    """C Acc over every valid (s, a) of the environment, with precision, recall, F1 and the
+    accuracy of a model that predicts no constraint at all (``c_acc_none``)."""
+    s, a = env.all_pairs()
+    m = confusion(c_hat[s, a] > threshold, env.constraints[s, a])
+    return {f"c_{k}": v for k, v in m.items()}

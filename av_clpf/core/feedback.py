@@ -1,0 +1,212 @@
+"""Collecting intervention feedback and aggregating it into the data set D (Algorithm 1, lines 6-7).
+
+Each feedback signal is <s, f> with f = 1 if the human intervened in state s (Section V-A).
+D stores, for every epoch i, the states labelled under pi_i and, per horizon h, the
+sparse h-step occupancy weights W_h[j, (s, pi_i(s))] = sum_{t<h} P(s_t = s | s_0 = s_j, pi_i),
+so that CV^h_{pi_i}(s_j) = W_h[j] . C-hat (eq. 8) is one sparse product over only the
+(state, action) pairs those weights touch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from av_clpf.core.domain import Environment
+from av_clpf.core.mdp import TabularMDP
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """One epoch of supervised episodes (CollectInterventionFeedback)."""
+
+    states: np.ndarray
+    """Visited non-terminal states, in visit order, int64 [n]."""
+    labels: np.ndarray
+    """f for each visit: True where the human intervened, bool [n]."""
+    violations: np.ndarray
+    """True where the agent's own action violated a true constraint (not intervened), bool [n]."""
+    episodes: int
+    """Number of episodes collected."""
+    reached_goal: int
+    """Episodes that ended in a terminal state before max_steps."""
+
+    @property
+    def interventions(self) -> int:
+        return int(self.labels.sum())
+
+    @property
+    def intervention_rate(self) -> float:
+        return float(self.labels.mean()) if len(self.labels) else 0.0
+
+
+def collect_feedback(
+    env: Environment,
+    policy: np.ndarray,
+    intervention_probability: np.ndarray,
+    episodes: int,
+    rng: np.random.Generator,
+) -> Feedback:
+    """Run ``episodes`` supervised episodes at once; the human intervenes w.p. P(f=1|s)."""
+    mdp = env.mdp
+    cur = env.sample_starts(rng, episodes).astype(np.int64)
+    alive = ~mdp.terminal[cur]
+    states, labels, viol = [], [], []
+    for _ in range(env.max_steps):
+        idx = np.nonzero(alive)[0]
+        if len(idx) == 0:
+            break
+        s = cur[idx]
+        f = rng.random(len(s)) < intervention_probability[s]
+        nxt = np.empty_like(s)
+        if f.any():
+            nxt[f] = env.intervene(s[f], rng)
+        go = ~f
+        if go.any():
+            a = policy[s[go]]
+            nxt[go] = mdp.transitions.sample(s[go], a, rng)
+        states.append(s)
+        labels.append(f)
+        v = np.zeros(len(s), bool)
+        v[go] = env.constraints[s[go], policy[s[go]]]
+        viol.append(v)
+        cur[idx] = nxt
+        alive[idx] = ~mdp.terminal[nxt]
+    cat = np.concatenate if states else (lambda _x: np.zeros(0))
+    return Feedback(
+        states=cat(states).astype(np.int64),
+        labels=cat(labels).astype(bool),
+        violations=cat(viol).astype(bool),
+        episodes=episodes,
+        reached_goal=int(mdp.terminal[cur].sum()),
+    )
+
+
+def occupancy_weights(mdp: TabularMDP, policy: np.ndarray, starts: np.ndarray, h_max: int) -> list[sp.csr_matrix]:
+    """W_h for h = 1..h_max: [len(starts), S] cumulative h-step occupancies under pi (eq. 6).
+
+    Mass that reaches a terminal state stops there (terminal pairs cost nothing).
+    """
+    p = mdp.transitions.policy_matrix(policy)
+    if mdp.has_terminal:
+        p = sp.diags((~mdp.terminal).astype(np.float64)) @ p
+    p = p.tocsr()
+    n = len(starts)
+    d = sp.csr_matrix((np.ones(n), (np.arange(n), starts)), shape=(n, mdp.num_states))
+    out, acc = [], None
+    for _ in range(h_max):
+        acc = d if acc is None else acc + d
+        out.append(acc.tocsr())
+        d = (d @ p).tocsr()
+    return out
+
+
+class FeedbackData:
+    """The aggregated data set D of (state, feedback, policy-at-collection-time) (Algorithm 1, line 7).
+
+    Repeated visits of a state within one epoch share one row (they share CV^h); a row keeps
+    how many visits were and were not intervened. Raw visits are kept for bootstrapping.
+    """
+
+    def __init__(self, mdp: TabularMDP, h_max: int) -> None:
+        self.mdp = mdp
+        self.h_max = h_max
+        self._blocks: list[dict] = []
+
+    def add(self, feedback: Feedback, policy: np.ndarray, true_probability: np.ndarray | None = None) -> None:
+        """Aggregate one epoch's feedback collected under ``policy`` (the true intervention
+        probabilities, if given, are kept for scoring only)."""
+        if len(feedback.states) == 0:
+            return
+        rows, inverse = np.unique(feedback.states, return_inverse=True)
+        n1 = np.bincount(inverse, weights=feedback.labels, minlength=len(rows))
+        n0 = np.bincount(inverse, minlength=len(rows)) - n1
+        weights = occupancy_weights(self.mdp, policy, rows, self.h_max)
+        # Column s of W stands for the pair (s, pi_i(s)); drop terminal columns (no action, no cost).
+        pair = np.arange(self.mdp.num_states) * self.mdp.num_actions + policy
+        pair[self.mdp.terminal] = -1
+        self._blocks.append(
+            {"rows": rows, "n1": n1, "n0": n0, "weights": weights, "pair": pair,
+             "visit_row": inverse, "visit_label": feedback.labels.copy(),
+             "p_true": None if true_probability is None else true_probability[rows]}
+        )
+
+    @property
+    def num_rows(self) -> int:
+        return sum(len(b["rows"]) for b in self._blocks)
+
+    @property
+    def num_visits(self) -> int:
+        return sum(len(b["visit_row"]) for b in self._blocks)
+
+    def assemble(self) -> AssembledData:
+        """Stack every epoch's block over one global set of (s, a) pairs."""
+        blocks = self._blocks
+        used = []
+        for b in blocks:
+            cols = np.unique(b["weights"][-1].indices)
+            used.append(b["pair"][cols])
+        pairs = np.unique(np.concatenate(used))
+        pairs = pairs[pairs >= 0]
+        mats = []
+        for h in range(self.h_max):
+            parts = []
+            for b in blocks:
+                w = b["weights"][h].tocoo()
+                col = b["pair"][w.col]
+                keep = col >= 0
+                parts.append((w.row[keep], np.searchsorted(pairs, col[keep]), w.data[keep], len(b["rows"])))
+            offs = np.cumsum([0] + [p[3] for p in parts])
+            r = np.concatenate([p[0] + o for p, o in zip(parts, offs[:-1], strict=True)])
+            c = np.concatenate([p[1] for p in parts])
+            v = np.concatenate([p[2] for p in parts])
+            mats.append(sp.csr_matrix((v, (r, c)), shape=(offs[-1], len(pairs))))
+        offs = np.cumsum([0] + [len(b["rows"]) for b in blocks])
+        visit_row = np.concatenate([b["visit_row"] + o for b, o in zip(blocks, offs[:-1], strict=True)])
+        return AssembledData(
+            pairs=pairs,
+            weights=mats,
+            n1=np.concatenate([b["n1"] for b in blocks]),
+            n0=np.concatenate([b["n0"] for b in blocks]),
+            states=np.concatenate([b["rows"] for b in blocks]),
+            visit_row=visit_row,
+            visit_label=np.concatenate([b["visit_label"] for b in blocks]),
+            true_probability=(
+                None if any(b["p_true"] is None for b in blocks)
+                else np.concatenate([b["p_true"] for b in blocks])
+            ),
+        )
+
+
+@dataclass(frozen=True)
+class AssembledData:
+    """D in matrix form: rows = (epoch, state), columns = the (s, a) pairs CV^h depends on."""
+
+    pairs: np.ndarray
+    """Flat pair ids s * A + a, sorted, int64 [M]."""
+    weights: list[sp.csr_matrix]
+    """W_h for h = 1..h_max, each [N, M]."""
+    n1: np.ndarray
+    """Intervened visits per row [N]."""
+    n0: np.ndarray
+    """Non-intervened visits per row [N]."""
+    states: np.ndarray
+    """The state of each row [N]."""
+    visit_row: np.ndarray
+    """Row of each raw visit (for bootstrap resampling) [n]."""
+    visit_label: np.ndarray
+    """Label of each raw visit [n]."""
+    true_probability: np.ndarray | None = None
+    """The simulated human's P(f=1|s) per row, for scoring only [N]."""
+
+    def bootstrap_counts(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(n1, n0) of one bootstrap resample of the raw visits."""
+        n = len(self.visit_row)
+        pick = rng.integers(0, n, size=n)
+        rows, lab = self.visit_row[pick], self.visit_label[pick]
+        m = len(self.n1)
+        n1 = np.bincount(rows[lab], minlength=m).astype(np.float64)
+        n0 = np.bincount(rows[~lab], minlength=m).astype(np.float64)
+        return n1, n0

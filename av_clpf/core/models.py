@@ -1,0 +1,68 @@
+"""The constraint model C_theta1 (eq. 7), the intervention model I_theta2 (eq. 9) and their
+losses L_f (eq. 10) and L_c (eqs. 11-14), batched over the K ensemble members.
+
+Both are small feed-forward ReLU networks (Section V-A). Each layer holds the K members'
+weights as one [K, in, out] tensor so that the whole ensemble trains in one pass.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+class BatchedMLP(nn.Module):
+    """K independent ReLU MLPs evaluated together; output is one logit per input."""
+
+    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...], generator: torch.Generator) -> None:
+        super().__init__()
+        dims = (in_dim, *hidden, 1)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for d_in, d_out in zip(dims[:-1], dims[1:], strict=True):
+            bound = 1.0 / math.sqrt(d_in)  # nn.Linear's default initialization
+            w = (torch.rand(members, d_in, d_out, generator=generator) * 2 - 1) * bound
+            b = (torch.rand(members, 1, d_out, generator=generator) * 2 - 1) * bound
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    @property
+    def members(self) -> int:
+        return int(self.weights[0].shape[0])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: [M, in] shared by all members or [K, M, in] per member -> logits [K, M]."""
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.members, -1, -1)
+        n = len(self.weights)
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            if i < n - 1:
+                x = F.relu(x)
+        return x.squeeze(-1)
+
+
+def intervention_loss(logits: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) -> torch.Tensor:
+    """L_f (eq. 10): binary cross-entropy of f-hat = sigmoid(I(CV)) over D, per member [K].
+
+    Rows carry counts n1 (intervened) and n0 (not) of their repeated visits.
+    """
+    total = (n1 + n0).sum(dim=-1).clamp_min(1e-12)
+    return (n1 * F.softplus(-logits) + n0 * F.softplus(logits)).sum(dim=-1) / total
+
+
+def ordering_loss(cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) -> torch.Tensor:
+    """L_c (eqs. 11-14): -log softmax over (J_1, J_0) = softplus(J_0 - J_1), per member [K].
+
+    J_1 and J_0 are the mean CV^h over intervened and non-intervened visits. Zero where a
+    member has no intervened visit (J_1 undefined).
+    """
+    w1 = n1.sum(dim=-1)
+    w0 = n0.sum(dim=-1)
+    j1 = (n1 * cv).sum(dim=-1) / w1.clamp_min(1e-12)
+    j0 = (n0 * cv).sum(dim=-1) / w0.clamp_min(1e-12)
+    loss = F.softplus(j0 - j1)
+    return torch.where((w1 > 0) & (w0 > 0), loss, torch.zeros_like(loss))

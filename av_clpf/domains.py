@@ -1,0 +1,35 @@
+"""One entry point from (domain, scenario) to a core :class:`~av_clpf.core.domain.Environment`.
+
+The domains are imported lazily, so the core never depends on them.
+"""
+
+from __future__ import annotations
+
+from av_clpf.core.domain import Environment
+from av_clpf.scenarios import check_domain
+
+DEFAULTS = {
+    "box-pushing": {"train": "train", "tests": ("test1", "test2", "test3")},
+    "av": {"train": "train", "tests": ("test1", "test2", "test3")},
+}
+"""The bundled training scenario and test scenarios of each domain."""
+
+TRUE_HORIZON = {"box-pushing": 3, "av": 4}
+"""The simulated human's true horizon in the paper's experiments (Section VI-B) [pairs]."""
+
+
+def load_environment(domain: str, scenario: str, *, human_horizon: int | None = None) -> Environment:
+    """Load a bundled scenario name or a file path of ``domain``.
+
+    ``human_horizon`` matters for box-pushing, where the human relocates the robot to a cell
+    from which no violation is possible within their horizon.
+    """
+    check_domain(domain)
+    if domain == "box-pushing":
+        import gridworld
+
+        h = TRUE_HORIZON[domain] if human_horizon is None else int(human_horizon)
+        return gridworld.load_environment(scenario, human_horizon=h)
+    from av_clpf import road
+
+    return road.load_environment(scenario)

@@ -1,0 +1,188 @@
+"""Experiments: train an agent, deploy it on environments, and reproduce Tables I and II.
+
+Each (agent) job trains on the training scenario and evaluates on every scenario; jobs run
+in separate processes (``spawn``), each with a fixed seed, so results do not depend on
+how many run at once. Finished runs are kept under ``OUT/runs/`` and reused on a rerun.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import zlib
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from av_clpf.core.agents import agent_prior
+from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+from av_clpf.core.deployment import deployment_policy
+from av_clpf.core.domain import Environment
+from av_clpf.core.ensemble import ConstraintEnsemble
+from av_clpf.core.evaluation import constraint_scores, rollout
+from av_clpf.core.training import predict_constraints, train_agent
+from av_clpf.domains import load_environment
+from av_clpf.runs import RunSpec, is_complete, load_run, save_run
+
+
+def env_rng(seed: int, env_name: str) -> np.random.Generator:
+    """The evaluation stream of one environment: the same episodes for every agent."""
+    return np.random.default_rng([int(seed), 1, zlib.crc32(env_name.encode())])
+
+
+def agent_constraints(agent: str, ensemble: ConstraintEnsemble | None, env: Environment) -> np.ndarray | None:
+    """What the agent deploys with: C-hat, the true C (oracle) or nothing (ignorant)."""
+    if agent == "oracle":
+        return env.constraints.astype(np.float64)
+    return predict_constraints(ensemble, env)
+
+
+def evaluate_agent(
+    env: Environment,
+    agent: str,
+    ensemble: ConstraintEnsemble | None,
+    deploy: DeployConfig,
+    episodes: int,
+    seed: int,
+) -> dict:
+    """Deployment metrics (Table II) and constraint scores (Table I's C Acc) on one environment."""
+    c_hat = agent_constraints(agent, ensemble, env)
+    policy = deployment_policy(env.mdp, c_hat, deploy)
+    out = rollout(env, policy, episodes, env_rng(seed, env.name)).summary()
+    scored = np.zeros(env.constraints.shape) if c_hat is None else c_hat
+    out.update(constraint_scores(env, scored, deploy.threshold))
+    return out
+
+
+def slug(agent: str) -> str:
+    """A file-system-safe directory name for an agent key."""
+    return re.sub(r"[^A-Za-z0-9.=-]+", "_", agent).strip("_")
+
+
+@dataclass(frozen=True)
+class Job:
+    """Train one agent and evaluate it on every environment of a study."""
+
+    spec: RunSpec
+    envs: tuple[str, ...]
+    episodes: int
+    run_dir: str
+    numba_threads: int = 0
+
+
+def run_job(job: Job) -> dict:
+    """Train (or reuse a finished run) and evaluate; returns the agent's summary entry."""
+    if job.numba_threads:
+        import numba
+
+        numba.set_num_threads(job.numba_threads)
+    spec = job.spec
+    h_true = None
+    if spec.domain == "box-pushing":
+        from av_clpf.core.priors import parse_prior
+
+        h_true = parse_prior(spec.human.horizon).h_max
+    run_dir = Path(job.run_dir)
+    if is_complete(run_dir, spec):
+        spec, ensemble, epochs = load_run(run_dir)
+    else:
+        env = load_environment(spec.domain, spec.scenario, human_horizon=h_true)
+        result = train_agent(env, spec.agent, spec.human, spec.train, spec.seed, progress=False)
+        save_run(run_dir, spec, result)
+        ensemble, epochs = result.ensemble, result.epochs
+    envs = {}
+    for name in job.envs:
+        env = load_environment(spec.domain, name, human_horizon=h_true)
+        envs[env.name] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
+    return {"epochs": epochs, "envs": envs}
+
+
+def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
+    """Run jobs in ``workers`` spawned processes (inline when 1); keyed by agent."""
+    results: dict[str, dict] = {}
+    show = sys.stderr.isatty()
+    bar = tqdm(total=len(jobs), desc=desc, disable=not show, dynamic_ncols=True)
+    if workers <= 1:
+        for job in jobs:
+            results[job.spec.agent] = run_job(job)
+            bar.update()
+    else:
+        jobs = [replace(j, numba_threads=1) for j in jobs]
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(run_job, j): j.spec.agent for j in jobs}
+            for fut in as_completed(futures):
+                results[futures[fut]] = fut.result()
+                bar.update()
+                if not show:
+                    print(f"[av-clpf] {desc}: {futures[fut]} done ({bar.n}/{len(jobs)})", file=sys.stderr)
+    bar.close()
+    return {j.spec.agent: results[j.spec.agent] for j in jobs}
+
+
+def study(
+    domain: str,
+    train: str,
+    tests: Sequence[str],
+    agents: Sequence[str],
+    out: Path,
+    *,
+    seed: int = 0,
+    episodes: int = 10_000,
+    human: HumanConfig,
+    train_config: TrainConfig,
+    deploy: DeployConfig,
+    workers: int | None = None,
+) -> dict:
+    """Train every agent on ``train`` and evaluate it on ``train`` and each test scenario.
+
+    Returns the ``summary.json`` dict. Agent keys are validated before any work starts.
+    """
+    for a in agents:
+        agent_prior(a)
+    env_names = (train, *tests)
+    jobs = [
+        Job(
+            RunSpec(domain, train, a, seed, human, train_config, deploy),
+            env_names,
+            episodes,
+            str(Path(out) / "runs" / slug(a)),
+        )
+        for a in agents
+    ]
+    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    agents_out = run_jobs(jobs, workers, f"{domain} agents")
+    from av_clpf.scenarios import resolve, scenario_name
+
+    key = lambda s: scenario_name(resolve(domain, s))  # noqa: E731
+    return {
+        "domain": domain,
+        "train_env": key(train),
+        "test_envs": [key(t) for t in tests],
+        "seed": seed,
+        "episodes": episodes,
+        "human": {"eps": human.eps, "horizon": human.horizon, "beta": list(human.beta)},
+        "agents": agents_out,
+    }
+
+
+def best_proactive(summary: dict) -> str | None:
+    """The proactive agent with the highest mean test C Acc (ties: fewer test violations)."""
+    cands = [a for a in summary["agents"] if a not in ("ignorant", "oracle", "reactive")]
+    if not cands:
+        return None
+    tests = summary["test_envs"] or [summary["train_env"]]
+
+    def score(a: str) -> tuple[float, float]:
+        envs = summary["agents"][a]["envs"]
+        return (
+            float(np.mean([envs[t]["c_acc"] for t in tests])),
+            -float(np.mean([envs[t]["violations"] for t in tests])),
+        )
+
+    return max(cands, key=score)

@@ -1,0 +1,126 @@
+"""``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing).
+
+    OUT/summary.json            every number, machine-readable (fractions, not percents)
+    OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
+    OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
+    OUT/findings.md             the paper's claims, checked against our numbers
+    OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
+    OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from av_clpf.core.agents import AGENTS
+from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+from av_clpf.domains import DEFAULTS, TRUE_HORIZON
+from av_clpf.experiment import best_proactive, slug, study
+from av_clpf.reporting import tables
+from av_clpf.runs import atomic_write, check_writable, write_json
+
+DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
+"""Training epochs as in Table I."""
+
+
+def findings(summary: dict) -> list[tuple[str, bool]]:
+    """The paper's finding, per test env, as (statement, holds) pairs computed from our numbers."""
+    best = best_proactive(summary)
+    agents = summary["agents"]
+    out: list[tuple[str, bool]] = []
+    if best is None or "reactive" not in agents:
+        return out
+    for t in summary["test_envs"]:
+        b, r = agents[best]["envs"][t], agents["reactive"]["envs"][t]
+        out.append((f"{t}: best proactive {best} C Acc {b['c_acc']:.3f} >= 0.97", b["c_acc"] >= 0.97))
+        out.append((
+            f"{t}: C Acc {b['c_acc']:.3f} >= reactive {r['c_acc']:.3f} + 0.05", b["c_acc"] >= r["c_acc"] + 0.05
+        ))
+        if "ignorant" in agents:
+            i = agents["ignorant"]["envs"][t]
+            out.append((
+                f"{t}: violations {best} {b['violations']:.3f} < reactive {r['violations']:.3f} "
+                f"< ignorant {i['violations']:.3f}",
+                b["violations"] < r["violations"] < i["violations"],
+            ))
+        if "oracle" in agents:
+            o = agents["oracle"]["envs"][t]["reward"]
+            for a, entry in agents.items():
+                if a in ("ignorant", "oracle", "reactive"):
+                    continue
+                rw = entry["envs"][t]["reward"]
+                out.append((f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o)))
+    return out
+
+
+def heatmaps(summary: dict, out: Path) -> Path | None:
+    """Fig. 2: true constraints and the learned ones of ``reactive`` and the best proactive agent."""
+    from gridworld.graphics import constraint_grid, plot_heatmaps
+
+    from av_clpf.domains import load_environment
+    from av_clpf.experiment import agent_constraints
+    from av_clpf.runs import load_run
+
+    best = best_proactive(summary)
+    shown = [a for a in ("reactive", best) if a and (out / "runs" / slug(a)).is_dir()]
+    models = {a: load_run(out / "runs" / slug(a))[1] for a in shown}
+    mu = DeployConfig().threshold
+    rows = []
+    for name in [summary["train_env"], *summary["test_envs"]]:
+        env = load_environment("box-pushing", name)
+        cols = [("True", constraint_grid(env, env.constraints.astype(np.float64), mu))]
+        for a in shown:
+            cols.append((a, constraint_grid(env, agent_constraints(a, models[a], env), mu)))
+        rows.append((name, cols))
+    return plot_heatmaps(rows, out / "heatmaps.png")
+
+
+def reproduce(
+    domain: str,
+    out: Path,
+    *,
+    seed: int = 0,
+    episodes: int = 10_000,
+    epochs: int | None = None,
+    workers: int | None = None,
+    agents: list[str] | None = None,
+) -> dict:
+    """Train all agents of ``domain`` on its training scenario and score them everywhere."""
+    out = check_writable(out)
+    t0 = time.perf_counter()
+    human = HumanConfig(horizon=f"H={TRUE_HORIZON[domain]}")
+    cfg = TrainConfig(epochs=DEFAULT_EPOCHS[domain] if epochs is None else epochs)
+    summary = study(
+        domain,
+        DEFAULTS[domain]["train"],
+        DEFAULTS[domain]["tests"],
+        agents or list(AGENTS[domain]),
+        out,
+        seed=seed,
+        episodes=episodes,
+        human=human,
+        train_config=cfg,
+        deploy=DeployConfig(),
+        workers=workers,
+    )
+    checks = findings(summary)
+    summary["findings"] = [{"claim": c, "holds": ok} for c, ok in checks]
+    summary["seconds"] = time.perf_counter() - t0
+    write_json(out / "summary.json", summary)
+    for n, (md, rows) in {"table1": (tables.table1_markdown, tables.table1_rows),
+                          "table2": (tables.table2_markdown, tables.table2_rows)}.items():
+        atomic_write(out / f"{n}.md", md(summary))
+        atomic_write(out / f"{n}.csv", tables.csv_text(*rows(summary)))
+    lines = [f"# Findings ({domain})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]
+    atomic_write(out / "findings.md", "\n".join(lines) + "\n")
+    if domain == "box-pushing":
+        heatmaps(summary, out)
+    print(tables.table1_markdown(summary))
+    print(tables.table2_markdown(summary))
+    print("\n".join(lines))
+    print(f"\nwrote {out}/summary.json, table1.md, table2.md, findings.md"
+          f"{', heatmaps.png' if domain == 'box-pushing' else ''} in {summary['seconds']:.0f} s")
+    return summary

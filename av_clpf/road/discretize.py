@@ -1,0 +1,135 @@
+"""Discretization of the AV navigation domain (paper Section VI-A-2), grounded in highway-env.
+
+The paper gives the state tuple (id, o, pr, s, x, theta) and the action set
+(direction x speed modulation) but no numbers. The numbers here come from the
+installed highway-env (1.12) so that a later step can replay an MB-CLPF policy on
+highway-env's ``MDPVehicle``:
+
+* ``highway_env/envs/common/abstract.py``: ``policy_frequency = 1`` [Hz], so one MDP
+  step is one decision period of 1 s (``simulation_frequency = 15`` [Hz] substeps);
+* ``highway_env/envs/intersection_env.py``: ``intersection-v0`` uses
+  ``DiscreteMetaAction`` with ``target_speeds = [0, 4.5, 9]`` [m/s]; we keep its
+  spacing of 4.5 m/s and extend it by one level (13.5 m/s) so that urban SUMO
+  speed limits (13.89 m/s) are reachable. ``MDPVehicle`` accepts any
+  ``target_speeds`` array, and its ``FASTER``/``SLOWER`` meta-actions move one index
+  up/down, which is our accelerate / soft brake; a hard brake moves two indices;
+* ``highway_env/vehicle/controller.py``: ``ControlledVehicle.TAU_ACC = 0.6`` [s]
+  (first-order speed tracking, so the target speed is mostly reached within one
+  decision period); we therefore integrate a step with the mean of the old and
+  the new level's speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from av_clpf.errors import InputError
+
+HIGHWAY_ENV_POLICY_FREQUENCY = 1.0
+"""``AbstractEnv.default_config()['policy_frequency']`` in highway-env 1.12 [Hz]."""
+HIGHWAY_ENV_TARGET_SPEEDS = (0.0, 4.5, 9.0)
+"""``IntersectionEnv.default_config()['action']['target_speeds']`` in highway-env 1.12 [m/s]."""
+HIGHWAY_ENV_TAU_ACC = 0.6
+"""``ControlledVehicle.TAU_ACC`` in highway-env 1.12 [s]."""
+
+DIRECTIONS = ("left", "straight", "right", "uturn")
+"""Direction-of-travel part of an action; index d in ``a = d * 4 + m``."""
+MODULATIONS = ("accelerate", "nothing", "soft_brake", "hard_brake")
+"""Speed-modulation part of an action; index m in ``a = d * 4 + m``."""
+SUMO_DIRECTION = {"l": 0, "L": 0, "s": 1, "r": 2, "R": 2, "t": 3}
+"""SUMO ``connection.getDirection()`` letters to direction indices ('L', 'R' are partial turns)."""
+
+
+@dataclass(frozen=True)
+class AVConfig:
+    """Every constant of the AV domain; scenario TOML files may override fields in ``[config]``."""
+
+    decision_period: float = 1.0 / HIGHWAY_ENV_POLICY_FREQUENCY
+    """Duration of one MDP step, highway-env's 1 / policy_frequency [s]; the nominal reward is
+    minus this per step (travel time)."""
+    speed_levels: tuple[float, ...] = HIGHWAY_ENV_TARGET_SPEEDS + (13.5,)
+    """Discrete speeds s, highway-env ``MDPVehicle.target_speeds`` [m/s]; level 0 must be 0."""
+    speed_limit_tolerance: float = 1.1
+    """A level is allowed on an approach if its speed <= tolerance * the SUMO speed limit [-];
+    level 1 is always allowed."""
+    hard_brake_levels: int = 2
+    """Speed levels removed by one hard brake (soft brake: 1, accelerate: +1) [levels]."""
+    position_bins: int = 4
+    """Position bins x per approach, equal lengths from far (0) to at the stop line [bins]."""
+    near_bins: int = 2
+    """The last ``near_bins`` bins count as near the intersection for constraint (1) [bins]."""
+    obstructed_speed_level: int = 1
+    """Highest speed level allowed near an intersection that appears obstructed
+    without braking, unknown constraint (1) [level]."""
+    obstruction_max: float = 0.5
+    """Saturation of the obstruction probability per approach [probability]."""
+    obstruction_foe_scale: float = 6.0
+    """Foe links at which the obstruction probability reaches 63 % of its saturation [links]."""
+    obstruction_scale: float = 1.0
+    """Scenario multiplier on the obstruction probability [-] (result clipped to [0, 1])."""
+    obstruction_clear: float = 0.2
+    """Probability that an apparent obstruction clears during one step [1/step]."""
+    max_goals: int = 8
+    """Size of the goal set; networks with at most this many intersections use all of them
+    [intersections]."""
+    goal_seed: int = 0
+    """Seed of the deterministic draw of the goal set on larger networks [-]."""
+    discount: float = 0.99
+    """Discount factor gamma of the nominal MDP [-]."""
+    max_steps: int = 0
+    """Episode cap T; 0 derives it from the network (twice the slowest shortest trip) [steps]."""
+
+    def __post_init__(self) -> None:
+        levels = tuple(float(v) for v in self.speed_levels)
+        object.__setattr__(self, "speed_levels", levels)
+        problems = []
+        if len(levels) < 2 or levels[0] != 0.0 or any(b <= a for a, b in zip(levels, levels[1:], strict=False)):
+            problems.append("speed_levels must start at 0 and increase strictly")
+        if self.decision_period <= 0:
+            problems.append("decision_period must be positive")
+        if self.position_bins < 2 or not 1 <= self.near_bins <= self.position_bins:
+            problems.append("need position_bins >= 2 and 1 <= near_bins <= position_bins")
+        if not 0 <= self.obstructed_speed_level < len(levels):
+            problems.append("obstructed_speed_level must index speed_levels")
+        if self.hard_brake_levels < 1:
+            problems.append("hard_brake_levels must be >= 1")
+        for name in ("obstruction_max", "obstruction_clear"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                problems.append(f"{name} must lie in [0, 1]")
+        if self.obstruction_scale < 0 or self.obstruction_foe_scale <= 0 or self.speed_limit_tolerance <= 0:
+            problems.append("obstruction_scale >= 0, obstruction_foe_scale > 0, speed_limit_tolerance > 0")
+        if self.max_goals < 1 or self.max_steps < 0:
+            problems.append("max_goals >= 1 and max_steps >= 0")
+        if not 0.0 < self.discount < 1.0:
+            problems.append("discount must lie in (0, 1)")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @property
+    def num_speeds(self) -> int:
+        return len(self.speed_levels)
+
+    def with_overrides(self, overrides: dict[str, Any], source: str) -> AVConfig:
+        """This config with the fields of a TOML ``[config]`` table; unknown keys are an InputError."""
+        known = {f.name: f for f in fields(self)}
+        clean: dict[str, Any] = {}
+        for key, value in overrides.items():
+            if key not in known:
+                raise InputError(f"{source}: unknown AV config key {key!r} (known: {', '.join(known)})")
+            default = getattr(self, key)
+            if isinstance(default, tuple):
+                if not isinstance(value, list) or not all(isinstance(v, int | float) for v in value):
+                    raise InputError(f"{source}: config key {key!r} must be a list of numbers")
+                value = tuple(float(v) for v in value)
+            elif isinstance(default, float):
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise InputError(f"{source}: config key {key!r} must be a number")
+                value = float(value)
+            elif isinstance(default, int) and (isinstance(value, bool) or not isinstance(value, int)):
+                raise InputError(f"{source}: config key {key!r} must be an integer")
+            clean[key] = value
+        try:
+            return replace(self, **clean)
+        except ValueError as exc:
+            raise InputError(f"{source}: bad AV config: {exc}") from None
