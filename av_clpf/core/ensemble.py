@@ -5,6 +5,7 @@ exploration bonus of eq. 16.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,18 +13,21 @@ import torch
 
 from av_clpf.core.config import LearnerConfig
 from av_clpf.core.feedback import AssembledData
-from av_clpf.core.models import BatchedMLP, intervention_loss, ordering_loss
+from av_clpf.core.models import Adam, BatchedMLP, intervention_loss, ordering_loss
 from av_clpf.core.priors import HorizonPrior
 
 
 def _csr(m) -> torch.Tensor:
     m = m.tocsr()
-    return torch.sparse_csr_tensor(
-        torch.from_numpy(m.indptr.astype(np.int64)),
-        torch.from_numpy(m.indices.astype(np.int64)),
-        torch.from_numpy(m.data.astype(np.float32)),
-        m.shape,
-    )
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(  # from scipy, so already valid CSR
+            torch.from_numpy(m.indptr.astype(np.int64)),
+            torch.from_numpy(m.indices.astype(np.int64)),
+            torch.from_numpy(m.data.astype(np.float32)),
+            m.shape,
+            check_invariants=False,
+        )
 
 
 class _Occupancy:
@@ -105,7 +109,7 @@ class ConstraintEnsemble:
         self.intervention_model = BatchedMLP(k, 1, config.intervention_hidden, generator)
         self.weights = np.full(k, 1.0 / k)
         params = list(self.constraint_model.parameters()) + list(self.intervention_model.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=config.learning_rate)
+        self.optimizer = Adam(params, lr=config.learning_rate)
 
     # -- training (Algorithm 1, line 8) --------------------------------------------------
     def _member_cv(self, logits_c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
@@ -134,7 +138,7 @@ class ConstraintEnsemble:
             n0 = torch.tensor(np.tile(data.n0, (k, 1)), dtype=torch.float32)
         loss_f = loss_c = torch.zeros(k)
         for _ in range(cfg.steps_per_epoch):
-            self.optimizer.zero_grad(set_to_none=True)
+            self.optimizer.zero_grad()
             cv = self._member_cv(self.constraint_model(x), w)
             logits_f = self.intervention_model(cv.unsqueeze(-1))
             loss_f = intervention_loss(logits_f, n1, n0)

@@ -45,6 +45,38 @@ class BatchedMLP(nn.Module):
         return x.squeeze(-1)
 
 
+class Adam:
+    """Plain Adam (Kingma & Ba) over a list of tensors.
+
+    torch.optim's optimizers import torch._dynamo on first use, which costs seconds in
+    every worker process; this is the same update rule without that import.
+    """
+
+    def __init__(self, params: list[torch.Tensor], lr: float, betas: tuple[float, float] = (0.9, 0.999),
+                 eps: float = 1e-8) -> None:
+        self.params = list(params)
+        self.lr, self.betas, self.eps = lr, betas, eps
+        self.m = [torch.zeros_like(p) for p in self.params]
+        self.v = [torch.zeros_like(p) for p in self.params]
+        self.t = 0
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        self.t += 1
+        b1, b2 = self.betas
+        c1, c2 = 1 - b1**self.t, 1 - b2**self.t
+        for p, m, v in zip(self.params, self.m, self.v, strict=True):
+            if p.grad is None:
+                continue
+            m.mul_(b1).add_(p.grad, alpha=1 - b1)
+            v.mul_(b2).addcmul_(p.grad, p.grad, value=1 - b2)
+            p.addcdiv_(m / c1, (v / c2).sqrt_().add_(self.eps), value=-self.lr)
+
+
 def intervention_loss(logits: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) -> torch.Tensor:
     """L_f (eq. 10): binary cross-entropy of f-hat = sigmoid(I(CV)) over D, per member [K].
 

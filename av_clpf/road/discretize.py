@@ -73,6 +73,9 @@ class AVConfig:
     max_goals: int = 8
     """Size of the goal set; networks with at most this many intersections use all of them
     [intersections]."""
+    max_states: int = 600_000
+    """State budget: large networks get fewer goals (at least one) so that goals x states per
+    goal stays below it [states]."""
     goal_seed: int = 0
     """Seed of the deterministic draw of the goal set on larger networks [-]."""
     discount: float = 0.99
@@ -99,8 +102,8 @@ class AVConfig:
                 problems.append(f"{name} must lie in [0, 1]")
         if self.obstruction_scale < 0 or self.obstruction_foe_scale <= 0 or self.speed_limit_tolerance <= 0:
             problems.append("obstruction_scale >= 0, obstruction_foe_scale > 0, speed_limit_tolerance > 0")
-        if self.max_goals < 1 or self.max_steps < 0:
-            problems.append("max_goals >= 1 and max_steps >= 0")
+        if self.max_goals < 1 or self.max_steps < 0 or self.max_states < 1:
+            problems.append("max_goals >= 1, max_states >= 1 and max_steps >= 0")
         if not 0.0 < self.discount < 1.0:
             problems.append("discount must lie in (0, 1)")
         if problems:

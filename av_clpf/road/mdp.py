@@ -134,12 +134,15 @@ def top_speed_levels(graph: RoadGraph, config: AVConfig) -> np.ndarray:
 
 
 def choose_goals(graph: RoadGraph, config: AVConfig) -> np.ndarray:
-    """The goal set: every intersection on small networks, else a seeded draw of ``max_goals``."""
+    """The goal set: every intersection on small networks, else a seeded draw of
+    ``min(max_goals, max_states // states per goal)`` (at least one) intersections."""
     j = graph.num_junctions
-    if j <= config.max_goals:
+    per_goal = graph.num_approaches * 4 * config.num_speeds * config.position_bins
+    size = max(1, min(config.max_goals, config.max_states // per_goal))
+    if j <= size:
         return np.arange(j, dtype=np.int64)
     rng = np.random.default_rng(config.goal_seed)
-    return np.sort(rng.choice(j, size=config.max_goals, replace=False)).astype(np.int64)
+    return np.sort(rng.choice(j, size=size, replace=False)).astype(np.int64)
 
 
 def canonical_direction(movements: np.ndarray) -> np.ndarray:

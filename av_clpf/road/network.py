@@ -178,7 +178,32 @@ def _heading(shape: list) -> int:
     return 0
 
 
-def _link_info(net, conn) -> tuple[str, float, int, bool]:
+def _junction_link_indices(node) -> dict[int, int]:
+    """id(connection) -> index of its ``<request>`` at the junction, for all links of a node.
+
+    Same enumeration as sumolib's ``Node.getLinkIndex`` (incoming lanes in ``incLanes`` order,
+    their outgoing connections in order, walking-area links skipped), done once per node
+    instead of once per connection.
+    """
+    out: dict[int, int] = {}
+    i = 0
+    edges = {e.getID(): e for e in node.getIncoming()}
+    for lane_id in node._incLanes:
+        cut = lane_id.rfind("_")
+        edge = edges.get(lane_id[:cut]) if cut > 0 else None
+        if edge is None:
+            continue
+        for c in edge.getLane(int(lane_id[cut + 1:])).getOutgoing():
+            to_fn = c.getToLane().getEdge().getFunction()
+            from_fn = c.getFromLane().getEdge().getFunction()
+            if to_fn == "walkingarea" or (from_fn == "walkingarea" and to_fn != "crossing"):
+                continue
+            out[id(c)] = i
+            i += 1
+    return out
+
+
+def _link_info(net, conn, link_index: dict[int, dict[int, int]]) -> tuple[str, float, int, bool]:
     """(state letter, P(protected), foe count, traffic light) of one SUMO connection."""
     state = conn.getState()
     prot: float | None = None
@@ -188,11 +213,12 @@ def _link_info(net, conn) -> tuple[str, float, int, bool]:
     if prot is None:
         prot = 1.0 if state in PROTECTED_STATES else 0.0
     node = conn.getJunction()
+    if id(node) not in link_index:
+        link_index[id(node)] = _junction_link_indices(node)
     # sumolib exposes the <request foes="..."> bit strings only through areFoes(i, j);
     # the count of '1' bits is what we need, so read the parsed strings directly.
-    foes_by_index = getattr(node, "_foes", {})
-    index = conn.getJunctionIndex()
-    foes = foes_by_index.get(index, "").count("1") if index >= 0 else 0
+    index = link_index[id(node)].get(id(conn), -1)
+    foes = getattr(node, "_foes", {}).get(index, "").count("1") if index >= 0 else 0
     return state, prot, foes, bool(tls)
 
 
@@ -278,6 +304,7 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
     stop = np.zeros(num, bool)
     tls = np.zeros(num, bool)
     foes = np.zeros(num)
+    link_index: dict[int, dict[int, int]] = {}
     for k, chain in enumerate(chains):
         last = chain[-1]
         best: dict[int, tuple[int, str, int]] = {}  # direction -> (partial?, edge id, approach)
@@ -294,16 +321,15 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
                 best[d] = (*rank, target)
         letters, foe_counts = [], []
         for d, (_, _, target) in best.items():
-            last_edge, target_edge = edges[last], edges[chains[target][0]]
-            infos = [_link_info(net, c) for c in pairs[(index[last_edge.getID()], index[target_edge.getID()])]]
+            infos = [_link_info(net, c, link_index) for c in pairs[(last, chains[target][0])]]
             movements[k, d] = target
-            move_prot[k, d] = float(np.mean([p for _, p, _, _ in infos]))
+            move_prot[k, d] = sum(p for _, p, _, _ in infos) / len(infos)
             letters.extend(s for s, _, _, _ in infos)
             foe_counts.extend(f for _, _, f, _ in infos)
             stop[k] |= any(s in STOP_STATES for s, _, _, _ in infos)
             tls[k] |= any(t for _, _, _, t in infos)
         move_letters.append(tuple(letters))
-        foes[k] = float(np.mean(foe_counts)) if foe_counts else 0.0
+        foes[k] = sum(foe_counts) / len(foe_counts) if foe_counts else 0.0
 
     # Keeping one target per direction can strand approaches: restrict to the largest SCC again.
     rows, cols = np.nonzero(movements >= 0)
@@ -324,7 +350,7 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
     junction_ids = sorted({nd.getID() for nd in to_nodes})
     jindex = {j: i for i, j in enumerate(junction_ids)}
     nodes = {nd.getID(): nd for nd in to_nodes}
-    protection = np.nanmean(np.where(np.isnan(move_prot), np.nan, move_prot), axis=1)
+    protection = np.nanmean(move_prot, axis=1)
 
     return RoadGraph(
         source=path,

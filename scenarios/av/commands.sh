@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Regenerate the bundled AV networks (eclipse-sumo 1.28 wheel; run from this folder:
+#   bash commands.sh). Every network here was made by exactly these commands.
+set -euo pipefail
+SUMO_HOME="$(python -c 'import sumo; print(sumo.SUMO_HOME)')"
+export SUMO_HOME
+BIN="$SUMO_HOME/bin"
+TMP="$(mktemp -d)"
+trap 'rm -rf "$TMP"' EXIT
+
+# train: 4x4 grid, 120 m blocks, priority_stop junctions with random major roads, then two
+# traffic lights, one all-way stop and one right-before-left junction patched in.
+"$BIN/netgenerate" --grid --grid.number 4 --grid.length 120 -j priority_stop --random-priority \
+    --seed 11 -o "$TMP/train.net.xml"
+cat > "$TMP/train.nod.xml" <<'XML'
+<nodes>
+    <node id="B1" type="traffic_light"/>
+    <node id="C2" type="traffic_light"/>
+    <node id="B2" type="allway_stop"/>
+    <node id="C1" type="right_before_left"/>
+</nodes>
+XML
+"$BIN/netconvert" -s "$TMP/train.net.xml" -n "$TMP/train.nod.xml" -o train.net.xml.gz
+
+# test1: spider web, 4 arms x 3 rings, 90 m apart, all-way stops with a traffic light in the
+# centre, two priority junctions on the outer ring and one priority_stop.
+"$BIN/netgenerate" --spider --spider.arm-number 4 --spider.circle-number 3 --spider.space-radius 90 \
+    -j allway_stop --seed 21 -o "$TMP/test1.net.xml"
+cat > "$TMP/test1.nod.xml" <<'XML'
+<nodes>
+    <node id="A1" type="traffic_light"/>
+    <node id="D1" type="priority"/>
+    <node id="D3" type="priority"/>
+    <node id="C2" type="priority_stop"/>
+</nodes>
+XML
+"$BIN/netconvert" -s "$TMP/test1.net.xml" -n "$TMP/test1.nod.xml" -o test1.net.xml.gz
+
+# test2: random network (30 growth iterations), right-before-left junctions with sidewalks and
+# pedestrian crossings (more foe links per junction) and random lane numbers; then traffic
+# lights at the three busiest junctions and an all-way stop patched in.
+"$BIN/netgenerate" --rand --rand.iterations 30 --rand.min-distance 80 --rand.max-distance 180 \
+    -j right_before_left --random-priority --random-lanenumber --sidewalks.guess --crossings.guess \
+    --seed 31 -o "$TMP/test2.net.xml"
+cat > "$TMP/test2.nod.xml" <<'XML'
+<nodes>
+    <node id="27" type="traffic_light"/>
+    <node id="1" type="traffic_light"/>
+    <node id="45" type="traffic_light"/>
+    <node id="53" type="allway_stop"/>
+</nodes>
+XML
+"$BIN/netconvert" -s "$TMP/test2.net.xml" -n "$TMP/test2.nod.xml" -o test2.net.xml.gz
+
+# test3: a real OSM-derived network (Braunschweig, from the eclipse-sumo wheel's
+# tools/game/bs3d/bs.net.xml), rebuilt by the current netconvert.
+"$BIN/netconvert" -s "$SUMO_HOME/tools/game/bs3d/bs.net.xml" -o test3.net.xml.gz

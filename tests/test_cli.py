@@ -1,0 +1,81 @@
+"""CLI smoke runs with tiny budgets, in a subprocess (as a user runs them)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+def av_clpf(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "av_clpf", *args], capture_output=True, text=True, cwd=cwd, timeout=600
+    )
+
+
+def test_train_then_evaluate(tmp_path):
+    run = tmp_path / "run"
+    p = av_clpf("train", "--domain", "box-pushing", "--scenario", "train", "--agent", "U(1,4)",
+                "--epochs", "1", "--seed", "1", "--human-beta", "0.5", "--out", str(run))
+    assert p.returncode == 0, p.stderr
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert len(metrics["epochs"]) == 1 and 0 <= metrics["epochs"][0]["c_acc"] <= 1
+    assert (run / "models.pt").is_file()
+    out = tmp_path / "eval.json"
+    # From another working directory, on a test map: nothing depends on the cwd.
+    p = av_clpf("evaluate", str(run), "--scenario", "test2", "--episodes", "300", "--json", str(out), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    result = json.loads(out.read_text())
+    assert result["env"] == "test2" and result["episodes"] == 300
+    assert {"violations", "violations_ci95", "reward", "reward_ci95", "c_acc", "c_precision", "c_recall"} <= set(result)
+
+
+def test_reproduce_tiny(tmp_path):
+    out = tmp_path / "rep"
+    p = av_clpf("reproduce", "box-pushing", "--out", str(out), "--epochs", "1", "--episodes", "200",
+                "--workers", "1", "--agent", "ignorant", "--agent", "reactive", "--agent", "tN(3,0.25)",
+                "--agent", "oracle")
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["domain"] == "box-pushing" and s["train_env"] == "train"
+    assert s["test_envs"] == ["test1", "test2", "test3"]
+    for agent in ("ignorant", "reactive", "tN(3,0.25)", "oracle"):
+        for env in ("train", "test1", "test2", "test3"):
+            e = s["agents"][agent]["envs"][env]
+            assert e["episodes"] == 200 and {"c_acc", "violations", "reward_ci95"} <= set(e)
+    assert len(s["agents"]["reactive"]["epochs"]) == 1
+    for f in ("table1.md", "table2.md", "table1.csv", "table2.csv", "heatmaps.png", "findings.md"):
+        assert (out / f).stat().st_size > 0
+    assert "(0.33, -2.9)" in (out / "table2.md").read_text().replace("[", "(").replace("]", ")")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["train", "--agent", "proactive", "--out", "X"], "unknown agent"),
+        (["train", "--agent", "U(1,", "--out", "X"], "unknown agent"),
+        (["train", "--agent", "reactive", "--scenario", "nope.map", "--out", "X"], "nope.map"),
+        (["train", "--agent", "reactive", "--scenario", "no-such-map", "--out", "X"], "unknown box-pushing scenario"),
+        (["train", "--agent", "reactive", "--human-eps", "0", "--out", "X"], "eps"),
+        (["train", "--agent", "reactive", "--human-eps", "1.5", "--out", "X"], "eps"),
+        (["train", "--agent", "reactive", "--epochs", "-1", "--out", "X"], "epochs"),
+        (["evaluate", "no-such-run"], "no such run directory"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
+    args = [str(tmp_path / a) if a == "X" else a for a in args]
+    p = av_clpf(*args, cwd=tmp_path)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in p.stderr
+
+
+def test_malformed_map_names_file_line_column(tmp_path):
+    bad = tmp_path / "bad.map"
+    bad.write_text("3\n3\nxxx\nx?x\nxxx\n")
+    p = av_clpf("train", "--agent", "reactive", "--scenario", str(bad), "--out", str(tmp_path / "r"))
+    assert p.returncode == 2
+    assert f"{bad}:4:2" in p.stderr and len(p.stderr.strip().splitlines()) == 1

@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from av_clpf.core.ensemble import binary_entropy, member_weights
+from av_clpf.core.metrics import confusion, mean_ci95, weighted_auc
+from av_clpf.core.models import BatchedMLP, intervention_loss, ordering_loss
+
+
+def test_intervention_loss_is_weighted_bce():
+    logits = torch.tensor([[0.3, -1.2, 2.0]])
+    n1 = torch.tensor([[2.0, 0.0, 1.0]])
+    n0 = torch.tensor([[1.0, 3.0, 0.0]])
+    expected = (
+        2 * F.binary_cross_entropy_with_logits(logits[0, 0], torch.tensor(1.0))
+        + 1 * F.binary_cross_entropy_with_logits(logits[0, 0], torch.tensor(0.0))
+        + 3 * F.binary_cross_entropy_with_logits(logits[0, 1], torch.tensor(0.0))
+        + 1 * F.binary_cross_entropy_with_logits(logits[0, 2], torch.tensor(1.0))
+    ) / 7
+    torch.testing.assert_close(intervention_loss(logits, n1, n0)[0], expected)
+
+
+def test_ordering_loss_prefers_more_violations_after_interventions():
+    n1 = torch.tensor([[1.0, 0.0]])
+    n0 = torch.tensor([[0.0, 1.0]])
+    good = ordering_loss(torch.tensor([[2.0, 0.0]]), n1, n0)
+    bad = ordering_loss(torch.tensor([[0.0, 2.0]]), n1, n0)
+    torch.testing.assert_close(good, F.softplus(torch.tensor([-2.0])))  # -log softmax (eq. 12)
+    assert good.item() < np.log(2) < bad.item()
+    # No intervened visit: J_1 undefined, no ordering pressure.
+    assert ordering_loss(torch.tensor([[1.0, 2.0]]), torch.zeros(1, 2), torch.ones(1, 2)).item() == 0.0
+
+
+def test_batched_mlp_members_are_independent():
+    gen = torch.Generator().manual_seed(0)
+    m = BatchedMLP(3, 4, (8,), gen)
+    x = torch.randn(5, 4, generator=gen)
+    out = m(x)
+    assert out.shape == (3, 5)
+    assert not torch.allclose(out[0], out[1])
+    out[1].sum().backward()
+    assert m.weights[0].grad[0].abs().sum() == 0 and m.weights[0].grad[1].abs().sum() > 0
+
+
+def test_member_weights_eq15():
+    n1 = np.array([1.0, 0.0, 0.0, 1.0])
+    n0 = np.array([0.0, 1.0, 1.0, 0.0])
+    good = np.array([0.45, 0.05, 0.05, 0.45])  # right ranking, never above 1/2
+    bad = np.array([0.2, 0.3, 0.3, 0.2])
+    probs = np.stack([good, bad])
+    w_acc = member_weights(probs, n1, n0, "accuracy", 0.01)
+    np.testing.assert_allclose(w_acc, [0.5, 0.5])  # the literal eq. 15 cannot tell them apart
+    w_lik = member_weights(probs, n1, n0, "likelihood", 0.05)
+    assert abs(w_lik.sum() - 1) < 1e-12 and w_lik[0] > 0.95
+    np.testing.assert_allclose(member_weights(probs, n1, n0, "uniform", 1.0), [0.5, 0.5])
+
+
+def test_metrics():
+    m = confusion(np.array([1, 1, 0, 0], bool), np.array([1, 0, 1, 0], bool))
+    assert m["acc"] == 0.5 and m["precision"] == 0.5 and m["recall"] == 0.5 and m["acc_none"] == 0.5
+    assert weighted_auc(np.array([0.9, 0.1]), np.array([1.0, 0.0]), np.array([0.0, 1.0])) == 1.0
+    assert weighted_auc(np.array([0.5, 0.5]), np.array([1.0, 0.0]), np.array([0.0, 1.0])) == 0.5
+    mean, half = mean_ci95(np.array([1.0, 2.0, 3.0]))
+    assert mean == 2.0 and abs(half - 1.96 * 1.0 / np.sqrt(3)) < 1e-3
+    np.testing.assert_allclose(binary_entropy(np.array([0.5, 1.0])), [1.0, 0.0], atol=1e-9)

@@ -1,0 +1,54 @@
+from __future__ import annotations
+
+import numpy as np
+
+from av_clpf.core.config import DeployConfig, HumanConfig
+from av_clpf.core.deployment import deployment_policy
+from av_clpf.core.evaluation import rollout
+from av_clpf.core.feedback import collect_feedback
+from av_clpf.core.human import SimulatedHuman
+from av_clpf.core.solvers import solve
+from av_clpf.core.training import predict_constraints, train_agent
+
+
+def test_training_is_deterministic(box_train, tiny_train_config):
+    a = train_agent(box_train, "U(1,4)", HumanConfig(), tiny_train_config, seed=3, progress=False)
+    b = train_agent(box_train, "U(1,4)", HumanConfig(), tiny_train_config, seed=3, progress=False)
+    c = train_agent(box_train, "U(1,4)", HumanConfig(), tiny_train_config, seed=4, progress=False)
+    strip = lambda r: [{k: v for k, v in e.items() if k != "seconds"} for e in r.epochs]  # noqa: E731
+    assert strip(a) == strip(b)
+    np.testing.assert_array_equal(predict_constraints(a.ensemble, box_train), predict_constraints(b.ensemble, box_train))
+    assert strip(a) != strip(c)
+
+
+def test_epoch_metrics_shape(box_train, tiny_train_config):
+    r = train_agent(box_train, "reactive", HumanConfig(), tiny_train_config, seed=0, progress=False)
+    assert [e["epoch"] for e in r.epochs] == [1, 2]
+    for e in r.epochs:
+        for key in ("i_acc", "i_auc", "c_acc", "c_precision", "c_recall", "c_acc_none", "interventions"):
+            assert key in e
+        assert 0 <= e["c_acc"] <= 1 and 0 <= e["intervention_rate"] <= 1
+    assert train_agent(box_train, "ignorant", HumanConfig(), tiny_train_config, seed=0).epochs == []
+
+
+def test_feedback_is_sparse_and_follows_the_human(box_train):
+    env = box_train
+    policy = solve(env.mdp).policy
+    p = SimulatedHuman(HumanConfig(), env).intervention_probability(policy)
+    assert (p == 0).mean() > 0.2 and p.max() < 1  # many states with nothing foreseeable
+    fb = collect_feedback(env, policy, p, 200, np.random.default_rng(0))
+    assert 0 < fb.intervention_rate < 0.5
+    # Interventions only where the human foresees a violation.
+    assert np.all(p[fb.states[fb.labels]] > 0)
+
+
+def test_deployment_with_true_constraints_beats_nominal(box_train):
+    env = box_train
+    rng = np.random.default_rng
+    nominal = rollout(env, deployment_policy(env.mdp, None, DeployConfig()), 2000, rng(1)).summary()
+    careful = rollout(
+        env, deployment_policy(env.mdp, env.constraints.astype(float), DeployConfig()), 2000, rng(1)
+    ).summary()
+    assert careful["violations"] < 0.5 * nominal["violations"]
+    assert careful["reward"] <= nominal["reward"] + 1e-9  # safety costs some nominal reward
+    assert careful["success"] > 0.95
