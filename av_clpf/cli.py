@@ -124,6 +124,29 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from av_clpf.core.config import DeployConfig
+    from av_clpf.domains import load_environment
+    from av_clpf.experiment import study
+    from av_clpf.reproduce import write_outputs
+    from av_clpf.runs import check_writable
+
+    domain = "av"
+    agents = args.agent or ["ignorant", "reactive", "tN(4,0.5)"]
+    human = _human(args, domain)
+    cfg = _train_config(args, domain)
+    networks = [_portable(domain, n) for n in [args.network, *(args.test or [])]]
+    out = check_writable(Path(args.out))
+    for n in networks:  # every network is checked before any training starts
+        load_environment(domain, n)
+    summary = study(
+        domain, networks[0], networks[1:], agents, out, seed=args.seed, episodes=args.episodes,
+        human=human, train_config=cfg, deploy=DeployConfig(), workers=args.workers,
+    )
+    write_outputs(summary, out)
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from av_clpf import bench
 
@@ -167,6 +190,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     r.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
     r.set_defaults(func=cmd_reproduce)
+
+    n = sub.add_parser("run", help="the scenario CLI per SUMO network: train on NETWORK, test on others")
+    n.add_argument("network", help="training network: bundled AV scenario name, .toml, .net.xml or .net.xml.gz")
+    n.add_argument("--test", action="append", default=None, metavar="NETWORK", help="test network (repeatable)")
+    n.add_argument("--agent", action="append", default=None,
+                   help="agent key (repeatable; default: ignorant, reactive, tN(4,0.5))")
+    n.add_argument("--epochs", type=int, default=None, help="training epochs (default 20)")
+    n.add_argument("--episodes", type=_positive(int), default=10_000, help="evaluation episodes per network")
+    n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    n.add_argument("--out", required=True)
+    _human_args(n)
+    n.set_defaults(func=cmd_run)
 
     b = sub.add_parser("bench", help="time our solvers against mdpsolver on the same MDPs")
     b.add_argument("--json", default=None)

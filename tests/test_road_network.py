@@ -23,12 +23,31 @@ BIN = Path(sumo.SUMO_HOME) / "bin"
 # bends. E-W is the major road (priority 3). Plus a footpath C-P and a railway NW-NE that a
 # passenger car must never use.
 NODES = {
-    "C": (100, 100), "N": (100, 200), "E": (200, 100), "S": (100, 0), "W": (0, 100),
-    "NE": (200, 200), "SE": (200, 0), "SW": (0, 0), "NW": (0, 200), "P": (60, 140),
+    "C": (100, 100),
+    "N": (100, 200),
+    "E": (200, 100),
+    "S": (100, 0),
+    "W": (0, 100),
+    "NE": (200, 200),
+    "SE": (200, 0),
+    "SW": (0, 0),
+    "NW": (0, 200),
+    "P": (60, 140),
 }
-ROADS = [("W", "C", 3), ("C", "E", 3), ("N", "C", 1), ("C", "S", 1),
-         ("N", "NE", 1), ("NE", "E", 1), ("E", "SE", 1), ("SE", "S", 1),
-         ("S", "SW", 1), ("SW", "W", 1), ("W", "NW", 1), ("NW", "N", 1)]
+ROADS = [
+    ("W", "C", 3),
+    ("C", "E", 3),
+    ("N", "C", 1),
+    ("C", "S", 1),
+    ("N", "NE", 1),
+    ("NE", "E", 1),
+    ("E", "SE", 1),
+    ("SE", "S", 1),
+    ("S", "SW", 1),
+    ("SW", "W", 1),
+    ("W", "NW", 1),
+    ("NW", "N", 1),
+]
 
 
 def wheel(tmp_path: Path, centre_type: str = "priority", extras: bool = True, name: str = "wheel") -> Path:
@@ -42,19 +61,28 @@ def wheel(tmp_path: Path, centre_type: str = "priority", extras: bool = True, na
     edges = ET.Element("edges")
     for a, b, prio in ROADS:
         for u, v in ((a, b), (b, a)):
-            ET.SubElement(edges, "edge", id=f"{u}_{v}", attrib={"from": u, "to": v, "priority": str(prio),
-                                                                "numLanes": "1", "speed": "13.89"})
+            ET.SubElement(
+                edges,
+                "edge",
+                id=f"{u}_{v}",
+                attrib={"from": u, "to": v, "priority": str(prio), "numLanes": "1", "speed": "13.89"},
+            )
     if extras:
         for u, v in (("C", "P"), ("P", "C")):
-            ET.SubElement(edges, "edge", id=f"foot_{u}_{v}", attrib={"from": u, "to": v, "allow": "pedestrian"})
+            ET.SubElement(
+                edges, "edge", id=f"foot_{u}_{v}", attrib={"from": u, "to": v, "allow": "pedestrian"}
+            )
         for u, v in (("NW", "NE"), ("NE", "NW")):
             ET.SubElement(edges, "edge", id=f"rail_{u}_{v}", attrib={"from": u, "to": v, "allow": "rail"})
     nod, edg = tmp_path / f"{name}.nod.xml", tmp_path / f"{name}.edg.xml"
     ET.ElementTree(nodes).write(nod)
     ET.ElementTree(edges).write(edg)
     out = tmp_path / f"{name}.net.xml"
-    subprocess.run([BIN / "netconvert", "-n", nod, "-e", edg, "-o", out, "--no-warnings"],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [BIN / "netconvert", "-n", nod, "-e", edg, "-o", out, "--no-warnings"],
+        check=True,
+        capture_output=True,
+    )
     return out
 
 
@@ -151,6 +179,7 @@ def test_gzip_and_bundled_networks(wheel_net, tmp_path):
 
 # --- bad networks -------------------------------------------------------------------------
 
+
 def _one_line(exc: pytest.ExceptionInfo, path: Path, words: str) -> None:
     msg = str(exc.value)
     assert "\n" not in msg and str(path) in msg and words in msg, msg
@@ -170,6 +199,10 @@ def test_xml_but_not_sumo(tmp_path):
     with pytest.raises(InputError) as exc:
         read_network(p)
     _one_line(exc, p, "not a SUMO network")
+    p.write_text('<net version="1.20"/>')
+    with pytest.raises(InputError) as exc:
+        read_network(p)
+    _one_line(exc, p, "without junctions or edges")
 
 
 def test_truncated_gzip(wheel_net, tmp_path):
@@ -190,16 +223,30 @@ def test_truncated_xml(wheel_net, tmp_path):
 
 
 def test_no_passenger_intersection(tmp_path):
-    nodes = "<nodes>" + "".join(f'<node id="{n}" x="{x}" y="{y}"/>' for n, (x, y) in
-                                {"a": (0, 0), "b": (100, 0), "c": (100, 100)}.items()) + "</nodes>"
-    edges = "<edges>" + "".join(
-        f'<edge id="{u}{v}" from="{u}" to="{v}" allow="pedestrian bicycle"/>' for u, v in
-        ("ab", "ba", "bc", "cb", "ca", "ac")) + "</edges>"
+    nodes = (
+        "<nodes>"
+        + "".join(
+            f'<node id="{n}" x="{x}" y="{y}"/>'
+            for n, (x, y) in {"a": (0, 0), "b": (100, 0), "c": (100, 100)}.items()
+        )
+        + "</nodes>"
+    )
+    edges = (
+        "<edges>"
+        + "".join(
+            f'<edge id="{u}{v}" from="{u}" to="{v}" allow="pedestrian bicycle"/>'
+            for u, v in ("ab", "ba", "bc", "cb", "ca", "ac")
+        )
+        + "</edges>"
+    )
     (tmp_path / "p.nod.xml").write_text(nodes)
     (tmp_path / "p.edg.xml").write_text(edges)
     out = tmp_path / "paths.net.xml"
-    subprocess.run([BIN / "netconvert", "-n", tmp_path / "p.nod.xml", "-e", tmp_path / "p.edg.xml", "-o", out],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [BIN / "netconvert", "-n", tmp_path / "p.nod.xml", "-e", tmp_path / "p.edg.xml", "-o", out],
+        check=True,
+        capture_output=True,
+    )
     with pytest.raises(InputError) as exc:
         read_network(out)
     _one_line(exc, out, "passenger car")
@@ -214,8 +261,11 @@ def test_no_goal_reachable(tmp_path):
     (tmp_path / "l.nod.xml").write_text(nodes)
     (tmp_path / "l.edg.xml").write_text(edges)
     out = tmp_path / "loops.net.xml"
-    subprocess.run([BIN / "netconvert", "-n", tmp_path / "l.nod.xml", "-e", tmp_path / "l.edg.xml", "-o", out],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [BIN / "netconvert", "-n", tmp_path / "l.nod.xml", "-e", tmp_path / "l.edg.xml", "-o", out],
+        check=True,
+        capture_output=True,
+    )
     with pytest.raises(InputError) as exc:
         load_environment(out)
     _one_line(exc, out, "no goal reachable")

@@ -1,7 +1,14 @@
 """Numba kernels for the solvers' hot loops over the [S, A, K] transition layout.
 
-Each state's row is computed by one thread in a fixed order, so results are
-bit-identical whatever the thread count.
+Determinism: every state's row is computed by one thread with the same
+floating-point operations in the same order, and the only cross-state
+reductions are min/max (per fixed chunk, then over chunks), so results are
+bit-identical for any thread count and between the serial and parallel builds
+of a kernel. No ``fastmath``: it would let LLVM reorder the sums.
+
+Each kernel is compiled twice, as ``NAME`` (parallel) and ``NAME_serial``:
+small MDPs (and single sweeps, which are too short to amortize a parallel
+region) run serially.
 """
 
 from __future__ import annotations
@@ -9,75 +16,199 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+CHUNKS = 64
+"""Fixed number of row blocks for the min/max reductions (independent of the thread count)."""
 
-@nb.njit(parallel=True, cache=True)
-def bellman_backup(succ, prob, rewards, mask, terminal, discount, values, q, write_q, policy, v_out):  # pragma: no cover
-    """Q(s,a) = R(s,a) + gamma sum_k p V(succ); greedy policy and max into policy/v_out.
 
-    Q itself is written only when ``write_q`` (it is memory traffic the loop does not need).
+def _bellman(
+    succ, prob, rewards, mask, terminal, discount, values, v_out, policy,
+    rows_succ, rows_prob, rows_reward, write_rows, q, write_q,
+):  # pragma: no cover - compiled
+    """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) with its greedy policy.
+
+    Fused extras: the greedy policy's rows (``write_rows``, for evaluation
+    sweeps) and Q itself (``write_q``); terminal states get V = 0, zero rows
+    and Q = 0 on their valid actions. Masked actions are excluded with a select
+    rather than a branch (a branch costs about 1.5x here). Returns
+    (min, max) of T V - V.
     """
     n_s, n_a, n_k = succ.shape
-    for s in nb.prange(n_s):
-        best = -np.inf
-        best_a = 0
-        if terminal[s]:
-            if write_q:
-                for a in range(n_a):
-                    q[s, a] = 0.0 if mask[s, a] else -np.inf
+    step = (n_s + CHUNKS - 1) // CHUNKS
+    los = np.empty(CHUNKS)
+    his = np.empty(CHUNKS)
+    for c in nb.prange(CHUNKS):
+        lo = np.inf
+        hi = -np.inf
+        for s in range(c * step, min(n_s, (c + 1) * step)):
+            live = not terminal[s]
+            best = -np.inf
+            best_a = -1
             for a in range(n_a):
-                if mask[s, a]:
-                    best_a = a
-                    break
-            policy[s] = best_a
-            v_out[s] = 0.0
-            continue
-        for a in range(n_a):
-            if not mask[s, a]:
+                acc = 0.0
+                for k in range(n_k):
+                    acc += prob[s, a, k] * values[succ[s, a, k]]
+                x = rewards[s, a] + discount * acc
+                x = x if mask[s, a] else -np.inf
                 if write_q:
-                    q[s, a] = -np.inf
-                continue
-            acc = 0.0
+                    q[s, a] = x if live else (0.0 if mask[s, a] else -np.inf)
+                if x > best or (best_a < 0 and mask[s, a]):
+                    best = x
+                    best_a = a
+            if not live:
+                best = 0.0
+                best_a = -1
+                for a in range(n_a):
+                    if mask[s, a]:
+                        best_a = a
+                        break
+            if best_a < 0:  # no valid action (only terminal states may lack one)
+                best_a = 0
+            policy[s] = best_a
+            v_out[s] = best
+            d = best - values[s]
+            lo = min(lo, d)
+            hi = max(hi, d)
+            if write_rows:
+                for k in range(n_k):
+                    rows_succ[s, k] = succ[s, best_a, k]
+                    rows_prob[s, k] = prob[s, best_a, k] if live else 0.0
+                rows_reward[s] = rewards[s, best_a] if live else 0.0
+        los[c] = lo
+        his[c] = hi
+    return los.min(), his.max()
+
+
+def _myopic(
+    succ, prob, rewards, mask, terminal, v_out, policy, rows_succ, rows_prob, rows_reward,
+):  # pragma: no cover - compiled
+    """T V for V = 0, which needs no transitions: max_a R(s, a) (rows sum to one).
+
+    Also gathers the greedy (myopic) policy's rows; returns (min, max) of T V - V = T V.
+    """
+    n_s, n_a, n_k = succ.shape
+    step = (n_s + CHUNKS - 1) // CHUNKS
+    los = np.empty(CHUNKS)
+    his = np.empty(CHUNKS)
+    for c in nb.prange(CHUNKS):
+        lo = np.inf
+        hi = -np.inf
+        for s in range(c * step, min(n_s, (c + 1) * step)):
+            live = not terminal[s]
+            best = -np.inf
+            best_a = -1
+            for a in range(n_a):
+                x = rewards[s, a] if mask[s, a] else -np.inf
+                if x > best or (best_a < 0 and mask[s, a]):
+                    best = x
+                    best_a = a
+            if not live:
+                best = 0.0
+                best_a = -1
+                for a in range(n_a):
+                    if mask[s, a]:
+                        best_a = a
+                        break
+            if best_a < 0:
+                best_a = 0
+            policy[s] = best_a
+            v_out[s] = best
+            lo = min(lo, best)
+            hi = max(hi, best)
             for k in range(n_k):
-                acc += prob[s, a, k] * values[succ[s, a, k]]
-            x = rewards[s, a] + discount * acc
-            if write_q:
-                q[s, a] = x
-            if x > best:
-                best = x
-                best_a = a
-        policy[s] = best_a
-        v_out[s] = best
+                rows_succ[s, k] = succ[s, best_a, k]
+                rows_prob[s, k] = prob[s, best_a, k] if live else 0.0
+            rows_reward[s] = rewards[s, best_a] if live else 0.0
+        los[c] = lo
+        his[c] = hi
+    return los.min(), his.max()
 
 
-@nb.njit(parallel=True, cache=True)
-def policy_rows(succ, prob, rewards, terminal, policy, out_succ, out_prob, out_r):  # pragma: no cover
+def _policy_rows(succ, prob, rewards, terminal, policy, rows_succ, rows_prob, rows_reward):  # pragma: no cover
     """Gather a policy's rows into contiguous [S, K] arrays; terminal rows are zeroed."""
     n_s, _, n_k = succ.shape
     for s in nb.prange(n_s):
         a = policy[s]
         live = not terminal[s]
         for k in range(n_k):
-            out_succ[s, k] = succ[s, a, k]
-            out_prob[s, k] = prob[s, a, k] if live else 0.0
-        out_r[s] = rewards[s, a] if live else 0.0
+            rows_succ[s, k] = succ[s, a, k]
+            rows_prob[s, k] = prob[s, a, k] if live else 0.0
+        rows_reward[s] = rewards[s, a] if live else 0.0
 
 
-@nb.njit(parallel=True, cache=True)
-def policy_sweep(succ, prob, rewards, discount, values, v_out):  # pragma: no cover
-    """One Jacobi sweep V'(s) = R_pi(s) + gamma sum_k p V(succ) on policy rows [S, K].
+def _sweep(rows_succ, rows_prob, rows_reward, discount, values, v_out):  # pragma: no cover - compiled
+    """One Jacobi sweep V'(s) = R_pi(s) + gamma sum_k p V(succ); returns (min, max) of V' - V."""
+    n_s, n_k = rows_succ.shape
+    step = (n_s + CHUNKS - 1) // CHUNKS
+    los = np.empty(CHUNKS)
+    his = np.empty(CHUNKS)
+    for c in nb.prange(CHUNKS):
+        lo = np.inf
+        hi = -np.inf
+        for s in range(c * step, min(n_s, (c + 1) * step)):
+            acc = 0.0
+            for k in range(n_k):
+                acc += rows_prob[s, k] * values[rows_succ[s, k]]
+            x = rows_reward[s] + discount * acc
+            v_out[s] = x
+            d = x - values[s]
+            lo = min(lo, d)
+            hi = max(hi, d)
+        los[c] = lo
+        his[c] = hi
+    return los.min(), his.max()
 
-    Returns (min, max) of V' - V for the span test.
+
+def _evaluate(
+    rows_succ, rows_prob, rows_reward, discount, values, work, threshold, max_sweeps,
+):  # pragma: no cover - compiled
+    """Jacobi sweeps on policy rows until span(V' - V) <= threshold or ``max_sweeps``.
+
+    ``values`` holds the result on return; ``work`` is scratch of the same size.
+    Returns (sweeps, min, max) of the last sweep's V' - V.
     """
-    n_s, n_k = succ.shape
-    lo = np.inf
-    hi = -np.inf
-    for s in nb.prange(n_s):
-        acc = 0.0
-        for k in range(n_k):
-            acc += prob[s, k] * values[succ[s, k]]
-        x = rewards[s] + discount * acc
-        v_out[s] = x
-        d = x - values[s]
-        lo = min(lo, d)
-        hi = max(hi, d)
-    return lo, hi
+    src = values
+    dst = work
+    lo = -np.inf
+    hi = np.inf
+    n = 0
+    while n < max_sweeps:
+        lo, hi = _sweep_serial(rows_succ, rows_prob, rows_reward, discount, src, dst)
+        n += 1
+        src, dst = dst, src
+        if hi - lo <= threshold:
+            break
+    if n % 2 == 1:
+        values[:] = work
+    return n, lo, hi
+
+
+def _evaluate_parallel(
+    rows_succ, rows_prob, rows_reward, discount, values, work, threshold, max_sweeps,
+):  # pragma: no cover - compiled
+    """:func:`_evaluate` with parallel sweeps (for MDPs large enough to amortize them)."""
+    src = values
+    dst = work
+    lo = -np.inf
+    hi = np.inf
+    n = 0
+    while n < max_sweeps:
+        lo, hi = sweep(rows_succ, rows_prob, rows_reward, discount, src, dst)
+        n += 1
+        src, dst = dst, src
+        if hi - lo <= threshold:
+            break
+    if n % 2 == 1:
+        values[:] = work
+    return n, lo, hi
+
+
+bellman = nb.njit(parallel=True, cache=True)(_bellman)
+bellman_serial = nb.njit(cache=True)(_bellman)
+myopic = nb.njit(parallel=True, cache=True)(_myopic)
+myopic_serial = nb.njit(cache=True)(_myopic)
+policy_rows = nb.njit(parallel=True, cache=True)(_policy_rows)
+policy_rows_serial = nb.njit(cache=True)(_policy_rows)
+sweep = nb.njit(parallel=True, cache=True)(_sweep)
+_sweep_serial = nb.njit(cache=True)(_sweep)
+evaluate_serial = nb.njit(cache=True)(_evaluate)
+evaluate = nb.njit(cache=True)(_evaluate_parallel)

@@ -1,6 +1,7 @@
 """Solvers over :class:`~av_clpf.core.mdp.TabularMDP`: pure functions returning frozen results.
 
-* :func:`value_iteration` and :func:`modified_policy_iteration` (the fast default),
+* :func:`modified_policy_iteration` (the fast default), :func:`policy_iteration` and
+  :func:`value_iteration`,
 * :func:`policy_evaluation` for a fixed deterministic policy,
 * :func:`scalarize` for the linear-scalarized MOMDP of Section III,
 * :func:`lexicographic` for the lexicographic MDP with slack (Section III):
@@ -9,96 +10,143 @@
 Stopping rule (Puterman, Thm. 6.6.6): for any V, with d = T V - V,
 T V + g min(d) <= V* <= T V + g max(d), g = gamma / (1 - gamma). Solvers stop once
 g * span(d) / 2 <= tol and return the midpoint of those bounds, so
-||V - V*||_inf <= tol. Terminal states keep V = 0 exactly.
+||V - V*||_inf <= tol. The same bounds give Q* = R + gamma P V* within tol of
+Q_V + g (min(d) + max(d)) / 2, which is the ``q`` returned, so ``values`` is
+exactly its row maximum and ``policy`` its argmax. Terminal states keep V = 0 exactly.
+
+Speed: a Bellman backup streams all of T (45 bytes per (s, a) with K = 3), so
+modified policy iteration does few of them and evaluates each greedy policy with
+cheap Jacobi sweeps over its contiguous [S, K] rows, stopping a policy's
+evaluation once its sweep span falls below ``sweep_ratio`` times the span of
+the last backup. Q is only materialized when ``Solution.q`` is first read.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from av_clpf.core import _kernels
 from av_clpf.core.mdp import TabularMDP
 
-_NEG = -np.inf
+PARALLEL_MIN_ENTRIES = 1 << 17
+"""Backups run multi-threaded when S * A * K reaches this (below it a parallel region costs more)."""
+PARALLEL_SWEEP_MIN_ENTRIES = 1 << 20
+"""Evaluation sweeps run multi-threaded when S * K reaches this."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Solution:
     """Result of a solver."""
 
     values: np.ndarray
     """V(s), float64 [S]."""
-    q: np.ndarray
-    """Q(s, a), float64 [S, A]; -inf on masked actions."""
+    _q: np.ndarray | Callable[[], np.ndarray] = field(repr=False)
+    """Q(s, a), or a function computing it on first access (see :attr:`q`)."""
     policy: np.ndarray
     """Greedy deterministic policy, int64 [S]."""
     iterations: int
-    """Bellman backups performed."""
+    """Bellman backups performed (full greedy steps over all actions)."""
+
+    @property
+    def q(self) -> np.ndarray:
+        """Q(s, a), float64 [S, A]; -inf on masked actions, 0 on valid actions of terminal states.
+
+        Computed (one more backup) on first access: most callers only need the policy.
+        """
+        if callable(self._q):
+            object.__setattr__(self, "_q", self._q())
+        return self._q
 
 
 class _Workspace:
-    """Contiguous views of the MDP and buffers reused across iterations."""
+    """Contiguous views of the MDP, the kernels to use, and reusable buffers."""
 
-    def __init__(self, mdp: TabularMDP) -> None:
+    def __init__(self, mdp: TabularMDP, rewards: np.ndarray | None = None, parallel: bool | None = None) -> None:
         t = mdp.transitions
+        n, a, k = t.successors.shape
         self.mdp = mdp
+        self.discount = float(mdp.discount)
         self.succ = t.successors
         self.prob = t.probabilities
-        self.rewards = np.ascontiguousarray(mdp.rewards, dtype=np.float64)
-        self.mask = np.ascontiguousarray(mdp.action_mask)
-        self.terminal = np.ascontiguousarray(mdp.terminal)
-        self.q = np.empty((mdp.num_states, mdp.num_actions))
-        self.policy = np.empty(mdp.num_states, dtype=np.int64)
+        self.rewards = np.ascontiguousarray(mdp.rewards if rewards is None else rewards, dtype=np.float64)
+        if self.rewards.shape != (n, a):
+            raise ValueError(f"rewards must have shape {(n, a)}, got {self.rewards.shape}")
+        self.mask = np.ascontiguousarray(mdp.action_mask, dtype=np.bool_)
+        self.terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
+        par_backup = n * a * k >= PARALLEL_MIN_ENTRIES if parallel is None else parallel
+        par_sweep = n * k >= PARALLEL_SWEEP_MIN_ENTRIES if parallel is None else parallel
+        self._bellman = _kernels.bellman if par_backup else _kernels.bellman_serial
+        self._myopic = _kernels.myopic if par_backup else _kernels.myopic_serial
+        self._policy_rows = _kernels.policy_rows if par_backup else _kernels.policy_rows_serial
+        self._evaluate = _kernels.evaluate if par_sweep else _kernels.evaluate_serial
+        self.policy = np.empty(n, dtype=np.int64)
+        self.rows = (np.empty((n, k), np.int32), np.empty((n, k)), np.empty(n))
+        self.work = np.empty(n)
+        self._no_q = np.empty((0, 0))
 
-    def backup(self, values: np.ndarray, write_q: bool = False) -> np.ndarray:
-        out = np.empty_like(values)
-        _kernels.bellman_backup(
-            self.succ, self.prob, self.rewards, self.mask, self.terminal,
-            self.mdp.discount, values, self.q, write_q, self.policy, out,
+    def backup(self, values: np.ndarray, out: np.ndarray, write_rows: bool = False) -> tuple[float, float]:
+        """out = T values, greedy policy (and its rows); returns (min, max) of out - values."""
+        return self._bellman(
+            self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, out,
+            self.policy, *self.rows, write_rows, self._no_q, False,
         )
-        return out
 
-    def policy_rows(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Contiguous successor, probability and reward rows of a policy (terminals zeroed)."""
-        n, k = self.mdp.num_states, self.succ.shape[2]
-        rows = (np.empty((n, k), np.int32), np.empty((n, k)), np.empty(n))
-        _kernels.policy_rows(self.succ, self.prob, self.rewards, self.terminal, policy, *rows)
-        return rows
+    def myopic(self, out: np.ndarray) -> tuple[float, float]:
+        """out = T 0 (no transition reads), greedy policy and its rows."""
+        return self._myopic(self.succ, self.prob, self.rewards, self.mask, self.terminal, out, self.policy, *self.rows)
 
-    def sweep(self, rows: tuple[np.ndarray, np.ndarray, np.ndarray], values: np.ndarray) -> tuple[np.ndarray, float]:
-        """One evaluation sweep; returns the new values and the span of the change."""
-        out = np.empty_like(values)
-        lo, hi = _kernels.policy_sweep(rows[0], rows[1], rows[2], self.mdp.discount, values, out)
-        return out, lo, hi
+    def policy_rows(self, policy: np.ndarray) -> None:
+        self._policy_rows(self.succ, self.prob, self.rewards, self.terminal, policy, *self.rows)
+
+    def evaluate(self, values: np.ndarray, threshold: float, max_sweeps: int) -> tuple[int, float, float]:
+        """Jacobi sweeps on the current rows, in place; returns (sweeps, min, max) of the last change."""
+        return self._evaluate(*self.rows, self.discount, values, self.work, threshold, max_sweeps)
+
+    def q_of(self, values: np.ndarray, shift: float) -> np.ndarray:
+        """Q_V(s, a) + shift on the valid actions of non-terminal states (fresh buffers)."""
+        n, a = self.rewards.shape
+        q = np.empty((n, a))
+        self._bellman(
+            self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, np.empty(n),
+            np.empty(n, np.int64), *self.rows, False, q, True,
+        )
+        if shift:
+            live = ~self.terminal
+            q[live] += shift  # -inf stays -inf
+        return q
 
 
-def _finish(ws: _Workspace, values: np.ndarray, backups: int) -> Solution:
-    """Q of the returned values, and its greedy policy (one extra backup)."""
-    ws.backup(values, write_q=True)
-    return Solution(values, ws.q, ws.policy.copy(), backups)
+def _g(mdp: TabularMDP) -> float:
+    return mdp.discount / (1.0 - mdp.discount)
 
 
-def _converged(mdp: TabularMDP, v_new: np.ndarray, v_old: np.ndarray, tol: float) -> tuple[bool, np.ndarray]:
-    """Span test of the MacQueen bounds; on success also return the corrected values."""
-    d = v_new - v_old
-    lo, hi = d.min(), d.max()
-    g = mdp.discount / (1.0 - mdp.discount)
-    if g * (hi - lo) / 2.0 > tol:
-        return False, v_new
-    v = v_new + g * (hi + lo) / 2.0
-    if mdp.has_terminal:
-        v[mdp.terminal] = 0.0
-    return True, v
+def _solution(ws: _Workspace, v_in: np.ndarray, tv: np.ndarray, lo: float, hi: float, backups: int,
+              converged: bool) -> Solution:
+    """Values, lazy Q and policy from the last backup tv = T v_in (MacQueen midpoint when converged)."""
+    shift = _g(ws.mdp) * (hi + lo) / 2.0 if converged else 0.0
+    values = tv.copy()
+    if shift:
+        values[~ws.terminal] += shift
+    return Solution(values, lambda: ws.q_of(v_in, shift), ws.policy.copy(), backups)
 
 
 def _initial_values(mdp: TabularMDP) -> np.ndarray:
-    # A lower bound on V*: with it, modified policy iteration is monotone.
+    # A lower bound on V*: from it, modified policy iteration increases monotonically.
     r = np.where(mdp.action_mask, mdp.rewards, np.inf).min()
     v = np.full(mdp.num_states, min(r, 0.0) / (1.0 - mdp.discount))
     v[mdp.terminal] = 0.0
+    return v
+
+
+def _start(mdp: TabularMDP, initial_values: np.ndarray | None) -> np.ndarray:
+    if initial_values is None:
+        return _initial_values(mdp)
+    v = np.array(initial_values, dtype=np.float64)
+    if v.shape != (mdp.num_states,):
+        raise ValueError(f"initial_values must have shape {(mdp.num_states,)}, got {v.shape}")
     return v
 
 
@@ -107,48 +155,85 @@ def value_iteration(
     tol: float = 1e-6,
     max_iterations: int = 100_000,
     initial_values: np.ndarray | None = None,
+    *,
+    parallel: bool | None = None,
 ) -> Solution:
-    """Standard value iteration (Jacobi updates)."""
-    v = _initial_values(mdp) if initial_values is None else np.array(initial_values, dtype=np.float64)
-    ws = _Workspace(mdp)
+    """Plain value iteration V <- T V (Jacobi updates) with the span stopping rule.
+
+    Args:
+        mdp: The MDP.
+        tol: Bound on ||V - V*||_inf for the returned values.
+        max_iterations: Backups before giving up (the last iterate is returned uncorrected).
+        initial_values: Start V_0 [S]; default a lower bound on V*.
+        parallel: Force multi-threaded (True) or serial (False) kernels; default by size.
+    """
+    ws = _Workspace(mdp, parallel=parallel)
+    g = _g(mdp)
+    v = _start(mdp, initial_values)
+    out = np.empty_like(v)
     for it in range(1, max_iterations + 1):
-        v_new = ws.backup(v)
-        done, v_out = _converged(mdp, v_new, v, tol)
-        v = v_new
-        if done:
-            break
-    else:
-        v_out = v
-    return _finish(ws, v_out, it)
+        lo, hi = ws.backup(v, out)
+        if g * (hi - lo) / 2.0 <= tol or it == max_iterations:
+            return _solution(ws, v, out, lo, hi, it, g * (hi - lo) / 2.0 <= tol)
+        v, out = out, v
+    raise ValueError("max_iterations must be at least 1")
 
 
 def modified_policy_iteration(
     mdp: TabularMDP,
     tol: float = 1e-6,
-    evaluation_sweeps: int = 50,
+    evaluation_sweeps: int = 100,
     max_iterations: int = 100_000,
     initial_values: np.ndarray | None = None,
+    *,
+    sweep_ratio: float = 0.1,
+    parallel: bool | None = None,
 ) -> Solution:
-    """Modified policy iteration (Puterman 6.5): greedy step, then ``evaluation_sweeps``
-    partial evaluation sweeps V <- R_pi + gamma P_pi V on the sparse policy matrix."""
-    v = _initial_values(mdp) if initial_values is None else np.array(initial_values, dtype=np.float64)
-    ws = _Workspace(mdp)
-    backups = 0
-    v_out = v
-    for _ in range(max_iterations):
-        v_new = ws.backup(v)
+    """Modified policy iteration (Puterman 6.5) with adaptive partial evaluation.
+
+    Each iteration is one backup V <- T V (greedy step), then Jacobi sweeps
+    V <- R_pi + gamma P_pi V on the greedy policy's contiguous rows until the
+    sweep span drops below ``sweep_ratio`` times the backup's span (or below
+    the final target), at most ``evaluation_sweeps`` of them. Starting from
+    V = 0 the first backup needs only the rewards.
+
+    Args:
+        mdp: The MDP.
+        tol: Bound on ||V - V*||_inf for the returned values.
+        evaluation_sweeps: Cap on sweeps per policy.
+        max_iterations: Backups before giving up (the last iterate is returned uncorrected).
+        initial_values: Start V_0 [S]; default a lower bound on V* (monotone convergence).
+        sweep_ratio: Evaluation accuracy relative to the last backup's span; 0 is policy iteration.
+        parallel: Force multi-threaded (True) or serial (False) kernels; default by size.
+    """
+    ws = _Workspace(mdp, parallel=parallel)
+    g = _g(mdp)
+    floor = 0.5 * 2.0 * tol / g  # sweeps never need to go below half the final span target
+    v = _start(mdp, initial_values)
+    out = np.empty_like(v)
+    lo, hi = ws.backup(v, out, write_rows=True) if v.any() else ws.myopic(out)
+    backups = 1
+    while g * (hi - lo) / 2.0 > tol and backups < max_iterations:
+        v, out = out, v
+        ws.evaluate(v, max(sweep_ratio * (hi - lo), floor), evaluation_sweeps)
+        lo, hi = ws.backup(v, out, write_rows=True)
         backups += 1
-        done, v_out = _converged(mdp, v_new, v, tol)
-        if done:
-            break
-        rows = ws.policy_rows(ws.policy)
-        v = v_new
-        g = mdp.discount / (1.0 - mdp.discount)
-        for _ in range(evaluation_sweeps):
-            v, lo, hi = ws.sweep(rows, v)
-            if g * (hi - lo) / 2.0 <= tol:
-                break
-    return _finish(ws, v_out, backups)
+    return _solution(ws, v, out, lo, hi, backups, g * (hi - lo) / 2.0 <= tol)
+
+
+def policy_iteration(
+    mdp: TabularMDP,
+    tol: float = 1e-6,
+    max_iterations: int = 10_000,
+    initial_values: np.ndarray | None = None,
+    *,
+    parallel: bool | None = None,
+) -> Solution:
+    """Policy iteration (Puterman 6.4): every greedy policy is evaluated to the final accuracy."""
+    return modified_policy_iteration(
+        mdp, tol=tol, evaluation_sweeps=1 << 30, max_iterations=max_iterations,
+        initial_values=initial_values, sweep_ratio=0.0, parallel=parallel,
+    )
 
 
 def policy_evaluation(
@@ -157,31 +242,44 @@ def policy_evaluation(
     rewards: np.ndarray | None = None,
     tol: float = 1e-8,
     max_iterations: int = 1_000_000,
+    *,
+    parallel: bool | None = None,
 ) -> np.ndarray:
-    """V^pi for a deterministic policy, by iterating V <- R_pi + gamma P_pi V.
+    """V^pi for a deterministic policy, by Jacobi sweeps V <- R_pi + gamma P_pi V.
 
-    ``rewards`` overrides the MDP's reward (e.g. to evaluate a constraint objective).
+    Stops with the span bounds applied to T_pi, so ||V - V^pi||_inf <= tol.
+    ``rewards`` [S, A] overrides the MDP's reward (e.g. to evaluate a constraint objective).
     """
-    m = mdp if rewards is None else mdp.with_rewards(rewards)
-    ws = _Workspace(m)
-    rows = ws.policy_rows(np.asarray(policy, dtype=np.int64))
-    v = np.zeros(m.num_states)
-    g = m.discount / (1.0 - m.discount)
-    for _ in range(max_iterations):
-        v_next, lo, hi = ws.sweep(rows, v)
-        if g * (hi - lo) / 2.0 <= tol:
-            return v_next + g * (hi + lo) / 2.0 * (~m.terminal)
-        v = v_next
+    policy = np.ascontiguousarray(policy, dtype=np.int64)
+    if policy.shape != (mdp.num_states,):
+        raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
+    if policy.size and (policy.min() < 0 or policy.max() >= mdp.num_actions):
+        raise ValueError("policy holds an action index out of range")
+    ws = _Workspace(mdp, rewards=rewards, parallel=parallel)
+    ws.policy_rows(policy)
+    g = _g(mdp)
+    v = np.zeros(mdp.num_states)
+    n, lo, hi = ws.evaluate(v, 2.0 * tol / g, max_iterations)
+    if g * (hi - lo) / 2.0 <= tol:
+        v[~ws.terminal] += g * (hi + lo) / 2.0
     return v
 
 
-def solve(mdp: TabularMDP, tol: float = 1e-6, method: str = "mpi") -> Solution:
-    """Solve with the named method: ``mpi`` (default) or ``vi``."""
-    if method == "mpi":
-        return modified_policy_iteration(mdp, tol=tol)
-    if method == "vi":
-        return value_iteration(mdp, tol=tol)
-    raise ValueError(f"unknown solver method {method!r} (expected 'mpi' or 'vi')")
+SOLVERS: dict[str, Callable[..., Solution]] = {
+    "mpi": modified_policy_iteration,
+    "pi": policy_iteration,
+    "vi": value_iteration,
+}
+"""Solver functions by the ``method`` name accepted by :func:`solve`."""
+
+
+def solve(mdp: TabularMDP, tol: float = 1e-6, method: str = "mpi", *, parallel: bool | None = None) -> Solution:
+    """Solve with the named method: ``mpi`` (default), ``pi`` or ``vi``."""
+    try:
+        fn = SOLVERS[method]
+    except KeyError:
+        raise ValueError(f"unknown solver method {method!r} (expected one of {sorted(SOLVERS)})") from None
+    return fn(mdp, tol=tol, parallel=parallel)
 
 
 def scalarize(rewards: Sequence[np.ndarray], weights: Sequence[float]) -> np.ndarray:
@@ -219,7 +317,8 @@ def lexicographic(
     """Solve the LMDP <S, A, T, [R_1..R_k], Delta, o> in order (Section III).
 
     After objective i, actions are kept where max_a' Q_i(s, a') - Q_i(s, a) <= delta_i
-    (plus a solver-tolerance margin, so slack 0 keeps exact ties).
+    (plus a solver-tolerance margin 2 tol, so slack 0 keeps exact ties).
+    Terminal states keep their original action set.
     """
     if len(slack) != len(rewards) - 1:
         raise ValueError("lexicographic needs one slack per objective but the last")

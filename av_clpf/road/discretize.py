@@ -87,7 +87,11 @@ class AVConfig:
         levels = tuple(float(v) for v in self.speed_levels)
         object.__setattr__(self, "speed_levels", levels)
         problems = []
-        if len(levels) < 2 or levels[0] != 0.0 or any(b <= a for a, b in zip(levels, levels[1:], strict=False)):
+        if (
+            len(levels) < 2
+            or levels[0] != 0.0
+            or any(b <= a for a, b in zip(levels, levels[1:], strict=False))
+        ):
             problems.append("speed_levels must start at 0 and increase strictly")
         if self.decision_period <= 0:
             problems.append("decision_period must be positive")

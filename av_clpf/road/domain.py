@@ -48,10 +48,23 @@ from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
 FEATURE_NAMES = (
-    "obstructed", "protected", "speed", "position", "at_stop_line", "stop_sign", "traffic_light",
-    "top_speed", "new_speed",
-    "m_accelerate", "m_nothing", "m_soft_brake", "m_hard_brake",
-    "d_left", "d_straight", "d_right", "d_uturn",
+    "obstructed",
+    "protected",
+    "speed",
+    "position",
+    "at_stop_line",
+    "stop_sign",
+    "traffic_light",
+    "top_speed",
+    "new_speed",
+    "m_accelerate",
+    "m_nothing",
+    "m_soft_brake",
+    "m_hard_brake",
+    "d_left",
+    "d_straight",
+    "d_right",
+    "d_uturn",
 )
 """Names of the columns of phi(s, a)."""
 ROLES = ("train", "test")
@@ -114,6 +127,29 @@ def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
     return sample_starts
 
 
+def make_paper_state(road: RoadMDP, graph: RoadGraph):
+    """states [n] -> the paper's tuple (id, o, pr, s, x, theta) plus goal and approach, as arrays.
+
+    ``id`` and ``goal`` index ``RoadGraph.junction_ids``; ``theta`` indexes
+    :data:`~av_clpf.road.network.HEADINGS`.
+    """
+
+    def paper_state(states: np.ndarray) -> dict[str, np.ndarray]:
+        goal, e, o, pr, s, x = road.layout.decode(states)
+        return {
+            "id": graph.to_junction[e],
+            "o": o,
+            "pr": pr,
+            "s": s,
+            "x": x,
+            "theta": graph.heading[e],
+            "goal": road.goals[goal],
+            "approach": e,
+        }
+
+    return paper_state
+
+
 def make_intervene(road: RoadMDP):
     """The human's intervention: the successor of their braking action (terminal states stay)."""
     transitions = road.mdp.transitions
@@ -130,15 +166,24 @@ def make_intervene(road: RoadMDP):
     return intervene
 
 
-def environment_from_graph(graph: RoadGraph, config: AVConfig, name: str, info: dict | None = None) -> Environment:
+def environment_from_graph(
+    graph: RoadGraph, config: AVConfig, name: str, info: dict | None = None
+) -> Environment:
     """Build the :class:`Environment` of a road graph."""
     road = build_road_mdp(graph, config)
     starts = make_starts(road, graph, graph.source)
     extra = dict(info or {})
     extra.update(
-        domain="av", graph=graph, road=road, config=config, layout=road.layout,
-        goals=tuple(graph.junction_ids[g] for g in road.goals), feature_names=FEATURE_NAMES,
-        num_actions=NUM_ACTIONS, num_directions=NUM_DIRECTIONS,
+        domain="av",
+        graph=graph,
+        road=road,
+        config=config,
+        layout=road.layout,
+        goals=tuple(graph.junction_ids[g] for g in road.goals),
+        feature_names=FEATURE_NAMES,
+        paper_state=make_paper_state(road, graph),
+        num_actions=NUM_ACTIONS,
+        num_directions=NUM_DIRECTIONS,
     )
     return Environment(
         name=name,

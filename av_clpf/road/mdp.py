@@ -121,7 +121,11 @@ def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
     conflict with more links (crossing traffic, pedestrian crossings) more often appears
     obstructed; a junction without foes never does. The paper leaves this unspecified.
     """
-    p = config.obstruction_scale * config.obstruction_max * (1.0 - np.exp(-np.asarray(foes) / config.obstruction_foe_scale))
+    p = (
+        config.obstruction_scale
+        * config.obstruction_max
+        * (1.0 - np.exp(-np.asarray(foes) / config.obstruction_foe_scale))
+    )
     return np.clip(p, 0.0, 1.0)
 
 
@@ -186,7 +190,7 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     delta = np.array([1, 0, -1, -config.hard_brake_levels])[m]
     s_new = np.clip(s + delta, 0, ns - 1)
     top_e = top[e]
-    target = graph.movements[e, d]                       # [E,1,1,1,1,A]
+    target = graph.movements[e, d]  # [E,1,1,1,1,A]
     target_safe = np.maximum(target, 0)
     at_line = x == nx - 1
     cross = at_line & (s_new > 0)
@@ -206,7 +210,7 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
         return (((ee * 2 + oo) * 2 + pp) * ns + ss) * nx + xx
 
     full = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
-    clear = config.obstruction_clear * (o == 1)         # P(o -> 0) this step
+    clear = config.obstruction_clear * (o == 1)  # P(o -> 0) this step
     # Moving along the approach.
     bin_len = np.maximum(graph.length / nx, 1e-3)[e]
     bins = config.decision_period * 0.5 * (v[s] + v[s_new]) / bin_len
@@ -216,12 +220,19 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     x_lo = np.minimum(x + k0, nx - 1)
     x_hi = np.minimum(x + k0 + 1, nx - 1)
     move_succ = [
-        idx(e, o, pr, s_new, x_lo), idx(e, 0, pr, s_new, x_lo),
-        idx(e, o, pr, s_new, x_hi), idx(e, 0, pr, s_new, x_hi),
+        idx(e, o, pr, s_new, x_lo),
+        idx(e, 0, pr, s_new, x_lo),
+        idx(e, o, pr, s_new, x_hi),
+        idx(e, 0, pr, s_new, x_hi),
     ]
     move_prob = [(1 - frac) * (1 - clear), (1 - frac) * clear, frac * (1 - clear), frac * clear]
     # Waiting at the stop line (s' = 0 there).
-    wait_succ = [idx(e, o, pr, 0, nx - 1), idx(e, 0, pr, 0, nx - 1), idx(e, o, pr, 0, nx - 1), idx(e, o, pr, 0, nx - 1)]
+    wait_succ = [
+        idx(e, o, pr, 0, nx - 1),
+        idx(e, 0, pr, 0, nx - 1),
+        idx(e, o, pr, 0, nx - 1),
+        idx(e, o, pr, 0, nx - 1),
+    ]
     wait_prob = [1 - clear, clear, 0.0 * clear, 0.0 * clear]
     # Crossing into the chosen approach.
     po, pp = p_obs[target_safe], graph.protection[target_safe]
@@ -242,7 +253,9 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     return succ.reshape(b, NUM_ACTIONS, K), prob.reshape(b, NUM_ACTIONS, K), valid, legal
 
 
-def _viability(succ: np.ndarray, prob: np.ndarray, valid: np.ndarray, viable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _viability(
+    succ: np.ndarray, prob: np.ndarray, valid: np.ndarray, viable: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Largest set of states with a valid action whose successors all stay in the set (fixpoint)."""
     while True:
         ok = (viable[succ] | (prob <= 0)).all(axis=2)
@@ -256,7 +269,11 @@ def _viability(succ: np.ndarray, prob: np.ndarray, valid: np.ndarray, viable: np
 def _human_brake(mask: np.ndarray, constrained: np.ndarray) -> np.ndarray:
     """The human's braking action: soft, else hard, else holding still (nothing), keeping
     straight if offered; constraint-free choices first."""
-    order = [d * NUM_MODULATIONS + m for m in (SOFT_BRAKE, HARD_BRAKE, NOTHING) for d in (STRAIGHT, RIGHT, LEFT, UTURN)]
+    order = [
+        d * NUM_MODULATIONS + m
+        for m in (SOFT_BRAKE, HARD_BRAKE, NOTHING)
+        for d in (STRAIGHT, RIGHT, LEFT, UTURN)
+    ]
     order += [a for a in range(NUM_ACTIONS) if a not in order]
     order = np.array(order)
     good = (mask & ~constrained)[:, order]
@@ -306,7 +323,9 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
 
     e_of = np.arange(b) // (4 * layout.num_speeds * layout.num_positions)
     x_of = np.arange(b) % layout.num_positions
-    goal_state = ((graph.to_junction[e_of][None, :] == goals[:, None]) & (x_of == layout.num_positions - 1)).reshape(-1)
+    goal_state = (
+        (graph.to_junction[e_of][None, :] == goals[:, None]) & (x_of == layout.num_positions - 1)
+    ).reshape(-1)
     viable = np.tile(viable_b, g)
     terminal = goal_state | ~viable
     states = np.flatnonzero(terminal)
@@ -329,7 +348,15 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
         action_names=ACTION_NAMES,
     )
     return RoadMDP(
-        mdp=mdp, layout=layout, goals=goals, goal_state=goal_state, viable=viable,
-        constraints=constraints, brake_action=brake, top_speed=top, obstruction=p_obs,
-        protection=graph.protection.copy(), max_steps=_episode_cap(graph, config, top, goals),
+        mdp=mdp,
+        layout=layout,
+        goals=goals,
+        goal_state=goal_state,
+        viable=viable,
+        constraints=constraints,
+        brake_action=brake,
+        top_speed=top,
+        obstruction=p_obs,
+        protection=graph.protection.copy(),
+        max_steps=_episode_cap(graph, config, top, goals),
     )

@@ -51,7 +51,13 @@ from av_clpf.road.discretize import SUMO_DIRECTION
 HEADINGS = ("N", "E", "S", "W")
 """Heading theta values, index into ``RoadGraph.heading``."""
 REGULATED_TYPES = frozenset(
-    {"traffic_light", "traffic_light_right_on_red", "traffic_light_unregulated", "allway_stop", "priority_stop"}
+    {
+        "traffic_light",
+        "traffic_light_right_on_red",
+        "traffic_light_unregulated",
+        "allway_stop",
+        "priority_stop",
+    }
 )
 """Junction types that stay intersections even without a choice of direction."""
 PROTECTED_STATES = frozenset("MO")
@@ -118,7 +124,9 @@ def _check_root(path: Path) -> None:
         with opener(path, "rb") as fh:
             for _, elem in ET.iterparse(fh, events=("start",)):
                 if elem.tag != "net":
-                    raise InputError(f"{path}: not a SUMO network (root element <{elem.tag}>, expected <net>)")
+                    raise InputError(
+                        f"{path}: not a SUMO network (root element <{elem.tag}>, expected <net>)"
+                    )
                 return
     except InputError:
         raise
@@ -140,10 +148,12 @@ def _read_sumo(path: Path):
             net = sumolib.net.readNet(os.fspath(path), withInternal=True, withPrograms=True)
     except SystemExit:
         detail = captured.getvalue().strip().splitlines()
-        raise InputError(f"{path}: sumolib gave up reading the network ({detail[-1] if detail else 'exit'})") from None
+        raise InputError(
+            f"{path}: sumolib gave up reading the network ({detail[-1] if detail else 'exit'})"
+        ) from None
     except (EOFError, zlib.error, gzip.BadGzipFile) as exc:
         raise InputError(f"{path}: truncated or corrupt gzip data ({exc})") from None
-    except Exception as exc:  # noqa: BLE001 - sumolib raises SAX, Key, Value, Index errors on bad nets
+    except Exception as exc:  # sumolib raises SAX, Key, Value, Index errors on bad networks
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: not a readable SUMO network ({type(exc).__name__}: {msg})") from None
     return net
@@ -193,7 +203,7 @@ def _junction_link_indices(node) -> dict[int, int]:
         edge = edges.get(lane_id[:cut]) if cut > 0 else None
         if edge is None:
             continue
-        for c in edge.getLane(int(lane_id[cut + 1:])).getOutgoing():
+        for c in edge.getLane(int(lane_id[cut + 1 :])).getOutgoing():
             to_fn = c.getToLane().getEdge().getFunction()
             from_fn = c.getFromLane().getEdge().getFunction()
             if to_fn == "walkingarea" or (from_fn == "walkingarea" and to_fn != "crossing"):
@@ -232,7 +242,8 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
         raise InputError(f"{path}: SUMO network without junctions or edges")
 
     edges = [
-        e for e in net.getEdges(withInternal=False)
+        e
+        for e in net.getEdges(withInternal=False)
         if e.getFunction() in _NORMAL_FUNCTIONS and e.allows("passenger")
     ]
     index = {e.getID(): i for i, e in enumerate(edges)}
@@ -244,8 +255,11 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
             if j is None:
                 continue
             keep = [
-                c for c in conns
-                if c.allows("passenger") and c.getFromLane().allows("passenger") and c.getToLane().allows("passenger")
+                c
+                for c in conns
+                if c.allows("passenger")
+                and c.getFromLane().allows("passenger")
+                and c.getToLane().allows("passenger")
             ]
             if keep:
                 pairs[(i, j)] = keep
@@ -277,8 +291,12 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
     node_of = {e.getToNode().getID(): e.getToNode() for i, e in enumerate(edges) if core[i]}
     is_intersection: dict[str, bool] = {}
     for nid, node in node_of.items():
-        incoming = [index[e.getID()] for e in node.getIncoming() if e.getID() in index and core[index[e.getID()]]]
-        is_intersection[nid] = node.getType() in REGULATED_TYPES or any(len(effective(i)) >= 2 for i in incoming)
+        incoming = [
+            index[e.getID()] for e in node.getIncoming() if e.getID() in index and core[index[e.getID()]]
+        ]
+        is_intersection[nid] = node.getType() in REGULATED_TYPES or any(
+            len(effective(i)) >= 2 for i in incoming
+        )
     if not any(is_intersection.values()):
         raise InputError(f"{path}: no junction that a passenger car can pass through (only a loop of road)")
 
@@ -356,7 +374,9 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
         source=path,
         junction_ids=tuple(junction_ids),
         junction_types=tuple(nodes[j].getType() for j in junction_ids),
-        junction_xy=np.array([nodes[j].getCoord()[:2] for j in junction_ids], dtype=np.float64).reshape(-1, 2),
+        junction_xy=np.array([nodes[j].getCoord()[:2] for j in junction_ids], dtype=np.float64).reshape(
+            -1, 2
+        ),
         approach_edges=tuple(tuple(edges[i].getID() for i in c) for c in chains),
         from_junction=np.array([jindex[edges[c[0]].getFromNode().getID()] for c in chains], np.int64),
         to_junction=np.array([jindex[nd.getID()] for nd in to_nodes], np.int64),

@@ -55,3 +55,12 @@ XML
 # test3: a real OSM-derived network (Braunschweig, from the eclipse-sumo wheel's
 # tools/game/bs3d/bs.net.xml), rebuilt by the current netconvert.
 "$BIN/netconvert" -s "$SUMO_HOME/tools/game/bs3d/bs.net.xml" -o test3.net.xml.gz
+
+# Not bundled: the ~1000-junction benchmark network (32 x 32 grid, 1024 junctions, traffic
+# lights guessed everywhere but the corners), written to /tmp:
+#   "$BIN/netgenerate" --grid --grid.number 32 --grid.length 100 -j priority_stop --random-priority \
+#       --tls.guess --tls.guess.threshold 0 --seed 7 -o /tmp/grid1024.net.xml
+# and measured with
+#   PYTHONPATH=. python -c "import time; from av_clpf.road import load_environment; \
+#       from av_clpf.core.solvers import solve; t=time.perf_counter(); env=load_environment( \
+#       '/tmp/grid1024.net.xml'); solve(env.mdp); print(env.mdp.num_states, time.perf_counter()-t)"
