@@ -32,7 +32,7 @@ def _human_args(p: argparse.ArgumentParser) -> None:
         "--human-horizon", default=None,
         help="true horizon h, or a prior string such as U(2,4) (default: 3 box-pushing, 4 AV)",
     )
-    g.add_argument("--human-beta", type=float, default=None, help="intervention temperature beta (default 0.5)")
+    g.add_argument("--human-beta", type=float, default=None, help="intervention temperature beta (default 1.0)")
 
 
 def _human(args: argparse.Namespace, domain: str):

@@ -125,8 +125,8 @@ def test_solvers_agree_with_each_other_and_policy_evaluation(seed: int) -> None:
     ref = sols["vi"]
     for m, sol in sols.items():
         np.testing.assert_allclose(sol.values, ref.values, atol=2e-8, err_msg=m)
-        np.testing.assert_allclose(np.where(mdp.action_mask, sol.q, 0.0), np.where(mdp.action_mask, ref.q, 0.0),
-                                   atol=2e-8, err_msg=m)
+        valid_q = np.where(mdp.action_mask, sol.q, 0.0)
+        np.testing.assert_allclose(valid_q, np.where(mdp.action_mask, ref.q, 0.0), atol=2e-8, err_msg=m)
         assert mdp.action_mask[np.arange(mdp.num_states), sol.policy].all()
         v_pi = policy_evaluation(mdp, sol.policy, tol=1e-10)
         np.testing.assert_allclose(v_pi, ref.values, atol=1e-6, err_msg=m)

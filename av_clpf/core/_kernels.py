@@ -13,6 +13,8 @@ region) run serially.
 
 from __future__ import annotations
 
+import types
+
 import numba as nb
 import numpy as np
 
@@ -123,7 +125,9 @@ def _myopic(
     return los.min(), his.max()
 
 
-def _policy_rows(succ, prob, rewards, terminal, policy, rows_succ, rows_prob, rows_reward):  # pragma: no cover
+def _policy_rows(
+    succ, prob, rewards, terminal, policy, rows_succ, rows_prob, rows_reward,
+):  # pragma: no cover - compiled
     """Gather a policy's rows into contiguous [S, K] arrays; terminal rows are zeroed."""
     n_s, _, n_k = succ.shape
     for s in nb.prange(n_s):
@@ -166,15 +170,33 @@ def _evaluate(
     ``values`` holds the result on return; ``work`` is scratch of the same size.
     Returns (sweeps, min, max) of the last sweep's V' - V.
     """
-    src = values
-    dst = work
+    n_s, n_k = rows_succ.shape
+    step = (n_s + CHUNKS - 1) // CHUNKS
+    los = np.empty(CHUNKS)
+    his = np.empty(CHUNKS)
     lo = -np.inf
     hi = np.inf
     n = 0
     while n < max_sweeps:
-        lo, hi = _sweep_serial(rows_succ, rows_prob, rows_reward, discount, src, dst)
+        src = values if n % 2 == 0 else work
+        dst = work if n % 2 == 0 else values
+        for c in nb.prange(CHUNKS):
+            clo = np.inf
+            chi = -np.inf
+            for s in range(c * step, min(n_s, (c + 1) * step)):
+                acc = 0.0
+                for k in range(n_k):
+                    acc += rows_prob[s, k] * src[rows_succ[s, k]]
+                x = rows_reward[s] + discount * acc
+                dst[s] = x
+                d = x - src[s]
+                clo = min(clo, d)
+                chi = max(chi, d)
+            los[c] = clo
+            his[c] = chi
+        lo = los.min()
+        hi = his.max()
         n += 1
-        src, dst = dst, src
         if hi - lo <= threshold:
             break
     if n % 2 == 1:
@@ -182,33 +204,26 @@ def _evaluate(
     return n, lo, hi
 
 
-def _evaluate_parallel(
-    rows_succ, rows_prob, rows_reward, discount, values, work, threshold, max_sweeps,
-):  # pragma: no cover - compiled
-    """:func:`_evaluate` with parallel sweeps (for MDPs large enough to amortize them)."""
-    src = values
-    dst = work
-    lo = -np.inf
-    hi = np.inf
-    n = 0
-    while n < max_sweeps:
-        lo, hi = sweep(rows_succ, rows_prob, rows_reward, discount, src, dst)
-        n += 1
-        src, dst = dst, src
-        if hi - lo <= threshold:
-            break
-    if n % 2 == 1:
-        values[:] = work
-    return n, lo, hi
+def _compile(fn, parallel: bool):
+    """njit ``fn`` under a name of its own per variant.
+
+    numba's on-disk cache keys entries by function name and line, not by the
+    ``parallel`` flag, so two builds of one function would share (and clobber)
+    a cache entry; a renamed copy gets its own.
+    """
+    suffix = "_parallel" if parallel else "_serial"
+    clone = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+    clone.__qualname__ = fn.__qualname__ + suffix
+    return nb.njit(parallel=parallel, cache=True)(clone)
 
 
-bellman = nb.njit(parallel=True, cache=True)(_bellman)
-bellman_serial = nb.njit(cache=True)(_bellman)
-myopic = nb.njit(parallel=True, cache=True)(_myopic)
-myopic_serial = nb.njit(cache=True)(_myopic)
-policy_rows = nb.njit(parallel=True, cache=True)(_policy_rows)
-policy_rows_serial = nb.njit(cache=True)(_policy_rows)
-sweep = nb.njit(parallel=True, cache=True)(_sweep)
-_sweep_serial = nb.njit(cache=True)(_sweep)
-evaluate_serial = nb.njit(cache=True)(_evaluate)
-evaluate = nb.njit(cache=True)(_evaluate_parallel)
+bellman = _compile(_bellman, parallel=True)
+bellman_serial = _compile(_bellman, parallel=False)
+myopic = _compile(_myopic, parallel=True)
+myopic_serial = _compile(_myopic, parallel=False)
+policy_rows = _compile(_policy_rows, parallel=True)
+policy_rows_serial = _compile(_policy_rows, parallel=False)
+sweep = _compile(_sweep, parallel=True)
+_sweep_serial = _compile(_sweep, parallel=False)
+evaluate = _compile(_evaluate, parallel=True)
+evaluate_serial = _compile(_evaluate, parallel=False)

@@ -19,7 +19,7 @@ class HumanConfig:
     """Corrupted-observer noise eps in (0, 1] (eq. 3) [probability]."""
     horizon: str = "H=3"
     """Horizon h, or a distribution D_h over it (eq. 5), as a prior string [state-action pairs]."""
-    beta: tuple[float, ...] = (0.5,)
+    beta: tuple[float, ...] = (1.0,)
     """Intervention temperature(s) beta; several values are averaged uniformly (eq. 5) [1/violation]."""
 
     def __post_init__(self) -> None:

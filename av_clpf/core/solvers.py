@@ -64,7 +64,9 @@ class Solution:
 class _Workspace:
     """Contiguous views of the MDP, the kernels to use, and reusable buffers."""
 
-    def __init__(self, mdp: TabularMDP, rewards: np.ndarray | None = None, parallel: bool | None = None) -> None:
+    def __init__(
+        self, mdp: TabularMDP, rewards: np.ndarray | None = None, parallel: bool | None = None
+    ) -> None:
         t = mdp.transitions
         n, a, k = t.successors.shape
         self.mdp = mdp
@@ -96,7 +98,9 @@ class _Workspace:
 
     def myopic(self, out: np.ndarray) -> tuple[float, float]:
         """out = T 0 (no transition reads), greedy policy and its rows."""
-        return self._myopic(self.succ, self.prob, self.rewards, self.mask, self.terminal, out, self.policy, *self.rows)
+        return self._myopic(
+            self.succ, self.prob, self.rewards, self.mask, self.terminal, out, self.policy, *self.rows
+        )
 
     def policy_rows(self, policy: np.ndarray) -> None:
         self._policy_rows(self.succ, self.prob, self.rewards, self.terminal, policy, *self.rows)
@@ -273,7 +277,9 @@ SOLVERS: dict[str, Callable[..., Solution]] = {
 """Solver functions by the ``method`` name accepted by :func:`solve`."""
 
 
-def solve(mdp: TabularMDP, tol: float = 1e-6, method: str = "mpi", *, parallel: bool | None = None) -> Solution:
+def solve(
+    mdp: TabularMDP, tol: float = 1e-6, method: str = "mpi", *, parallel: bool | None = None
+) -> Solution:
     """Solve with the named method: ``mpi`` (default), ``pi`` or ``vi``."""
     try:
         fn = SOLVERS[method]

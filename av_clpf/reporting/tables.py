@@ -66,6 +66,11 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             f"{(_epoch(entry, e) or {}).get('intervention_rate', float('nan')):.3f}" for e in epochs
         ] + [""] * len(tests))
         del final
+    ref_entry = next((e for e in summary["agents"].values() if e["epochs"]), None)
+    if ref_entry is not None:
+        rows.append(["(predict no constraint)", "C Acc"]
+                    + [_pct((_epoch(ref_entry, e) or {}).get("c_acc_none")) for e in epochs]
+                    + [_pct(ref_entry["envs"][t]["c_acc_none"]) for t in tests])
     return header, rows
 
 

@@ -1,0 +1,217 @@
+"""Solver benchmark: our solvers against ``mdpsolver`` on the box-pushing MDP and a random sparse MDP.
+
+Timing protocol (medians over ``repeats``):
+
+* ours: each solver is called once untimed first (numba compile or cache load),
+  then timed end to end; ``Solution.q`` is not read (it is computed lazily);
+* mdpsolver: every timed solve runs on a freshly built model, because a model
+  warm-starts from its previous solution (a second ``solve`` on the same model
+  only re-checks the answer; that time is reported as ``warm_seconds`` and never
+  used in ``ratio``). Model construction (``model()`` + ``mdp(...)``) is timed
+  separately as ``build_seconds``; the one-off conversion to nested lists as
+  ``to_list_seconds``.
+
+Masked actions are given to mdpsolver as copies of the state's first valid
+action and terminal states as zero-reward self-loops, which leaves V* unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import re
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from av_clpf.core.mdp import TabularMDP, random_sparse_mdp
+from av_clpf.core.solvers import SOLVERS
+from av_clpf.errors import InputError
+
+RANDOM_SHAPE = (80_000, 16, 3)
+"""States, actions and successors of the random sparse MDP."""
+_ITERATIONS = re.compile(rb"Solution found in (\d+) iterations")
+
+
+def _median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), out
+
+
+@contextlib.contextmanager
+def _capture_stdout_fd() -> Iterator[list[bytes]]:
+    """Capture what C++ code writes to file descriptor 1 (mdpsolver's verbose log)."""
+    captured: list[bytes] = []
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    libc.fflush(None)
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 1)
+        try:
+            yield captured
+        finally:
+            libc.fflush(None)
+            os.dup2(saved, 1)
+            os.close(saved)
+            tmp.seek(0)
+            captured.append(tmp.read())
+
+
+def _mdpsolver_lists(mdp: TabularMDP) -> tuple[list, list, list]:
+    """Rewards, probabilities and successor columns as mdpsolver's nested lists."""
+    succ = mdp.transitions.successors.copy()
+    prob = mdp.transitions.probabilities.copy()
+    rewards = mdp.rewards.astype(np.float64, copy=True)
+    if mdp.has_masked_actions:
+        first = mdp.action_mask.argmax(axis=1)
+        s, a = np.nonzero(~mdp.action_mask)
+        succ[s, a] = succ[s, first[s]]
+        prob[s, a] = prob[s, first[s]]
+        rewards[s, a] = rewards[s, first[s]]
+    if mdp.has_terminal:
+        term = np.flatnonzero(mdp.terminal)
+        succ[term] = term[:, None, None]
+        prob[term] = 0.0
+        prob[term, :, 0] = 1.0
+        rewards[term] = 0.0
+    return rewards.tolist(), prob.tolist(), succ.tolist()
+
+
+def _bench_ours(mdp: TabularMDP, tol: float, repeats: int) -> list[dict]:
+    rows = []
+    for method, fn in SOLVERS.items():
+        fn(mdp, tol=tol)  # warm-up: numba compilation / cache load stays out of the timing
+        seconds, sol = _median_time(lambda fn=fn: fn(mdp, tol=tol), repeats)
+        rows.append({
+            "solver": f"av_clpf:{method}", "seconds": seconds, "iterations": sol.iterations,
+            "values": sol.values, "policy": sol.policy,
+        })
+    return rows
+
+
+def _bench_mdpsolver(
+    mdpsolver: object, mdp: TabularMDP, tol: float, repeats: int
+) -> tuple[list[dict], float]:
+    t0 = time.perf_counter()
+    rewards, prob, succ = _mdpsolver_lists(mdp)
+    to_list = time.perf_counter() - t0
+    rows = []
+    for algorithm in ("mpi", "pi", "vi"):
+        for parallel in (True, False):
+            builds, times, iterations, model = [], [], None, None
+            for rep in range(repeats):
+                t0 = time.perf_counter()
+                model = mdpsolver.model()
+                model.mdp(discount=mdp.discount, rewards=rewards, tranMatProbs=prob, tranMatColumns=succ)
+                builds.append(time.perf_counter() - t0)
+                # The first repeat logs (a few lines) so that we learn the iteration count.
+                log = _capture_stdout_fd() if rep == 0 else contextlib.nullcontext([])
+                with log as captured:
+                    t0 = time.perf_counter()
+                    model.solve(algorithm=algorithm, tolerance=tol, parallel=parallel, verbose=rep == 0)
+                    times.append(time.perf_counter() - t0)
+                found = _ITERATIONS.search(b"".join(captured))
+                iterations = int(found.group(1)) if found else iterations
+            values = np.array(model.getValueVector())
+            policy = np.array(model.getPolicy())
+            t0 = time.perf_counter()
+            model.solve(algorithm=algorithm, tolerance=tol, parallel=parallel)
+            warm = time.perf_counter() - t0
+            rows.append({
+                "solver": f"mdpsolver:{algorithm}{'' if parallel else ' (serial)'}",
+                "seconds": float(np.median(times)), "iterations": iterations,
+                "values": values, "policy": policy,
+                "build_seconds": float(np.median(builds)), "warm_seconds": warm,
+            })
+    return rows, to_list
+
+
+def run_solver_bench(
+    box_mdp: TabularMDP | None = None, repeats: int = 5, seed: int = 0, tol: float = 1e-6
+) -> dict:
+    """Time our solvers and every mdpsolver algorithm side by side.
+
+    Args:
+        box_mdp: The box-pushing MDP; by default ``gridworld.load_environment("train").mdp``
+            (skipped with a note if gridworld cannot be imported).
+        repeats: Timed runs per solver (the median is reported).
+        seed: Seed of the random sparse MDP (80,000 states x 16 actions x 3 successors).
+        tol: Solver tolerance for both libraries.
+
+    Returns:
+        ``{"tol", "repeats", "notes", "mdps": {name: {"shape", "discount", "rows", "ratio",
+        "max_value_diff", "fastest", "to_list_seconds"}}}`` where each row has ``solver``,
+        ``seconds``, ``iterations`` (and for mdpsolver ``build_seconds``, ``warm_seconds``),
+        ``ratio`` is our fastest over mdpsolver's fastest median and ``max_value_diff`` is
+        max |V_ours - V_mdpsolver| between those two.
+
+    Raises:
+        InputError: If mdpsolver is not installed.
+    """
+    try:
+        import mdpsolver
+    except ImportError:
+        raise InputError("mdpsolver is not installed: pip install 'av-clpf[bench]'") from None
+    notes: list[str] = []
+    mdps: dict[str, TabularMDP] = {}
+    if box_mdp is None:
+        try:
+            from gridworld import load_environment
+
+            box_mdp = load_environment("train").mdp
+        except ImportError as exc:
+            notes.append(f"box-pushing skipped: cannot import gridworld ({exc})")
+    if box_mdp is not None:
+        mdps["box-pushing"] = box_mdp
+    mdps["random-80k"] = random_sparse_mdp(*RANDOM_SHAPE, np.random.default_rng(seed), discount=0.99)
+    result: dict = {"tol": tol, "repeats": repeats, "notes": notes, "mdps": {}}
+    for name, mdp in mdps.items():
+        ours = _bench_ours(mdp, tol, repeats)
+        theirs, to_list = _bench_mdpsolver(mdpsolver, mdp, tol, repeats)
+        best_ours = min(ours, key=lambda r: r["seconds"])
+        best_theirs = min(theirs, key=lambda r: r["seconds"])
+        result["mdps"][name] = {
+            "shape": tuple(int(x) for x in mdp.transitions.successors.shape),
+            "discount": float(mdp.discount),
+            "rows": [{k: v for k, v in r.items() if k not in ("values", "policy")} for r in ours + theirs],
+            "fastest": (best_ours["solver"], best_theirs["solver"]),
+            "ratio": best_ours["seconds"] / best_theirs["seconds"],
+            "max_value_diff": float(np.abs(best_ours["values"] - best_theirs["values"]).max()),
+            "to_list_seconds": to_list,
+        }
+    return result
+
+
+def format_solver_bench(result: dict) -> str:
+    """A small aligned table per MDP, then the ratio and value agreement."""
+    lines = [f"solver benchmark: tol {result['tol']:g}, median of {result['repeats']} runs"]
+    lines += [f"note: {n}" for n in result["notes"]]
+    for name, entry in result["mdps"].items():
+        s, a, k = entry["shape"]
+        lines.append("")
+        lines.append(f"{name}: {s} states x {a} actions x {k} successors, discount {entry['discount']:g}")
+        header = f"  {'solver':<28} {'seconds':>9} {'iters':>6} {'build s':>8} {'warm s':>8}"
+        lines.append(header)
+        lines.append("  " + "-" * (len(header) - 2))
+        for r in entry["rows"]:
+            it = "-" if r["iterations"] is None else str(r["iterations"])
+            build = f"{r['build_seconds']:8.3f}" if "build_seconds" in r else f"{'':8}"
+            warm = f"{r['warm_seconds']:8.3f}" if "warm_seconds" in r else f"{'':8}"
+            lines.append(f"  {r['solver']:<28} {r['seconds']:9.4f} {it:>6} {build} {warm}")
+        ours, theirs = entry["fastest"]
+        lines.append(
+            f"  ratio {ours} / {theirs} = {entry['ratio']:.3f}; "
+            f"max |V diff| = {entry['max_value_diff']:.2e}; lists built in {entry['to_list_seconds']:.2f} s"
+        )
+    lines.append("")
+    lines.append("mdpsolver re-solving the same model warm-starts ('warm s'); timed solves use fresh models.")
+    return "\n".join(lines)
