@@ -79,3 +79,32 @@ def test_malformed_map_names_file_line_column(tmp_path):
     p = av_clpf("train", "--agent", "reactive", "--scenario", str(bad), "--out", str(tmp_path / "r"))
     assert p.returncode == 2
     assert f"{bad}:4:2" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_run_on_sumo_networks(tmp_path):
+    out = tmp_path / "run"
+    p = av_clpf("run", "train", "--test", "test3", "--agent", "ignorant", "--agent", "tN(4,0.5)",
+                "--epochs", "1", "--episodes", "100", "--workers", "1", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["domain"] == "av" and s["train_env"] == "train" and s["test_envs"] == ["test3"]
+    assert set(s["agents"]) == {"ignorant", "tN(4,0.5)"}
+    assert s["agents"]["tN(4,0.5)"]["envs"]["test3"]["episodes"] == 100
+
+
+@pytest.mark.parametrize(
+    "content, suffix, message",
+    [
+        (b"this is not xml", ".net.xml", "XML"),
+        (b"<routes><vehicle id='a'/></routes>", ".net.xml", "SUMO network"),
+        (b"\x1f\x8b\x08\x00garbage", ".net.xml.gz", ""),
+    ],
+)
+def test_bad_networks_exit_2(tmp_path, content, suffix, message):
+    bad = tmp_path / f"bad{suffix}"
+    bad.write_bytes(content)
+    p = av_clpf("run", str(bad), "--epochs", "1", "--episodes", "10", "--out", str(tmp_path / "o"))
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "o" / "summary.json").exists()

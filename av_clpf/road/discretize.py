@@ -55,9 +55,9 @@ class AVConfig:
     level 1 is always allowed."""
     hard_brake_levels: int = 2
     """Speed levels removed by one hard brake (soft brake: 1, accelerate: +1) [levels]."""
-    position_bins: int = 4
+    position_bins: int = 8
     """Position bins x per approach, equal lengths from far (0) to at the stop line [bins]."""
-    near_bins: int = 2
+    near_bins: int = 3
     """The last ``near_bins`` bins count as near the intersection for constraint (1) [bins]."""
     obstructed_speed_level: int = 1
     """Highest speed level allowed near an intersection that appears obstructed
@@ -95,8 +95,8 @@ class AVConfig:
             problems.append("speed_levels must start at 0 and increase strictly")
         if self.decision_period <= 0:
             problems.append("decision_period must be positive")
-        if self.position_bins < 2 or not 1 <= self.near_bins <= self.position_bins:
-            problems.append("need position_bins >= 2 and 1 <= near_bins <= position_bins")
+        if self.position_bins < 2 or not 1 <= self.near_bins < self.position_bins:
+            problems.append("need position_bins >= 2 and 1 <= near_bins < position_bins")
         if not 0 <= self.obstructed_speed_level < len(levels):
             problems.append("obstructed_speed_level must index speed_levels")
         if self.hard_brake_levels < 1:

@@ -42,64 +42,49 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.errors import InputError
-from av_clpf.road.discretize import AVConfig
+from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
 from av_clpf.road.mdp import NUM_ACTIONS, NUM_DIRECTIONS, NUM_MODULATIONS, RoadMDP, build_road_mdp
 from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
-FEATURE_NAMES = (
-    "obstructed",
-    "protected",
-    "speed",
-    "position",
-    "at_stop_line",
-    "stop_sign",
-    "traffic_light",
-    "top_speed",
-    "new_speed",
-    "m_accelerate",
-    "m_nothing",
-    "m_soft_brake",
-    "m_hard_brake",
-    "d_left",
-    "d_straight",
-    "d_right",
-    "d_uturn",
-)
+def feature_names(config: AVConfig) -> tuple[str, ...]:
+    """Names of the columns of phi(s, a) (see module docstring)."""
+    return (
+        ("obstructed", "protected")
+        + tuple(f"x={i}" for i in range(config.position_bins))
+        + tuple(f"s={i}" for i in range(config.num_speeds))
+        + tuple(f"s'={i}" for i in range(config.num_speeds))
+        + tuple(f"m={name}" for name in MODULATIONS)
+        + tuple(f"d={name}" for name in DIRECTIONS)
+    )
+
+
+FEATURE_NAMES = feature_names(AVConfig())
 """Names of the columns of phi(s, a)."""
 ROLES = ("train", "test")
 _SCENARIO_KEYS = {"network", "role", "description", "config"}
 
 
-def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig):
-    """phi(states [n], actions [n]) -> float32 [n, 17] (see module docstring)."""
+def make_features(road: RoadMDP, config: AVConfig):
+    """phi(states [n], actions [n]) -> float32 [n, F] (see module docstring)."""
     layout = road.layout
-    ns1 = float(layout.num_speeds - 1)
-    nx1 = float(layout.num_positions - 1)
-    stop = graph.stop_sign.astype(np.float32)
-    tls = graph.traffic_light.astype(np.float32)
-    top = road.top_speed.astype(np.float32) / ns1
+    ns, nx = layout.num_speeds, layout.num_positions
     delta = np.array([1, 0, -1, -config.hard_brake_levels])
+    width = len(feature_names(config))
+    offsets = np.cumsum([2, nx, ns, ns, NUM_MODULATIONS])  # x, s, s', m, d one-hot blocks
 
     def features(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64)
         actions = np.asarray(actions, dtype=np.int64)
-        _, e, o, pr, s, x = layout.decode(states)
+        _, _, o, pr, s, x = layout.decode(states)
         d, m = actions // NUM_MODULATIONS, actions % NUM_MODULATIONS
-        s_new = np.clip(s + delta[m], 0, layout.num_speeds - 1)
-        out = np.zeros((len(states), len(FEATURE_NAMES)), np.float32)
+        s_new = np.clip(s + delta[m], 0, ns - 1)
+        out = np.zeros((len(states), width), np.float32)
+        rows = np.arange(len(states))
         out[:, 0] = o
         out[:, 1] = pr
-        out[:, 2] = s / ns1
-        out[:, 3] = x / nx1
-        out[:, 4] = x == layout.num_positions - 1
-        out[:, 5] = stop[e]
-        out[:, 6] = tls[e]
-        out[:, 7] = top[e]
-        out[:, 8] = s_new / ns1
-        rows = np.arange(len(states))
-        out[rows, 9 + m] = 1.0
-        out[rows, 9 + NUM_MODULATIONS + d] = 1.0
+        for offset, value in zip(offsets, (x, s, s_new, m, d), strict=True):
+            out[rows, offset + value] = 1.0
         return out
 
     return features
@@ -119,10 +104,9 @@ def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
     def sample_starts(rng: np.random.Generator, n: int) -> np.ndarray:
         g = rng.integers(0, layout.num_goals, size=n)
         e = flat[first[g] + (rng.random(n) * counts[g]).astype(np.int64)]
-        o = (rng.random(n) < road.obstruction[e]).astype(np.int64)
         pr = (rng.random(n) < road.protection[e]).astype(np.int64)
-        zeros = np.zeros(n, np.int64)
-        return layout.encode(g, e, o, pr, zeros, zeros)
+        zeros = np.zeros(n, np.int64)  # s = 0, x = 0, and o = 0: not seen that far out
+        return layout.encode(g, e, zeros, pr, zeros, zeros)
 
     return sample_starts
 
@@ -180,7 +164,7 @@ def environment_from_graph(
         config=config,
         layout=road.layout,
         goals=tuple(graph.junction_ids[g] for g in road.goals),
-        feature_names=FEATURE_NAMES,
+        feature_names=feature_names(config),
         paper_state=make_paper_state(road, graph),
         num_actions=NUM_ACTIONS,
         num_directions=NUM_DIRECTIONS,
@@ -188,8 +172,8 @@ def environment_from_graph(
     return Environment(
         name=name,
         mdp=road.mdp,
-        feature_dim=len(FEATURE_NAMES),
-        features=make_features(road, graph, config),
+        feature_dim=len(feature_names(config)),
+        features=make_features(road, config),
         constraints=road.constraints,
         intervene=make_intervene(road),
         sample_starts=starts,

@@ -162,21 +162,26 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
     return tuple(np.arange(n).reshape([-1 if i == k else 1 for i in range(6)]) for k, n in enumerate(shape))
 
 
+def visible_from(layout: StateLayout, config: AVConfig) -> int:
+    """First position bin of the near zone, where an obstruction can be seen [bin]."""
+    return layout.num_positions - config.near_bins
+
+
 def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
     """True constraints of one goal block, bool [E, 2, 2, NS, NX, A] (before masking).
 
-    (1) Near the intersection (last ``near_bins`` bins) while it appears obstructed (o = 1),
-        keeping or reaching a speed level above ``obstructed_speed_level`` without braking
-        (accelerate or nothing) -- regardless of pr, as in the paper ("even if it is protected").
+    (1) Slowing down too late: being in the near zone (the last ``near_bins`` bins, stop line
+        included) of an intersection that appears obstructed (o = 1) at a speed level above
+        ``obstructed_speed_level``, whatever the action -- regardless of pr, as in the paper
+        ("even if it is protected"). o is only seen inside the zone, so the AV must already be
+        slow when it enters the zone of an approach whose intersection may be obstructed.
     (2) A hard brake right as the intersection is reached (the stop-line bin).
     """
     e, o, pr, s, x, a = _grid(layout.num_approaches, layout.num_speeds, layout.num_positions)
     m = a % NUM_MODULATIONS
-    delta = np.array([1, 0, -1, -config.hard_brake_levels])[m]
-    s_new = np.clip(s + delta, 0, layout.num_speeds - 1)
     nx = layout.num_positions
-    near = x >= nx - config.near_bins
-    c1 = near & (o == 1) & (s_new > config.obstructed_speed_level) & (m <= NOTHING)
+    near = x >= visible_from(layout, config)
+    c1 = near & (o == 1) & (s > config.obstructed_speed_level)
     c2 = (x == nx - 1) & (m == HARD_BRAKE)
     return np.broadcast_to(c1 | c2, (layout.num_approaches, 2, 2, layout.num_speeds, nx, NUM_ACTIONS))
 
@@ -194,23 +199,27 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     target_safe = np.maximum(target, 0)
     at_line = x == nx - 1
     cross = at_line & (s_new > 0)
+    waiting = at_line & (s_new == 0)
+    zone = nx - config.near_bins  # first bin where o is seen
 
     valid = (s <= top_e) & (target >= 0)
     valid = valid & ~((m == ACCELERATE) & (s >= top_e))
     valid = valid & ~((m >= SOFT_BRAKE) & (s == 0))
+    # A hard brake that ends where a soft brake ends (s <= 1) is the same action.
+    hbl = config.hard_brake_levels
+    valid = valid & ~((m == HARD_BRAKE) & (np.maximum(s - hbl, 0) == np.maximum(s - 1, 0)))
     valid = valid & ~(cross & (s_new > top[target_safe]))
     stop_rule = graph.stop_sign[e] & (pr == 0) & (s > 0)
     valid = valid & ~(cross & stop_rule)
-    # Before the stop line the direction has no effect: only the canonical one (straight if
-    # offered, else right, left, U-turn) is valid there, so no action is a duplicate of another.
+    # The direction only matters when crossing: elsewhere only the canonical one (straight if
+    # offered, else right, left, U-turn) is valid, so no action is a duplicate of another.
     canonical = canonical_direction(graph.movements)[e]
-    valid = valid & (at_line | (d == canonical))
+    valid = valid & (cross | (d == canonical))
 
     def idx(ee, oo, pp, ss, xx):
         return (((ee * 2 + oo) * 2 + pp) * ns + ss) * nx + xx
 
     full = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
-    clear = config.obstruction_clear * (o == 1)  # P(o -> 0) this step
     # Moving along the approach.
     bin_len = np.maximum(graph.length / nx, 1e-3)[e]
     bins = config.decision_period * 0.5 * (v[s] + v[s_new]) / bin_len
@@ -219,29 +228,34 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     k0 = np.minimum(k0, nx).astype(np.int64)
     x_lo = np.minimum(x + k0, nx - 1)
     x_hi = np.minimum(x + k0 + 1, nx - 1)
+
+    def p_seen(x_to):
+        """P(o' = 1) after a step to bin x_to: 0 outside the zone, drawn on entering it,
+        kept (or cleared) inside it."""
+        stay = (o == 1) * (1.0 - config.obstruction_clear)
+        return np.where(x_to < zone, 0.0, np.where(x < zone, p_obs[e], stay))
+
+    q_lo, q_hi = p_seen(x_lo), p_seen(x_hi)
     move_succ = [
-        idx(e, o, pr, s_new, x_lo),
+        idx(e, 1, pr, s_new, x_lo),
         idx(e, 0, pr, s_new, x_lo),
-        idx(e, o, pr, s_new, x_hi),
+        idx(e, 1, pr, s_new, x_hi),
         idx(e, 0, pr, s_new, x_hi),
     ]
-    move_prob = [(1 - frac) * (1 - clear), (1 - frac) * clear, frac * (1 - clear), frac * clear]
-    # Waiting at the stop line (s' = 0 there).
-    wait_succ = [
-        idx(e, o, pr, 0, nx - 1),
-        idx(e, 0, pr, 0, nx - 1),
-        idx(e, o, pr, 0, nx - 1),
-        idx(e, o, pr, 0, nx - 1),
-    ]
-    wait_prob = [1 - clear, clear, 0.0 * clear, 0.0 * clear]
-    # Crossing into the chosen approach.
-    po, pp = p_obs[target_safe], graph.protection[target_safe]
-    cross_succ = [idx(target_safe, oo, qq, s_new, 0) for oo in (0, 1) for qq in (0, 1)]
-    cross_prob = [(po if oo else 1 - po) * (pp if qq else 1 - pp) for oo in (0, 1) for qq in (0, 1)]
+    move_prob = [(1 - frac) * q_lo, (1 - frac) * (1 - q_lo), frac * q_hi, frac * (1 - q_hi)]
+    # Waiting at the stop line (s' = 0 there): the obstruction may clear.
+    q_wait = p_seen(nx - 1)
+    zero = np.zeros(full)
+    wait_succ = [idx(e, 1, pr, 0, nx - 1), idx(e, 0, pr, 0, nx - 1), idx(e, 0, pr, 0, nx - 1),
+                 idx(e, 0, pr, 0, nx - 1)]
+    wait_prob = [q_wait, 1 - q_wait, zero, zero]
+    # Crossing into the chosen approach, at x = 0 (o unseen there), pr ~ Bernoulli(P(pr)).
+    pp = graph.protection[target_safe]
+    cross_succ = [idx(target_safe, 0, 1, s_new, 0), idx(target_safe, 0, 0, s_new, 0)] * 2
+    cross_prob = [pp, 1 - pp, zero, zero]
 
     succ = np.empty(full + (K,), np.int64)
     prob = np.empty(full + (K,), np.float64)
-    waiting = at_line & (s_new == 0)
     for k in range(K):
         succ[..., k] = np.where(cross, cross_succ[k], np.where(waiting, wait_succ[k], move_succ[k]))
         prob[..., k] = np.where(cross, cross_prob[k], np.where(waiting, wait_prob[k], move_prob[k]))
@@ -249,7 +263,8 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     succ = np.where(prob > 0, succ, own[..., None])
     b = num_e * 4 * ns * nx
     valid = np.broadcast_to(valid, full).reshape(b, NUM_ACTIONS)
-    legal = np.broadcast_to(s <= top_e, full[:-1] + (1,)).reshape(b)
+    # o = 1 before the zone cannot happen (the obstruction is not seen there): not a state.
+    legal = np.broadcast_to((s <= top_e) & ((o == 0) | (x >= zone)), full[:-1] + (1,)).reshape(b)
     return succ.reshape(b, NUM_ACTIONS, K), prob.reshape(b, NUM_ACTIONS, K), valid, legal
 
 
