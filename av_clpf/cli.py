@@ -29,10 +29,13 @@ def _human_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("simulated human H = <eps, h, beta> (eqs. 3-5)")
     g.add_argument("--human-eps", type=float, default=None, help="observer noise eps in (0, 1] (default 0.1)")
     g.add_argument(
-        "--human-horizon", default=None,
+        "--human-horizon",
+        default=None,
         help="true horizon h, or a prior string such as U(2,4) (default: 3 box-pushing, 4 AV)",
     )
-    g.add_argument("--human-beta", type=float, default=None, help="intervention temperature beta (default 1.0)")
+    g.add_argument(
+        "--human-beta", type=float, default=None, help="intervention temperature beta (default 1.0)"
+    )
 
 
 def _human(args: argparse.Namespace, domain: str):
@@ -107,7 +110,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(
         f"{spec.agent} on {env.name}: violations {m['violations']:.3f} ± {m['violations_ci95']:.3f}, "
         f"reward {m['reward']:.3f} ± {m['reward_ci95']:.3f}, success {m['success']:.3f}, "
-        f"C Acc {m['c_acc']:.3f} (none {m['c_acc_none']:.3f}), C F1 {m['c_f1']:.3f}  [{m['episodes']} episodes]"
+        f"C Acc {m['c_acc']:.3f} (none {m['c_acc_none']:.3f}), C F1 {m['c_f1']:.3f}"
+        f"  [{m['episodes']} episodes]"
     )
     if args.json:
         write_json(Path(args.json), result)
@@ -118,8 +122,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from av_clpf.reproduce import reproduce
 
     reproduce(
-        args.domain, Path(args.out), seed=args.seed, episodes=args.episodes, epochs=args.epochs,
-        workers=args.workers, agents=args.agent,
+        args.domain,
+        Path(args.out),
+        seed=args.seed,
+        episodes=args.episodes,
+        epochs=args.epochs,
+        workers=args.workers,
+        agents=args.agent,
     )
     return 0
 
@@ -140,8 +149,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     for n in networks:  # every network is checked before any training starts
         load_environment(domain, n)
     summary = study(
-        domain, networks[0], networks[1:], agents, out, seed=args.seed, episodes=args.episodes,
-        human=human, train_config=cfg, deploy=DeployConfig(), workers=args.workers,
+        domain,
+        networks[0],
+        networks[1:],
+        agents,
+        out,
+        seed=args.seed,
+        episodes=args.episodes,
+        human=human,
+        train_config=cfg,
+        deploy=DeployConfig(),
+        workers=args.workers,
     )
     write_outputs(summary, out)
     return 0
@@ -165,7 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train one agent (Algorithm 1) and write a run directory")
     t.add_argument("--domain", choices=("box-pushing", "av"), default="box-pushing")
-    t.add_argument("--scenario", default=None, help="bundled name or file (default: the domain's training one)")
+    t.add_argument(
+        "--scenario", default=None, help="bundled name or file (default: the domain's training one)"
+    )
     t.add_argument("--agent", required=True, help="ignorant, reactive, oracle, or a prior such as U(1,4)")
     t.add_argument("--epochs", type=int, default=None, help="training epochs (default 10 box-pushing, 20 AV)")
     t.add_argument("--seed", type=int, default=0)
@@ -192,10 +212,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reproduce)
 
     n = sub.add_parser("run", help="the scenario CLI per SUMO network: train on NETWORK, test on others")
-    n.add_argument("network", help="training network: bundled AV scenario name, .toml, .net.xml or .net.xml.gz")
-    n.add_argument("--test", action="append", default=None, metavar="NETWORK", help="test network (repeatable)")
-    n.add_argument("--agent", action="append", default=None,
-                   help="agent key (repeatable; default: ignorant, reactive, tN(4,0.5))")
+    n.add_argument(
+        "network", help="training network: bundled AV scenario name, .toml, .net.xml or .net.xml.gz"
+    )
+    n.add_argument(
+        "--test", action="append", default=None, metavar="NETWORK", help="test network (repeatable)"
+    )
+    n.add_argument(
+        "--agent",
+        action="append",
+        default=None,
+        help="agent key (repeatable; default: ignorant, reactive, tN(4,0.5))",
+    )
     n.add_argument("--epochs", type=int, default=None, help="training epochs (default 20)")
     n.add_argument("--episodes", type=_positive(int), default=10_000, help="evaluation episodes per network")
     n.add_argument("--seed", type=int, default=0)

@@ -1,11 +1,11 @@
 """``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing).
 
-    OUT/summary.json            every number, machine-readable (fractions, not percents)
-    OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
-    OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
-    OUT/findings.md             the paper's claims, checked against our numbers
-    OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
-    OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
+OUT/summary.json            every number, machine-readable (fractions, not percents)
+OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
+OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
+OUT/findings.md             the paper's claims, checked against our numbers
+OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
+OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
 """
 
 from __future__ import annotations
@@ -36,33 +36,39 @@ def findings(summary: dict) -> list[tuple[str, bool]]:
     for t in summary["test_envs"]:
         b, r = agents[best]["envs"][t], agents["reactive"]["envs"][t]
         out.append((f"{t}: best proactive {best} C Acc {b['c_acc']:.3f} >= 0.97", b["c_acc"] >= 0.97))
-        out.append((
-            f"{t}: C Acc {b['c_acc']:.3f} >= reactive {r['c_acc']:.3f} + 0.05", b["c_acc"] >= r["c_acc"] + 0.05
-        ))
+        out.append(
+            (
+                f"{t}: C Acc {b['c_acc']:.3f} >= reactive {r['c_acc']:.3f} + 0.05",
+                b["c_acc"] >= r["c_acc"] + 0.05,
+            )
+        )
         if "ignorant" in agents:
             i = agents["ignorant"]["envs"][t]
-            out.append((
-                f"{t}: violations {best} {b['violations']:.3f} < reactive {r['violations']:.3f} "
-                f"< ignorant {i['violations']:.3f}",
-                b["violations"] < r["violations"] < i["violations"],
-            ))
+            out.append(
+                (
+                    f"{t}: violations {best} {b['violations']:.3f} < reactive {r['violations']:.3f} "
+                    f"< ignorant {i['violations']:.3f}",
+                    b["violations"] < r["violations"] < i["violations"],
+                )
+            )
         if "oracle" in agents:
             o = agents["oracle"]["envs"][t]["reward"]
             for a, entry in agents.items():
                 if a in ("ignorant", "oracle", "reactive"):
                     continue
                 rw = entry["envs"][t]["reward"]
-                out.append((f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o)))
+                out.append(
+                    (f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o))
+                )
     return out
 
 
 def heatmaps(summary: dict, out: Path) -> Path | None:
     """Fig. 2: true constraints and the learned ones of ``reactive`` and the best proactive agent."""
-    from gridworld.graphics import constraint_grid, plot_heatmaps
-
     from av_clpf.domains import load_environment
     from av_clpf.experiment import agent_constraints
     from av_clpf.runs import load_run
+    from gridworld.graphics import constraint_grid, plot_heatmaps
 
     best = best_proactive(summary)
     shown = [a for a in ("reactive", best) if a and (out / "runs" / slug(a)).is_dir()]
@@ -116,8 +122,10 @@ def write_outputs(summary: dict, out: Path) -> None:
     checks = findings(summary)
     summary["findings"] = [{"claim": c, "holds": ok} for c, ok in checks]
     write_json(out / "summary.json", summary)
-    for n, (md, rows) in {"table1": (tables.table1_markdown, tables.table1_rows),
-                          "table2": (tables.table2_markdown, tables.table2_rows)}.items():
+    for n, (md, rows) in {
+        "table1": (tables.table1_markdown, tables.table1_rows),
+        "table2": (tables.table2_markdown, tables.table2_rows),
+    }.items():
         atomic_write(out / f"{n}.md", md(summary))
         atomic_write(out / f"{n}.csv", tables.csv_text(*rows(summary)))
     lines = [f"# Findings ({summary['domain']})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]

@@ -141,7 +141,9 @@ def load_run(run_dir: Path) -> tuple[RunSpec, ConstraintEnsemble | None, list[di
     if not models.is_file():
         raise InputError(f"{run_dir}: models.pt is missing")
     state = torch.load(models, map_location="cpu", weights_only=True)
-    ens = ConstraintEnsemble(prior, spec.train.learner, int(state["feature_dim"]), torch.Generator().manual_seed(0))
+    ens = ConstraintEnsemble(
+        prior, spec.train.learner, int(state["feature_dim"]), torch.Generator().manual_seed(0)
+    )
     ens.load_state_dict(state)
     ens.horizons = np.asarray(state["horizons"], dtype=np.int64)
     return spec, ens, epochs

@@ -18,4 +18,6 @@ def box_train():
 def tiny_train_config():
     from av_clpf.core.config import LearnerConfig, TrainConfig
 
-    return TrainConfig(epochs=2, episodes_per_epoch=30, learner=LearnerConfig(steps_per_epoch=15, ensemble_size=3))
+    return TrainConfig(
+        epochs=2, episodes_per_epoch=30, learner=LearnerConfig(steps_per_epoch=15, ensemble_size=3)
+    )

@@ -18,26 +18,68 @@ def av_clpf(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 
 def test_train_then_evaluate(tmp_path):
     run = tmp_path / "run"
-    p = av_clpf("train", "--domain", "box-pushing", "--scenario", "train", "--agent", "U(1,4)",
-                "--epochs", "1", "--seed", "1", "--human-beta", "0.5", "--out", str(run))
+    p = av_clpf(
+        "train",
+        "--domain",
+        "box-pushing",
+        "--scenario",
+        "train",
+        "--agent",
+        "U(1,4)",
+        "--epochs",
+        "1",
+        "--seed",
+        "1",
+        "--human-beta",
+        "0.5",
+        "--out",
+        str(run),
+    )
     assert p.returncode == 0, p.stderr
     metrics = json.loads((run / "metrics.json").read_text())
     assert len(metrics["epochs"]) == 1 and 0 <= metrics["epochs"][0]["c_acc"] <= 1
     assert (run / "models.pt").is_file()
     out = tmp_path / "eval.json"
     # From another working directory, on a test map: nothing depends on the cwd.
-    p = av_clpf("evaluate", str(run), "--scenario", "test2", "--episodes", "300", "--json", str(out), cwd=tmp_path)
+    p = av_clpf(
+        "evaluate", str(run), "--scenario", "test2", "--episodes", "300", "--json", str(out), cwd=tmp_path
+    )
     assert p.returncode == 0, p.stderr
     result = json.loads(out.read_text())
     assert result["env"] == "test2" and result["episodes"] == 300
-    assert {"violations", "violations_ci95", "reward", "reward_ci95", "c_acc", "c_precision", "c_recall"} <= set(result)
+    assert {
+        "violations",
+        "violations_ci95",
+        "reward",
+        "reward_ci95",
+        "c_acc",
+        "c_precision",
+        "c_recall",
+    } <= set(result)
 
 
 def test_reproduce_tiny(tmp_path):
     out = tmp_path / "rep"
-    p = av_clpf("reproduce", "box-pushing", "--out", str(out), "--epochs", "1", "--episodes", "200",
-                "--workers", "1", "--agent", "ignorant", "--agent", "reactive", "--agent", "tN(3,0.25)",
-                "--agent", "oracle")
+    p = av_clpf(
+        "reproduce",
+        "box-pushing",
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--episodes",
+        "200",
+        "--workers",
+        "1",
+        "--agent",
+        "ignorant",
+        "--agent",
+        "reactive",
+        "--agent",
+        "tN(3,0.25)",
+        "--agent",
+        "oracle",
+    )
     assert p.returncode == 0, p.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["domain"] == "box-pushing" and s["train_env"] == "train"
@@ -58,7 +100,10 @@ def test_reproduce_tiny(tmp_path):
         (["train", "--agent", "proactive", "--out", "X"], "unknown agent"),
         (["train", "--agent", "U(1,", "--out", "X"], "unknown agent"),
         (["train", "--agent", "reactive", "--scenario", "nope.map", "--out", "X"], "nope.map"),
-        (["train", "--agent", "reactive", "--scenario", "no-such-map", "--out", "X"], "unknown box-pushing scenario"),
+        (
+            ["train", "--agent", "reactive", "--scenario", "no-such-map", "--out", "X"],
+            "unknown box-pushing scenario",
+        ),
         (["train", "--agent", "reactive", "--human-eps", "0", "--out", "X"], "eps"),
         (["train", "--agent", "reactive", "--human-eps", "1.5", "--out", "X"], "eps"),
         (["train", "--agent", "reactive", "--epochs", "-1", "--out", "X"], "epochs"),
@@ -83,8 +128,24 @@ def test_malformed_map_names_file_line_column(tmp_path):
 
 def test_run_on_sumo_networks(tmp_path):
     out = tmp_path / "run"
-    p = av_clpf("run", "train", "--test", "test3", "--agent", "ignorant", "--agent", "tN(4,0.5)",
-                "--epochs", "1", "--episodes", "100", "--workers", "1", "--out", str(out))
+    p = av_clpf(
+        "run",
+        "train",
+        "--test",
+        "test3",
+        "--agent",
+        "ignorant",
+        "--agent",
+        "tN(4,0.5)",
+        "--epochs",
+        "1",
+        "--episodes",
+        "100",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    )
     assert p.returncode == 0, p.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["domain"] == "av" and s["train_env"] == "train" and s["test_envs"] == ["test3"]

@@ -24,9 +24,13 @@ def chain(n: int = 6, constrained: int = 4):
     c = np.zeros((n, 2), bool)
     c[constrained] = True
     env = Environment(
-        name="chain", mdp=mdp, feature_dim=1,
-        features=lambda s, a: np.c_[s].astype(np.float32), constraints=c,
-        intervene=lambda s, rng: np.zeros_like(s), sample_starts=lambda rng, k: np.zeros(k, np.int64),
+        name="chain",
+        mdp=mdp,
+        feature_dim=1,
+        features=lambda s, a: np.c_[s].astype(np.float32),
+        constraints=c,
+        intervene=lambda s, rng: np.zeros_like(s),
+        sample_starts=lambda rng, k: np.zeros(k, np.int64),
         max_steps=20,
     )
     return env
@@ -54,24 +58,33 @@ def test_expected_violations_on_a_chain():
 def test_human_is_reactive_at_h1_and_proactive_beyond():
     env = chain()
     policy = np.zeros(env.mdp.num_states, np.int64)
-    p1 = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=1", beta=(1.0,)), env).intervention_probability(policy)
+    p1 = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=1", beta=(1.0,)), env).intervention_probability(
+        policy
+    )
     np.testing.assert_allclose(p1, [0, 0, 0, 0, 1 - np.exp(-1.0), 0])
-    p3 = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=3", beta=(1.0,)), env).intervention_probability(policy)
+    p3 = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=3", beta=(1.0,)), env).intervention_probability(
+        policy
+    )
     assert p3[0] == 0 and p3[1] == 0  # nothing foreseeable within 3 pairs: sparse
     # By hand: from 2 the observer expects 0.9 violations (it may stay put w.p. eps at 3);
     # from 3, 1 certain violation at 4 plus 0.1 more if it lingers there; from 4, exactly 1.
     np.testing.assert_allclose(p3[2:5], 1 - np.exp(-np.array([0.9, 1.1, 1.0])))
-    p_hi = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=3", beta=(2.0,)), env).intervention_probability(policy)
+    p_hi = SimulatedHuman(HumanConfig(eps=0.1, horizon="H=3", beta=(2.0,)), env).intervention_probability(
+        policy
+    )
     assert np.all(p_hi >= p3) and p_hi[3] > p3[3]  # monotone in beta
 
 
 def test_horizon_distribution_averages_eq5():
     env = chain()
     policy = np.zeros(env.mdp.num_states, np.int64)
-    mixed = SimulatedHuman(HumanConfig(horizon="U(1,3)", beta=(1.0, 2.0)), env).intervention_probability(policy)
+    mixed = SimulatedHuman(HumanConfig(horizon="U(1,3)", beta=(1.0, 2.0)), env).intervention_probability(
+        policy
+    )
     parts = [
         SimulatedHuman(HumanConfig(horizon=f"H={h}", beta=(b,)), env).intervention_probability(policy)
-        for h in (1, 2, 3) for b in (1.0, 2.0)
+        for h in (1, 2, 3)
+        for b in (1.0, 2.0)
     ]
     np.testing.assert_allclose(mixed, np.mean(parts, axis=0))
 

@@ -26,7 +26,9 @@ def test_stratified_member_horizons_cover_the_prior():
     assert set(parse_prior("H=1").member_horizons(4)) == {1}
 
 
-@pytest.mark.parametrize("bad", ["U(4,1)", "U(0,3)", "H=0", "H=1.5", "tN(3,0)", "N(3,1)", "U(1,", "", "tN(a,b)"])
+@pytest.mark.parametrize(
+    "bad", ["U(4,1)", "U(0,3)", "H=0", "H=1.5", "tN(3,0)", "N(3,1)", "U(1,", "", "tN(a,b)"]
+)
 def test_malformed_priors_raise_input_error(bad):
     with pytest.raises(InputError, match="prior"):
         parse_prior(bad)

@@ -46,7 +46,9 @@ def test_bound_holds_where_the_proof_premises_hold():
         v_star = evaluate(p, c.astype(float), pi_star)
         v_hat_true = evaluate(p, c.astype(float), pi_hat)
         premise_18 = evaluate(p, c_hat.astype(float), pi_star) - v_star <= alpha * horizon * v_star + 1e-12
-        premise_17 = v_hat_true - evaluate(p, c_hat.astype(float), pi_hat) <= alpha * horizon * v_hat_true + 1e-12
+        premise_17 = (
+            v_hat_true - evaluate(p, c_hat.astype(float), pi_hat) <= alpha * horizon * v_hat_true + 1e-12
+        )
         ok = premise_17 & premise_18
         bound = (1 + alpha * horizon) / (1 - alpha * horizon) * v_star
         assert np.all(v_hat_true[ok] <= bound[ok] + 1e-9)

@@ -17,7 +17,9 @@ def test_training_is_deterministic(box_train, tiny_train_config):
     c = train_agent(box_train, "U(1,4)", HumanConfig(), tiny_train_config, seed=4, progress=False)
     strip = lambda r: [{k: v for k, v in e.items() if k != "seconds"} for e in r.epochs]  # noqa: E731
     assert strip(a) == strip(b)
-    np.testing.assert_array_equal(predict_constraints(a.ensemble, box_train), predict_constraints(b.ensemble, box_train))
+    np.testing.assert_array_equal(
+        predict_constraints(a.ensemble, box_train), predict_constraints(b.ensemble, box_train)
+    )
     assert strip(a) != strip(c)
 
 

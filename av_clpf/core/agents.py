@@ -13,7 +13,16 @@ from av_clpf.errors import InputError
 
 BASELINES = ("ignorant", "oracle")
 AGENTS = {
-    "box-pushing": ("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3,1.0)", "tN(3,0.25)", "oracle"),
+    "box-pushing": (
+        "ignorant",
+        "reactive",
+        "U(1,4)",
+        "U(1,5)",
+        "U(1,6)",
+        "tN(3,1.0)",
+        "tN(3,0.25)",
+        "oracle",
+    ),
     "av": ("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3.5,2.5)", "tN(4,0.5)", "oracle"),
 }
 """The agents of the paper's Tables I and II per domain, plus ``oracle``."""

@@ -146,9 +146,7 @@ class ConstraintEnsemble:
             (loss_f + cfg.ordering_weight * loss_c).sum().backward()
             self.optimizer.step()
         probs = self.member_intervention_probs(data, features)
-        self.weights = member_weights(
-            probs, data.n1, data.n0, cfg.member_weighting, cfg.weight_temperature
-        )
+        self.weights = member_weights(probs, data.n1, data.n0, cfg.member_weighting, cfg.weight_temperature)
         return {"loss_f": loss_f.detach().numpy().tolist(), "loss_c": loss_c.detach().numpy().tolist()}
 
     # -- prediction ------------------------------------------------------------------------

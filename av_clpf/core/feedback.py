@@ -84,7 +84,9 @@ def collect_feedback(
     )
 
 
-def occupancy_weights(mdp: TabularMDP, policy: np.ndarray, starts: np.ndarray, h_max: int) -> list[sp.csr_matrix]:
+def occupancy_weights(
+    mdp: TabularMDP, policy: np.ndarray, starts: np.ndarray, h_max: int
+) -> list[sp.csr_matrix]:
     """W_h for h = 1..h_max: [len(starts), S] cumulative h-step occupancies under pi (eq. 6).
 
     Mass that reaches a terminal state stops there (terminal pairs cost nothing).
@@ -128,9 +130,16 @@ class FeedbackData:
         pair = np.arange(self.mdp.num_states) * self.mdp.num_actions + policy
         pair[self.mdp.terminal] = -1
         self._blocks.append(
-            {"rows": rows, "n1": n1, "n0": n0, "weights": weights, "pair": pair,
-             "visit_row": inverse, "visit_label": feedback.labels.copy(),
-             "p_true": None if true_probability is None else true_probability[rows]}
+            {
+                "rows": rows,
+                "n1": n1,
+                "n0": n0,
+                "weights": weights,
+                "pair": pair,
+                "visit_row": inverse,
+                "visit_label": feedback.labels.copy(),
+                "p_true": None if true_probability is None else true_probability[rows],
+            }
         )
 
     @property
@@ -174,7 +183,8 @@ class FeedbackData:
             visit_row=visit_row,
             visit_label=np.concatenate([b["visit_label"] for b in blocks]),
             true_probability=(
-                None if any(b["p_true"] is None for b in blocks)
+                None
+                if any(b["p_true"] is None for b in blocks)
                 else np.concatenate([b["p_true"] for b in blocks])
             ),
         )

@@ -17,7 +17,9 @@ from torch.nn import functional as F
 class BatchedMLP(nn.Module):
     """K independent ReLU MLPs evaluated together; output is one logit per input."""
 
-    def __init__(self, members: int, in_dim: int, hidden: tuple[int, ...], generator: torch.Generator) -> None:
+    def __init__(
+        self, members: int, in_dim: int, hidden: tuple[int, ...], generator: torch.Generator
+    ) -> None:
         super().__init__()
         dims = (in_dim, *hidden, 1)
         self.weights = nn.ParameterList()
@@ -52,8 +54,13 @@ class Adam:
     every worker process; this is the same update rule without that import.
     """
 
-    def __init__(self, params: list[torch.Tensor], lr: float, betas: tuple[float, float] = (0.9, 0.999),
-                 eps: float = 1e-8) -> None:
+    def __init__(
+        self,
+        params: list[torch.Tensor],
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
         self.params = list(params)
         self.lr, self.betas, self.eps = lr, betas, eps
         self.m = [torch.zeros_like(p) for p in self.params]

@@ -1,12 +1,12 @@
 """Algorithm 1 (MB-CLPF): collect feedback, aggregate, train, re-plan with R^T.
 
-    pi_0 <- ComputePolicy(D, R)
-    for i = 0, 1, ...:
-        F_i <- CollectInterventionFeedback(pi_i, K)        # feedback.collect_feedback
-        D <- D u (F_i, pi_i)                               # feedback.FeedbackData.add
-        Train(C_theta1, I_theta2; D, h)                     # ensemble.ConstraintEnsemble.fit
-        R^T <- w_R R + w_I I-hat + w_E E                    # training_reward
-        pi_{i+1} <- CalculatePolicy(D, R^T)
+pi_0 <- ComputePolicy(D, R)
+for i = 0, 1, ...:
+    F_i <- CollectInterventionFeedback(pi_i, K)        # feedback.collect_feedback
+    D <- D u (F_i, pi_i)                               # feedback.FeedbackData.add
+    Train(C_theta1, I_theta2; D, h)                     # ensemble.ConstraintEnsemble.fit
+    R^T <- w_R R + w_I I-hat + w_E E                    # training_reward
+    pi_{i+1} <- CalculatePolicy(D, R^T)
 """
 
 from __future__ import annotations
@@ -54,8 +54,9 @@ def intervention_penalty(
             cv = expected_violations(mdp, costs, policy, int(h) - 1)
             tail = cv[-1]
         cv_a = costs + mdp.transitions.expectation(tail)
-        logits = ensemble.intervention_model(torch.from_numpy(cv_a.reshape(1, -1, 1).astype(np.float32)).expand(
-            len(ensemble.horizons), -1, -1))[k]
+        logits = ensemble.intervention_model(
+            torch.from_numpy(cv_a.reshape(1, -1, 1).astype(np.float32)).expand(len(ensemble.horizons), -1, -1)
+        )[k]
         prob += ensemble.weights[k] * torch.sigmoid(logits).detach().numpy().reshape(cv_a.shape)
     return -(prob > mu).astype(np.float64)
 

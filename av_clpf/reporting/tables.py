@@ -17,6 +17,10 @@ def _paper(x: float | None) -> str:
     return "—" if x is None else f"{x:g}"
 
 
+def _auc_pair(m: dict) -> str:
+    return f"{_pct(m.get('i_auc'))} ({_pct(m.get('i_auc_true'))})"
+
+
 def _epoch(entry: dict, epoch: int) -> dict | None:
     for e in entry["epochs"]:
         if e["epoch"] == epoch:
@@ -57,20 +61,29 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
                     cells.append("")
             rows.append([agent, label] + cells)
         final = entry["epochs"][-1]
-        rows.append([agent, "I AUC (true)"] + [
-            f"{_pct((_epoch(entry, e) or {}).get('i_auc'))} ({_pct((_epoch(entry, e) or {}).get('i_auc_true'))})"
-            for e in epochs] + [""] * len(tests))
-        rows.append([agent, "C F1"] + [_pct((_epoch(entry, e) or {}).get("c_f1")) for e in epochs]
-                    + [_pct(entry["envs"][t]["c_f1"]) for t in tests])
-        rows.append([agent, "interventions/visit"] + [
-            f"{(_epoch(entry, e) or {}).get('intervention_rate', float('nan')):.3f}" for e in epochs
-        ] + [""] * len(tests))
+        rows.append(
+            [agent, "I AUC (true)"]
+            + [_auc_pair(_epoch(entry, e) or {}) for e in epochs]
+            + [""] * len(tests)
+        )
+        rows.append(
+            [agent, "C F1"]
+            + [_pct((_epoch(entry, e) or {}).get("c_f1")) for e in epochs]
+            + [_pct(entry["envs"][t]["c_f1"]) for t in tests]
+        )
+        rows.append(
+            [agent, "interventions/visit"]
+            + [f"{(_epoch(entry, e) or {}).get('intervention_rate', float('nan')):.3f}" for e in epochs]
+            + [""] * len(tests)
+        )
         del final
     ref_entry = next((e for e in summary["agents"].values() if e["epochs"]), None)
     if ref_entry is not None:
-        rows.append(["(predict no constraint)", "C Acc"]
-                    + [_pct((_epoch(ref_entry, e) or {}).get("c_acc_none")) for e in epochs]
-                    + [_pct(ref_entry["envs"][t]["c_acc_none"]) for t in tests])
+        rows.append(
+            ["(predict no constraint)", "C Acc"]
+            + [_pct((_epoch(ref_entry, e) or {}).get("c_acc_none")) for e in epochs]
+            + [_pct(ref_entry["envs"][t]["c_acc_none"]) for t in tests]
+        )
     return header, rows
 
 

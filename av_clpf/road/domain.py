@@ -47,6 +47,7 @@ from av_clpf.road.mdp import NUM_ACTIONS, NUM_DIRECTIONS, NUM_MODULATIONS, RoadM
 from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
+
 def feature_names(config: AVConfig) -> tuple[str, ...]:
     """Names of the columns of phi(s, a) (see module docstring)."""
     return (
