@@ -48,12 +48,19 @@ def _median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]
 
 @contextlib.contextmanager
 def _capture_stdout_fd() -> Iterator[list[bytes]]:
-    """Capture what C++ code writes to file descriptor 1 (mdpsolver's verbose log)."""
+    """Capture what C++ code writes to file descriptor 1 (mdpsolver's verbose log).
+
+    Where that is not possible the log goes to stdout and nothing is captured.
+    """
     captured: list[bytes] = []
-    libc = ctypes.CDLL(None)
-    sys.stdout.flush()
-    libc.fflush(None)
-    saved = os.dup(1)
+    try:
+        libc = ctypes.CDLL(None)
+        sys.stdout.flush()
+        libc.fflush(None)
+        saved = os.dup(1)
+    except (OSError, AttributeError, ValueError):
+        yield captured
+        return
     with tempfile.TemporaryFile() as tmp:
         os.dup2(tmp.fileno(), 1)
         try:

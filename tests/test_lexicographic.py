@@ -121,6 +121,11 @@ def test_hand_checked_tie_break_by_secondary() -> None:
     assert lex.policy.tolist() == [1]
     assert lexicographic(mdp, [r1, r2], [0.49], tol=TOL).policy.tolist() == [1]
     assert lexicographic(mdp, [r1, r2], [0.5], tol=TOL).policy.tolist() == [2]
+    # A primary gap far below any slack of interest still counts with slack 0.
+    r1_close = np.array([[1.0, 1.0, 1.0 - 1e-5]])
+    kept = lexicographic(mdp, [r1_close, r2], [0.0], tol=TOL).action_masks[1]
+    assert kept.tolist() == [[True, True, False]]
+    assert lexicographic(mdp, [r1_close, r2], [1e-5], tol=TOL).policy.tolist() == [2]
 
 
 def test_lexicographic_input_errors() -> None:

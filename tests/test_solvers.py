@@ -250,3 +250,22 @@ def test_scalarize() -> None:
     np.testing.assert_array_equal(scalarize([r1, r2], [0.25, 0.75]), 0.25 + 0.75 * r2)
     with pytest.raises(ValueError):
         scalarize([r1], [0.5, 0.5])
+
+
+def test_bench_encoding_of_masks_and_terminals_for_mdpsolver() -> None:
+    """The benchmark's mdpsolver encoding (masked actions copied, terminals as self-loops) keeps V*."""
+    mdpsolver = pytest.importorskip("mdpsolver")
+    from av_clpf.bench import _mdpsolver_lists, format_solver_bench
+
+    mdp = _messy(4, n=80)
+    rewards, prob, succ = _mdpsolver_lists(mdp)
+    m = mdpsolver.model()
+    m.mdp(discount=mdp.discount, rewards=rewards, tranMatProbs=prob, tranMatColumns=succ)
+    m.solve(algorithm="pi", tolerance=1e-9, parallel=False)
+    np.testing.assert_allclose(np.array(m.getValueVector()), solve(mdp, tol=1e-9).values, atol=1e-6)
+    row = {"solver": "x", "seconds": 0.5, "iterations": None}
+    rows = [row, {**row, "build_seconds": 1.0, "warm_seconds": 0.1}]
+    entry = {"shape": (1, 2, 3), "discount": 0.9, "rows": rows, "fastest": ("x", "x"), "ratio": 1.0,
+             "max_value_diff": 0.0, "to_list_seconds": 0.0}
+    text = format_solver_bench({"tol": 1e-6, "repeats": 1, "notes": ["n"], "mdps": {"m": entry}})
+    assert "note: n" in text and "ratio x / x = 1.000" in text

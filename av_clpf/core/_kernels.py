@@ -2,13 +2,12 @@
 
 Determinism: every state's row is computed by one thread with the same
 floating-point operations in the same order, and the only cross-state
-reductions are min/max (per fixed chunk, then over chunks), so results are
-bit-identical for any thread count and between the serial and parallel builds
-of a kernel. No ``fastmath``: it would let LLVM reorder the sums.
+reductions are min and max (exact in any order), so results are bit-identical
+for any thread count and between the serial and parallel build of a kernel.
+No ``fastmath``: it would let LLVM reorder the sums.
 
-Each kernel is compiled twice, as ``NAME`` (parallel) and ``NAME_serial``:
-small MDPs (and single sweeps, which are too short to amortize a parallel
-region) run serially.
+Most kernels are compiled twice, as ``NAME`` (parallel) and ``NAME_serial``;
+small MDPs run serially because a parallel region costs more than their work.
 """
 
 from __future__ import annotations
@@ -18,120 +17,145 @@ import types
 import numba as nb
 import numpy as np
 
-CHUNKS = 64
-"""Fixed number of row blocks for the min/max reductions (independent of the thread count)."""
 
+def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, policy):  # pragma: no cover
+    """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) and its greedy policy (in place).
 
-def _bellman(
-    succ, prob, rewards, mask, terminal, discount, values, v_out, policy,
-    rows_succ, rows_prob, rows_reward, write_rows, q, write_q,
-):  # pragma: no cover - compiled
-    """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) with its greedy policy.
-
-    Fused extras: the greedy policy's rows (``write_rows``, for evaluation
-    sweeps) and Q itself (``write_q``); terminal states get V = 0, zero rows
-    and Q = 0 on their valid actions. Masked actions are excluded with a select
-    rather than a branch (a branch costs about 1.5x here). Returns
-    (min, max) of T V - V.
+    Terminal states get V = 0 and their first valid action. Masked actions are
+    excluded with a select, not a branch (which costs ~1.5x), and the arrays are
+    walked flat. Returns (min, max) of T V - V and the number of states whose
+    greedy action differs from ``policy`` on entry. Keep this loop lean: even
+    unexecuted extra work in it (gathering rows) measured ~50% slower.
     """
     n_s, n_a, n_k = succ.shape
-    step = (n_s + CHUNKS - 1) // CHUNKS
-    los = np.empty(CHUNKS)
-    his = np.empty(CHUNKS)
-    for c in nb.prange(CHUNKS):
-        lo = np.inf
-        hi = -np.inf
-        for s in range(c * step, min(n_s, (c + 1) * step)):
-            live = not terminal[s]
-            best = -np.inf
-            best_a = -1
+    sf = succ.reshape(-1)
+    pf = prob.reshape(-1)
+    rf = rewards.reshape(-1)
+    mf = mask.reshape(-1)
+    lo = np.inf
+    hi = -np.inf
+    changes = 0
+    for s in nb.prange(n_s):
+        best = -np.inf
+        best_a = -1
+        j = s * n_a
+        for a in range(n_a):
+            # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, ~25% faster.
+            # Spelling out more cases, or a helper function, measured slower.
+            base = (j + a) * n_k
+            acc = 0.0
+            if n_k == 3:
+                acc += pf[base] * values[sf[base]]
+                acc += pf[base + 1] * values[sf[base + 1]]
+                acc += pf[base + 2] * values[sf[base + 2]]
+            else:
+                for k in range(n_k):
+                    acc += pf[base + k] * values[sf[base + k]]
+            x = rf[j + a] + discount * acc
+            x = x if mf[j + a] else -np.inf
+            if x > best:
+                best = x
+                best_a = a
+        live = not terminal[s]
+        if best_a < 0 or not live:  # terminal, or every valid Q is -inf / nan
+            best_a = 0
             for a in range(n_a):
-                acc = 0.0
-                for k in range(n_k):
-                    acc += prob[s, a, k] * values[succ[s, a, k]]
-                x = rewards[s, a] + discount * acc
-                x = x if mask[s, a] else -np.inf
-                if write_q:
-                    q[s, a] = x if live else (0.0 if mask[s, a] else -np.inf)
-                if x > best or (best_a < 0 and mask[s, a]):
-                    best = x
+                if mf[j + a]:
                     best_a = a
-            if not live:
-                best = 0.0
-                best_a = -1
-                for a in range(n_a):
-                    if mask[s, a]:
-                        best_a = a
-                        break
-            if best_a < 0:  # no valid action (only terminal states may lack one)
-                best_a = 0
-            policy[s] = best_a
-            v_out[s] = best
-            d = best - values[s]
-            lo = min(lo, d)
-            hi = max(hi, d)
-            if write_rows:
-                for k in range(n_k):
-                    rows_succ[s, k] = succ[s, best_a, k]
-                    rows_prob[s, k] = prob[s, best_a, k] if live else 0.0
-                rows_reward[s] = rewards[s, best_a] if live else 0.0
-        los[c] = lo
-        his[c] = hi
-    return los.min(), his.max()
+                    break
+        if not live:
+            best = 0.0
+        changes += 1 if policy[s] != best_a else 0
+        policy[s] = best_a
+        v_out[s] = best
+        d = best - values[s]
+        lo = min(lo, d)
+        hi = max(hi, d)
+    return lo, hi, changes
 
 
-def _myopic(
-    succ, prob, rewards, mask, terminal, v_out, policy, rows_succ, rows_prob, rows_reward,
-):  # pragma: no cover - compiled
-    """T V for V = 0, which needs no transitions: max_a R(s, a) (rows sum to one).
+def _q_values(succ, prob, rewards, mask, terminal, discount, values, q):  # pragma: no cover - compiled
+    """Q_V(s, a) = R(s, a) + gamma sum_k p V(succ); -inf on masked actions, 0 on valid terminal ones.
 
-    Also gathers the greedy (myopic) policy's rows; returns (min, max) of T V - V = T V.
+    Same operations in the same order as :func:`_bellman`, so max_a Q_V(s, a) is bit-equal to (T V)(s).
     """
     n_s, n_a, n_k = succ.shape
-    step = (n_s + CHUNKS - 1) // CHUNKS
-    los = np.empty(CHUNKS)
-    his = np.empty(CHUNKS)
-    for c in nb.prange(CHUNKS):
-        lo = np.inf
-        hi = -np.inf
-        for s in range(c * step, min(n_s, (c + 1) * step)):
-            live = not terminal[s]
-            best = -np.inf
-            best_a = -1
-            for a in range(n_a):
-                x = rewards[s, a] if mask[s, a] else -np.inf
-                if x > best or (best_a < 0 and mask[s, a]):
-                    best = x
-                    best_a = a
-            if not live:
-                best = 0.0
-                best_a = -1
-                for a in range(n_a):
-                    if mask[s, a]:
-                        best_a = a
-                        break
-            if best_a < 0:
-                best_a = 0
-            policy[s] = best_a
-            v_out[s] = best
-            lo = min(lo, best)
-            hi = max(hi, best)
+    sf = succ.reshape(-1)
+    pf = prob.reshape(-1)
+    for s in nb.prange(n_s):
+        live = not terminal[s]
+        for a in range(n_a):
+            base = (s * n_a + a) * n_k
+            acc = 0.0
             for k in range(n_k):
-                rows_succ[s, k] = succ[s, best_a, k]
-                rows_prob[s, k] = prob[s, best_a, k] if live else 0.0
-            rows_reward[s] = rewards[s, best_a] if live else 0.0
-        los[c] = lo
-        his[c] = hi
-    return los.min(), his.max()
+                acc += pf[base + k] * values[sf[base + k]]
+            x = rewards[s, a] + discount * acc
+            if not mask[s, a]:
+                x = -np.inf
+            elif not live:
+                x = 0.0
+            q[s, a] = x
+
+
+def _myopic(rewards, mask, terminal, v_out, policy):  # pragma: no cover - compiled
+    """T V for V = 0, which reads no transitions: (T 0)(s) = max_a R(s, a), and its greedy policy.
+
+    Returns (min, max) of T V - V = T V.
+    """
+    n_s, n_a = rewards.shape
+    lo = np.inf
+    hi = -np.inf
+    for s in nb.prange(n_s):
+        best = -np.inf
+        best_a = -1
+        for a in range(n_a):
+            x = rewards[s, a] if mask[s, a] else -np.inf
+            if x > best:
+                best = x
+                best_a = a
+        live = not terminal[s]
+        if best_a < 0 or not live:
+            best_a = 0
+            for a in range(n_a):
+                if mask[s, a]:
+                    best_a = a
+                    break
+        if not live:
+            best = 0.0
+        policy[s] = best_a
+        v_out[s] = best
+        lo = min(lo, best)
+        hi = max(hi, best)
+    return lo, hi
+
+
+def _valid_min(rewards, mask):  # pragma: no cover - compiled
+    """min R(s, a) over valid actions (inf if there are none)."""
+    n_s, n_a = rewards.shape
+    lo = np.inf
+    for s in nb.prange(n_s):
+        m = np.inf
+        for a in range(n_a):
+            x = rewards[s, a] if mask[s, a] else np.inf
+            m = min(m, x)
+        lo = min(lo, m)
+    return lo
 
 
 def _policy_rows(
-    succ, prob, rewards, terminal, policy, rows_succ, rows_prob, rows_reward,
+    succ, prob, rewards, terminal, policy, rows_action, rows_succ, rows_prob, rows_reward,
 ):  # pragma: no cover - compiled
-    """Gather a policy's rows into contiguous [S, K] arrays; terminal rows are zeroed."""
+    """Gather a policy's rows into contiguous [S, K] arrays (terminal rows zeroed).
+
+    Only rows whose ``rows_action`` differs from ``policy`` are gathered (late in
+    policy iteration few actions change); ``rows_action`` is updated.
+    """
     n_s, _, n_k = succ.shape
     for s in nb.prange(n_s):
         a = policy[s]
+        if rows_action[s] == a:
+            continue
+        rows_action[s] = a
         live = not terminal[s]
         for k in range(n_k):
             rows_succ[s, k] = succ[s, a, k]
@@ -142,88 +166,49 @@ def _policy_rows(
 def _sweep(rows_succ, rows_prob, rows_reward, discount, values, v_out):  # pragma: no cover - compiled
     """One Jacobi sweep V'(s) = R_pi(s) + gamma sum_k p V(succ); returns (min, max) of V' - V."""
     n_s, n_k = rows_succ.shape
-    step = (n_s + CHUNKS - 1) // CHUNKS
-    los = np.empty(CHUNKS)
-    his = np.empty(CHUNKS)
-    for c in nb.prange(CHUNKS):
-        lo = np.inf
-        hi = -np.inf
-        for s in range(c * step, min(n_s, (c + 1) * step)):
-            acc = 0.0
+    sf = rows_succ.reshape(-1)
+    pf = rows_prob.reshape(-1)
+    lo = np.inf
+    hi = -np.inf
+    for s in nb.prange(n_s):
+        base = s * n_k
+        acc = 0.0
+        if n_k == 3:
+            acc += pf[base] * values[sf[base]]
+            acc += pf[base + 1] * values[sf[base + 1]]
+            acc += pf[base + 2] * values[sf[base + 2]]
+        else:
             for k in range(n_k):
-                acc += rows_prob[s, k] * values[rows_succ[s, k]]
-            x = rows_reward[s] + discount * acc
-            v_out[s] = x
-            d = x - values[s]
-            lo = min(lo, d)
-            hi = max(hi, d)
-        los[c] = lo
-        his[c] = hi
-    return los.min(), his.max()
+                acc += pf[base + k] * values[sf[base + k]]
+        x = rows_reward[s] + discount * acc
+        v_out[s] = x
+        d = x - values[s]
+        lo = min(lo, d)
+        hi = max(hi, d)
+    return lo, hi
 
 
-def _evaluate(
-    rows_succ, rows_prob, rows_reward, discount, values, work, threshold, max_sweeps,
-):  # pragma: no cover - compiled
-    """Jacobi sweeps on policy rows until span(V' - V) <= threshold or ``max_sweeps``.
-
-    ``values`` holds the result on return; ``work`` is scratch of the same size.
-    Returns (sweeps, min, max) of the last sweep's V' - V.
-    """
-    n_s, n_k = rows_succ.shape
-    step = (n_s + CHUNKS - 1) // CHUNKS
-    los = np.empty(CHUNKS)
-    his = np.empty(CHUNKS)
-    lo = -np.inf
-    hi = np.inf
-    n = 0
-    while n < max_sweeps:
-        src = values if n % 2 == 0 else work
-        dst = work if n % 2 == 0 else values
-        for c in nb.prange(CHUNKS):
-            clo = np.inf
-            chi = -np.inf
-            for s in range(c * step, min(n_s, (c + 1) * step)):
-                acc = 0.0
-                for k in range(n_k):
-                    acc += rows_prob[s, k] * src[rows_succ[s, k]]
-                x = rows_reward[s] + discount * acc
-                dst[s] = x
-                d = x - src[s]
-                clo = min(clo, d)
-                chi = max(chi, d)
-            los[c] = clo
-            his[c] = chi
-        lo = los.min()
-        hi = his.max()
-        n += 1
-        if hi - lo <= threshold:
-            break
-    if n % 2 == 1:
-        values[:] = work
-    return n, lo, hi
-
-
-def _compile(fn, parallel: bool):
+def _compile(fn: types.FunctionType, parallel: bool) -> nb.core.registry.CPUDispatcher:
     """njit ``fn`` under a name of its own per variant.
 
     numba's on-disk cache keys entries by function name and line, not by the
     ``parallel`` flag, so two builds of one function would share (and clobber)
-    a cache entry; a renamed copy gets its own.
+    one cache entry; a renamed copy gets its own.
     """
     suffix = "_parallel" if parallel else "_serial"
-    clone = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+    clone = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__)
     clone.__qualname__ = fn.__qualname__ + suffix
     return nb.njit(parallel=parallel, cache=True)(clone)
 
 
 bellman = _compile(_bellman, parallel=True)
 bellman_serial = _compile(_bellman, parallel=False)
+q_values = _compile(_q_values, parallel=True)
+q_values_serial = _compile(_q_values, parallel=False)
 myopic = _compile(_myopic, parallel=True)
 myopic_serial = _compile(_myopic, parallel=False)
+valid_min = _compile(_valid_min, parallel=False)
 policy_rows = _compile(_policy_rows, parallel=True)
 policy_rows_serial = _compile(_policy_rows, parallel=False)
 sweep = _compile(_sweep, parallel=True)
-_sweep_serial = _compile(_sweep, parallel=False)
-evaluate = _compile(_evaluate, parallel=True)
-evaluate_serial = _compile(_evaluate, parallel=False)
+sweep_serial = _compile(_sweep, parallel=False)

@@ -15,10 +15,12 @@ Q_V + g (min(d) + max(d)) / 2, which is the ``q`` returned, so ``values`` is
 exactly its row maximum and ``policy`` its argmax. Terminal states keep V = 0 exactly.
 
 Speed: a Bellman backup streams all of T (45 bytes per (s, a) with K = 3), so
-modified policy iteration does few of them and evaluates each greedy policy with
-cheap Jacobi sweeps over its contiguous [S, K] rows, stopping a policy's
-evaluation once its sweep span falls below ``sweep_ratio`` times the span of
-the last backup. Q is only materialized when ``Solution.q`` is first read.
+modified policy iteration does few of them (about as few as policy iteration)
+and evaluates each greedy policy with cheap Jacobi sweeps over its contiguous
+[S, K] rows (re-gathered only where the action changed), stopping once the
+sweep span falls below a fraction of the last backup's span that shrinks as
+the policy settles. From V = 0 the first backup reads only the rewards. Q is
+only materialized when ``Solution.q`` is first read.
 """
 
 from __future__ import annotations
@@ -82,41 +84,63 @@ class _Workspace:
         par_sweep = n * k >= PARALLEL_SWEEP_MIN_ENTRIES if parallel is None else parallel
         self._bellman = _kernels.bellman if par_backup else _kernels.bellman_serial
         self._myopic = _kernels.myopic if par_backup else _kernels.myopic_serial
+        self._q_values = _kernels.q_values if par_backup else _kernels.q_values_serial
         self._policy_rows = _kernels.policy_rows if par_backup else _kernels.policy_rows_serial
-        self._evaluate = _kernels.evaluate if par_sweep else _kernels.evaluate_serial
+        self._sweep = _kernels.sweep if par_sweep else _kernels.sweep_serial
         self.policy = np.empty(n, dtype=np.int64)
         self.rows = (np.empty((n, k), np.int32), np.empty((n, k)), np.empty(n))
+        self.rows_action = np.full(n, -1, dtype=np.int64)
         self.work = np.empty(n)
-        self._no_q = np.empty((0, 0))
 
-    def backup(self, values: np.ndarray, out: np.ndarray, write_rows: bool = False) -> tuple[float, float]:
-        """out = T values, greedy policy (and its rows); returns (min, max) of out - values."""
-        return self._bellman(
+    def backup(self, values: np.ndarray, out: np.ndarray, rows: bool = False) -> tuple[float, float, int]:
+        """out = T values, greedy policy (and its rows); returns (min, max) of out - values, #changed."""
+        lo, hi, changes = self._bellman(
             self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, out,
-            self.policy, *self.rows, write_rows, self._no_q, False,
+            self.policy,
         )
+        if rows:
+            self.policy_rows(self.policy)
+        return lo, hi, changes
 
     def myopic(self, out: np.ndarray) -> tuple[float, float]:
         """out = T 0 (no transition reads), greedy policy and its rows."""
-        return self._myopic(
-            self.succ, self.prob, self.rewards, self.mask, self.terminal, out, self.policy, *self.rows
-        )
+        lo, hi = self._myopic(self.rewards, self.mask, self.terminal, out, self.policy)
+        self.policy_rows(self.policy)
+        return lo, hi
+
+    def valid_min(self) -> float:
+        """min R(s, a) over valid actions."""
+        return float(_kernels.valid_min(self.rewards, self.mask))
 
     def policy_rows(self, policy: np.ndarray) -> None:
-        self._policy_rows(self.succ, self.prob, self.rewards, self.terminal, policy, *self.rows)
+        """Make ``rows`` those of ``policy`` (re-gathering only the rows whose action changed)."""
+        self._policy_rows(
+            self.succ, self.prob, self.rewards, self.terminal, policy, self.rows_action, *self.rows
+        )
 
     def evaluate(self, values: np.ndarray, threshold: float, max_sweeps: int) -> tuple[int, float, float]:
         """Jacobi sweeps on the current rows, in place; returns (sweeps, min, max) of the last change."""
-        return self._evaluate(*self.rows, self.discount, values, self.work, threshold, max_sweeps)
+        # A loop in numba around the sweeps measured no faster (and compiles slowly).
+        src, dst = values, self.work
+        n, lo, hi = 0, -np.inf, np.inf
+        while n < max_sweeps:
+            lo, hi = self._sweep(*self.rows, self.discount, src, dst)
+            n += 1
+            src, dst = dst, src
+            if hi - lo <= threshold:
+                break
+        if src is not values:
+            values[:] = src
+        return n, lo, hi
+
+    def release(self) -> None:
+        """Drop the evaluation buffers (a lazy ``Solution.q`` keeps this workspace alive)."""
+        self.rows = self.rows_action = self.work = None
 
     def q_of(self, values: np.ndarray, shift: float) -> np.ndarray:
         """Q_V(s, a) + shift on the valid actions of non-terminal states (fresh buffers)."""
-        n, a = self.rewards.shape
-        q = np.empty((n, a))
-        self._bellman(
-            self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, np.empty(n),
-            np.empty(n, np.int64), *self.rows, False, q, True,
-        )
+        q = np.empty(self.rewards.shape)
+        self._q_values(self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, q)
         if shift:
             live = ~self.terminal
             q[live] += shift  # -inf stays -inf
@@ -134,20 +158,22 @@ def _solution(ws: _Workspace, v_in: np.ndarray, tv: np.ndarray, lo: float, hi: f
     values = tv.copy()
     if shift:
         values[~ws.terminal] += shift
+    ws.release()
     return Solution(values, lambda: ws.q_of(v_in, shift), ws.policy.copy(), backups)
 
 
-def _initial_values(mdp: TabularMDP) -> np.ndarray:
+def _initial_values(ws: _Workspace) -> np.ndarray:
     # A lower bound on V*: from it, modified policy iteration increases monotonically.
-    r = np.where(mdp.action_mask, mdp.rewards, np.inf).min()
-    v = np.full(mdp.num_states, min(r, 0.0) / (1.0 - mdp.discount))
-    v[mdp.terminal] = 0.0
+    r = ws.valid_min()
+    v = np.full(ws.mdp.num_states, min(r, 0.0) / (1.0 - ws.mdp.discount))
+    v[ws.terminal] = 0.0
     return v
 
 
-def _start(mdp: TabularMDP, initial_values: np.ndarray | None) -> np.ndarray:
+def _start(ws: _Workspace, initial_values: np.ndarray | None) -> np.ndarray:
+    mdp = ws.mdp
     if initial_values is None:
-        return _initial_values(mdp)
+        return _initial_values(ws)
     v = np.array(initial_values, dtype=np.float64)
     if v.shape != (mdp.num_states,):
         raise ValueError(f"initial_values must have shape {(mdp.num_states,)}, got {v.shape}")
@@ -173,10 +199,10 @@ def value_iteration(
     """
     ws = _Workspace(mdp, parallel=parallel)
     g = _g(mdp)
-    v = _start(mdp, initial_values)
+    v = _start(ws, initial_values)
     out = np.empty_like(v)
     for it in range(1, max_iterations + 1):
-        lo, hi = ws.backup(v, out)
+        lo, hi, _ = ws.backup(v, out)
         if g * (hi - lo) / 2.0 <= tol or it == max_iterations:
             return _solution(ws, v, out, lo, hi, it, g * (hi - lo) / 2.0 <= tol)
         v, out = out, v
@@ -191,15 +217,17 @@ def modified_policy_iteration(
     initial_values: np.ndarray | None = None,
     *,
     sweep_ratio: float = 0.1,
+    settled_fraction: float = 0.03,
     parallel: bool | None = None,
 ) -> Solution:
     """Modified policy iteration (Puterman 6.5) with adaptive partial evaluation.
 
     Each iteration is one backup V <- T V (greedy step), then Jacobi sweeps
     V <- R_pi + gamma P_pi V on the greedy policy's contiguous rows until the
-    sweep span drops below ``sweep_ratio`` times the backup's span (or below
-    the final target), at most ``evaluation_sweeps`` of them. Starting from
-    V = 0 the first backup needs only the rewards.
+    sweep span drops below ``sweep_ratio`` times the backup's span, scaled down
+    by the share of states whose action changed once that share is below
+    ``settled_fraction`` (or until the final target, or ``evaluation_sweeps``).
+    Starting from V = 0 the first backup needs only the rewards.
 
     Args:
         mdp: The MDP.
@@ -208,19 +236,27 @@ def modified_policy_iteration(
         max_iterations: Backups before giving up (the last iterate is returned uncorrected).
         initial_values: Start V_0 [S]; default a lower bound on V* (monotone convergence).
         sweep_ratio: Evaluation accuracy relative to the last backup's span; 0 is policy iteration.
+        settled_fraction: Share of changed actions below which evaluations tighten (0: never).
         parallel: Force multi-threaded (True) or serial (False) kernels; default by size.
     """
     ws = _Workspace(mdp, parallel=parallel)
     g = _g(mdp)
     floor = 0.5 * 2.0 * tol / g  # sweeps never need to go below half the final span target
-    v = _start(mdp, initial_values)
+    v = _start(ws, initial_values)
     out = np.empty_like(v)
-    lo, hi = ws.backup(v, out, write_rows=True) if v.any() else ws.myopic(out)
+    n = mdp.num_states
+    if v.any():
+        ws.policy[:] = -1
+        lo, hi, changes = ws.backup(v, out, rows=True)
+    else:
+        (lo, hi), changes = ws.myopic(out), n
     backups = 1
     while g * (hi - lo) / 2.0 > tol and backups < max_iterations:
         v, out = out, v
-        ws.evaluate(v, max(sweep_ratio * (hi - lo), floor), evaluation_sweeps)
-        lo, hi = ws.backup(v, out, write_rows=True)
+        # Once few actions still change, the policy is nearly final: evaluate it more accurately.
+        settled = 1.0 if settled_fraction <= 0 else min(1.0, changes / (settled_fraction * n))
+        ws.evaluate(v, max(sweep_ratio * (hi - lo) * settled, floor), evaluation_sweeps)
+        lo, hi, changes = ws.backup(v, out, rows=True)
         backups += 1
     return _solution(ws, v, out, lo, hi, backups, g * (hi - lo) / 2.0 <= tol)
 
