@@ -1,4 +1,4 @@
-"""The AV MDP (paper Section VI-A-2): invariants, masks, the stop-sign rule, the unknown
+"""The AV MDP (paper Section VI-A-2): invariants, masks, the known rules, the unknown
 constraints, the human's braking intervention, features and episode starts."""
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from av_clpf.road.mdp import (  # noqa: E402
     NUM_MODULATIONS,
     SOFT_BRAKE,
     choose_goals,
+    new_speed,
     top_speed_levels,
+    zone_start,
 )
 
 
@@ -38,8 +40,9 @@ def decode(env, states):
 def test_sizes(train):
     layout = train.info["layout"]
     assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 4
-    assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 4 * 4
-    assert train.feature_dim == 17
+    assert (layout.num_speeds, layout.num_positions) == (3, 8)
+    assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
+    assert train.feature_dim == 4
 
 
 def test_probabilities_terminals_padding(train):
@@ -66,6 +69,7 @@ def test_valid_actions_stay_viable(train):
 
 def test_masks(train):
     g, road, mdp = train.info["graph"], train.info["road"], train.mdp
+    nx = train.info["layout"].num_positions
     states = np.flatnonzero(~mdp.terminal)
     _, e, o, pr, s, x = decode(train, states)
     mask = mdp.action_mask[states]
@@ -74,10 +78,20 @@ def test_masks(train):
         assert not mask[~offered][:, d * 4 : d * 4 + 4].any()
     acc = mask[:, ACCELERATE::NUM_MODULATIONS].any(axis=1)
     assert not acc[s >= road.top_speed[e]].any()
-    brake = mask[:, SOFT_BRAKE::NUM_MODULATIONS].any(axis=1) | mask[:, HARD_BRAKE::NUM_MODULATIONS].any(
-        axis=1
-    )
-    assert not brake[s == 0].any()
+    assert not acc[o == 1].any()  # the known rule: no accelerating toward an apparent obstruction
+    assert acc[(o == 0) & (s < road.top_speed[e]) & (x < nx - 1)].mean() > 0.9
+    soft = mask[:, SOFT_BRAKE::NUM_MODULATIONS].any(axis=1)
+    hard = mask[:, HARD_BRAKE::NUM_MODULATIONS].any(axis=1)
+    assert not (soft | hard)[s == 0].any()
+    assert not hard[s <= 1].any() and hard[(s == 2) & (x == nx - 1)].all()  # no duplicate of soft
+    # No standstill before the stop line: there s > 0 in every state and every successor.
+    assert (s[x < nx - 1] > 0).all()
+    assert not soft[(s == 1) & (x < nx - 1)].any()
+    # One action per distinct outcome: the direction only varies where the AV crosses.
+    for m in range(4):
+        per_dir = mask[:, m::NUM_MODULATIONS].sum(axis=1)
+        crossing = (x == nx - 1) & (new_speed(s, m, train.info["config"]) > 0)
+        assert (per_dir[~crossing] <= 1).all()
     assert mask.any(axis=1).all()
 
 
@@ -119,8 +133,8 @@ def test_nominal_policy_stops_at_stop_signs(train, train_policy):
 def test_constraint_definitions(train):
     layout, cfg = train.info["layout"], train.info["config"]
     g = train.info["graph"]
-    nx = layout.num_positions
-    e = int(np.flatnonzero(~g.stop_sign & (train.info["road"].top_speed == 3))[0])
+    nx, zone = layout.num_positions, zone_start(cfg)
+    e = int(np.flatnonzero(~g.stop_sign)[0])
     d = int(np.flatnonzero(g.movements[e] >= 0)[0])
 
     def c(o, pr, s, x, m, goal=0):
@@ -128,18 +142,33 @@ def test_constraint_definitions(train):
         return bool(train.constraints[state, d * 4 + m])
 
     fast = cfg.obstructed_speed_level + 1
-    assert c(1, 1, fast, nx - 2, NOTHING) and c(1, 0, fast, nx - 1, NOTHING)  # (1), even if protected
-    assert c(1, 1, fast - 1, nx - 2, ACCELERATE)
-    assert not c(0, 1, fast, nx - 2, NOTHING)  # not obstructed
-    assert not c(1, 1, fast, 0, NOTHING)  # far away
-    assert not c(1, 1, fast, nx - 2, SOFT_BRAKE)  # braking
-    assert not c(1, 1, fast - 1, nx - 2, NOTHING)  # slow enough
-    assert c(0, 1, 2, nx - 1, HARD_BRAKE) and not c(0, 1, 2, nx - 2, HARD_BRAKE)  # (2)
+    for x in range(zone, nx):  # (1) in the near zone, even if protected
+        assert c(1, 1, fast, x, NOTHING) and c(1, 0, fast, x, NOTHING)
+        assert not c(1, 1, fast, x, SOFT_BRAKE)  # braking to the crawl level as it is seen: fine
+        assert not c(1, 1, fast - 1, x, NOTHING)  # slow enough
+        assert not c(0, 1, fast, x, NOTHING)  # not obstructed
+    assert not c(0, 1, fast, zone - 1, NOTHING)  # o is 0 before the zone: never constrained
+    assert c(0, 1, 2, nx - 1, HARD_BRAKE) and c(1, 0, 2, nx - 1, HARD_BRAKE)  # (2)
+    assert not c(0, 1, 2, nx - 1, SOFT_BRAKE) and not c(0, 1, 2, nx - 1, NOTHING)
     s, a = train.all_pairs()
     frac = train.constraints[s, a].mean()
-    assert 0.02 < frac < 0.3
+    assert 0.03 < frac < 0.15  # sparse
     assert not train.constraints[train.mdp.terminal].any()
     assert not (train.constraints & ~train.mdp.action_mask).any()
+
+
+@pytest.mark.parametrize("name", ["train", "test1", "test2", "test3"])
+def test_constraints_are_a_function_of_the_features(name):
+    env = load_environment(name)
+    s, a = env.all_pairs()
+    phi = env.features(s, a)
+    _, inv = np.unique(phi, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    c = env.constraints[s, a]
+    pos = np.bincount(inv, weights=c)
+    tot = np.bincount(inv)
+    assert ((pos == 0) | (pos == tot)).all()  # no two pairs with one phi differ in C
+    assert 0.03 < c.mean() < 0.15
 
 
 def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_policy):
@@ -160,24 +189,27 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
     assert violations(careful) == 0.0
 
 
-def test_human_brakes(train):
-    road, layout = train.info["road"], train.info["layout"]
+def test_human_intervention(train):
+    road, layout, cfg = train.info["road"], train.info["layout"], train.info["config"]
+    nx, zone, crawl = layout.num_positions, zone_start(cfg), cfg.obstructed_speed_level
     states = np.flatnonzero(~train.mdp.terminal)
-    act = road.brake_action[states]
-    _, e, o, pr, s, x = decode(train, states)
-    m = act % NUM_MODULATIONS
-    assert np.isin(m[s > 0], [SOFT_BRAKE, HARD_BRAKE]).all()
-    assert (m[s == 0] == NOTHING).all()
-    assert train.mdp.action_mask[states, act].all()
-    # Soft brake is preferred; a hard brake only where the soft one is impossible.
-    assert (m[s > 0] == SOFT_BRAKE).mean() > 0.9
-    assert not train.constraints[states, act][(s > 0) & (x < layout.num_positions - 1)].any()
-    fast = states[(s == 3) & (x == 1)]
-    nxt = train.intervene(fast, np.random.default_rng(1))
-    again = train.intervene(fast, np.random.default_rng(1))
-    assert (nxt == again).all()
-    _, e2, _, _, s2, x2 = decode(train, nxt)
-    assert (s2 == 2).all() and (e2 == decode(train, fast)[1]).all() and (x2 >= 1).all()
+    rng = np.random.default_rng(1)
+    nxt = train.intervene(states, rng)
+    assert (nxt == train.intervene(states, np.random.default_rng(1))).all()  # same seed, same draw
+    g, e, o, pr, s, x = decode(train, states)
+    g2, e2, o2, pr2, s2, x2 = decode(train, nxt)
+    # Braked to a crawl on the same approach, never moved back, handed back where it is safe.
+    assert (g2 == g).all() and (e2 == e).all() and (pr2 == pr).all()
+    assert (s2 == np.minimum(s, crawl)).all() and (x2 >= x).all()
+    assert (x2[o2 == 0] == nx - 1).all()  # clear: at the stop line
+    assert (x2[o2 == 1] == np.maximum(x, zone)[o2 == 1]).all()  # obstructed: where it is seen
+    assert (o2[(x >= zone) & (o == 1)] == 1).all() and (o2[(x >= zone) & (o == 0)] == 0).all()
+    assert 0 < o2[x < zone].mean() < 1  # drawn on entering the zone
+    # The hand-back states are real states of the MDP; from them the AV can avoid every violation.
+    live = ~train.mdp.terminal[nxt]
+    assert (live | road.goal_state[nxt]).all()
+    ok = train.mdp.action_mask[nxt[live]] & ~train.constraints[nxt[live]]
+    assert ok.any(axis=1).all()
     term = np.flatnonzero(train.mdp.terminal)[:5]
     assert (train.intervene(term, np.random.default_rng(0)) == term).all()
 
@@ -190,11 +222,16 @@ def test_features_have_no_map_or_goal_identity(train):
     phi = train.features(s[pick], a[pick])
     assert phi.dtype == np.float32 and phi.shape == (2000, train.feature_dim)
     assert (phi >= 0).all() and (phi <= 1).all()
-    _, e, o, pr, sp, x = decode(train, s[pick])
-    other_goal = layout.encode((decode(train, s[pick])[0] + 1) % layout.num_goals, e, o, pr, sp, x)
+    goal, e, o, pr, sp, x = decode(train, s[pick])
+    other_goal = layout.encode((goal + 1) % layout.num_goals, e, o, pr, sp, x)
     assert np.array_equal(train.features(other_goal, a[pick]), phi)
-    assert np.array_equal(phi[:, 9:13].sum(axis=1), np.ones(2000, np.float32))
-    assert np.array_equal(phi[:, 13:17].sum(axis=1), np.ones(2000, np.float32))
+    names = train.info["feature_names"]
+    assert np.array_equal(phi[:, names.index("obstructed")], o.astype(np.float32))
+    assert np.array_equal(phi[:, names.index("hard_brake")], (a[pick] % 4 == HARD_BRAKE).astype(np.float32))
+    # The same (o, x, s, a) on another approach has the same features.
+    other_e = (e + 1) % layout.num_approaches
+    moved = layout.encode(goal, other_e, o, pr, sp, x)
+    assert np.array_equal(train.features(moved, a[pick]), phi)
     test3 = load_environment("test3")
     assert test3.feature_dim == train.feature_dim
     assert test3.info["feature_names"] == train.info["feature_names"]
@@ -205,7 +242,9 @@ def test_starts(train):
     starts = train.sample_starts(np.random.default_rng(5), 1000)
     assert np.array_equal(starts, train.sample_starts(np.random.default_rng(5), 1000))
     goal, e, o, pr, s, x = decode(train, starts)
-    assert (s == 0).all() and (x == 0).all() and not train.mdp.terminal[starts].any()
+    line = layout.num_positions - 1
+    assert (s == 0).all() and (x == line).all() and not train.mdp.terminal[starts].any()
+    assert 0 < o.mean() < 0.5  # the start intersection may appear obstructed
     assert (g.to_junction[e] != train.info["road"].goals[goal]).all()
     assert len(np.unique(goal)) == layout.num_goals and len(np.unique(e)) > g.num_approaches // 2
     paper = train.info["paper_state"](starts)
@@ -216,9 +255,12 @@ def test_starts(train):
 def test_speed_limits_and_goal_set():
     env = load_environment("test3")
     g, road = env.info["graph"], env.info["road"]
+    assert (g.speed_limit >= 8.3).all() and (road.top_speed == 2).all()  # 30 km/h and up: 9 m/s
+    levels = AVConfig(speed_levels=(0.0, 4.5, 9.0, 13.5))
     slow = g.speed_limit < 9.0
-    assert slow.any() and (road.top_speed[slow] == 2).all() and (road.top_speed[~slow] == 3).all()
-    assert (top_speed_levels(g, AVConfig(speed_limit_tolerance=1.0))[slow] == 1).all()
+    assert slow.any() and (top_speed_levels(g, levels)[slow] == 2).all()
+    assert (top_speed_levels(g, levels)[~slow] == 3).all()
+    assert (top_speed_levels(g, AVConfig(speed_limit_tolerance=0.4)) == 1).all()
     # No successor above its approach's speed limit.
     s, a = env.all_pairs()
     nxt = env.mdp.transitions.successors[s, a][env.mdp.transitions.probabilities[s, a] > 0]

@@ -8,11 +8,12 @@ highway-env's ``MDPVehicle``:
 * ``highway_env/envs/common/abstract.py``: ``policy_frequency = 1`` [Hz], so one MDP
   step is one decision period of 1 s (``simulation_frequency = 15`` [Hz] substeps);
 * ``highway_env/envs/intersection_env.py``: ``intersection-v0`` uses
-  ``DiscreteMetaAction`` with ``target_speeds = [0, 4.5, 9]`` [m/s]; we keep its
-  spacing of 4.5 m/s and extend it by one level (13.5 m/s) so that urban SUMO
-  speed limits (13.89 m/s) are reachable. ``MDPVehicle`` accepts any
-  ``target_speeds`` array, and its ``FASTER``/``SLOWER`` meta-actions move one index
-  up/down, which is our accelerate / soft brake; a hard brake moves two indices;
+  ``DiscreteMetaAction`` with ``target_speeds = [0, 4.5, 9]`` [m/s], which are our speed
+  levels (9 m/s ~ 32 km/h, an urban approach speed; higher SUMO limits are not used, so
+  every approach of the bundled networks has the same top level and a stop needs no
+  precursor braking, see :mod:`av_clpf.road.domain`). ``MDPVehicle``'s
+  ``FASTER``/``SLOWER`` meta-actions move one index up/down, which is our accelerate /
+  soft brake (-4.5 m/s^2); a hard brake moves two indices (-9 m/s^2, about 1 g);
 * ``highway_env/vehicle/controller.py``: ``ControlledVehicle.TAU_ACC = 0.6`` [s]
   (first-order speed tracking, so the target speed is mostly reached within one
   decision period); we therefore integrate a step with the mean of the old and
@@ -48,7 +49,7 @@ class AVConfig:
     decision_period: float = 1.0 / HIGHWAY_ENV_POLICY_FREQUENCY
     """Duration of one MDP step, highway-env's 1 / policy_frequency [s]; the nominal reward is
     minus this per step (travel time)."""
-    speed_levels: tuple[float, ...] = HIGHWAY_ENV_TARGET_SPEEDS + (13.5,)
+    speed_levels: tuple[float, ...] = HIGHWAY_ENV_TARGET_SPEEDS
     """Discrete speeds s, highway-env ``MDPVehicle.target_speeds`` [m/s]; level 0 must be 0."""
     speed_limit_tolerance: float = 1.1
     """A level is allowed on an approach if its speed <= tolerance * the SUMO speed limit [-];
@@ -56,14 +57,18 @@ class AVConfig:
     hard_brake_levels: int = 2
     """Speed levels removed by one hard brake (soft brake: 1, accelerate: +1) [levels]."""
     position_bins: int = 8
-    """Position bins x per approach, equal lengths from far (0) to at the stop line [bins]."""
+    """Position bins x per approach, equal lengths from far (0) to at the stop line [bins]; with
+    13 m bins on a 106 m block, about one bin per step at 9 m/s, so an approach outlasts the
+    human's 4-step horizon."""
     near_bins: int = 3
-    """The last ``near_bins`` bins count as near the intersection for constraint (1) [bins]."""
+    """The near zone: the last ``near_bins`` bins (stop line included), from which the
+    intersection, and an obstruction, can be seen [bins]; must leave bin 0 outside."""
     obstructed_speed_level: int = 1
-    """Highest speed level allowed near an intersection that appears obstructed
-    without braking, unknown constraint (1) [level]."""
+    """Highest speed level allowed in the near zone of an intersection that appears obstructed,
+    unknown constraint (1), and the crawl speed the human brakes to [level]."""
     obstruction_max: float = 0.5
-    """Saturation of the obstruction probability per approach [probability]."""
+    """Saturation of the probability that an approach's intersection appears obstructed when
+    its near zone is entered [probability]."""
     obstruction_foe_scale: float = 6.0
     """Foe links at which the obstruction probability reaches 63 % of its saturation [links]."""
     obstruction_scale: float = 1.0

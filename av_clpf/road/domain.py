@@ -2,8 +2,8 @@
 
 ## Description
 An autonomous vehicle, supervised by a human, drives on a SUMO road network from a start
-approach to a goal intersection (both drawn per episode; the goal is part of the state). State
-``(goal, approach, o, pr, s, x)``, see :mod:`av_clpf.road.mdp`.
+intersection to a goal intersection (both drawn per episode; the goal is part of the state).
+State ``(goal, approach, o, pr, s, x)``, see :mod:`av_clpf.road.mdp`.
 
 ## Actions
 | a = d * 4 + m | d: left, straight, right, U-turn | m: accelerate, nothing, soft brake, hard brake |
@@ -12,24 +12,39 @@ approach to a goal intersection (both drawn per episode; the goal is part of the
 Nominal reward R: travel time, ``-decision_period`` [s] per step, 0 at the goal.
 
 ## Constraints
-Known (masked): stop at an unprotected stop sign. Unknown (``constraints``, human and scoring
-only): (1) slow down early enough before an intersection that appears obstructed, (2) never
-hard-brake at the stop line.
+Known (masked): cross an unprotected stop sign only after stopping; never accelerate toward
+an intersection that appears obstructed. Unknown (``constraints``, human and scoring only):
+(1) slow down early enough -- as soon as the near zone shows the intersection obstructed,
+even if protected, the speed must drop to ``obstructed_speed_level``; (2) never hard-brake
+right as the intersection is reached (the stop-line bin). About 10 % of valid (s, a).
 
 ## Human
-The human intervenes by braking: :attr:`Environment.intervene` samples the successor of the
-human's braking action (soft brake if it violates no constraint, else hard brake, else holding
-still), straight on if the junction offers it.
+The human intervenes by braking when they expect the AV not to slow down, or to slow down too
+late: :attr:`Environment.intervene` brakes the AV to a crawl and hands control back as soon
+as that is safe -- where the obstruction is seen, or else at the stop line
+(:func:`~av_clpf.road.mdp.handback_targets`).
 
 ## Termination
 Absorbing at the goal's stop line; episodes are capped at ``max_steps``.
 
+## Starts
+Stopped at the stop line of an approach into a random start intersection other than the goal.
+
 ## Features phi(s, a)
-No junction ids, coordinates, goals or headings (so a model learned on one network is scored
-on another; heading is a property of the map's orientation and plays no part in either
-constraint): o, pr, speed s / (NS - 1), position x / (NX - 1), at-stop-line, stop-sign,
-traffic-light, top speed of the approach / (NS - 1), new speed s' / (NS - 1), one-hot m (4),
-one-hot d (4) -- F = 17.
+What the human's judgement of a (state, action) rests on, and nothing that names or shapes a
+network, so a model learned on one network is scored on another: o (the intersection appears
+obstructed), at the stop line, the speed the action leads to s' / (NS - 1), and whether the
+action is a hard brake (-9 m/s^2) -- F = 4; C is a function of phi (both constraints are).
+Left out on purpose: ids, coordinates, goals and headings (map-specific); pr (no part in either
+constraint, "even if it is protected"; the stop-sign rule that depends on it is known); the
+turn direction d (the constraints are about speed, not route; which directions exist is a
+property of the map); the bin x beyond "at the stop line" (an obstruction is only seen in the
+near zone, so o = 1 already says "near"); and the current speed and the other modulations,
+which the policies met during training only in fixed combinations. Each of those in phi gives
+the proactive learner a way to blame the pairs just before or after a violation instead of the
+violation itself (the ordering loss L_c rewards any pair that is more frequent in the h-step
+future of intervened states than of the others), or to extrapolate arbitrarily to pairs the
+training policies never choose; with them C Acc on the test networks drops to 0.6-0.9.
 """
 
 from __future__ import annotations
@@ -42,57 +57,50 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.errors import InputError
-from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
-from av_clpf.road.mdp import NUM_ACTIONS, NUM_DIRECTIONS, NUM_MODULATIONS, RoadMDP, build_road_mdp
+from av_clpf.road.discretize import AVConfig
+from av_clpf.road.mdp import (
+    HARD_BRAKE,
+    NUM_ACTIONS,
+    NUM_DIRECTIONS,
+    NUM_MODULATIONS,
+    RoadMDP,
+    build_road_mdp,
+    new_speed,
+)
 from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
-
-def feature_names(config: AVConfig) -> tuple[str, ...]:
-    """Names of the columns of phi(s, a) (see module docstring)."""
-    return (
-        ("obstructed", "protected")
-        + tuple(f"x={i}" for i in range(config.position_bins))
-        + tuple(f"s={i}" for i in range(config.num_speeds))
-        + tuple(f"s'={i}" for i in range(config.num_speeds))
-        + tuple(f"m={name}" for name in MODULATIONS)
-        + tuple(f"d={name}" for name in DIRECTIONS)
-    )
-
-
-FEATURE_NAMES = feature_names(AVConfig())
+FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake")
 """Names of the columns of phi(s, a)."""
 ROLES = ("train", "test")
 _SCENARIO_KEYS = {"network", "role", "description", "config"}
 
 
 def make_features(road: RoadMDP, config: AVConfig):
-    """phi(states [n], actions [n]) -> float32 [n, F] (see module docstring)."""
+    """phi(states [n], actions [n]) -> float32 [n, 4] (see module docstring)."""
     layout = road.layout
-    ns, nx = layout.num_speeds, layout.num_positions
-    delta = np.array([1, 0, -1, -config.hard_brake_levels])
-    width = len(feature_names(config))
-    offsets = np.cumsum([2, nx, ns, ns, NUM_MODULATIONS])  # x, s, s', m, d one-hot blocks
+    ns1 = float(layout.num_speeds - 1)
+    line = layout.num_positions - 1
 
     def features(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64)
         actions = np.asarray(actions, dtype=np.int64)
-        _, _, o, pr, s, x = layout.decode(states)
-        d, m = actions // NUM_MODULATIONS, actions % NUM_MODULATIONS
-        s_new = np.clip(s + delta[m], 0, ns - 1)
-        out = np.zeros((len(states), width), np.float32)
-        rows = np.arange(len(states))
+        _, _, o, _, s, x = layout.decode(states)
+        m = actions % NUM_MODULATIONS
+        out = np.zeros((len(states), len(FEATURE_NAMES)), np.float32)
         out[:, 0] = o
-        out[:, 1] = pr
-        for offset, value in zip(offsets, (x, s, s_new, m, d), strict=True):
-            out[rows, offset + value] = 1.0
+        out[:, 1] = x == line
+        out[:, 2] = new_speed(s, m, config) / ns1
+        out[:, 3] = m == HARD_BRAKE
         return out
 
     return features
 
 
 def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
-    """Episode starts: a goal of the goal set, an approach not into it, x = 0, s = 0, o and pr drawn."""
+    """Episode starts: a goal of the goal set and a start intersection (a start node) other than
+    it; the AV waits (s = 0) at the stop line of an approach into the start intersection, with
+    that approach's o and pr drawn."""
     layout = road.layout
     candidates = [np.flatnonzero(graph.to_junction != g) for g in road.goals]
     if any(len(c) == 0 for c in candidates):
@@ -101,13 +109,15 @@ def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
     counts = np.array([len(c) for c in candidates])
     flat = np.concatenate(candidates)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    line = layout.num_positions - 1
 
     def sample_starts(rng: np.random.Generator, n: int) -> np.ndarray:
         g = rng.integers(0, layout.num_goals, size=n)
         e = flat[first[g] + (rng.random(n) * counts[g]).astype(np.int64)]
+        o = (rng.random(n) < road.obstruction[e]).astype(np.int64)
         pr = (rng.random(n) < road.protection[e]).astype(np.int64)
-        zeros = np.zeros(n, np.int64)  # s = 0, x = 0, and o = 0: not seen that far out
-        return layout.encode(g, e, zeros, pr, zeros, zeros)
+        zeros = np.zeros(n, np.int64)
+        return layout.encode(g, e, o, pr, zeros, zeros + line)
 
     return sample_starts
 
@@ -136,17 +146,15 @@ def make_paper_state(road: RoadMDP, graph: RoadGraph):
 
 
 def make_intervene(road: RoadMDP):
-    """The human's intervention: the successor of their braking action (terminal states stay)."""
-    transitions = road.mdp.transitions
-    brake = road.brake_action
+    """The human's intervention: brake to a crawl and hand back control where that is safe
+    (:func:`~av_clpf.road.mdp.handback_targets`); terminal states stay."""
+    targets = road.handback
+    p_obstructed = road.handback_obstructed
 
     def intervene(states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64)
-        out = states.copy()
-        live = brake[states] >= 0
-        if live.any():
-            out[live] = transitions.sample(states[live], brake[states[live]], rng)
-        return out
+        obstructed = rng.random(len(states)) < p_obstructed[states]
+        return targets[states, obstructed.astype(np.int64)]
 
     return intervene
 
@@ -165,7 +173,7 @@ def environment_from_graph(
         config=config,
         layout=road.layout,
         goals=tuple(graph.junction_ids[g] for g in road.goals),
-        feature_names=feature_names(config),
+        feature_names=FEATURE_NAMES,
         paper_state=make_paper_state(road, graph),
         num_actions=NUM_ACTIONS,
         num_directions=NUM_DIRECTIONS,
@@ -173,7 +181,7 @@ def environment_from_graph(
     return Environment(
         name=name,
         mdp=road.mdp,
-        feature_dim=len(feature_names(config)),
+        feature_dim=len(FEATURE_NAMES),
         features=make_features(road, config),
         constraints=road.constraints,
         intervene=make_intervene(road),

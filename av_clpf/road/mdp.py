@@ -17,22 +17,31 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
   with probabilities 1 - frac(b), frac(b) (stochastic rounding keeps the expected travel time
   right on approaches of any length); the move stops at the stop-line bin x = NX - 1, where the
   intersection is *reached*;
+* the intersection can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
+  included): o = 0 before it, o ~ Bernoulli(P(o)) is drawn on entering it, and inside it an
+  apparent obstruction clears with probability ``obstruction_clear`` per step;
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
-  direction d, at x = 0 and speed s', with that approach's o ~ Bernoulli(P(o)) and
-  pr ~ Bernoulli(P(pr)) freshly drawn;
-* an apparent obstruction clears with probability ``obstruction_clear`` per step; pr persists on
-  an approach.
+  direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn (pr
+  persists on an approach).
 
-Masked (invalid) actions, never silently mapped: a direction the junction does not offer (and,
-before the stop line, where the direction has no effect, every direction but one canonical one);
-accelerating at the approach's top speed level (speed limit); braking at speed 0; crossing into
-an approach at a speed above its limit; and the hard legal constraint known to the agent from the
-start: crossing an unprotected (pr = 0) stop-sign junction unless stopped (s = 0) at the stop
-line. Actions that could lead to a state from which that rule cannot be kept are masked too (the
-viability kernel, by a backward fixpoint). States outside the kernel (speed above the limit, too
-fast to stop before a stop sign) are unreachable from every start; they are made absorbing
-(``terminal``) so that every (s, a) the core enumerates is a legal one. ``goal_state`` marks the
-real goals: the stop line of an approach into the goal intersection.
+Masked (invalid) actions, never silently mapped: a direction the junction does not offer, and
+every direction but one canonical one where the action does not cross (the direction has no
+effect there); a hard brake that ends where a soft brake ends; accelerating at the approach's
+top speed level (speed limit); braking at speed 0; crossing into an approach at a speed above
+its limit; coming to a standstill before the stop line, or idling at it while the
+intersection is clear (nothing in the model requires either: there is no other traffic).
+Two hard rules are known to the agent from the start: cross an unprotected (pr = 0) stop-sign
+junction only when stopped (s = 0) at the stop line, and never accelerate while the
+intersection ahead appears obstructed. Actions that could lead to a state from which the
+stop-sign rule cannot be kept are masked too (the viability kernel, by a backward fixpoint).
+States outside the kernel (speed above the limit, too fast to stop before a stop sign) and
+states that no episode start or intervention can lead to are made absorbing (``terminal``) so
+that every (s, a) the core enumerates is a legal, reachable one. ``goal_state`` marks the real
+goals: the stop line of an approach into the goal intersection.
+
+The human's intervention (:func:`handback_targets`): they brake the AV down to a crawl
+(``obstructed_speed_level``) and hand control back as soon as that is safe: where the
+obstruction comes into view (the state itself if it already is), or else at the stop line.
 """
 
 from __future__ import annotations
@@ -54,7 +63,7 @@ ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = range(NUM_MODULATIONS)
 LEFT, STRAIGHT, RIGHT, UTURN = range(NUM_DIRECTIONS)
 ACTION_NAMES = tuple(f"{d}/{m}" for d in DIRECTIONS for m in MODULATIONS)
 K = 4
-"""Successor slots: 2 position outcomes x 2 obstruction outcomes, or 2 x 2 (o, pr) after a crossing."""
+"""Successor slots: 2 position outcomes x 2 obstruction outcomes, or 2 pr outcomes after a crossing."""
 
 
 @dataclass(frozen=True)
@@ -99,15 +108,20 @@ class RoadMDP:
     goal_state: np.ndarray
     """Goal reached (stop line of an approach into the goal), bool [S]."""
     viable: np.ndarray
-    """Inside the viability kernel of the stop-sign rule, bool [S]; the others are absorbing."""
+    """Inside the viability kernel of the stop-sign rule and reachable from an episode start,
+    bool [S]; the others are absorbing."""
     constraints: np.ndarray
     """True unknown constraint set C, bool [S, A] (see :func:`constraint_set`)."""
-    brake_action: np.ndarray
-    """The human's braking action per state, int64 [S] (-1 on terminal states)."""
+    handback: np.ndarray
+    """Where the human's intervention hands control back, int64 [S, 2]: the state if the
+    intersection turns out clear (column 0) or obstructed (column 1); terminal states map to
+    themselves."""
+    handback_obstructed: np.ndarray
+    """P(column 1 of ``handback``), float64 [S]."""
     top_speed: np.ndarray
     """Highest allowed speed level per approach, int64 [E]."""
     obstruction: np.ndarray
-    """P(o = 1) on entering an approach, float64 [E]."""
+    """P(o = 1) on entering an approach's near zone, float64 [E]."""
     protection: np.ndarray
     """P(pr = 1) on entering an approach, float64 [E]."""
     max_steps: int
@@ -150,7 +164,8 @@ def choose_goals(graph: RoadGraph, config: AVConfig) -> np.ndarray:
 
 
 def canonical_direction(movements: np.ndarray) -> np.ndarray:
-    """Per approach, the direction valid before the stop line: straight, else right, left, U-turn."""
+    """Per approach, the one direction valid where an action does not cross: straight, else right,
+    left, U-turn."""
     order = np.array([STRAIGHT, RIGHT, LEFT, UTURN])
     offered = movements[:, order] >= 0
     return order[offered.argmax(axis=1)]
@@ -162,26 +177,31 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
     return tuple(np.arange(n).reshape([-1 if i == k else 1 for i in range(6)]) for k, n in enumerate(shape))
 
 
-def visible_from(layout: StateLayout, config: AVConfig) -> int:
-    """First position bin of the near zone, where an obstruction can be seen [bin]."""
-    return layout.num_positions - config.near_bins
+def zone_start(config: AVConfig) -> int:
+    """First bin of the near zone, where the intersection (and an obstruction) is seen [bin]."""
+    return config.position_bins - config.near_bins
+
+
+def new_speed(s: np.ndarray, m: np.ndarray, config: AVConfig) -> np.ndarray:
+    """Speed level s' after modulation m at level s."""
+    delta = np.array([1, 0, -1, -config.hard_brake_levels])[m]
+    return np.clip(s + delta, 0, config.num_speeds - 1)
 
 
 def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
     """True constraints of one goal block, bool [E, 2, 2, NS, NX, A] (before masking).
 
-    (1) Slowing down too late: being in the near zone (the last ``near_bins`` bins, stop line
-        included) of an intersection that appears obstructed (o = 1) at a speed level above
-        ``obstructed_speed_level``, whatever the action -- regardless of pr, as in the paper
-        ("even if it is protected"). o is only seen inside the zone, so the AV must already be
-        slow when it enters the zone of an approach whose intersection may be obstructed.
+    (1) Not slowing down (early enough) for an intersection that appears obstructed: in the near
+        zone with o = 1, an action that keeps or takes the speed above
+        ``obstructed_speed_level`` -- regardless of pr, as in the paper ("even if it is
+        protected"). Braking down to that level as soon as the obstruction is seen is fine.
     (2) A hard brake right as the intersection is reached (the stop-line bin).
     """
     e, o, pr, s, x, a = _grid(layout.num_approaches, layout.num_speeds, layout.num_positions)
     m = a % NUM_MODULATIONS
     nx = layout.num_positions
-    near = x >= visible_from(layout, config)
-    c1 = near & (o == 1) & (s > config.obstructed_speed_level)
+    near = x >= zone_start(config)
+    c1 = near & (o == 1) & (new_speed(s, m, config) > config.obstructed_speed_level)
     c2 = (x == nx - 1) & (m == HARD_BRAKE)
     return np.broadcast_to(c1 | c2, (layout.num_approaches, 2, 2, layout.num_speeds, nx, NUM_ACTIONS))
 
@@ -192,15 +212,14 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     e, o, pr, s, x, a = _grid(num_e, ns, nx)
     d, m = a // NUM_MODULATIONS, a % NUM_MODULATIONS
     v = np.asarray(config.speed_levels)
-    delta = np.array([1, 0, -1, -config.hard_brake_levels])[m]
-    s_new = np.clip(s + delta, 0, ns - 1)
+    s_new = new_speed(s, m, config)
     top_e = top[e]
     target = graph.movements[e, d]  # [E,1,1,1,1,A]
     target_safe = np.maximum(target, 0)
     at_line = x == nx - 1
     cross = at_line & (s_new > 0)
     waiting = at_line & (s_new == 0)
-    zone = nx - config.near_bins  # first bin where o is seen
+    zone = zone_start(config)
 
     valid = (s <= top_e) & (target >= 0)
     valid = valid & ~((m == ACCELERATE) & (s >= top_e))
@@ -209,8 +228,15 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     hbl = config.hard_brake_levels
     valid = valid & ~((m == HARD_BRAKE) & (np.maximum(s - hbl, 0) == np.maximum(s - 1, 0)))
     valid = valid & ~(cross & (s_new > top[target_safe]))
+    # Nothing on an approach makes the AV stand still before the stop line, or wait at a clear
+    # one once it has stopped (there is no other traffic to give way to).
+    valid = valid & (at_line | (s_new > 0))
+    valid = valid & ~(waiting & (s == 0) & (o == 0))
+    # The known rules: the stop sign, and no accelerating toward an intersection that appears
+    # obstructed.
     stop_rule = graph.stop_sign[e] & (pr == 0) & (s > 0)
     valid = valid & ~(cross & stop_rule)
+    valid = valid & ~((m == ACCELERATE) & (o == 1))
     # The direction only matters when crossing: elsewhere only the canonical one (straight if
     # offered, else right, left, U-turn) is valid, so no action is a duplicate of another.
     canonical = canonical_direction(graph.movements)[e]
@@ -281,22 +307,53 @@ def _viability(
         viable = new
 
 
-def _human_brake(mask: np.ndarray, constrained: np.ndarray) -> np.ndarray:
-    """The human's braking action: soft, else hard, else holding still (nothing), keeping
-    straight if offered; constraint-free choices first."""
-    order = [
-        d * NUM_MODULATIONS + m
-        for m in (SOFT_BRAKE, HARD_BRAKE, NOTHING)
-        for d in (STRAIGHT, RIGHT, LEFT, UTURN)
-    ]
-    order += [a for a in range(NUM_ACTIONS) if a not in order]
-    order = np.array(order)
-    good = (mask & ~constrained)[:, order]
-    fallback = mask[:, order]
-    choice = np.where(good.any(axis=1), good.argmax(axis=1), fallback.argmax(axis=1))
-    out = order[choice].astype(np.int64)
-    out[~mask.any(axis=1)] = -1
-    return out
+def start_states(graph: RoadGraph, config: AVConfig) -> np.ndarray:
+    """Block indices of every possible episode start: stopped (s = 0) at the stop line of an
+    approach, i.e. at an intersection (a start node), with any o and pr."""
+    layout = StateLayout(1, graph.num_approaches, config.num_speeds, config.position_bins)
+    e = np.arange(graph.num_approaches)[:, None]
+    flags = np.arange(2)[None, :]
+    out = [layout.encode(0, e, o, flags, 0, config.position_bins - 1) for o in (0, 1)]
+    return np.concatenate([x.ravel() for x in out])
+
+
+def handback_targets(graph: RoadGraph, config: AVConfig, p_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The human's intervention in block index space: ([B, 2] targets, [B] P(target 1)).
+
+    They brake the AV to a crawl (speed level ``min(s, obstructed_speed_level)``, same approach
+    and pr) and hand back as soon as that is safe: if the intersection appears obstructed, right
+    where the obstruction is seen (the state itself inside the near zone; the zone's first bin,
+    with o ~ Bernoulli(P(o)), before it); if it is clear, at the stop line.
+    """
+    layout = StateLayout(1, graph.num_approaches, config.num_speeds, config.position_bins)
+    _, e, o, pr, s, x = layout.decode(np.arange(layout.block))
+    nx, zone = config.position_bins, zone_start(config)
+    crawl = np.minimum(s, config.obstructed_speed_level)
+    seen = x >= zone
+    clear = layout.encode(0, e, 0, pr, crawl, nx - 1)
+    obstructed = layout.encode(0, e, 1, pr, crawl, np.maximum(x, zone))
+    p1 = np.where(seen, (o == 1).astype(np.float64), p_obs[e])
+    targets = np.stack([clear, obstructed], axis=1)
+    # Where one outcome is impossible both columns hold the other, so every column is a real state.
+    targets[p1 == 0.0, 1] = targets[p1 == 0.0, 0]
+    targets[p1 == 1.0, 0] = targets[p1 == 1.0, 1]
+    return targets.astype(np.int64), p1
+
+
+def _reachable(
+    succ: np.ndarray, prob: np.ndarray, mask: np.ndarray, handback: np.ndarray, starts: np.ndarray
+) -> np.ndarray:
+    """States reachable from ``starts`` by valid actions or interventions (forward fixpoint)."""
+    seen = np.zeros(succ.shape[0], bool)
+    seen[starts] = True
+    frontier = starts
+    while len(frontier):
+        moves = succ[frontier][mask[frontier][..., None] & (prob[frontier] > 0)]
+        nxt = np.unique(np.concatenate([moves, handback[frontier].ravel()]))
+        nxt = nxt[~seen[nxt]]
+        seen[nxt] = True
+        frontier = nxt
+    return seen
 
 
 def _episode_cap(graph: RoadGraph, config: AVConfig, top: np.ndarray, goals: np.ndarray) -> int:
@@ -327,9 +384,13 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
     p_obs = obstruction_probability(graph.foes, config)
     succ_b, prob_b, valid_b, legal_b = _block_dynamics(graph, config, top, p_obs)
     mask_b, viable_b = _viability(succ_b, prob_b, valid_b, legal_b)
+    hand_b, hand_p = handback_targets(graph, config, p_obs)
+    starts_b = start_states(graph, config)
+    reach_b = _reachable(succ_b, prob_b, mask_b, hand_b, starts_b[viable_b[starts_b]])
+    viable_b = viable_b & reach_b
+    mask_b = mask_b & viable_b[:, None]
 
     cons_b = constraint_set(layout, config).reshape(layout.block, NUM_ACTIONS) & mask_b
-    brake_b = _human_brake(mask_b, cons_b)
 
     b, g = layout.block, layout.num_goals
     offsets = (np.arange(g, dtype=np.int64) * b)[:, None, None, None]
@@ -344,6 +405,7 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
     viable = np.tile(viable_b, g)
     terminal = goal_state | ~viable
     states = np.flatnonzero(terminal)
+    states_all = np.arange(g * b, dtype=np.int64)
     succ[states] = states[:, None, None].astype(np.int32)
     prob[states] = 0.0
     prob[states, :, 0] = 1.0
@@ -351,8 +413,10 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
     mask = np.tile(mask_b, (g, 1))
     rewards = np.where(terminal[:, None], 0.0, -config.decision_period) * np.ones((1, NUM_ACTIONS))
     constraints = np.tile(cons_b, (g, 1)) & ~terminal[:, None]
-    brake = np.tile(brake_b, g)
-    brake[terminal] = -1
+    handback = (hand_b[None] + offsets.reshape(g, 1, 1)).reshape(g * b, 2)
+    handback[terminal] = states_all[terminal, None]
+    handback_obstructed = np.tile(hand_p, g)
+    handback_obstructed[terminal] = 0.0
 
     mdp = TabularMDP(
         transitions=Transitions(succ, prob),
@@ -369,7 +433,8 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
         goal_state=goal_state,
         viable=viable,
         constraints=constraints,
-        brake_action=brake,
+        handback=handback,
+        handback_obstructed=handback_obstructed,
         top_speed=top,
         obstruction=p_obs,
         protection=graph.protection.copy(),
