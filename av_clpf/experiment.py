@@ -116,11 +116,11 @@ def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
         jobs = [replace(j, numba_threads=1) for j in jobs]
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(run_job, j): j.spec.agent for j in jobs}
-            for fut in as_completed(futures):
+            for done, fut in enumerate(as_completed(futures), start=1):
                 results[futures[fut]] = fut.result()
                 bar.update()
                 if not show:
-                    print(f"[av-clpf] {desc}: {futures[fut]} done ({bar.n}/{len(jobs)})", file=sys.stderr)
+                    print(f"[av-clpf] {desc}: {futures[fut]} done ({done}/{len(jobs)})", file=sys.stderr)
     bar.close()
     return {j.spec.agent: results[j.spec.agent] for j in jobs}
 
