@@ -60,6 +60,18 @@ def evaluate_agent(
     return out
 
 
+def env_keys(domain: str, scenarios: Sequence[str]) -> tuple[str, ...]:
+    """Result keys of scenarios: their file stems, prefixed by the folder where stems collide."""
+    from av_clpf.scenarios import resolve, scenario_name
+
+    paths = [resolve(domain, s) for s in scenarios]
+    stems = [scenario_name(p) for p in paths]
+    keys = [f"{p.parent.name}-{k}" if stems.count(k) > 1 else k for p, k in zip(paths, stems, strict=True)]
+    if len(set(keys)) < len(keys):
+        keys = [f"{k}-{i}" if keys.count(k) > 1 else k for i, k in enumerate(keys)]
+    return tuple(keys)
+
+
 def slug(agent: str) -> str:
     """A file-system-safe directory name for an agent key."""
     return re.sub(r"[^A-Za-z0-9.=-]+", "_", agent).strip("_")
@@ -71,6 +83,7 @@ class Job:
 
     spec: RunSpec
     envs: tuple[str, ...]
+    env_keys: tuple[str, ...]
     episodes: int
     run_dir: str
     numba_threads: int = 0
@@ -97,9 +110,9 @@ def run_job(job: Job) -> dict:
         save_run(run_dir, spec, result)
         ensemble, epochs = result.ensemble, result.epochs
     envs = {}
-    for name in job.envs:
+    for name, key in zip(job.envs, job.env_keys, strict=True):
         env = load_environment(spec.domain, name, human_horizon=h_true)
-        envs[env.name] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
+        envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
     return {"epochs": epochs, "envs": envs}
 
 
@@ -146,10 +159,12 @@ def study(
     for a in agents:
         agent_prior(a)
     env_names = (train, *tests)
+    keys = env_keys(domain, env_names)
     jobs = [
         Job(
             RunSpec(domain, train, a, seed, human, train_config, deploy),
             env_names,
+            keys,
             episodes,
             str(Path(out) / "runs" / slug(a)),
         )
@@ -157,13 +172,10 @@ def study(
     ]
     workers = min(len(jobs), workers or os.cpu_count() or 1)
     agents_out = run_jobs(jobs, workers, f"{domain} agents")
-    from av_clpf.scenarios import resolve, scenario_name
-
-    key = lambda s: scenario_name(resolve(domain, s))  # noqa: E731
     return {
         "domain": domain,
-        "train_env": key(train),
-        "test_envs": [key(t) for t in tests],
+        "train_env": keys[0],
+        "test_envs": list(keys[1:]),
         "seed": seed,
         "episodes": episodes,
         "human": {"eps": human.eps, "horizon": human.horizon, "beta": list(human.beta)},

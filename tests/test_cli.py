@@ -169,3 +169,20 @@ def test_bad_networks_exit_2(tmp_path, content, suffix, message):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0] and "Traceback" not in p.stderr
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_env_keys_disambiguate_equal_stems(tmp_path):
+    import shutil
+
+    from av_clpf.experiment import env_keys
+    from av_clpf.scenarios import resolve
+
+    src = resolve("av", "test3")
+    net = src.parent / "test3.net.xml.gz"
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        shutil.copy(net, tmp_path / d / "osm.net.xml.gz")
+    keys = env_keys(
+        "av", ["train", str(tmp_path / "a" / "osm.net.xml.gz"), str(tmp_path / "b" / "osm.net.xml.gz")]
+    )
+    assert keys == ("train", "a-osm", "b-osm")
