@@ -48,7 +48,7 @@ def _human(args: argparse.Namespace, domain: str):
     prior = parse_prior(horizon)
     return HumanConfig(
         eps=base.eps if args.human_eps is None else args.human_eps,
-        horizon=prior.text if not prior.text.isdigit() else f"H={prior.text}",
+        horizon=f"H={prior.text}" if prior.text.isdigit() else prior.text,
         beta=base.beta if args.human_beta is None else (args.human_beta,),
     )
 
@@ -63,7 +63,6 @@ def _train_config(args: argparse.Namespace, domain: str):
 def cmd_train(args: argparse.Namespace) -> int:
     from av_clpf.core.agents import agent_prior
     from av_clpf.core.config import DeployConfig
-    from av_clpf.core.priors import parse_prior
     from av_clpf.core.training import train_agent
     from av_clpf.domains import DEFAULTS, load_environment
     from av_clpf.runs import RunSpec, check_writable, save_run
@@ -73,7 +72,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = _train_config(args, args.domain)
     scenario = args.scenario or DEFAULTS[args.domain]["train"]
     out = check_writable(Path(args.out))
-    env = load_environment(args.domain, scenario, human_horizon=parse_prior(human.horizon).h_max)
+    env = load_environment(args.domain, scenario, human=human)
     scenario = _portable(args.domain, scenario)
     result = train_agent(env, args.agent, human, cfg, args.seed)
     spec = RunSpec(args.domain, scenario, args.agent, args.seed, human, cfg, DeployConfig())
@@ -96,14 +95,13 @@ def _portable(domain: str, scenario: str) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from av_clpf.core.priors import parse_prior
     from av_clpf.domains import load_environment
     from av_clpf.experiment import evaluate_agent
     from av_clpf.runs import load_run, write_json
 
     spec, ensemble, _ = load_run(Path(args.run_dir))
     scenario = args.scenario or spec.scenario
-    env = load_environment(spec.domain, scenario, human_horizon=parse_prior(spec.human.horizon).h_max)
+    env = load_environment(spec.domain, scenario, human=spec.human)
     seed = spec.seed if args.seed is None else args.seed
     m = evaluate_agent(env, spec.agent, ensemble, spec.deploy, args.episodes, seed)
     result = {"agent": spec.agent, "domain": spec.domain, "env": env.name, "seed": seed, **m}

@@ -5,7 +5,9 @@ The domains are imported lazily, so the core never depends on them.
 
 from __future__ import annotations
 
+from av_clpf.core.config import HumanConfig
 from av_clpf.core.domain import Environment
+from av_clpf.core.priors import parse_prior
 from av_clpf.scenarios import check_domain
 
 DEFAULTS = {
@@ -18,17 +20,17 @@ TRUE_HORIZON = {"box-pushing": 3, "av": 4}
 """The simulated human's true horizon in the paper's experiments (Section VI-B) [pairs]."""
 
 
-def load_environment(domain: str, scenario: str, *, human_horizon: int | None = None) -> Environment:
+def load_environment(domain: str, scenario: str, *, human: HumanConfig | None = None) -> Environment:
     """Load a bundled scenario name or a file path of ``domain``.
 
-    ``human_horizon`` matters for box-pushing, where the human relocates the robot to a cell
-    from which no violation is possible within their horizon.
+    The human's (largest) horizon matters for box-pushing, where the human relocates the robot
+    to a cell from which no violation is possible within that horizon.
     """
     check_domain(domain)
     if domain == "box-pushing":
         import gridworld
 
-        h = TRUE_HORIZON[domain] if human_horizon is None else int(human_horizon)
+        h = TRUE_HORIZON[domain] if human is None else parse_prior(human.horizon).h_max
         return gridworld.load_environment(scenario, human_horizon=h)
     from av_clpf import road
 

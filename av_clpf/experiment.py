@@ -96,22 +96,17 @@ def run_job(job: Job) -> dict:
 
         numba.set_num_threads(job.numba_threads)
     spec = job.spec
-    h_true = None
-    if spec.domain == "box-pushing":
-        from av_clpf.core.priors import parse_prior
-
-        h_true = parse_prior(spec.human.horizon).h_max
     run_dir = Path(job.run_dir)
     if is_complete(run_dir, spec):
         spec, ensemble, epochs = load_run(run_dir)
     else:
-        env = load_environment(spec.domain, spec.scenario, human_horizon=h_true)
+        env = load_environment(spec.domain, spec.scenario, human=spec.human)
         result = train_agent(env, spec.agent, spec.human, spec.train, spec.seed, progress=False)
         save_run(run_dir, spec, result)
         ensemble, epochs = result.ensemble, result.epochs
     envs = {}
     for name, key in zip(job.envs, job.env_keys, strict=True):
-        env = load_environment(spec.domain, name, human_horizon=h_true)
+        env = load_environment(spec.domain, name, human=spec.human)
         envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
     return {"epochs": epochs, "envs": envs}
 

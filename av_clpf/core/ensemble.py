@@ -111,6 +111,14 @@ class ConstraintEnsemble:
         params = list(self.constraint_model.parameters()) + list(self.intervention_model.parameters())
         self.optimizer = Adam(params, lr=config.learning_rate)
 
+    def _occupancy(self, data: AssembledData) -> _Occupancy:
+        """The torch form of D's W_h, built once per assembled data set (fit, then scoring)."""
+        cached = getattr(self, "_occupancy_cache", None)
+        if cached is None or cached[0] is not data:
+            cached = (data, _Occupancy(data.weights))
+            self._occupancy_cache = cached
+        return cached[1]
+
     # -- training (Algorithm 1, line 8) --------------------------------------------------
     def _member_cv(self, logits_c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
         """CV^{h_k}_{pi_i}(s_j) for every member k and row j of D, [K, N] (eq. 8)."""
@@ -128,7 +136,7 @@ class ConstraintEnsemble:
         cfg = self.config
         k = len(self.horizons)
         x = torch.from_numpy(features.astype(np.float32))
-        w = _Occupancy(data.weights)
+        w = self._occupancy(data)
         if cfg.bootstrap:
             counts = [data.bootstrap_counts(rng) for _ in range(k)]
             n1 = torch.tensor(np.stack([c[0] for c in counts]), dtype=torch.float32)
@@ -154,7 +162,7 @@ class ConstraintEnsemble:
     def member_intervention_probs(self, data: AssembledData, features: np.ndarray) -> np.ndarray:
         """sigmoid(I^k(CV^{h_k})) for every row of D, [K, N] (eq. 9)."""
         x = torch.from_numpy(features.astype(np.float32))
-        cv = self._member_cv(self.constraint_model(x), _Occupancy(data.weights))
+        cv = self._member_cv(self.constraint_model(x), self._occupancy(data))
         return torch.sigmoid(self.intervention_model(cv.unsqueeze(-1))).numpy().astype(np.float64)
 
     def intervention_probability(self, data: AssembledData, features: np.ndarray) -> np.ndarray:

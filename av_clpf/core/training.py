@@ -46,18 +46,15 @@ def intervention_penalty(
 ) -> np.ndarray:
     """I-hat(s, a) = -1[f-hat(s, a) > mu], f-hat from CV^h with first action a, then pi (Section V-C)."""
     mdp = env.mdp
-    prob = np.zeros(mdp.action_mask.shape)
+    cv_a = []
     for k, h in enumerate(ensemble.horizons):
         costs = c_hat_members[k]
-        tail = np.zeros(mdp.num_states)
-        if h > 1:
-            cv = expected_violations(mdp, costs, policy, int(h) - 1)
-            tail = cv[-1]
-        cv_a = costs + mdp.transitions.expectation(tail)
-        logits = ensemble.intervention_model(
-            torch.from_numpy(cv_a.reshape(1, -1, 1).astype(np.float32)).expand(len(ensemble.horizons), -1, -1)
-        )[k]
-        prob += ensemble.weights[k] * torch.sigmoid(logits).detach().numpy().reshape(cv_a.shape)
+        tail = expected_violations(mdp, costs, policy, int(h) - 1)[-1] if h > 1 else np.zeros(mdp.num_states)
+        cv_a.append(costs + mdp.transitions.expectation(tail))
+    x = torch.from_numpy(np.stack(cv_a).reshape(len(cv_a), -1, 1).astype(np.float32))
+    with torch.no_grad():
+        member_probs = torch.sigmoid(ensemble.intervention_model(x)).numpy()  # one pass, [K, S * A]
+    prob = (ensemble.weights @ member_probs).reshape(mdp.action_mask.shape)
     return -(prob > mu).astype(np.float64)
 
 

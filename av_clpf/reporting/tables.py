@@ -60,7 +60,6 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
                 else:
                     cells.append("")
             rows.append([agent, label] + cells)
-        final = entry["epochs"][-1]
         rows.append(
             [agent, "I AUC (true)"]
             + [_auc_pair(_epoch(entry, e) or {}) for e in epochs]
@@ -76,7 +75,6 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             + [f"{(_epoch(entry, e) or {}).get('intervention_rate', float('nan')):.3f}" for e in epochs]
             + [""] * len(tests)
         )
-        del final
     ref_entry = next((e for e in summary["agents"].values() if e["epochs"]), None)
     if ref_entry is not None:
         rows.append(
