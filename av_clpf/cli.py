@@ -175,6 +175,37 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fidelity(args: argparse.Namespace) -> int:
+    from av_clpf.fidelity import format_table, run_fidelity
+    from av_clpf.runs import check_writable, write_json
+
+    if args.json:
+        check_writable(Path(args.json).resolve().parent)
+    result = run_fidelity(
+        Path(args.run_dir),
+        args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        tabular_episodes=args.tabular_episodes,
+    )
+    print(format_table(result, f"{result['agent']} on {result['env']} (seed {result['seed']})"))
+    if args.json:
+        write_json(Path(args.json), result)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from av_clpf.render import render_run
+
+    r = render_run(Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps)
+    print(
+        f"wrote {r['frames']} frames ({r['seconds']:.1f} s at {r['fps']:g} fps) of {r['agent']} on "
+        f"{r['scenario']}, {r['episodes']} episodes, seed {r['seed']}, to {r['path']}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="av-clpf", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -234,6 +265,26 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", default=None)
     b.add_argument("--repeats", type=int, default=5)
     b.set_defaults(func=cmd_bench)
+
+    v = sub.add_parser("render", help="a video of a run's deployment policy, with the human's view overlaid")
+    v.add_argument("run_dir")
+    v.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
+    v.add_argument("--episodes", type=_positive(int), default=3, help="episodes to play")
+    v.add_argument("--seed", type=int, default=None, help="episode seed (default: the run's)")
+    v.add_argument("--fps", type=float, default=None, help="frame rate [Hz] (default 4 box-pushing, 8 AV)")
+    v.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
+    v.set_defaults(func=cmd_render)
+
+    f = sub.add_parser(
+        "fidelity", help="an AV run's tabular predictions beside highway-env and SUMO closed loop"
+    )
+    f.add_argument("run_dir")
+    f.add_argument("--scenario", default=None, help="AV scenario name or file (default: the run's own)")
+    f.add_argument("--episodes", type=_positive(int), default=50, help="episodes in highway-env and in SUMO")
+    f.add_argument("--tabular-episodes", type=_positive(int), default=10_000, help="episodes in the MDP")
+    f.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    f.add_argument("--json", default=None, help="also write every number to this JSON file")
+    f.set_defaults(func=cmd_fidelity)
     return p
 
 

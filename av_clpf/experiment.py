@@ -60,6 +60,38 @@ def evaluate_agent(
     return out
 
 
+@dataclass(frozen=True)
+class Deployment:
+    """A trained run deployed on one scenario of its domain (what render, sumo-eval, fidelity play)."""
+
+    spec: RunSpec
+    ensemble: ConstraintEnsemble | None
+    env: Environment
+    c_hat: np.ndarray | None
+    """C-hat [S, A] the agent deploys with (None: ignorant)."""
+    policy: np.ndarray
+    """The lexicographic deployment policy pi [S] (Section V-D)."""
+
+
+def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str | None = None) -> Deployment:
+    """Load a run and deploy it on ``scenario`` (default: its training scenario).
+
+    Raises InputError for a missing or foreign run directory, a run of another domain than
+    ``domain`` (if given), or a scenario of the other domain.
+    """
+    from av_clpf.errors import InputError
+    from av_clpf.scenarios import resolve
+
+    spec, ensemble, _ = load_run(Path(run_dir))
+    if domain is not None and spec.domain != domain:
+        raise InputError(f"{run_dir}: a {spec.domain} run; this command needs a {domain} run")
+    name = scenario or spec.scenario
+    resolve(spec.domain, name)  # a scenario of the other domain fails here, with one line
+    env = load_environment(spec.domain, name, human=spec.human)
+    c_hat = agent_constraints(spec.agent, ensemble, env)
+    return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))
+
+
 def env_keys(domain: str, scenarios: Sequence[str]) -> tuple[str, ...]:
     """Result keys of scenarios: their file stems, prefixed by the folder where stems collide."""
     from av_clpf.scenarios import resolve, scenario_name

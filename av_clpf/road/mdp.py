@@ -188,8 +188,8 @@ def new_speed(s: np.ndarray, m: np.ndarray, config: AVConfig) -> np.ndarray:
     return np.clip(s + delta, 0, config.num_speeds - 1)
 
 
-def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
-    """True constraints of one goal block, bool [E, 2, 2, NS, NX, A] (before masking).
+def constraint_parts(layout: StateLayout, config: AVConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The two unknown constraints of one goal block, each bool [E, 2, 2, NS, NX, A] (before masking).
 
     (1) Not slowing down (early enough) for an intersection that appears obstructed: in the near
         zone with o = 1, an action that keeps or takes the speed above
@@ -201,9 +201,16 @@ def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
     m = a % NUM_MODULATIONS
     nx = layout.num_positions
     near = x >= zone_start(config)
+    shape = (layout.num_approaches, 2, 2, layout.num_speeds, nx, NUM_ACTIONS)
     c1 = near & (o == 1) & (new_speed(s, m, config) > config.obstructed_speed_level)
     c2 = (x == nx - 1) & (m == HARD_BRAKE)
-    return np.broadcast_to(c1 | c2, (layout.num_approaches, 2, 2, layout.num_speeds, nx, NUM_ACTIONS))
+    return np.broadcast_to(c1, shape), np.broadcast_to(c2, shape)
+
+
+def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
+    """True constraints C of one goal block: either part of :func:`constraint_parts`."""
+    c1, c2 = constraint_parts(layout, config)
+    return c1 | c2
 
 
 def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: np.ndarray):
@@ -272,8 +279,12 @@ def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: 
     # Waiting at the stop line (s' = 0 there): the obstruction may clear.
     q_wait = p_seen(nx - 1)
     zero = np.zeros(full)
-    wait_succ = [idx(e, 1, pr, 0, nx - 1), idx(e, 0, pr, 0, nx - 1), idx(e, 0, pr, 0, nx - 1),
-                 idx(e, 0, pr, 0, nx - 1)]
+    wait_succ = [
+        idx(e, 1, pr, 0, nx - 1),
+        idx(e, 0, pr, 0, nx - 1),
+        idx(e, 0, pr, 0, nx - 1),
+        idx(e, 0, pr, 0, nx - 1),
+    ]
     wait_prob = [q_wait, 1 - q_wait, zero, zero]
     # Crossing into the chosen approach, at x = 0 (o unseen there), pr ~ Bernoulli(P(pr)).
     pp = graph.protection[target_safe]
