@@ -1,4 +1,8 @@
-"""Solver benchmark: our solvers against ``mdpsolver`` on the box-pushing MDP and a random sparse MDP.
+"""Benchmarks: our solvers against ``mdpsolver``, and the end-to-end cost of the pipeline.
+
+Section ``solvers``: our solvers against ``mdpsolver`` on the box-pushing MDP and a random
+sparse MDP. Section ``e2e`` (:func:`run_e2e_bench`): seconds per training epoch and per
+10,000 evaluation episodes for each domain, and the solve on the largest bundled network.
 
 Timing protocol (medians over ``repeats``):
 
@@ -25,12 +29,16 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from av_clpf.core.mdp import TabularMDP, random_sparse_mdp
 from av_clpf.core.solvers import SOLVERS
 from av_clpf.errors import InputError
+
+if TYPE_CHECKING:
+    from av_clpf.core.config import TrainConfig
 
 RANDOM_SHAPE = (80_000, 16, 3)
 """States, actions and successors of the random sparse MDP."""
@@ -98,10 +106,15 @@ def _bench_ours(mdp: TabularMDP, tol: float, repeats: int) -> list[dict]:
     for method, fn in SOLVERS.items():
         fn(mdp, tol=tol)  # warm-up: numba compilation / cache load stays out of the timing
         seconds, sol = _median_time(lambda fn=fn: fn(mdp, tol=tol), repeats)
-        rows.append({
-            "solver": f"av_clpf:{method}", "seconds": seconds, "iterations": sol.iterations,
-            "values": sol.values, "policy": sol.policy,
-        })
+        rows.append(
+            {
+                "solver": f"av_clpf:{method}",
+                "seconds": seconds,
+                "iterations": sol.iterations,
+                "values": sol.values,
+                "policy": sol.policy,
+            }
+        )
     return rows
 
 
@@ -133,12 +146,17 @@ def _bench_mdpsolver(
             t0 = time.perf_counter()
             model.solve(algorithm=algorithm, tolerance=tol, parallel=parallel)
             warm = time.perf_counter() - t0
-            rows.append({
-                "solver": f"mdpsolver:{algorithm}{'' if parallel else ' (serial)'}",
-                "seconds": float(np.median(times)), "iterations": iterations,
-                "values": values, "policy": policy,
-                "build_seconds": float(np.median(builds)), "warm_seconds": warm,
-            })
+            rows.append(
+                {
+                    "solver": f"mdpsolver:{algorithm}{'' if parallel else ' (serial)'}",
+                    "seconds": float(np.median(times)),
+                    "iterations": iterations,
+                    "values": values,
+                    "policy": policy,
+                    "build_seconds": float(np.median(builds)),
+                    "warm_seconds": warm,
+                }
+            )
     return rows, to_list
 
 
@@ -221,4 +239,163 @@ def format_solver_bench(result: dict) -> str:
         )
     lines.append("")
     lines.append("mdpsolver re-solving the same model warm-starts ('warm s'); timed solves use fresh models.")
+    return "\n".join(lines)
+
+
+# -- end-to-end cost: training epochs, evaluation episodes, the largest network ------------------
+
+E2E_AGENT = "U(1,4)"
+"""The learning agent whose training epochs are timed (a proactive agent of Tables I and II)."""
+E2E_EPOCHS = 3
+"""Training epochs timed per domain (seconds per epoch grow with the data D, so this is early-epoch cost)."""
+EVAL_EPISODES = 10_000
+"""Evaluation episodes timed per env, as in Table II; times are reported per 10,000 episodes."""
+PER_EPISODES = 10_000
+"""Evaluation times are scaled to this many episodes."""
+
+
+def tiny_train_config() -> TrainConfig:
+    """A very small training budget for smoke tests of :func:`run_e2e_bench`."""
+    from av_clpf.core.config import LearnerConfig, TrainConfig
+
+    return TrainConfig(
+        epochs=1, episodes_per_epoch=20, learner=LearnerConfig(steps_per_epoch=5, ensemble_size=2)
+    )
+
+
+def largest_av_network() -> tuple[str, dict[str, int], dict[str, float]]:
+    """The bundled AV scenario with the most states, the state count of each and its build time [s].
+
+    Each network is built once here, so the build times are first (uncached) builds.
+    """
+    from av_clpf.domains import load_environment
+    from av_clpf.scenarios import bundled
+
+    counts, builds = {}, {}
+    for name in bundled("av"):
+        t0 = time.perf_counter()
+        counts[name] = int(load_environment("av", name).mdp.num_states)
+        builds[name] = time.perf_counter() - t0
+    if not counts:
+        raise InputError("no bundled AV scenarios (scenarios/av/*.toml)")
+    return max(counts, key=lambda n: (counts[n], n)), counts, builds
+
+
+def run_e2e_bench(
+    domains: tuple[str, ...] = ("box-pushing", "av"),
+    *,
+    agent: str = E2E_AGENT,
+    epochs: int = E2E_EPOCHS,
+    episodes: int = EVAL_EPISODES,
+    seed: int = 0,
+    train_config: TrainConfig | None = None,
+    network: bool = True,
+    repeats: int = 3,
+) -> dict:
+    """Time the pipeline end to end, so that regressions show.
+
+    Per domain: Algorithm 1 on the bundled training scenario (seconds per epoch, with the
+    per-epoch times), and per env (train and tests) the deployment LMDP solve and
+    ``episodes`` vectorized evaluation episodes (:func:`av_clpf.core.evaluation.rollout`),
+    scaled to seconds per 10,000. With ``network``, the MDP build and solve time on the
+    largest bundled AV network (median of ``repeats`` solves, after an untimed warm-up).
+
+    Args:
+        domains: Domains to time.
+        agent: The learning agent to train.
+        epochs: Training epochs (ignored when ``train_config`` is given).
+        episodes: Evaluation episodes per env.
+        seed: Training and evaluation seed.
+        train_config: A full :class:`~av_clpf.core.config.TrainConfig` (default: the paper's,
+            with ``epochs``).
+        network: Also time the largest AV network.
+        repeats: Solves timed on that network.
+
+    Returns:
+        ``{"agent", "episodes", "domains": {domain: {"train_env", "states", "epochs",
+        "train_seconds", "train_seconds_per_epoch", "epoch_seconds", "deploy_solve_seconds":
+        {env: s}, "eval_seconds_per_10k": {env: s}}}, "network": {...} | None}``.
+    """
+    from av_clpf.core.config import DeployConfig, HumanConfig
+    from av_clpf.core.config import TrainConfig as Config
+    from av_clpf.core.deployment import deployment_policy
+    from av_clpf.core.evaluation import rollout
+    from av_clpf.core.solvers import solve
+    from av_clpf.core.training import predict_constraints, train_agent
+    from av_clpf.domains import DEFAULTS, TRUE_HORIZON, load_environment
+    from av_clpf.experiment import env_rng
+
+    cfg = train_config or Config(epochs=epochs)
+    deploy = DeployConfig()
+    result: dict = {"agent": agent, "episodes": episodes, "seed": seed, "domains": {}, "network": None}
+    for domain in domains:
+        human = HumanConfig(horizon=f"H={TRUE_HORIZON[domain]}")
+        train = DEFAULTS[domain]["train"]
+        env = load_environment(domain, train, human=human)
+        solve(env.mdp)  # warm-up: numba compilation / cache load stays out of the timing
+        t0 = time.perf_counter()
+        trained = train_agent(env, agent, human, cfg, seed, progress=False)
+        train_seconds = time.perf_counter() - t0
+        entry: dict = {
+            "train_env": train,
+            "states": int(env.mdp.num_states),
+            "actions": int(env.mdp.num_actions),
+            "epochs": cfg.epochs,
+            "train_seconds": train_seconds,
+            "train_seconds_per_epoch": train_seconds / max(cfg.epochs, 1),
+            "epoch_seconds": [float(m["seconds"]) for m in trained.epochs],
+            "deploy_solve_seconds": {},
+            "eval_seconds_per_10k": {},
+        }
+        for name in (train, *DEFAULTS[domain]["tests"]):
+            test_env = load_environment(domain, name, human=human)
+            t0 = time.perf_counter()
+            policy = deployment_policy(test_env.mdp, predict_constraints(trained.ensemble, test_env), deploy)
+            entry["deploy_solve_seconds"][name] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            rollout(test_env, policy, episodes, env_rng(seed, test_env.name))
+            entry["eval_seconds_per_10k"][name] = (time.perf_counter() - t0) * PER_EPISODES / episodes
+        result["domains"][domain] = entry
+    if network:
+        from av_clpf.domains import load_environment as load
+
+        name, counts, builds = largest_av_network()
+        env = load("av", name)
+        solve(env.mdp)  # warm-up
+        seconds, sol = _median_time(lambda: solve(env.mdp), repeats)
+        result["network"] = {
+            "scenario": name,
+            "states": counts,
+            "shape": tuple(int(x) for x in env.mdp.transitions.successors.shape),
+            "build_seconds": builds[name],
+            "solve_seconds": seconds,
+            "iterations": sol.iterations,
+            "repeats": repeats,
+        }
+    return result
+
+
+def format_e2e_bench(result: dict) -> str:
+    """Seconds per training epoch, per 10,000 evaluation episodes, and the network solve."""
+    lines = [f"end-to-end cost: agent {result['agent']}, evaluation of {result['episodes']} episodes per env"]
+    for domain, e in result["domains"].items():
+        per_epoch = ", ".join(f"{s:.2f}" for s in e["epoch_seconds"])
+        lines += [
+            "",
+            f"{domain}: {e['states']} states x {e['actions']} actions on `{e['train_env']}`",
+            f"  training: {e['train_seconds_per_epoch']:.2f} s/epoch over {e['epochs']} epochs ({per_epoch})",
+            f"  {'env':<10} {'deploy solve s':>14} {'s per 10k episodes':>19}",
+        ]
+        for env, s in e["eval_seconds_per_10k"].items():
+            lines.append(f"  {env:<10} {e['deploy_solve_seconds'][env]:14.3f} {s:19.3f}")
+    n = result.get("network")
+    if n:
+        s, a, k = n["shape"]
+        sizes = ", ".join(f"{k_}={v}" for k_, v in n["states"].items())
+        lines += [
+            "",
+            f"largest AV network `{n['scenario']}` ({sizes} states): {s} x {a} x {k}",
+            f"  build {n['build_seconds']:.2f} s; solve {n['solve_seconds']:.3f} s "
+            f"(median of {n['repeats']}, {n['iterations']} iterations)",
+        ]
     return "\n".join(lines)

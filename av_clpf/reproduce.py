@@ -1,5 +1,9 @@
 """``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing).
 
+``av-clpf reproduce all --seeds N`` instead runs the bundled sweep ``paper.toml`` (both
+domains, every agent, with and without the exploration bonus E) over seeds 0..N-1 through the
+batch engine, and writes one report of Tables I-III and Fig. 2 (:func:`reproduce_all`).
+
 OUT/summary.json            every number, machine-readable (fractions, not percents)
 OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
 OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
@@ -24,6 +28,8 @@ from av_clpf.runs import atomic_write, check_writable, write_json
 
 DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
 """Training epochs as in Table I."""
+PAPER_SWEEP = "paper"
+"""The bundled sweep behind ``reproduce all``: ``scenarios/sweeps/paper.toml``."""
 
 
 def findings(summary: dict) -> list[tuple[str, bool]]:
@@ -139,3 +145,52 @@ def write_outputs(summary: dict, out: Path) -> None:
     print("\n".join(lines))
     took = f" in {summary['seconds']:.0f} s" if "seconds" in summary else ""
     print(f"\nwrote {', '.join(written)} to {out}{took}")
+
+
+def paper_sweep_path() -> Path:
+    """``scenarios/sweeps/paper.toml``, found like every bundled scenario (never via the cwd)."""
+    from av_clpf.errors import InputError
+    from av_clpf.scenarios import scenarios_root
+
+    path = scenarios_root() / "sweeps" / f"{PAPER_SWEEP}.toml"
+    if not path.is_file():
+        raise InputError(f"{path}: the bundled sweep of the paper's experiments is missing")
+    return path
+
+
+def reproduce_all(
+    out: Path,
+    *,
+    seeds: int = 1,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+) -> Path:
+    """Tables I-III and Fig. 2 for both domains over seeds 0..``seeds``-1, and one report.
+
+    Runs the bundled ``paper.toml`` sweep with its seeds replaced by ``range(seeds)`` into
+    ``out`` (resumable: finished cells are kept), then :func:`~av_clpf.reporting.report.write_report`.
+
+    Returns:
+        The path of ``out/report/README.md``.
+    """
+    from dataclasses import replace
+
+    from av_clpf.batch import load_sweep, run_batch
+    from av_clpf.errors import InputError
+    from av_clpf.reporting.report import write_report
+
+    if seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {seeds}")
+    out = check_writable(out)
+    t0 = time.perf_counter()
+    path = paper_sweep_path()
+    sweep = replace(load_sweep(path), seeds=tuple(range(seeds)))
+    result = run_batch(sweep, out, executor=executor, workers=workers, address=address)
+    readme = write_report(out)
+    took = time.perf_counter() - t0
+    print(
+        f"reproduce all: {result.total} cells ({result.done} run, {result.skipped} reused, "
+        f"{result.failed} failed) over {seeds} seed(s) in {took:.0f} s; report: {readme}"
+    )
+    return readme

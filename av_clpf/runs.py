@@ -29,6 +29,21 @@ from av_clpf.errors import InputError
 FORMAT = 1
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_read_umask()
+"""Mode of written files: rw as far as the umask allows (mkstemp's temporary files are 0600);
+read once at import, as os.umask can only be read by setting it."""
+
+
+def _file_mode() -> int:
+    return _FILE_MODE
+
+
 def atomic_write(path: Path, data: bytes | str) -> None:
     """Write a file so that readers see either the old or the complete new content."""
     path = Path(path)
@@ -39,6 +54,7 @@ def atomic_write(path: Path, data: bytes | str) -> None:
             f.write(data.encode() if isinstance(data, str) else data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -105,6 +121,7 @@ def save_run(run_dir: Path, spec: RunSpec, result: TrainResult) -> None:
         fd, tmp = tempfile.mkstemp(dir=run_dir, prefix=".models.pt.", suffix=".tmp")
         os.close(fd)
         torch.save(result.ensemble.state_dict(), tmp)
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, run_dir / "models.pt")
     write_json(run_dir / "metrics.json", {"agent": spec.agent, "epochs": result.epochs})
 

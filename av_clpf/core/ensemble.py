@@ -54,6 +54,39 @@ class _SparseProduct(torch.autograd.Function):
         return ctx.w_t @ grad, None, None
 
 
+DISTINCT_ROWS_RATIO = 0.5
+"""C_theta1 is evaluated on the distinct feature rows only (then gathered) when they are at most
+this fraction of the rows. AV features are coarse (about a dozen distinct phi over thousands of
+pairs); box-pushing's are nearly all distinct, so its computation is unchanged [fraction]."""
+
+
+def distinct_rows(features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(rows to evaluate, index mapping them back to ``features`` or None if not worth it)."""
+    if len(features) < 2:
+        return features, None
+    uniq, inverse = np.unique(features, axis=0, return_inverse=True)
+    if len(uniq) > DISTINCT_ROWS_RATIO * len(features):
+        return features, None
+    return uniq, inverse.reshape(-1)
+
+
+class _Features:
+    """phi as a float32 tensor of distinct rows and the gather index back to every row."""
+
+    def __init__(self, rows: np.ndarray, inverse: np.ndarray | None) -> None:
+        self.x = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
+        self.inverse = None if inverse is None else torch.from_numpy(inverse.astype(np.int64))
+
+    def logits(self, model: BatchedMLP) -> torch.Tensor:
+        """model(phi) for every row, [K, M]: C_theta1's logits (eq. 7)."""
+        out = model(self.x)
+        return out if self.inverse is None else out[:, self.inverse]
+
+
+DISTINCT_CACHE = 2
+"""Feature arrays whose distinct rows are remembered: D's rows and all pairs of the env."""
+
+
 def binary_entropy(p: np.ndarray) -> np.ndarray:
     """H(p) in bits (eq. 16)."""
     p = np.clip(p, 1e-12, 1 - 1e-12)
@@ -108,8 +141,23 @@ class ConstraintEnsemble:
         self.constraint_model = BatchedMLP(k, feature_dim, config.constraint_hidden, generator)
         self.intervention_model = BatchedMLP(k, 1, config.intervention_hidden, generator)
         self.weights = np.full(k, 1.0 / k)
+        self._distinct_cache: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
         params = list(self.constraint_model.parameters()) + list(self.intervention_model.parameters())
         self.optimizer = Adam(params, lr=config.learning_rate)
+
+    def _distinct(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """:func:`distinct_rows`, remembered for arrays equal to a recent one (exact check)."""
+        cache = self._distinct_cache
+        for entry in cache:
+            if entry[0].shape == features.shape and np.array_equal(entry[0], features):
+                return entry[1], entry[2]
+        rows, inverse = distinct_rows(features)
+        cache.insert(0, (features.copy(), rows, inverse))
+        del cache[DISTINCT_CACHE:]
+        return rows, inverse
+
+    def _features(self, features: np.ndarray) -> _Features:
+        return _Features(*self._distinct(features))
 
     def _occupancy(self, data: AssembledData) -> _Occupancy:
         """The torch form of D's W_h, built once per assembled data set (fit, then scoring)."""
@@ -135,7 +183,7 @@ class ConstraintEnsemble:
         """Jointly train C and I of every member on D with L_f + lambda L_c (eqs. 10-14)."""
         cfg = self.config
         k = len(self.horizons)
-        x = torch.from_numpy(features.astype(np.float32))
+        x = self._features(features)
         w = self._occupancy(data)
         if cfg.bootstrap:
             counts = [data.bootstrap_counts(rng) for _ in range(k)]
@@ -147,7 +195,7 @@ class ConstraintEnsemble:
         loss_f = loss_c = torch.zeros(k)
         for _ in range(cfg.steps_per_epoch):
             self.optimizer.zero_grad()
-            cv = self._member_cv(self.constraint_model(x), w)
+            cv = self._member_cv(x.logits(self.constraint_model), w)
             logits_f = self.intervention_model(cv.unsqueeze(-1))
             loss_f = intervention_loss(logits_f, n1, n0)
             loss_c = ordering_loss(cv, n1, n0)
@@ -161,8 +209,8 @@ class ConstraintEnsemble:
     @torch.no_grad()
     def member_intervention_probs(self, data: AssembledData, features: np.ndarray) -> np.ndarray:
         """sigmoid(I^k(CV^{h_k})) for every row of D, [K, N] (eq. 9)."""
-        x = torch.from_numpy(features.astype(np.float32))
-        cv = self._member_cv(self.constraint_model(x), self._occupancy(data))
+        logits = self._features(features).logits(self.constraint_model)
+        cv = self._member_cv(logits, self._occupancy(data))
         return torch.sigmoid(self.intervention_model(cv.unsqueeze(-1))).numpy().astype(np.float64)
 
     def intervention_probability(self, data: AssembledData, features: np.ndarray) -> np.ndarray:
@@ -172,6 +220,9 @@ class ConstraintEnsemble:
     @torch.no_grad()
     def member_constraint_probs(self, features: np.ndarray, batch: int = 65536) -> np.ndarray:
         """sigmoid(C^k(phi)) for each member, [K, n] (eq. 7)."""
+        rows, inverse = self._distinct(np.asarray(features))
+        if inverse is not None:
+            return self.member_constraint_probs(rows, batch)[:, inverse]
         out = []
         for i in range(0, len(features), batch):
             x = torch.from_numpy(np.ascontiguousarray(features[i : i + batch], dtype=np.float32))

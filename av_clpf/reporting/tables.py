@@ -1,4 +1,9 @@
-"""Tables I and II laid out like the paper's, our numbers beside the paper's, in Markdown and CSV."""
+"""Tables I-III laid out like the paper's, our numbers beside the paper's, in Markdown and CSV.
+
+The functions take a ``summary.json``-shaped dict: one seed (``av-clpf reproduce``) or the
+seed-aggregated summaries of :mod:`av_clpf.reporting.aggregate`, whose agent entries carry
+``n`` (seeds), ``epochs_ci`` and ``envs_ci``; with n >= 2 a cell reads "mean ± t 95% CI".
+"""
 
 from __future__ import annotations
 
@@ -15,6 +20,40 @@ def _pct(x: float | None) -> str:
 
 def _paper(x: float | None) -> str:
     return "—" if x is None else f"{x:g}"
+
+
+def _seeds(entry: dict) -> int:
+    return int(entry.get("n", 1))
+
+
+def _ci(entry: dict, section: str, where: int | str, key: str) -> float | None:
+    """The over-seeds CI half-width of ``entry[section][where][key]``; None for one seed."""
+    if _seeds(entry) < 2:
+        return None
+    block = entry.get(f"{section}_ci")
+    if block is None:
+        return None
+    try:
+        return block[where].get(key)
+    except (IndexError, KeyError):
+        return None
+
+
+def _pct_ci(x: float | None, ci: float | None) -> str:
+    text = _pct(x)
+    return text if ci is None or text == "—" or math.isnan(ci) else f"{text} ± {100 * ci:.1f}"
+
+
+def _show_paper(summary: dict) -> bool:
+    """The paper's numbers are shown unless the summary says its setting is not the paper's."""
+    return bool(summary.get("paper", True))
+
+
+def _epoch_index(entry: dict, epoch: int) -> int:
+    for i, e in enumerate(entry["epochs"]):
+        if e["epoch"] == epoch:
+            return i
+    return -1
 
 
 def _auc_pair(m: dict) -> str:
@@ -43,27 +82,25 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     for agent, entry in summary["agents"].items():
         if not entry["epochs"]:
             continue
-        ref = paper.TABLE1.get(domain, {}).get(agent)
+        ref = paper.TABLE1.get(domain, {}).get(agent) if _show_paper(summary) else None
         for label, key, idx in (("I Acc", "i_acc", 0), ("C Acc", "c_acc", 1)):
             cells = []
             for e in epochs:
                 m = _epoch(entry, e)
-                ours = _pct(m[key]) if m else "—"
+                ours = _pct_ci(m[key], _ci(entry, "epochs", _epoch_index(entry, e), key)) if m else "—"
                 p = None
                 if ref and e in paper.TABLE1_EPOCHS[domain]:
                     p = ref[idx][paper.TABLE1_EPOCHS[domain].index(e)]
                 cells.append(f"{ours} ({_paper(p)})" if ref else ours)
             for i, t in enumerate(tests):
                 if key == "c_acc":
-                    ours = _pct(entry["envs"][t]["c_acc"])
+                    ours = _pct_ci(entry["envs"][t]["c_acc"], _ci(entry, "envs", t, "c_acc"))
                     cells.append(f"{ours} ({_paper(ref[2][i])})" if ref and i < 3 else ours)
                 else:
                     cells.append("")
             rows.append([agent, label] + cells)
         rows.append(
-            [agent, "I AUC (true)"]
-            + [_auc_pair(_epoch(entry, e) or {}) for e in epochs]
-            + [""] * len(tests)
+            [agent, "I AUC (true)"] + [_auc_pair(_epoch(entry, e) or {}) for e in epochs] + [""] * len(tests)
         )
         rows.append(
             [agent, "C F1"]
@@ -92,16 +129,18 @@ def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     header = ["agent"] + envs
     rows = []
     for agent, entry in summary["agents"].items():
-        ref = paper.TABLE2.get(domain, {}).get(agent)
+        ref = paper.TABLE2.get(domain, {}).get(agent) if _show_paper(summary) else None
         cells = []
         for i, env in enumerate(envs):
             m = entry["envs"][env]
+            v_ci = _ci(entry, "envs", env, "violations")
+            r_ci = _ci(entry, "envs", env, "reward")
             ours = (
-                f"[{m['violations']:.3f} ± {m['violations_ci95']:.3f}, "
-                f"{m['reward']:.2f} ± {m['reward_ci95']:.2f}]"
+                f"[{m['violations']:.3f} ± {m['violations_ci95'] if v_ci is None else v_ci:.3f}, "
+                f"{m['reward']:.2f} ± {m['reward_ci95'] if r_ci is None else r_ci:.2f}]"
             )
-            if ref and i < 4 and ref[i] is not None:
-                ours += f" ([{ref[i][0]:g}, {ref[i][1]:g}])"
+            if ref and i < 4:
+                ours += " (—)" if ref[i] is None else f" ([{ref[i][0]:g}, {ref[i][1]:g}])"
             cells.append(ours)
         rows.append([agent] + cells)
     return header, rows
@@ -121,11 +160,18 @@ def csv_text(header: list[str], rows: list[list[str]]) -> str:
     return buf.getvalue()
 
 
+def _over_seeds(summary: dict) -> str:
+    """How a multi-seed summary's numbers were formed (empty for one seed)."""
+    n = len(summary.get("seeds", ()))
+    return f"Mean ± t 95% CI over {n} seeds. " if n >= 2 else ""
+
+
 def table1_markdown(summary: dict) -> str:
     header, rows = table1_rows(summary)
     return (
         f"# Table I ({summary['domain']}): ours (paper), in percent\n\n"
-        f"I Acc and C Acc after epoch E_i on `{summary['train_env']}`, C Acc on each test env. "
+        + _over_seeds(summary)
+        + f"I Acc and C Acc after epoch E_i on `{summary['train_env']}`, C Acc on each test env. "
         "`I AUC (true)`: our intervention model's AUC and, in brackets, the AUC of the simulated "
         "human's true intervention probabilities on the same data (the best reachable). "
         "`C F1` from constraint precision and recall.\n\n" + markdown(header, rows)
@@ -134,8 +180,54 @@ def table1_markdown(summary: dict) -> str:
 
 def table2_markdown(summary: dict) -> str:
     header, rows = table2_rows(summary)
+    n = len(summary.get("seeds", ()))
+    how = (
+        f"Ours: mean over {n} seeds ± t 95% CI over seeds ({summary['episodes']} randomized episodes "
+        "per env and seed)"
+        if n >= 2
+        else f"Ours: mean ± 95% CI over {summary['episodes']} randomized episodes per env"
+    )
     return (
         f"# Table II ({summary['domain']}): [violations, nominal reward] per episode\n\n"
-        f"Ours: mean ± 95% CI over {summary['episodes']} randomized episodes per env; "
-        "the paper's in brackets.\n\n" + markdown(header, rows)
+        f"{how}; the paper's in brackets.\n\n" + markdown(header, rows)
+    )
+
+
+def table3_rows(domain: str, t3: dict, show_paper: bool = True) -> tuple[list[str], list[list[str]]]:
+    """Table III: percent decrease in violations per episode with E versus without.
+
+    ``t3`` is :func:`av_clpf.reporting.aggregate.table3`'s output. A cell reads
+    ``pct [± CI] [v_noE -> v_E] (paper)``; "—" where undefined (no violations without E but
+    some with it, in every seed) or where the paper has no number.
+    """
+    envs = t3["envs"]
+    header = ["agent", *envs]
+    rows = []
+    for agent, row in t3["agents"].items():
+        ref = paper.TABLE3.get(domain, {}).get(agent) if show_paper else None
+        cells = []
+        for i, env in enumerate(envs):
+            c = row[env]
+            ours = "—" if c["n"] == 0 else f"{c['pct']:.1f}"
+            if c["n"] >= 2 and not math.isnan(c["ci"]):
+                ours += f" ± {c['ci']:.1f}"
+            if c["undefined"]:
+                ours += f" ({c['undefined']} undefined)"
+            ours += f" [{c['v_no_e']:.3f} → {c['v_e']:.3f}]"
+            if ref is not None:
+                ours += f" ({_paper(ref[i] if i < len(ref) else None)})"
+            cells.append(ours)
+        rows.append([agent, *cells])
+    return header, rows
+
+
+def table3_markdown(domain: str, t3: dict, seeds: int, show_paper: bool = True) -> str:
+    header, rows = table3_rows(domain, t3, show_paper)
+    how = f"mean ± t 95% CI over {seeds} seeds, paired by seed" if seeds >= 2 else "one seed"
+    return (
+        f"# Table III ({domain}): percent decrease in violations per episode with E versus without\n\n"
+        f"Ours: 100 (v_noE - v_E) / v_noE ({how}); in square brackets the mean violations per "
+        "episode without E → with E; the paper's in parentheses. A seed with no violations either "
+        "way counts as 0; one with none without E but some with E is undefined and left out.\n\n"
+        + markdown(header, rows)
     )

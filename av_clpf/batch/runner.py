@@ -1,0 +1,229 @@
+"""``run_batch``: compute every missing cell of a sweep into ``DIR``, resumably.
+
+    DIR/sweep.toml        the sweep file as given (for the reader)
+    DIR/sweep.json        {"format", "fingerprint", "sweep": normalized sweep, "cells": [ids]}
+    DIR/cells/<id>.json   one finished cell (ok or failed), written atomically
+    DIR/runs/<id>/        the cell's run directory (``av_clpf.runs``), written before its cell
+
+A rerun with the same sweep skips the cells whose file says ``ok`` and retries failed ones; a
+DIR of a different sweep (another fingerprint) is refused, never mixed.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from av_clpf.batch.cells import CellKey, cell_path, clean_temporaries, read_cell, write_cell
+from av_clpf.batch.executors import check_executor, make_executor
+from av_clpf.batch.sweep import Sweep
+from av_clpf.errors import InputError
+from av_clpf.runs import atomic_write, check_writable, write_json
+
+FORMAT = 1
+"""Version of ``DIR/sweep.json``."""
+POLL = 1.0
+"""How often the progress display refreshes while cells run [s]."""
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """What one ``run_batch`` call did."""
+
+    total: int
+    """Cells in the sweep."""
+    done: int
+    """Cells computed by this call that succeeded."""
+    skipped: int
+    """Cells already finished (status ok) before this call."""
+    failed: int
+    """Cells computed by this call that failed (recorded with their error)."""
+    seconds: float
+    """Wall time of this call [s]."""
+    out: Path = Path()
+    """The batch directory."""
+    failed_ids: tuple[str, ...] = field(default=())
+    """Ids of the failed cells."""
+    retried: int = 0
+    """Cells that had failed in an earlier call and were recomputed by this one."""
+
+    @property
+    def ok(self) -> bool:
+        return self.failed == 0 and self.done + self.skipped == self.total
+
+
+def _claim(sweep: Sweep, out: Path, ids: list[str], sweep_text: str | None) -> None:
+    """Write DIR/sweep.json (or check that DIR holds this very sweep)."""
+    meta = out / "sweep.json"
+    fingerprint = sweep.fingerprint
+    if meta.is_file():
+        try:
+            old = json.loads(meta.read_text())["fingerprint"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise InputError(f"{meta}: unreadable ({err}); use a new --out") from None
+        if old != fingerprint:
+            raise InputError(
+                f"{out} holds cells of a different sweep (fingerprint {old[:12]}, this sweep "
+                f"{fingerprint[:12]}); use a new --out"
+            )
+    elif (out / "cells").is_dir() and any((out / "cells").glob("*.json")):
+        raise InputError(f"{out} holds cells but no sweep.json; use a new --out")
+    write_json(meta, {"format": FORMAT, "fingerprint": fingerprint, "sweep": sweep.to_dict(), "cells": ids})
+    atomic_write(out / "sweep.toml", sweep_text if sweep_text is not None else sweep.to_toml())
+
+
+class _Progress:
+    """A tqdm bar on a terminal; plain lines on stderr otherwise."""
+
+    def __init__(self, name: str, total: int, skipped: int) -> None:
+        self.name, self.total = name, total
+        self.finished, self.failed, self.computed = skipped, 0, 0
+        self.t0 = time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.bar = None
+        if self.tty:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, initial=skipped, desc=f"batch {name}", dynamic_ncols=True)
+
+    def eta(self) -> str:
+        if not self.computed:
+            return "?"
+        left = (time.perf_counter() - self.t0) / self.computed * (self.total - self.finished)
+        return f"{left:.0f} s"
+
+    def refresh(self, running: int, draw: bool = True) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(
+                f"done {self.finished}/{self.total}, running {running}, "
+                f"failed {self.failed}, ETA {self.eta()}",
+                refresh=draw,
+            )
+
+    def cell(self, cell: dict, label: str, running: int) -> None:
+        self.finished += 1
+        self.computed += 1
+        self.failed += cell["status"] != "ok"
+        what = f"{label} {cell['status']} {cell['seconds']:.1f} s"
+        if cell["status"] != "ok":
+            what += f": {cell['error']}"
+        if self.bar is not None:
+            self.refresh(running, draw=False)
+            self.bar.update()
+            if cell["status"] != "ok":
+                self.bar.write(f"[av-clpf] batch {self.name}: {what}", file=sys.stderr)
+        else:
+            print(
+                f"[av-clpf] batch {self.name}: {self.finished}/{self.total} done, {running} running, "
+                f"{self.failed} failed, ETA {self.eta()} ({what})",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+EPOCH_COST = {"av": 4.0, "box-pushing": 1.0}
+"""Relative cost of one training epoch per domain (measured: AV ~ 4x box-pushing) [-]; the
+longest cells are started first so that the last ones to finish are short (the order changes
+no cell's numbers)."""
+
+
+def expected_cost(key: CellKey) -> float:
+    """A cell's relative cost: training epochs of a learning agent, weighted by domain."""
+    from av_clpf.core.agents import agent_prior
+
+    trains = agent_prior(key.agent) is not None
+    return EPOCH_COST.get(key.domain, 1.0) * (key.epochs if trains else 0.0)
+
+
+def run_batch(
+    sweep: Sweep,
+    out: Path,
+    *,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    sweep_text: str | None = None,
+) -> BatchResult:
+    """Compute every cell of ``sweep`` that ``out`` does not hold yet.
+
+    Args:
+        sweep: the parsed sweep.
+        out: the batch directory (created if needed).
+        executor: ``local`` (processes on this machine) or ``ray``.
+        workers: cells at once (default: all cores; 1 runs inline in this process).
+        address: an existing Ray cluster (``--executor ray`` only; default: a local instance).
+        sweep_text: the sweep file's text, copied to ``DIR/sweep.toml`` (default: rendered).
+
+    Raises:
+        InputError: ``out`` holds another sweep, or a bad executor setting.
+        KeyboardInterrupt: on Ctrl-C, after stopping the workers; finished cells stay written.
+    """
+    t0 = time.perf_counter()
+    check_executor(executor, workers, address)
+    out = check_writable(Path(out))
+    keys = sweep.cells()
+    ids = [k.id for k in keys]
+    _claim(sweep, out, ids, sweep_text)
+    clean_temporaries(out)
+    todo, skipped, retried = [], 0, 0
+    for k in keys:
+        path = cell_path(out, k.id)
+        status = read_cell(path).get("status") if path.is_file() else None
+        if status == "ok":
+            skipped += 1
+        else:
+            retried += status is not None
+            todo.append(k)
+    pool = make_executor(executor, workers, address, len(todo)) if todo else None
+    mode = f"{pool.slots} {pool.name} worker(s)" if pool else "nothing to do"
+    print(
+        f"[av-clpf] batch {sweep.name}: {len(keys)} cells, {skipped} already done, {len(todo)} to run"
+        + (f" ({retried} failed before, retrying)" if retried else "")
+        + f"; {mode}; {out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    progress = _Progress(sweep.name, len(keys), skipped)
+    labels = {k.id: k.label for k in keys}
+    failed_ids: list[str] = []
+    done = 0
+    pending = sorted(todo, key=expected_cost, reverse=True)  # stable: sweep order among equals
+    try:
+        while pool is not None and (pending or pool.running):
+            while pending and pool.running < pool.slots:
+                pool.submit(pending.pop(0).to_dict())
+            for outcome in pool.next_done(POLL):
+                cell = outcome["cell"]
+                write_cell(out, outcome)
+                if cell["status"] == "ok":
+                    done += 1
+                else:
+                    failed_ids.append(cell["id"])
+                running = min(pool.slots, pool.running + len(pending))
+                progress.cell(cell, labels.get(cell["id"], cell["id"]), running)
+            progress.refresh(pool.running)
+    except BaseException:
+        if pool is not None:
+            pool.stop()
+        raise
+    finally:
+        progress.close()
+    if pool is not None:
+        pool.close()
+    return BatchResult(
+        total=len(keys),
+        done=done,
+        skipped=skipped,
+        failed=len(failed_ids),
+        seconds=time.perf_counter() - t0,
+        out=out,
+        failed_ids=tuple(failed_ids),
+        retried=retried,
+    )

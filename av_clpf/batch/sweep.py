@@ -1,0 +1,522 @@
+"""Sweep files: the grid of a batch, as TOML.
+
+A sweep names domains, scenarios (train and tests), agents, the simulated human's parameters
+(eps, h, beta) and seeds; their product is the set of *cells* (one trained and evaluated agent
+each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
+
+    name = "smoke"            # optional (default: the file stem)
+    seeds = [0, 1]            # a list, or an int N meaning 0..N-1
+    episodes = 2000           # evaluation episodes per env (default 10000)
+    exploration = [true]      # [true, false] adds the Table III ablation (w_E = 0); default [true]
+    epochs = 3                # training epochs: an int for every domain, or a table:
+    # [epochs]                #   box-pushing = 10
+    #                         #   av = 20           (defaults: box-pushing 10, av 20, as Table I)
+
+    [human]                   # the human grid H = <eps, h, beta>; scalars or lists
+    eps = [0.1]               # in (0, 1]
+    horizon = ["default"]     # "default" = the domain's true horizon, an int k (= "H=k")
+                              # or a prior string such as "U(2,4)"
+    beta = [1.0]              # > 0; an entry may itself be a list: [1.0, [0.5, 2.0]] is two
+                              # humans, the second averaging beta 0.5 and 2 (eq. 5)
+
+    [[scenarios]]             # one entry per (domain, train, tests) group
+    domain = "box-pushing"    # box-pushing | av
+    train = "train"           # bundled name or file path (default: the bundled train scenario)
+    tests = ["test1"]         # default: the bundled tests; [] evaluates on train only
+    agents = ["reactive", "U(1,4)"]
+    # epochs = 5              # optional: overrides the top-level epochs for this group
+    # [scenarios.human]       # optional: replaces the listed keys of [human] for this group
+
+Every key is checked; unknown keys, wrong types and bad values raise :class:`InputError`
+naming the file and the key. Scenario paths (anything with a suffix or a slash) are resolved
+relative to the sweep file; bundled names stay names.
+
+Cells come in *product order*: scenario groups (file order) x eps x horizon x beta x
+exploration x agents x seeds; a cell that two groups share (overlapping grids) is run once.
+The baselines ``ignorant`` and ``oracle`` do not train, so the exploration axis collapses for
+them (one cell, exploration true).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from av_clpf.batch.cells import CellKey
+from av_clpf.core.agents import BASELINES, agent_prior
+from av_clpf.core.priors import parse_prior
+from av_clpf.errors import InputError
+from av_clpf.scenarios import DOMAINS, resolve
+
+FORMAT = 1
+"""Version of the normalized sweep dict (``DIR/sweep.json``)."""
+
+DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
+"""Training epochs per domain when the sweep does not say (Table I)."""
+DEFAULT_EPISODES = 10_000
+"""Evaluation episodes per env when the sweep does not say (Table II)."""
+DEFAULT_HORIZON = "default"
+"""The horizon entry that stands for the domain's true horizon (``av_clpf.domains.TRUE_HORIZON``)."""
+
+_TOP_KEYS = ("name", "seeds", "episodes", "exploration", "epochs", "human", "scenarios")
+_GROUP_KEYS = ("domain", "train", "tests", "agents", "epochs", "human")
+_HUMAN_KEYS = ("eps", "horizon", "beta")
+
+
+@dataclass(frozen=True)
+class HumanGrid:
+    """The simulated human's parameter grid H = <eps, h, beta> (eqs. 3-5)."""
+
+    eps: tuple[float, ...] = (0.1,)
+    """Observer noise values eps in (0, 1] (eq. 3) [probability]."""
+    horizon: tuple[str, ...] = (DEFAULT_HORIZON,)
+    """True horizons: ``default``, ``H=k`` or prior strings (eq. 5) [state-action pairs]."""
+    beta: tuple[tuple[float, ...], ...] = ((1.0,),)
+    """Intervention temperatures; each entry is a tuple averaged over (eq. 5) [1/violation]."""
+
+    def to_dict(self) -> dict:
+        return {"eps": list(self.eps), "horizon": list(self.horizon), "beta": [list(b) for b in self.beta]}
+
+
+@dataclass(frozen=True)
+class ScenarioGroup:
+    """One ``[[scenarios]]`` entry: a domain, where to train, where to test, and which agents."""
+
+    domain: str
+    """``box-pushing`` or ``av``."""
+    train: str
+    """Training scenario: a bundled name or an absolute file path."""
+    tests: tuple[str, ...]
+    """Test scenarios (bundled names or absolute paths); evaluation is on train and these."""
+    env_keys: tuple[str, ...]
+    """Result keys of train and tests (``av_clpf.experiment.env_keys``)."""
+    agents: tuple[str, ...]
+    """Agent keys (``av_clpf.core.agents``)."""
+    epochs: int | None = None
+    """Training epochs of this group; None means the sweep's epochs of the domain."""
+    human: HumanGrid | None = None
+    """This group's human grid; None means the sweep's."""
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {
+            "domain": self.domain,
+            "train": self.train,
+            "tests": list(self.tests),
+            "env_keys": list(self.env_keys),
+            "agents": list(self.agents),
+        }
+        if self.epochs is not None:
+            d["epochs"] = self.epochs
+        if self.human is not None:
+            d["human"] = self.human.to_dict()
+        return d
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file: the product of its axes is the set of cells."""
+
+    name: str
+    """Name of the sweep (progress lines, reports)."""
+    seeds: tuple[int, ...]
+    """Training and evaluation seeds, each >= 0."""
+    episodes: int
+    """Evaluation episodes per env [episodes]."""
+    exploration: tuple[bool, ...]
+    """Train with the exploration bonus E (True) and/or without it (False, Table III)."""
+    epochs: tuple[tuple[str, int], ...]
+    """Training epochs per domain, as (domain, epochs) pairs [Algorithm 1 iterations]."""
+    groups: tuple[ScenarioGroup, ...]
+    """The ``[[scenarios]]`` entries, in file order."""
+    human: HumanGrid = field(default_factory=HumanGrid)
+    """The human grid of groups without their own."""
+    source: str = field(default="", compare=False)
+    """The file it was read from (not part of the fingerprint)."""
+
+    def __post_init__(self) -> None:
+        # Checked here as well so that dataclasses.replace(sweep, seeds=...) is validated.
+        where = self.source or "sweep"
+        if not self.seeds:
+            raise InputError(f"{where}: seeds: empty (the sweep has no cells)")
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise InputError(f"{where}: seeds: expected integers >= 0, got {list(self.seeds)}")
+        if len(set(self.seeds)) < len(self.seeds):
+            raise InputError(f"{where}: seeds: duplicate values in {list(self.seeds)}")
+        if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
+            raise InputError(f"{where}: episodes: expected an integer >= 1, got {self.episodes!r}")
+        if not self.exploration:
+            raise InputError(f"{where}: exploration: empty (the sweep has no cells)")
+        if not self.groups:
+            raise InputError(f"{where}: scenarios: empty (the sweep has no cells)")
+
+    @property
+    def domains(self) -> tuple[str, ...]:
+        """The domains of the sweep's groups, in file order."""
+        return tuple(dict.fromkeys(g.domain for g in self.groups))
+
+    def epochs_of(self, group: ScenarioGroup) -> int:
+        """Training epochs of a group's cells."""
+        return group.epochs if group.epochs is not None else dict(self.epochs)[group.domain]
+
+    def _keys(self) -> Iterator[CellKey]:
+        from av_clpf.domains import TRUE_HORIZON
+
+        for g in self.groups:
+            human = g.human or self.human
+            for eps in human.eps:
+                for h in human.horizon:
+                    horizon = f"H={TRUE_HORIZON[g.domain]}" if h == DEFAULT_HORIZON else h
+                    for beta in human.beta:
+                        for i, explore in enumerate(self.exploration):
+                            for agent in g.agents:
+                                if agent in BASELINES and i > 0:
+                                    continue  # baselines do not train: one cell, exploration true
+                                for seed in self.seeds:
+                                    yield CellKey(
+                                        domain=g.domain,
+                                        train=g.train,
+                                        tests=g.tests,
+                                        env_keys=g.env_keys,
+                                        agent=agent,
+                                        eps=eps,
+                                        horizon=horizon,
+                                        beta=beta,
+                                        seed=seed,
+                                        exploration=explore or agent in BASELINES,
+                                        epochs=self.epochs_of(g),
+                                        episodes=self.episodes,
+                                    )
+
+    def cells(self) -> list[CellKey]:
+        """The cells in product order; a cell that two groups share is listed once (first place)."""
+        seen: dict[str, CellKey] = {}
+        for k in self._keys():
+            seen.setdefault(k.id, k)
+        if not seen:
+            raise InputError(f"{self.source or 'sweep'}: the sweep has no cells")
+        return list(seen.values())
+
+    def to_dict(self) -> dict:
+        """The normalized sweep (every default filled in); its JSON is what the fingerprint hashes."""
+        return {
+            "format": FORMAT,
+            "name": self.name,
+            "seeds": list(self.seeds),
+            "episodes": self.episodes,
+            "exploration": list(self.exploration),
+            "epochs": dict(self.epochs),
+            "human": self.human.to_dict(),
+            "scenarios": [g.to_dict() for g in self.groups],
+        }
+
+    @staticmethod
+    def from_dict(data: dict, source: str = "sweep.json") -> Sweep:
+        """Rebuild a sweep from :meth:`to_dict` (e.g. ``DIR/sweep.json``'s ``sweep``), re-validated.
+
+        Use this rather than re-reading ``DIR/sweep.toml``, whose relative scenario paths refer
+        to the original file's folder.
+        """
+        data = {k: v for k, v in data.items() if k != "format"}
+        data["scenarios"] = [
+            {k: v for k, v in g.items() if k != "env_keys"} for g in data.get("scenarios", [])
+        ]
+        return parse_sweep(data, source)
+
+    @property
+    def fingerprint(self) -> str:
+        """sha256 of the canonical JSON of :meth:`to_dict`."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def to_toml(self) -> str:
+        """The normalized sweep as a sweep file (used when the original text is not at hand)."""
+        lines = [
+            f"name = {_toml(self.name)}",
+            f"seeds = {_toml(list(self.seeds))}",
+            f"episodes = {self.episodes}",
+            f"exploration = {_toml(list(self.exploration))}",
+            "",
+            "[epochs]",
+            *(f"{d} = {n}" for d, n in self.epochs),
+            "",
+            "[human]",
+            *_human_toml(self.human),
+        ]
+        for g in self.groups:
+            lines += [
+                "",
+                "[[scenarios]]",
+                f"domain = {_toml(g.domain)}",
+                f"train = {_toml(g.train)}",
+                f"tests = {_toml(list(g.tests))}",
+                f"agents = {_toml(list(g.agents))}",
+            ]
+            if g.epochs is not None:
+                lines.append(f"epochs = {g.epochs}")
+            if g.human is not None:
+                lines += ["[scenarios.human]", *_human_toml(g.human)]
+        return "\n".join(lines) + "\n"
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
+def _human_toml(h: HumanGrid) -> list[str]:
+    return [f"eps = {_toml(list(h.eps))}", f"horizon = {_toml(list(h.horizon))}", f"beta = {_toml(h.beta)}"]
+
+
+# --- parsing ------------------------------------------------------------------------------------
+
+
+class _Ctx:
+    """Where in which file a value sits, for one-line error messages."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, msg: str) -> InputError:
+        return InputError(f"{self.source}: {key}: {msg}")
+
+    def table(self, data: Any, key: str, allowed: tuple[str, ...]) -> dict:
+        if not isinstance(data, dict):
+            raise self.fail(key, f"expected a table, got {_kind(data)}")
+        unknown = [k for k in data if k not in allowed]
+        if unknown:
+            where = f"{key}.{unknown[0]}" if key else unknown[0]
+            raise self.fail(where, f"unknown key (expected one of {', '.join(allowed)})")
+        return data
+
+    def list_of(self, value: Any, key: str, kind: type, *, scalar: bool = True) -> list:
+        """A list of ``kind`` (a lone scalar counts as a one-element list when ``scalar``)."""
+        if scalar and not isinstance(value, list):
+            value = [value]
+        if not isinstance(value, list):
+            raise self.fail(key, f"expected a list, got {_kind(value)}")
+        out = []
+        for i, v in enumerate(value):
+            if not _is(v, kind):
+                raise self.fail(f"{key}[{i}]", f"expected {kind.__name__}, got {_kind(v)} {v!r}")
+            out.append(kind(v))
+        if not out:
+            raise self.fail(key, "empty list (the sweep has no cells)")
+        if len(set(map(repr, out))) < len(out):
+            raise self.fail(key, f"duplicate values in {value}")
+        return out
+
+
+def _is(v: Any, kind: type) -> bool:
+    if isinstance(v, bool):
+        return kind is bool
+    if kind is float:
+        return isinstance(v, int | float)
+    return isinstance(v, kind)
+
+
+def _kind(v: Any) -> str:
+    names = {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}
+    return names.get(type(v), type(v).__name__)
+
+
+def _horizon(ctx: _Ctx, value: Any, key: str) -> str:
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise ctx.fail(key, f"expected an integer or a prior string, got {_kind(value)} {value!r}")
+    if value == DEFAULT_HORIZON:
+        return DEFAULT_HORIZON
+    try:
+        prior = parse_prior(str(value))
+    except InputError as err:
+        raise ctx.fail(key, str(err)) from None
+    return f"H={prior.text}" if prior.text.isdigit() else prior.text
+
+
+def _human(ctx: _Ctx, data: Any, key: str, base: HumanGrid) -> HumanGrid:
+    data = ctx.table(data, key, _HUMAN_KEYS)
+    eps, horizon, beta = base.eps, base.horizon, base.beta
+    if "eps" in data:
+        eps = tuple(ctx.list_of(data["eps"], f"{key}.eps", float))
+        for i, e in enumerate(eps):
+            if not 0.0 < e <= 1.0:
+                raise ctx.fail(f"{key}.eps[{i}]", f"eps must lie in (0, 1], got {e}")
+    if "horizon" in data:
+        raw = data["horizon"] if isinstance(data["horizon"], list) else [data["horizon"]]
+        if not raw:
+            raise ctx.fail(f"{key}.horizon", "empty list (the sweep has no cells)")
+        horizon = tuple(_horizon(ctx, v, f"{key}.horizon[{i}]") for i, v in enumerate(raw))
+        if len(set(horizon)) < len(horizon):
+            raise ctx.fail(f"{key}.horizon", f"duplicate values in {raw}")
+    if "beta" in data:
+        raw = data["beta"] if isinstance(data["beta"], list) else [data["beta"]]
+        if not raw:
+            raise ctx.fail(f"{key}.beta", "empty list (the sweep has no cells)")
+        entries = []
+        for i, b in enumerate(raw):
+            values = tuple(ctx.list_of(b, f"{key}.beta[{i}]", float))
+            if any(v <= 0 for v in values):
+                raise ctx.fail(f"{key}.beta[{i}]", f"beta must be > 0, got {b}")
+            entries.append(values)
+        if len(set(entries)) < len(entries):
+            raise ctx.fail(f"{key}.beta", f"duplicate values in {raw}")
+        beta = tuple(entries)
+    return HumanGrid(eps, horizon, beta)
+
+
+def _int(ctx: _Ctx, value: Any, key: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ctx.fail(key, f"expected an integer, got {_kind(value)} {value!r}")
+    if value < minimum:
+        raise ctx.fail(key, f"must be >= {minimum}, got {value}")
+    return value
+
+
+def _scenario(ctx: _Ctx, domain: str, value: Any, key: str, base: Path | None) -> str:
+    if not isinstance(value, str) or not value:
+        raise ctx.fail(key, f"expected a scenario name or path, got {_kind(value)} {value!r}")
+    looks_like_path = bool(Path(value).suffix) or "/" in value or os.sep in value
+    if looks_like_path:
+        path = Path(value).expanduser()
+        if not path.is_absolute() and base is not None:
+            path = base / path
+        value = str(path.resolve())
+    try:
+        resolve(domain, value)
+    except InputError as err:
+        raise ctx.fail(key, str(err)) from None
+    return value
+
+
+def _group(ctx: _Ctx, data: Any, i: int, base: Path | None) -> ScenarioGroup:
+    from av_clpf.domains import DEFAULTS
+    from av_clpf.experiment import env_keys
+
+    key = f"scenarios[{i}]"
+    data = ctx.table(data, key, _GROUP_KEYS)
+    if "domain" not in data:
+        raise ctx.fail(f"{key}.domain", "missing (expected one of " + ", ".join(DOMAINS) + ")")
+    domain = data["domain"]
+    if domain not in DOMAINS:
+        raise ctx.fail(f"{key}.domain", f"unknown domain {domain!r}; expected one of {', '.join(DOMAINS)}")
+    train = _scenario(ctx, domain, data.get("train", DEFAULTS[domain]["train"]), f"{key}.train", base)
+    raw_tests = data.get("tests", list(DEFAULTS[domain]["tests"]))
+    if not isinstance(raw_tests, list):
+        raise ctx.fail(f"{key}.tests", f"expected a list, got {_kind(raw_tests)}")
+    tests = tuple(_scenario(ctx, domain, t, f"{key}.tests[{j}]", base) for j, t in enumerate(raw_tests))
+    if "agents" not in data:
+        raise ctx.fail(f"{key}.agents", "missing")
+    agents = ctx.list_of(data["agents"], f"{key}.agents", str, scalar=False)
+    for j, a in enumerate(agents):
+        try:
+            agent_prior(a)
+        except InputError as err:
+            raise ctx.fail(f"{key}.agents[{j}]", str(err)) from None
+    try:
+        keys = env_keys(domain, [train, *tests])
+    except InputError as err:
+        raise ctx.fail(key, str(err)) from None
+    epochs = _int(ctx, data["epochs"], f"{key}.epochs", 0) if "epochs" in data else None
+    return ScenarioGroup(domain, train, tests, keys, tuple(agents), epochs, None)
+
+
+def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
+    """Validate and normalize a sweep's TOML data.
+
+    Args:
+        data: the parsed TOML document.
+        source: names the sweep in error messages (usually its path).
+        base: folder that relative scenario paths are resolved against (default: the folder of
+            ``source`` when it is a file, else the working directory).
+    """
+    ctx = _Ctx(source)
+    if base is None and source and Path(source).is_file():
+        base = Path(source).resolve().parent
+    data = ctx.table(data, "", _TOP_KEYS)
+    name = data.get("name", Path(source).stem if source else "sweep")
+    if not isinstance(name, str) or not name.strip():
+        raise ctx.fail("name", f"expected a non-empty string, got {_kind(name)} {name!r}")
+    if "seeds" not in data:
+        raise ctx.fail("seeds", "missing (a list of integers, or an int N meaning 0..N-1)")
+    raw = data["seeds"]
+    if isinstance(raw, int) and not isinstance(raw, bool):
+        if raw < 1:
+            raise ctx.fail("seeds", f"expected N >= 1 (seeds 0..N-1) or a list, got {raw} (no cells)")
+        seeds = list(range(raw))
+    else:
+        seeds = ctx.list_of(raw, "seeds", int, scalar=False)
+        for i, s in enumerate(seeds):
+            if s < 0:
+                raise ctx.fail(f"seeds[{i}]", f"must be >= 0, got {s}")
+    episodes = _int(ctx, data.get("episodes", DEFAULT_EPISODES), "episodes", 1)
+    exploration = ctx.list_of(data.get("exploration", [True]), "exploration", bool)
+    epochs = dict(DEFAULT_EPOCHS)
+    if "epochs" in data:
+        raw = data["epochs"]
+        if isinstance(raw, dict):
+            ctx.table(raw, "epochs", DOMAINS)
+            for d, n in raw.items():
+                epochs[d] = _int(ctx, n, f"epochs.{d}", 0)
+        else:
+            n = _int(ctx, raw, "epochs", 0)
+            epochs = dict.fromkeys(DOMAINS, n)
+    human = _human(ctx, data.get("human", {}), "human", HumanGrid())
+    raw_groups = data.get("scenarios")
+    if raw_groups is None:
+        raise ctx.fail("scenarios", "missing (add at least one [[scenarios]] table)")
+    if not isinstance(raw_groups, list):
+        raise ctx.fail("scenarios", f"expected an array of tables ([[scenarios]]), got {_kind(raw_groups)}")
+    if not raw_groups:
+        raise ctx.fail("scenarios", "empty (the sweep has no cells)")
+    groups = []
+    for i, g in enumerate(raw_groups):
+        group = _group(ctx, g, i, base)
+        if isinstance(g, dict) and "human" in g:
+            group = ScenarioGroup(
+                group.domain,
+                group.train,
+                group.tests,
+                group.env_keys,
+                group.agents,
+                group.epochs,
+                _human(ctx, g["human"], f"scenarios[{i}].human", human),
+            )
+        groups.append(group)
+    sweep = Sweep(
+        name=name.strip(),
+        seeds=tuple(seeds),
+        episodes=episodes,
+        exploration=tuple(exploration),
+        epochs=tuple((d, epochs[d]) for d in DOMAINS),
+        groups=tuple(groups),
+        human=human,
+        source=source,
+    )
+    return sweep
+
+
+def load_sweep(path: str | os.PathLike[str]) -> Sweep:
+    """Read and validate a sweep file; InputError ``"path: key: problem"`` on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the sweep file ({err.strerror or err})") from None
+    return parse_sweep(read_toml(text, str(path)), str(path), base=path.resolve().parent)
+
+
+def read_toml(text: str, source: str) -> dict:
+    """Parse TOML text; InputError naming the file, line and column."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{source}: bad TOML: {err}") from None

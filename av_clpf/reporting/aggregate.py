@@ -1,0 +1,289 @@
+"""Aggregate a batch directory's cells over seeds: mean and 95% CI (Tables I-III).
+
+A batch directory (written by ``av-clpf batch``) holds ``sweep.json`` and one
+``cells/<id>.json`` per (domain, train/test envs, agent, human, exploration, seed). Cells that
+differ only in ``seed`` (and ``exploration``) form one *study*; per study this module builds,
+for each exploration setting, a summary shaped like :func:`av_clpf.experiment.study`'s
+``summary.json`` whose numbers are means over seeds, with the per-seed spread beside them:
+
+    {"domain", "train_env", "test_envs", "episodes", "epochs", "human", "exploration",
+     "seeds": [...], "paper": bool,
+     "agents": {agent: {"n": seeds, "seeds": [...], "runs": {seed: run id},
+                        "epochs": [mean per epoch], "epochs_ci": [CI per epoch],
+                        "envs": {env: mean}, "envs_ci": {env: CI}}}}
+
+The CI is Student's t: half-width t_{0.975, n-1} s / sqrt(n) over the n per-seed values
+(0 when n = 1; then tables fall back to the within-seed CI over evaluation episodes).
+Table III's percent decrease in violations with E versus without is paired by seed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.special import stdtrit
+
+from av_clpf.domains import DEFAULTS, TRUE_HORIZON
+from av_clpf.errors import InputError
+
+FORMAT = 1
+"""The batch directory format this module reads (``sweep.json`` and cell files)."""
+CONFIDENCE = 0.95
+"""Two-sided confidence level of every interval over seeds."""
+
+
+def t_ci95(values: Iterable[float]) -> tuple[float, float, int]:
+    """Mean, Student-t half-width (level :data:`CONFIDENCE`) and count of the finite values.
+
+    NaN values (e.g. an AUC on data without interventions) are left out. The half-width is 0
+    for a single value and NaN for none.
+    """
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], np.float64)
+    n = len(x)
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    if n == 1:
+        return float(x[0]), 0.0, 1
+    q = float(stdtrit(n - 1, 0.5 + CONFIDENCE / 2))  # Student's t quantile
+    return float(x.mean()), float(q * x.std(ddof=1) / math.sqrt(n)), n
+
+
+def _numeric(d: dict) -> dict[str, float]:
+    return {k: float(v) for k, v in d.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+
+
+def mean_dicts(dicts: Sequence[dict]) -> tuple[dict[str, float], dict[str, float]]:
+    """Per-key mean and t 95% CI half-width of the numeric values of several dicts."""
+    keys: list[str] = []
+    for d in dicts:
+        keys += [k for k in _numeric(d) if k not in keys]
+    mean, ci = {}, {}
+    for k in keys:
+        m, h, _ = t_ci95(_numeric(d).get(k, float("nan")) for d in dicts)
+        mean[k], ci[k] = m, h
+    return mean, ci
+
+
+# -- reading a batch directory -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatchCells:
+    """The cells of one batch directory, split by outcome."""
+
+    sweep: dict
+    """``sweep.json`` as written by the batch engine."""
+    ok: list[dict] = field(default_factory=list)
+    """Cells with ``status == "ok"`` and a result."""
+    failed: list[dict] = field(default_factory=list)
+    """Cells that ran and failed (their ``error`` says why)."""
+    missing: list[str] = field(default_factory=list)
+    """Ids listed in ``sweep.json`` without a cell file (not run yet, or interrupted)."""
+
+
+def read_cells(out: Path) -> BatchCells:
+    """Read ``OUT/sweep.json`` and ``OUT/cells/*.json``; InputError if OUT is not a batch dir."""
+    out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"{out}: no such directory")
+    sweep_file = out / "sweep.json"
+    if not sweep_file.is_file():
+        raise InputError(f"{out}: not a batch directory (no sweep.json; write one with av-clpf batch)")
+    try:
+        sweep = json.loads(sweep_file.read_text())
+    except ValueError as err:
+        raise InputError(f"{sweep_file}: not JSON ({err})") from None
+    found = sweep.get("format") if isinstance(sweep, dict) else None
+    if found != FORMAT:
+        raise InputError(f"{sweep_file}: unsupported batch format {found!r} (expected {FORMAT})")
+    listed = [str(i) for i in sweep.get("cells", [])]
+    files = sorted((out / "cells").glob("*.json")) if (out / "cells").is_dir() else []
+    by_id: dict[str, dict] = {}
+    for f in files:
+        try:
+            cell = json.loads(f.read_text())
+        except ValueError as err:
+            raise InputError(f"{f}: not JSON ({err})") from None
+        if not isinstance(cell, dict) or "key" not in cell or "status" not in cell:
+            raise InputError(f"{f}: not a batch cell (no key or status)")
+        by_id[str(cell.get("id", f.stem))] = cell
+    ids = listed or sorted(by_id)
+    if not ids:
+        raise InputError(f"{out}: no cells (sweep.json lists none and cells/ is empty)")
+    result = BatchCells(sweep)
+    for i in ids:
+        cell = by_id.get(i)
+        if cell is None:
+            result.missing.append(i)
+        elif cell["status"] == "ok" and cell.get("result"):
+            result.ok.append(cell)
+        else:
+            result.failed.append(cell)
+    if not result.ok and not result.failed:
+        raise InputError(f"{out}: none of the {len(ids)} cells has run yet")
+    return result
+
+
+# -- grouping -----------------------------------------------------------------------------------
+
+
+def study_key(key: dict) -> str:
+    """What makes cells one study: everything in the cell key but agent, seed and exploration."""
+    rest = {k: v for k, v in key.items() if k not in ("agent", "seed", "exploration")}
+    return json.dumps(rest, sort_keys=True)
+
+
+def _is_paper_setting(key: dict) -> bool:
+    """The paper's numbers apply: bundled train/test scenarios and the paper's human."""
+    domain = key["domain"]
+    d = DEFAULTS.get(domain)
+    human = key.get("human", {})
+    return (
+        d is not None
+        and key.get("train") == d["train"]
+        and tuple(key.get("tests", ())) == tuple(d["tests"])
+        and str(human.get("horizon")) in (f"H={TRUE_HORIZON[domain]}", str(TRUE_HORIZON[domain]))
+        and float(human.get("eps", 0.1)) == 0.1
+        and [float(b) for b in human.get("beta", [1.0])] == [1.0]
+    )
+
+
+def _agent_entry(cells: list[dict]) -> dict:
+    cells = sorted(cells, key=lambda c: c["key"]["seed"])
+    seeds = [int(c["key"]["seed"]) for c in cells]
+    epochs_by_seed = [c["result"].get("epochs") or [] for c in cells]
+    n_epochs = min((len(e) for e in epochs_by_seed), default=0)
+    epochs, epochs_ci = [], []
+    for i in range(n_epochs):
+        m, h = mean_dicts([e[i] for e in epochs_by_seed])
+        epochs.append({**m, "epoch": int(epochs_by_seed[0][i]["epoch"])})
+        epochs_ci.append(h)
+    env_names = list(cells[0]["result"]["envs"])
+    envs, envs_ci = {}, {}
+    for env in env_names:
+        m, h = mean_dicts([c["result"]["envs"][env] for c in cells if env in c["result"]["envs"]])
+        envs[env], envs_ci[env] = m, h
+    return {
+        "n": len(cells),
+        "seeds": seeds,
+        "runs": {str(s): c["id"] for s, c in zip(seeds, cells, strict=True)},
+        "epochs": epochs,
+        "epochs_ci": epochs_ci,
+        "envs": envs,
+        "envs_ci": envs_ci,
+        "seconds": float(sum(c.get("seconds") or 0.0 for c in cells)),
+    }
+
+
+@dataclass(frozen=True)
+class Study:
+    """All cells that share domain, envs, human and budgets: one set of Tables I-III."""
+
+    name: str
+    """A file-system-safe name, unique within the report (the domain, suffixed if needed)."""
+    key: dict
+    """The shared part of the cell keys (domain, train, tests, env_keys, human, budgets)."""
+    summaries: dict[bool, dict]
+    """Exploration on/off -> the seed-aggregated summary (see the module docstring)."""
+    cells: dict[tuple[str, bool], dict[int, dict]]
+    """(agent, exploration) -> seed -> the raw cell, for pairing and for loading models."""
+
+
+def _agent_order(domain: str, agents: Iterable[str]) -> list[str]:
+    from av_clpf.core.agents import AGENTS
+
+    known = list(AGENTS.get(domain, ()))
+    agents = list(dict.fromkeys(agents))
+    return [a for a in known if a in agents] + sorted(a for a in agents if a not in known)
+
+
+def group_studies(cells: Sequence[dict]) -> list[Study]:
+    """Group successful cells into studies and aggregate each over seeds."""
+    groups: dict[str, list[dict]] = {}
+    for c in cells:
+        groups.setdefault(study_key(c["key"]), []).append(c)
+    studies: list[Study] = []
+    used: dict[str, int] = {}
+    domain_order = {"box-pushing": 0, "av": 1}
+    for sk in sorted(groups, key=lambda k: (domain_order.get(json.loads(k)["domain"], 9), k)):
+        members = groups[sk]
+        key = json.loads(sk)
+        domain = key["domain"]
+        env_keys = list(key.get("env_keys") or [key["train"], *key.get("tests", [])])
+        by: dict[tuple[str, bool], dict[int, dict]] = {}
+        for c in members:
+            k = c["key"]
+            by.setdefault((k["agent"], bool(k.get("exploration", True))), {})[int(k["seed"])] = c
+        summaries = {}
+        for explore in (True, False):
+            agents = _agent_order(domain, [a for (a, e) in by if e == explore])
+            if not agents:
+                continue
+            seeds = sorted({s for (a, e), d in by.items() if e == explore for s in d})
+            summaries[explore] = {
+                "domain": domain,
+                "train_env": env_keys[0],
+                "test_envs": env_keys[1:],
+                "episodes": key.get("episodes"),
+                "epochs": key.get("epochs"),
+                "human": key.get("human"),
+                "exploration": explore,
+                "seeds": seeds,
+                "paper": _is_paper_setting(key),
+                "agents": {a: _agent_entry(list(by[(a, explore)].values())) for a in agents},
+            }
+        used[domain] = used.get(domain, 0) + 1
+        name = domain if used[domain] == 1 else f"{domain}-{used[domain]}"
+        studies.append(Study(name, key, summaries, by))
+    return studies
+
+
+# -- Table III ----------------------------------------------------------------------------------
+
+
+def percent_decrease(v_no_e: float, v_e: float) -> float:
+    """100 (v_noE - v_E) / v_noE (Table III); 0 if both are 0, NaN (undefined) if only v_noE is."""
+    if v_no_e == 0:
+        return 0.0 if v_e == 0 else float("nan")
+    return 100.0 * (v_no_e - v_e) / v_no_e
+
+
+def table3(study: Study) -> dict:
+    """Table III: percent decrease in mean violations per episode with E versus without.
+
+    Per agent that has both exploration settings, per env: the per-seed percent decrease
+    (paired by seed: both runs see the same evaluation episodes), its mean and t 95% CI over
+    the seeds where it is defined, and the seed-mean violations with and without E.
+
+    Returns:
+        ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined",
+        "v_e", "v_no_e"}}}}``.
+    """
+    s = study.summaries.get(True) or next(iter(study.summaries.values()))
+    envs = [s["train_env"], *s["test_envs"]]
+    agents = _agent_order(s["domain"], [a for (a, e) in study.cells if not e and (a, True) in study.cells])
+    out: dict = {"envs": envs, "agents": {}}
+    for a in agents:
+        with_e, without = study.cells[(a, True)], study.cells[(a, False)]
+        seeds = sorted(set(with_e) & set(without))
+        row = {}
+        for env in envs:
+            ve = [with_e[sd]["result"]["envs"][env]["violations"] for sd in seeds]
+            vn = [without[sd]["result"]["envs"][env]["violations"] for sd in seeds]
+            pcts = [percent_decrease(n, e) for n, e in zip(vn, ve, strict=True)]
+            m, h, n = t_ci95(pcts)
+            row[env] = {
+                "pct": m,
+                "ci": h,
+                "n": n,
+                "undefined": len(pcts) - n,
+                "v_e": float(np.mean(ve)) if ve else float("nan"),
+                "v_no_e": float(np.mean(vn)) if vn else float("nan"),
+            }
+        out["agents"][a] = row
+    return out

@@ -1,0 +1,194 @@
+"""``av-clpf report DIR``: one Markdown report of a batch directory, beside the paper's numbers.
+
+    DIR/report/README.md             every table beside the paper's, every figure, failed cells
+    DIR/report/summary.json          the seed-aggregated studies and Table III, machine-readable
+    DIR/report/STUDY/table1.md, .csv Table I: I Acc / C Acc per epoch, C Acc on test envs
+    DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
+    DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
+    DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
+    DIR/report/STUDY/findings.md     the paper's claims checked against our means
+    DIR/report/STUDY/table1.png      Table I as curves, CI bands over seeds
+    DIR/report/STUDY/table2.png      Table II as a scatter, one panel per env
+    DIR/report/STUDY/heatmaps.png    Fig. 2 (box-pushing)
+
+STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settings of it).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from av_clpf.reporting import aggregate
+
+# Heavier modules (torch via av_clpf.runs, matplotlib) are imported once the batch directory
+# has been read, so that a bad DIR fails fast.
+
+REPORT_DIR = "report"
+"""Folder of the report inside the batch directory."""
+ERROR_CHARS = 160
+"""Longest error message shown per failed cell in README.md [characters]."""
+
+
+def _demote(md: str, level: int = 3) -> str:
+    """Turn a table's top heading into a level-``level`` heading for README.md."""
+    return "\n".join("#" * level + line[1:] if line.startswith("# ") else line for line in md.splitlines())
+
+
+def _describe(study: aggregate.Study) -> str:
+    k = study.key
+    h = k.get("human", {})
+    tests = ", ".join(f"`{t}`" for t in k.get("tests", []))
+    return (
+        f"train `{k['train']}`, tests {tests or 'none'}; human eps {h.get('eps')}, horizon "
+        f"{h.get('horizon')}, beta {h.get('beta')}; {k.get('epochs')} epochs, "
+        f"{k.get('episodes')} evaluation episodes per env"
+    )
+
+
+def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[list[str]]]) -> None:
+    from av_clpf.reporting import tables
+    from av_clpf.runs import atomic_write
+
+    atomic_write(folder / f"{name}.md", md)
+    atomic_write(folder / f"{name}.csv", tables.csv_text(*rows))
+
+
+def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[list[str], dict]:
+    """Write one study's tables and figures; return its README lines and JSON entry."""
+    from av_clpf.experiment import best_proactive
+    from av_clpf.reporting import figures, tables
+    from av_clpf.reproduce import findings
+    from av_clpf.runs import atomic_write
+
+    folder = report / study.name
+    folder.mkdir(parents=True, exist_ok=True)
+    main = study.summaries.get(True) or study.summaries[False]
+    domain = main["domain"]
+    n = len(main["seeds"])
+    lines = [
+        f"## {study.name}",
+        "",
+        f"{_describe(study)}. Seeds: {n} ({', '.join(map(str, main['seeds']))}).",
+        "",
+    ]
+    if not main["paper"]:
+        lines += ["Not the paper's setting, so the paper's numbers are not shown.", ""]
+    entry: dict = {"key": study.key, "summaries": {}}
+    for explore, s in study.summaries.items():
+        entry["summaries"]["with_e" if explore else "without_e"] = s
+
+    _write_table(folder, "table1", tables.table1_markdown(main), tables.table1_rows(main))
+    _write_table(folder, "table2", tables.table2_markdown(main), tables.table2_rows(main))
+    lines += [_demote(tables.table1_markdown(main)), ""]
+    if figures.plot_table1(main, folder / "table1.png"):
+        lines += [f"![Table I as curves]({study.name}/table1.png)", ""]
+    lines += [_demote(tables.table2_markdown(main)), ""]
+    figures.plot_table2(main, folder / "table2.png")
+    lines += [f"![Table II as a scatter]({study.name}/table2.png)", ""]
+
+    if False in study.summaries and True in study.summaries:
+        no_e = study.summaries[False]
+        md = tables.table2_markdown(no_e).replace("# Table II", "# Table II without E (w_E = 0)", 1)
+        _write_table(folder, "table2_no_e", md, tables.table2_rows(no_e))
+        t3 = aggregate.table3(study)
+        entry["table3"] = t3
+        if t3["agents"]:
+            md3 = tables.table3_markdown(domain, t3, n, main["paper"])
+            _write_table(folder, "table3", md3, tables.table3_rows(domain, t3, main["paper"]))
+            link = f"{study.name}/table2_no_e.md"
+            lines += [_demote(md3), "", f"Table II of the runs without E: [{link}]({link}).", ""]
+
+    if domain == "box-pushing":
+        best = best_proactive(main)
+        shown = [a for a in ("reactive", best) if a]
+        scenarios = [study.key["train"], *study.key.get("tests", [])]
+        if figures.plot_fig2(main, scenarios, out / "runs", folder / "heatmaps.png", shown):
+            lines += [
+                "### Fig. 2: constraint inference (box-pushing)",
+                "",
+                "Fraction of (goal, action) pairs per cell predicted constrained (C-hat > mu), "
+                f"mean over seeds: true constraints, `reactive` and the best proactive agent `{best}`.",
+                "",
+                f"![Fig. 2 heatmaps]({study.name}/heatmaps.png)",
+                "",
+            ]
+
+    checks = findings(main)
+    main["findings"] = [{"claim": c, "holds": ok} for c, ok in checks]
+    find_md = [f"### Findings ({study.name}): the paper's claims against our means", ""]
+    find_md += [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks] or [
+        "- (no claim applies to these agents)"
+    ]
+    atomic_write(folder / "findings.md", "\n".join(find_md) + "\n")
+    lines += find_md + [""]
+    return lines, entry
+
+
+def _failed_section(cells: aggregate.BatchCells) -> list[str]:
+    if not cells.failed and not cells.missing:
+        return []
+    lines = ["## Failed and missing cells", ""]
+    if cells.failed:
+        lines += ["| cell | domain | agent | seed | exploration | error |", "|---|---|---|---|---|---|"]
+        for c in cells.failed:
+            k = c["key"]
+            err = " ".join(str(c.get("error") or c.get("status")).split())[:ERROR_CHARS].replace("|", "\\|")
+            lines.append(
+                f"| `{c.get('id')}` | {k.get('domain')} | {k.get('agent')} | {k.get('seed')} | "
+                f"{k.get('exploration', True)} | {err} |"
+            )
+        lines.append("")
+    if cells.missing:
+        lines += [f"Not run (no cell file): {', '.join(f'`{i}`' for i in cells.missing)}.", ""]
+    return lines
+
+
+def write_report(out: Path) -> Path:
+    """Aggregate the batch directory ``out`` over seeds and write ``out/report/`` (see module doc).
+
+    Returns:
+        The path of ``out/report/README.md``.
+
+    Raises:
+        InputError: If ``out`` is missing, not a batch directory, or holds no cell that ran.
+    """
+    from tqdm.auto import tqdm
+
+    from av_clpf.runs import atomic_write, write_json
+
+    out = Path(out)
+    cells = aggregate.read_cells(out)
+    studies = aggregate.group_studies(cells.ok)
+    report = out / REPORT_DIR
+    report.mkdir(parents=True, exist_ok=True)
+    seconds = sum(float(c.get("seconds") or 0.0) for c in cells.ok + cells.failed)
+    lines = [
+        "# MB-CLPF reproduction report",
+        "",
+        f"Batch directory `{out}`, sweep fingerprint `{cells.sweep.get('fingerprint')}`. "
+        f"Cells: {len(cells.ok)} ok, {len(cells.failed)} failed, {len(cells.missing)} not run; "
+        f"{seconds:.0f} s of cell compute in total.",
+        "",
+        "Our numbers first, the paper's (Basich, Mahmud and Zilberstein) in brackets; percent "
+        "unless stated. Intervals over seeds are Student-t 95% CIs; with one seed, Table II "
+        'shows the 95% CI over evaluation episodes instead. "—" marks a cell the paper lacks.',
+        "",
+    ]
+    lines += [f"- [{s.name}](#{s.name})" for s in studies] + [""]
+    lines += _failed_section(cells)
+    doc: dict = {
+        "sweep": cells.sweep,
+        "failed": [c.get("id") for c in cells.failed],
+        "missing": cells.missing,
+    }
+    doc["studies"] = {}
+    bar = tqdm(studies, desc="report", disable=not sys.stderr.isatty(), dynamic_ncols=True)
+    for study in bar:
+        section, entry = _study_section(study, out, report)
+        lines += section
+        doc["studies"][study.name] = entry
+    write_json(report / "summary.json", doc)
+    readme = report / "README.md"
+    atomic_write(readme, "\n".join(lines).rstrip() + "\n")
+    return readme

@@ -1,0 +1,404 @@
+"""The batch sweep engine: sweep parsing and its errors, cell ids, atomic cell files, resume
+after Ctrl-C and SIGKILL, failing cells, and the Ray executor against the local one."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from av_clpf import cli, experiment
+from av_clpf.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse_sweep, run_batch
+from av_clpf.batch import cells as cells_mod
+from av_clpf.batch import executors as executors_mod
+from av_clpf.errors import InputError
+
+REPO = Path(__file__).resolve().parents[1]
+SWEEPS = REPO / "scenarios" / "sweeps"
+
+TINY = """\
+name = "tiny"
+seeds = [0, 1]
+episodes = 100
+epochs = 1
+[[scenarios]]
+domain = "box-pushing"
+train = "train"
+tests = ["test1"]
+agents = ["ignorant", "reactive", "U(1,4)"]
+"""
+"""6 cells of about a second each: the sweep of the resume, interruption and Ray tests."""
+
+BASE = {
+    "name": "t",
+    "seeds": [0],
+    "episodes": 10,
+    "human": {"eps": [0.1], "horizon": ["default"], "beta": [1.0]},
+    "scenarios": [{"domain": "box-pushing", "train": "train", "tests": ["test1"], "agents": ["reactive"]}],
+}
+
+
+def strip(obj):
+    """A cell without its wall times, for comparing numbers."""
+    if isinstance(obj, dict):
+        return {k: strip(v) for k, v in obj.items() if k != "seconds"}
+    if isinstance(obj, list):
+        return [strip(v) for v in obj]
+    return obj
+
+
+def numbers(out: Path) -> dict[str, str]:
+    return {c["id"]: json.dumps(strip(c), sort_keys=True) for c in load_cells(out)}
+
+
+def mtimes(out: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*.json")}
+
+
+def env() -> dict[str, str]:
+    """Subprocess environment that finds this checkout whatever the install says."""
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sweep") / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(tiny, tmp_path_factory) -> Path:
+    """The tiny sweep, uninterrupted, inline in this process."""
+    out = tmp_path_factory.mktemp("reference")
+    r = run_batch(load_sweep(tiny), out, workers=1, sweep_text=tiny.read_text())
+    assert (r.total, r.done, r.skipped, r.failed) == (6, 6, 0, 0)
+    return out
+
+
+# --- sweep files ------------------------------------------------------------------------------
+
+
+def test_bundled_sweeps_parse():
+    smoke = load_sweep(SWEEPS / "smoke.toml")
+    assert smoke.name == "smoke" and smoke.seeds == (0, 1) and smoke.domains == ("box-pushing", "av")
+    assert {k.domain for k in smoke.cells()} == {"box-pushing", "av"} and len(smoke.cells()) == 8
+    paper = load_sweep(SWEEPS / "paper.toml")
+    cells = paper.cells()
+    # per domain: 6 learners with and without E, 2 baselines once (exploration axis collapsed)
+    assert len(cells) == 28
+    assert {(k.agent, k.exploration) for k in cells if k.agent in ("ignorant", "oracle")} == {
+        ("ignorant", True),
+        ("oracle", True),
+    }
+    assert {k.horizon for k in cells if k.domain == "av"} == {"H=4"}
+    assert {k.epochs for k in cells if k.domain == "box-pushing"} == {10}
+    assert {k.env_keys for k in cells} == {("train", "test1", "test2", "test3")}
+    beyond = load_sweep(SWEEPS / "beyond.toml")
+    keys = beyond.cells()
+    assert beyond.seeds == (0, 1, 2, 3, 4)
+    assert len({k.id for k in keys}) == len(keys)  # shared cells of overlapping groups run once
+    assert {k.horizon for k in keys if k.domain == "av"} == {"H=2", "H=4", "H=6"}
+    assert {k.eps for k in keys} == {0.05, 0.1, 0.2}
+
+
+def test_product_order_defaults_and_replace():
+    sweep = parse_sweep(
+        {**BASE, "seeds": 2, "exploration": [True, False], "human": {"horizon": [2, "U(2,4)"]}}, "s.toml"
+    )
+    keys = sweep.cells()
+    assert [(k.horizon, k.exploration, k.seed) for k in keys] == [
+        ("H=2", True, 0),
+        ("H=2", True, 1),
+        ("H=2", False, 0),
+        ("H=2", False, 1),
+        ("U(2,4)", True, 0),
+        ("U(2,4)", True, 1),
+        ("U(2,4)", False, 0),
+        ("U(2,4)", False, 1),
+    ]
+    assert keys[0].eps == 0.1 and keys[0].beta == (1.0,) and keys[0].epochs == 10
+    three = dataclasses.replace(sweep, seeds=(0, 1, 2))
+    assert len(three.cells()) == 12 and three.fingerprint != sweep.fingerprint
+    other = parse_sweep(copy.deepcopy(BASE), "other.toml")
+    assert other.fingerprint == parse_sweep(BASE, "s.toml").fingerprint  # the source is not hashed
+    with pytest.raises(InputError, match="seeds: empty"):
+        dataclasses.replace(sweep, seeds=())
+
+
+def test_scenario_paths_are_relative_to_the_sweep_file(tmp_path):
+    (tmp_path / "maps").mkdir()
+    shutil.copy(REPO / "scenarios" / "box-pushing" / "test2.map", tmp_path / "maps" / "mine.map")
+    text = TINY.replace('tests = ["test1"]', 'tests = ["maps/mine.map"]')
+    (tmp_path / "s.toml").write_text(text)
+    key = load_sweep(tmp_path / "s.toml").cells()[0]
+    assert key.train == "train"  # bundled names stay names
+    assert key.tests == (str((tmp_path / "maps" / "mine.map").resolve()),)
+    assert key.env_keys == ("train", "mine")
+
+
+def _set(path: str, value):
+    def edit(d: dict) -> None:
+        *parents, last = path.split(".")
+        for p in parents:
+            d = d[int(p)] if p.isdigit() else d.setdefault(p, {})
+        if value is KeyError:
+            del d[last]
+        else:
+            d[last] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (_set("seed", 1), "seed: unknown key"),
+        (_set("scenarios.0.agent", "x"), r"scenarios\[0\]\.agent: unknown key"),
+        (_set("human.gamma", 1.0), r"human\.gamma: unknown key"),
+        (_set("epochs", {"boxpushing": 3}), r"epochs\.boxpushing: unknown key"),
+        (_set("scenarios.0.human", {"eps": 0.2, "h": 3}), r"scenarios\[0\]\.human\.h: unknown key"),
+        (_set("episodes", "many"), "episodes: expected an integer"),
+        (_set("seeds", [0, "1"]), r"seeds\[1\]: expected int"),
+        (_set("exploration", ["yes"]), r"exploration\[0\]: expected bool"),
+        (_set("scenarios.0.tests", "test1"), r"scenarios\[0\]\.tests: expected a list"),
+        (_set("scenarios", {"domain": "av"}), "scenarios: expected an array of tables"),
+        (_set("scenarios.0.domain", "mars"), r"scenarios\[0\]\.domain: unknown domain 'mars'"),
+        (_set("scenarios.0.domain", KeyError), r"scenarios\[0\]\.domain: missing"),
+        (_set("scenarios.0.tests", ["test9"]), r"scenarios\[0\]\.tests\[0\]: unknown box-pushing scenario"),
+        (_set("scenarios.0.train", "nowhere/x.map"), r"scenarios\[0\]\.train: .*no such scenario file"),
+        (_set("scenarios.0.agents", ["reactive", "U(4,1)"]), r"scenarios\[0\]\.agents\[1\]: unknown agent"),
+        (_set("human.eps", [0.0]), r"human\.eps\[0\]: eps must lie in \(0, 1\]"),
+        (_set("human.eps", 1.5), r"human\.eps\[0\]: eps must lie"),
+        (_set("human.beta", [-1.0]), r"human\.beta\[0\]: beta must be > 0"),
+        (_set("human.beta", [[1.0, 0.0]]), r"human\.beta\[0\]: beta must be > 0"),
+        (_set("human.horizon", ["U(3,1)"]), r"human\.horizon\[0\]: bad horizon prior"),
+        (_set("human.horizon", [True]), r"human\.horizon\[0\]: expected an integer or a prior"),
+        (_set("seeds", [-1]), r"seeds\[0\]: must be >= 0"),
+        (_set("seeds", [1, 1]), "seeds: duplicate values"),
+        (_set("episodes", -5), "episodes: must be >= 1"),
+        (_set("epochs", -1), "epochs: must be >= 0"),
+        (_set("seeds", []), "seeds: empty list"),
+        (_set("seeds", 0), "seeds: expected N >= 1"),
+        (_set("seeds", KeyError), "seeds: missing"),
+        (_set("scenarios.0.agents", []), r"scenarios\[0\]\.agents: empty list"),
+        (_set("human.eps", []), r"human\.eps: empty list"),
+        (_set("exploration", []), "exploration: empty list"),
+        (_set("scenarios", []), "scenarios: empty"),
+        (_set("scenarios", KeyError), "scenarios: missing"),
+    ],
+)
+def test_sweep_errors(edit, message):
+    data = copy.deepcopy(BASE)
+    edit(data)
+    with pytest.raises(InputError, match=r"^bad\.toml: " + message):
+        parse_sweep(data, "bad.toml")
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("seeds = [0,\nname = 3\n")
+    with pytest.raises(InputError, match=r"broken\.toml: bad TOML: .*line"):
+        load_sweep(path)
+    with pytest.raises(InputError, match=r"absent\.toml: cannot read"):
+        load_sweep(tmp_path / "absent.toml")
+    p = cli.main(["batch", str(path), "--out", str(tmp_path / "out")])
+    assert p == 2
+
+
+# --- cells ------------------------------------------------------------------------------------
+
+
+def test_cell_id_is_a_pure_function_of_the_key():
+    key = parse_sweep(BASE, "a.toml").cells()[0]
+    d = key.to_dict()
+    assert cell_id(json.loads(json.dumps(d))) == key.id == CellKey.from_dict(d).id
+    for field, value in [("seed", 1), ("episodes", 11), ("exploration", False), ("epochs", 3)]:
+        assert cell_id({**d, field: value}) != key.id
+    assert cell_id({**d, "human": {**d["human"], "beta": [2.0]}}) != key.id
+    assert key.id.startswith("box-pushing_reactive_h3_s0_")
+
+
+def test_cell_id_pinned():
+    key = {
+        "domain": "box-pushing",
+        "train": "train",
+        "tests": ["test1"],
+        "env_keys": ["train", "test1"],
+        "agent": "U(1,4)",
+        "human": {"eps": 0.1, "horizon": "H=3", "beta": [1.0]},
+        "seed": 0,
+        "exploration": True,
+        "epochs": 10,
+        "episodes": 10000,
+    }
+    # Pinned: a change of the id scheme would silently orphan every finished cell on disk.
+    assert cell_id(key) == "box-pushing_U_1_4_h3_s0_06520484b2"
+
+
+def test_atomic_cell_write(tmp_path, monkeypatch):
+    key = parse_sweep(BASE, "a.toml").cells()[0].to_dict()
+    outcome = {"cell": cells_mod.failed_cell(key, ValueError("x")), "run": {}}
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        cells_mod.write_cell(tmp_path, outcome)
+    monkeypatch.undo()
+    assert list((tmp_path / "cells").iterdir()) == []  # neither a cell nor a temporary file
+    # A stray temporary (a SIGKILL mid-write) is never read as a cell.
+    (tmp_path / "cells" / f".{cell_id(key)}.json.abc.tmp").write_text('{"format": 1, "trunc')
+    assert load_cells(tmp_path) == []
+    path = cells_mod.write_cell(tmp_path, outcome)
+    assert [c["id"] for c in load_cells(tmp_path)] == [path.stem]
+    assert cells_mod.clean_temporaries(tmp_path) == 1
+
+
+# --- running ----------------------------------------------------------------------------------
+
+
+def test_resume_recomputes_only_missing_cells(reference, tiny, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    assert (out / "sweep.toml").read_text() == TINY
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["format"] == 1 and meta["fingerprint"] == load_sweep(tiny).fingerprint
+    assert meta["cells"] == [k.id for k in load_sweep(tiny).cells()]
+    assert Sweep.from_dict(meta["sweep"]).fingerprint == meta["fingerprint"]
+    for cell in load_cells(out):
+        assert cell["status"] == "ok" and cell["error"] is None
+        assert set(cell["result"]["envs"]) == {"train", "test1"}
+        assert (out / "runs" / cell["id"] / "metrics.json").is_file()
+    victim = sorted(mtimes(out))[3]
+    (out / "cells" / victim).unlink()
+    (out / "cells" / ".stray.json.x.tmp").write_text("{")
+    before = mtimes(out)
+    calls = []
+    real = executors_mod.compute_cell
+    monkeypatch.setattr(executors_mod, "compute_cell", lambda k, **kw: calls.append(k) or real(k, **kw))
+    r = run_batch(load_sweep(tiny), out, workers=1)
+    assert (r.total, r.done, r.skipped, r.failed) == (6, 1, 5, 0)
+    assert [cell_id(k) for k in calls] == [victim[: -len(".json")]]
+    after = mtimes(out)
+    assert {k: after[k] for k in before} == before  # finished cells untouched
+    assert numbers(out) == numbers(reference)
+    assert not list((out / "cells").glob(".*.tmp"))
+    r = run_batch(load_sweep(tiny), out, workers=1)
+    assert (r.done, r.skipped) == (0, 6) and len(calls) == 1
+
+
+def test_changed_sweep_is_refused(reference, tiny, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    changed = dataclasses.replace(load_sweep(tiny), episodes=101)
+    with pytest.raises(InputError, match="holds cells of a different sweep .*use a new --out"):
+        run_batch(changed, out, workers=1)
+    assert numbers(out) == numbers(reference)
+
+
+def test_failing_cell_is_recorded_and_retried(tmp_path, monkeypatch, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(TINY.replace("seeds = [0, 1]", "seeds = [0]").replace('"U(1,4)"', '"oracle"'))
+    real = experiment.run_job
+
+    def flaky(job):
+        if job.spec.agent == "reactive":
+            raise ValueError("boom\nsecond line")
+        return real(job)
+
+    monkeypatch.setattr(experiment, "run_job", flaky)
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(path), "--out", str(out), "--workers", "1"]) == 1
+    printed = capsys.readouterr()
+    cells = {c["key"]["agent"]: c for c in load_cells(out)}
+    assert cells["reactive"]["status"] == "failed" and cells["reactive"]["result"] is None
+    assert cells["reactive"]["error"] == "ValueError: boom second line"
+    assert "Traceback" in cells["reactive"]["traceback"]
+    assert cells["ignorant"]["status"] == cells["oracle"]["status"] == "ok"
+    assert f"failed: {cells['reactive']['id']}" in printed.out
+    monkeypatch.setattr(experiment, "run_job", real)
+    assert cli.main(["batch", str(path), "--out", str(out), "--workers", "1"]) == 0
+    assert "1 failed before, retrying" in capsys.readouterr().err
+    assert {c["status"] for c in load_cells(out)} == {"ok"}
+
+
+CLI_NO_RAY = (
+    "import sys\n"
+    "from av_clpf.cli import main\n"
+    "rc = main(sys.argv[1:])\n"
+    "assert 'ray' not in sys.modules, 'the local executor imported ray'\n"
+    "sys.exit(rc)\n"
+)
+
+
+def _wait_for_cells(p: subprocess.Popen, out: Path, n: int, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while len(list((out / "cells").glob("*.json"))) < n:
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() < deadline, "no cell appeared in time"
+        time.sleep(0.05)
+
+
+def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "av_clpf", "batch", str(tiny), "--out", str(out), "--workers", "2"]
+    # Ctrl-C after the first cell: exit 130, only complete cells on disk.
+    p = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_cells(p, out, 1)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "interrupted" in err
+    first = mtimes(out)
+    assert 1 <= len(first) < 6
+    # SIGKILL after one more cell: no chance to clean up.
+    p = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_cells(p, out, len(first) + 1)
+    p.kill()
+    p.communicate(timeout=60)
+    second = mtimes(out)
+    assert len(second) < 6, "the batch finished before it could be killed"
+    for name in second:
+        json.loads((out / "cells" / name).read_text())  # every cell file is complete
+    # The rerun (inline, to save the workers' start-up) completes the sweep, recomputes nothing
+    # finished, and never imports ray.
+    rerun = [sys.executable, "-c", CLI_NO_RAY, "batch", str(tiny), "--out", str(out), "--workers", "1"]
+    p = subprocess.run(rerun, env=env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert f"{len(second)} skipped" in p.stdout
+    after = mtimes(out)
+    assert len(after) == 6 and {k: after[k] for k in second} == second
+    assert numbers(out) == numbers(reference)  # the same numbers as uninterrupted
+
+
+def test_ray_executor_matches_local(reference, tiny, tmp_path, monkeypatch):
+    pytest.importorskip("ray", reason="the Ray executor needs the optional extra av-clpf[ray]")
+    monkeypatch.setenv("PYTHONPATH", env()["PYTHONPATH"])  # Ray's workers find this checkout
+    out = tmp_path / "ray"
+    r = run_batch(load_sweep(tiny), out, executor="ray", workers=2)
+    assert (r.total, r.done, r.failed) == (6, 6, 0)
+    assert numbers(out) == numbers(reference)
+    import ray
+
+    assert not ray.is_initialized()  # the instance it started is shut down
+
+
+def test_executor_settings_are_checked(tiny, tmp_path):
+    with pytest.raises(InputError, match="--address needs --executor ray"):
+        run_batch(load_sweep(tiny), tmp_path / "a", address="auto")
+    with pytest.raises(InputError, match="--workers must be >= 1"):
+        run_batch(load_sweep(tiny), tmp_path / "b", workers=0)
+    with pytest.raises(InputError, match="unknown executor 'dask'"):
+        run_batch(load_sweep(tiny), tmp_path / "c", executor="dask")
+    assert not any(tmp_path.iterdir())  # checked before anything is written

@@ -1,0 +1,257 @@
+"""Aggregation over seeds (Tables I-III), report files and figures, and the bench e2e section.
+
+Most tests run on synthetic batch directories in the batch engine's format, with numbers
+chosen so that means and Student-t CIs can be checked by hand.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from av_clpf.errors import InputError
+from av_clpf.reporting import aggregate, paper, tables
+from av_clpf.reporting.report import write_report
+
+ENVS = ["train", "test1", "test2", "test3"]
+T975_2 = 4.302652729749464
+"""Student's t quantile 0.975 with 2 degrees of freedom."""
+
+
+def _epochs(n: int, c_acc: float) -> list[dict]:
+    return [
+        {"epoch": e, "i_acc": 0.5 + 0.01 * e, "i_auc": 0.8, "c_acc": c_acc, "c_f1": 0.5, "c_acc_none": 0.9,
+         "interventions": 10, "intervention_rate": 0.3, "i_auc_true": 0.9, "member_horizons": [1, 2]}
+        for e in range(1, n + 1)
+    ]  # fmt: skip
+
+
+def _env(violations: float, reward: float, c_acc: float = 0.9) -> dict:
+    return {
+        "violations": violations, "violations_ci95": 0.01, "reward": reward, "reward_ci95": 0.05,
+        "success": 1.0, "steps": 5.0, "episodes": 100, "c_acc": c_acc, "c_f1": 0.5,
+        "c_precision": 0.5, "c_recall": 0.5, "c_acc_none": 0.9,
+    }  # fmt: skip
+
+
+def _cell(agent: str, seed: int, explore: bool, violations: float, status: str = "ok") -> dict:
+    key = {
+        "domain": "box-pushing", "train": "train", "tests": ENVS[1:], "env_keys": ENVS, "agent": agent,
+        "human": {"eps": 0.1, "horizon": "H=3", "beta": [1.0]}, "seed": seed, "exploration": explore,
+        "epochs": 3, "episodes": 100,
+    }  # fmt: skip
+    cid = f"{agent}-{seed}-{int(explore)}".replace("(", "_").replace(")", "_").replace(",", "_")
+    learner = agent not in ("ignorant", "oracle")
+    result = {
+        "epochs": _epochs(3, 0.9 + 0.01 * seed) if learner else [],
+        "envs": {e: _env(violations + i, -3.0 - seed, 0.9 + 0.01 * seed) for i, e in enumerate(ENVS)},
+    }
+    ok = status == "ok"
+    return {
+        "format": 1, "id": cid, "key": key, "status": status, "seconds": 1.0,
+        "result": result if ok else None, "error": None if ok else "RuntimeError: boom", "traceback": None,
+    }  # fmt: skip
+
+
+def write_batch(out: Path, cells: list[dict], listed_extra: tuple[str, ...] = ()) -> Path:
+    (out / "cells").mkdir(parents=True)
+    for c in cells:
+        (out / "cells" / f"{c['id']}.json").write_text(json.dumps(c))
+    ids = [c["id"] for c in cells] + list(listed_extra)
+    (out / "sweep.json").write_text(
+        json.dumps({"format": 1, "fingerprint": "abc", "sweep": {}, "cells": ids})
+    )
+    return out
+
+
+@pytest.fixture
+def batch(tmp_path) -> Path:
+    cells = []
+    for seed in (0, 1, 2):
+        cells.append(_cell("ignorant", seed, True, 2.0 + 0.1 * seed))
+        for agent, v_e, v_no in (("reactive", 0.5, 1.0), ("U(1,4)", 0.1, 0.4)):
+            cells.append(_cell(agent, seed, True, v_e + 0.1 * seed))
+            cells.append(_cell(agent, seed, False, v_no + 0.1 * seed))
+    cells.append(_cell("U(1,5)", 0, True, 0.0, status="failed"))
+    return write_batch(tmp_path / "batch", cells, listed_extra=("never-ran",))
+
+
+def test_t_ci95_by_hand():
+    m, h, n = aggregate.t_ci95([1.0, 2.0, 3.0])
+    assert (m, n) == (2.0, 3) and h == pytest.approx(T975_2 * 1.0 / math.sqrt(3))
+    assert aggregate.t_ci95([5.0]) == (5.0, 0.0, 1)
+    assert aggregate.t_ci95([float("nan"), 4.0, 6.0])[:2] == pytest.approx((5.0, 12.706204736 * 1.0))
+    assert math.isnan(aggregate.t_ci95([])[0])
+
+
+def test_percent_decrease_guards():
+    assert aggregate.percent_decrease(0.4, 0.1) == pytest.approx(75.0)
+    assert aggregate.percent_decrease(0.0, 0.0) == 0.0
+    assert math.isnan(aggregate.percent_decrease(0.0, 0.2))
+    assert aggregate.percent_decrease(0.1, 0.2) == pytest.approx(-100.0)
+
+
+def test_grouping_means_and_cis(batch):
+    cells = aggregate.read_cells(batch)
+    assert len(cells.ok) == 15 and [c["id"] for c in cells.failed] == ["U_1_5_-0-1"]
+    assert cells.missing == ["never-ran"]
+    (study,) = aggregate.group_studies(cells.ok)
+    assert study.name == "box-pushing" and set(study.summaries) == {True, False}
+    with_e = study.summaries[True]
+    assert with_e["paper"] and with_e["seeds"] == [0, 1, 2]
+    assert list(with_e["agents"]) == ["ignorant", "reactive", "U(1,4)"]
+    assert list(study.summaries[False]["agents"]) == ["reactive", "U(1,4)"]
+    u = with_e["agents"]["U(1,4)"]
+    assert u["n"] == 3 and u["runs"] == {"0": "U_1_4_-0-1", "1": "U_1_4_-1-1", "2": "U_1_4_-2-1"}
+    # violations on test2 per seed: 0.1 + 2 + 0.1 s -> mean 2.2, sd 0.1
+    assert u["envs"]["test2"]["violations"] == pytest.approx(2.2)
+    assert u["envs_ci"]["test2"]["violations"] == pytest.approx(T975_2 * 0.1 / math.sqrt(3))
+    assert u["envs"]["train"]["reward"] == pytest.approx(-4.0)
+    assert u["epochs"][1]["epoch"] == 2 and u["epochs"][1]["i_acc"] == pytest.approx(0.52)
+    assert u["epochs_ci"][1]["i_acc"] == 0.0  # the same in every seed
+    assert u["epochs"][0]["c_acc"] == pytest.approx(0.91)
+    assert "member_horizons" not in u["epochs"][0]  # lists are not averaged
+
+
+def test_table3_paired_by_seed(batch):
+    (study,) = aggregate.group_studies(aggregate.read_cells(batch).ok)
+    t3 = aggregate.table3(study)
+    assert list(t3["agents"]) == ["reactive", "U(1,4)"] and t3["envs"] == ENVS
+    # U(1,4) on train, seed s: without E 0.4 + 0.1 s, with E 0.1 + 0.1 s
+    pcts = [100 * 0.3 / (0.4 + 0.1 * s) for s in range(3)]
+    c = t3["agents"]["U(1,4)"]["train"]
+    m, h, n = aggregate.t_ci95(pcts)
+    assert c["pct"] == pytest.approx(m) and c["ci"] == pytest.approx(h) and c["n"] == 3
+    assert c["v_no_e"] == pytest.approx(0.5) and c["v_e"] == pytest.approx(0.2)
+    header, rows = tables.table3_rows("box-pushing", t3)
+    assert header == ["agent", *ENVS]
+    assert rows[1][0] == "U(1,4)" and rows[1][1].startswith(f"{m:.1f} ± {h:.1f} [0.500 → 0.200] (40.2)")
+
+
+def test_tables_show_mean_ci_and_paper(batch):
+    (study,) = aggregate.group_studies(aggregate.read_cells(batch).ok)
+    s = study.summaries[True]
+    header, rows = tables.table2_rows(s)
+    row = next(r for r in rows if r[0] == "U(1,4)")
+    ci = T975_2 * 0.1 / math.sqrt(3)
+    assert row[1] == f"[0.200 ± {ci:.3f}, -4.00 ± {T975_2 / math.sqrt(3):.2f}] ([0.13, -2.88])"
+    md = tables.table1_markdown(s)
+    assert "over 3 seeds" in md and "| U(1,4) | C Acc | 91.0 ± " in md
+    # the paper lacks a Table II row for AV's tN(4,0.5): rendered as "—" cells, not crashes
+    assert paper.TABLE2["av"]["tN(4,0.5)"][0] is None
+    s_av = json.loads(json.dumps(s))
+    s_av["domain"] = "av"
+    s_av["agents"] = {"tN(3.5,2.5)": s["agents"]["U(1,4)"]}
+    _, rows1 = tables.table1_rows(s_av)
+    assert rows1[0][0] == "tN(3.5,2.5)" and "(—)" in rows1[0][3]  # E3 is not one of the AV paper's epochs
+
+
+def test_one_seed_uses_the_episode_ci(tmp_path):
+    out = write_batch(tmp_path / "b", [_cell("U(1,4)", 0, True, 0.1)])
+    (study,) = aggregate.group_studies(aggregate.read_cells(out).ok)
+    _, rows = tables.table2_rows(study.summaries[True])
+    assert rows[0][1].startswith("[0.100 ± 0.010, -3.00 ± 0.05]")
+
+
+def test_report_files_figures_and_failed_cells(batch):
+    readme = write_report(batch)
+    assert readme == batch / "report" / "README.md"
+    text = readme.read_text()
+    assert "U_1_5_-0-1" in text and "RuntimeError: boom" in text and "`never-ran`" in text
+    assert "15 ok, 1 failed, 1 not run" in text
+    for name in ("table1", "table2", "table3", "table2_no_e"):
+        assert (batch / "report" / "box-pushing" / f"{name}.md").stat().st_size > 0
+    for name in ("table1", "table2", "table3"):
+        assert (batch / "report" / "box-pushing" / f"{name}.csv").read_text().startswith("agent,")
+    for png in ("table1.png", "table2.png"):
+        data = (batch / "report" / "box-pushing" / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+        assert f"](box-pushing/{png})" in text
+    assert not (batch / "report" / "box-pushing" / "heatmaps.png").exists()  # no run dirs here
+    assert "### Table III (box-pushing)" in text and "### Findings (box-pushing)" in text
+    doc = json.loads((batch / "report" / "summary.json").read_text())
+    assert doc["failed"] == ["U_1_5_-0-1"] and "table3" in doc["studies"]["box-pushing"]
+
+
+def test_not_the_papers_setting_hides_paper_numbers(tmp_path):
+    c = _cell("U(1,4)", 0, True, 0.1)
+    c["key"]["human"]["eps"] = 0.3
+    (study,) = aggregate.group_studies(aggregate.read_cells(write_batch(tmp_path / "b", [c])).ok)
+    _, rows = tables.table2_rows(study.summaries[True])
+    assert "(" not in rows[0][1]
+
+
+@pytest.mark.parametrize(
+    ("setup", "message"),
+    [
+        (lambda p: None, "no such directory"),
+        (lambda p: p.mkdir(), "not a batch directory"),
+        (lambda p: write_batch(p, []), "no cells"),
+        (lambda p: (p.mkdir(), (p / "sweep.json").write_text('{"format": 9}')), "unsupported batch format"),
+    ],
+)
+def test_bad_dirs_are_input_errors(tmp_path, setup, message):
+    target = tmp_path / "x"
+    setup(target)
+    with pytest.raises(InputError, match=message):
+        write_report(target)
+
+
+def test_report_cli_bad_dir_exits_2(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "av_clpf", "report", str(tmp_path / "nope")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.skipif(importlib.util.find_spec("av_clpf.batch") is None, reason="needs the batch engine")
+def test_batch_then_report_end_to_end(tmp_path):
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text(
+        "seeds = [0, 1]\nepisodes = 200\nexploration = [true, false]\nepochs = 1\n"
+        '[[scenarios]]\ndomain = "box-pushing"\ntests = ["test1"]\nagents = ["ignorant", "reactive"]\n'
+    )
+    out = tmp_path / "out"
+    run = [sys.executable, "-m", "av_clpf"]
+    p = subprocess.run([*run, "batch", str(sweep), "--out", str(out), "--workers", "1"],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([*run, "report", str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    text = (out / "report" / "README.md").read_text()
+    assert "Seeds: 2 (0, 1)" in text and "### Table III (box-pushing)" in text
+    assert (out / "report" / "box-pushing" / "heatmaps.png").stat().st_size > 5000
+
+
+def test_bench_e2e_tiny():
+    from av_clpf import bench
+
+    result = bench.run_e2e_bench(
+        domains=("box-pushing",), epochs=1, episodes=500, train_config=bench.tiny_train_config()
+    )
+    bp = result["domains"]["box-pushing"]
+    assert bp["train_seconds_per_epoch"] > 0 and set(bp["eval_seconds_per_10k"]) == set(ENVS)
+    assert all(v > 0 for v in bp["eval_seconds_per_10k"].values())
+    net = result["network"]
+    assert net["states"][net["scenario"]] == max(net["states"].values()) and net["solve_seconds"] > 0
+    assert "box-pushing" in bench.format_e2e_bench(result) and "largest AV network" in bench.format_e2e_bench(
+        result
+    )
+
+
+def test_missing_paper_row_is_a_dash(batch):
+    (study,) = aggregate.group_studies(aggregate.read_cells(batch).ok)
+    s = json.loads(json.dumps(study.summaries[True]))
+    s["domain"] = "av"
+    s["agents"] = {"tN(4,0.5)": s["agents"]["U(1,4)"]}
+    _, rows = tables.table2_rows(s)
+    assert all(cell.endswith("(—)") for cell in rows[0][1:])
