@@ -117,8 +117,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from av_clpf.reproduce import reproduce
+    from av_clpf.reproduce import reproduce, reproduce_all
 
+    if args.domain == "all":
+        reproduce_all(Path(args.out), seeds=args.seeds, executor=args.executor, workers=args.workers)
+        return 0
     reproduce(
         args.domain,
         Path(args.out),
@@ -163,11 +166,38 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from av_clpf.reporting.report import write_report
+
+    print(f"wrote {write_report(Path(args.dir))}")
+    return 0
+
+
+def cmd_sumo_eval(args: argparse.Namespace) -> int:
+    from av_clpf.sumo_eval import sumo_eval
+
+    json_path = Path(args.json) if args.json else None
+    sumo_eval(
+        Path(args.run_dir),
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        json_path=json_path,
+    )
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from av_clpf import bench
 
-    result = bench.run_solver_bench(repeats=args.repeats)
-    print(bench.format_solver_bench(result))
+    result = {}
+    if args.section in ("solvers", "all"):
+        result["solvers"] = bench.run_solver_bench(repeats=args.repeats)
+        print(bench.format_solver_bench(result["solvers"]))
+    if args.section in ("e2e", "all"):
+        result["e2e"] = bench.run_e2e_bench(epochs=args.e2e_epochs, episodes=args.e2e_episodes)
+        print(("\n" if len(result) > 1 else "") + bench.format_e2e_bench(result["e2e"]))
+    result = result if len(result) > 1 else next(iter(result.values()))
     if args.json:
         from av_clpf.runs import write_json
 
@@ -206,6 +236,28 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from av_clpf.batch import load_sweep, run_batch
+
+    path = Path(args.sweep)
+    sweep = load_sweep(path)
+    r = run_batch(
+        sweep,
+        Path(args.out),
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+        sweep_text=path.read_text(),
+    )
+    print(
+        f"batch {sweep.name}: {r.total} cells: {r.done} done, {r.skipped} skipped (already done), "
+        f"{r.failed} failed, in {r.seconds:.1f} s; wrote {r.out}/cells"
+    )
+    for cid in r.failed_ids:
+        print(f"failed: {cid} (error in {r.out}/cells/{cid}.json)")
+    return 0 if r.failed == 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="av-clpf", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -230,15 +282,27 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     e.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser("reproduce", help="reproduce a domain's rows of Tables I and II")
-    r.add_argument("domain", choices=("box-pushing", "av"))
+    r = sub.add_parser(
+        "reproduce", help="reproduce a domain's rows of Tables I and II, or all of Tables I-III"
+    )
+    r.add_argument(
+        "domain", choices=("box-pushing", "av", "all"), help="'all': both domains, Tables I-III, Fig. 2"
+    )
     r.add_argument("--out", required=True)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--episodes", type=_positive(int), default=10_000, help="evaluation episodes per env")
     r.add_argument("--epochs", type=int, default=None, help="training epochs (default 10 box-pushing, 20 AV)")
     r.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     r.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
+    r.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default 1)")
+    r.add_argument(
+        "--executor", choices=("local", "ray"), default="local", help="'all' only: where cells run"
+    )
     r.set_defaults(func=cmd_reproduce)
+
+    g = sub.add_parser("report", help="tables (mean, 95%% CI over seeds) and figures of a batch directory")
+    g.add_argument("dir", help="batch directory written by av-clpf batch or reproduce all")
+    g.set_defaults(func=cmd_report)
 
     n = sub.add_parser("run", help="the scenario CLI per SUMO network: train on NETWORK, test on others")
     n.add_argument(
@@ -261,9 +325,29 @@ def build_parser() -> argparse.ArgumentParser:
     _human_args(n)
     n.set_defaults(func=cmd_run)
 
+    se = sub.add_parser("sumo-eval", help="deploy an AV run in SUMO closed loop with background traffic")
+    se.add_argument("run_dir")
+    se.add_argument("--scenario", default=None, help="bundled AV name or file (default: the run's own)")
+    se.add_argument("--episodes", type=_positive(int), default=100, help="ego trips")
+    se.add_argument(
+        "--seed", type=int, default=None, help="trips, traffic and SUMO seed (default: the run's)"
+    )
+    se.add_argument("--json", default=None, help="also write the metrics to this JSON file")
+    se.set_defaults(func=cmd_sumo_eval)
+
     b = sub.add_parser("bench", help="time our solvers against mdpsolver on the same MDPs")
     b.add_argument("--json", default=None)
     b.add_argument("--repeats", type=int, default=5)
+    b.add_argument(
+        "--section",
+        choices=("solvers", "e2e", "all"),
+        default="all",
+        help="solvers, end-to-end cost, or both",
+    )
+    b.add_argument("--e2e-epochs", type=int, default=3, help="training epochs timed per domain")
+    b.add_argument(
+        "--e2e-episodes", type=_positive(int), default=10_000, help="evaluation episodes timed per env"
+    )
     b.set_defaults(func=cmd_bench)
 
     v = sub.add_parser("render", help="a video of a run's deployment policy, with the human's view overlaid")
@@ -271,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
     v.add_argument("--episodes", type=_positive(int), default=3, help="episodes to play")
     v.add_argument("--seed", type=int, default=None, help="episode seed (default: the run's)")
-    v.add_argument("--fps", type=float, default=None, help="frame rate [Hz] (default 4 box-pushing, 8 AV)")
+    v.add_argument("--fps", type=float, default=None, help="frame rate [Hz] (default 4 box-pushing, 5 AV)")
     v.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
     v.set_defaults(func=cmd_render)
 
@@ -285,6 +369,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
     f.add_argument("--json", default=None, help="also write every number to this JSON file")
     f.set_defaults(func=cmd_fidelity)
+
+    s = sub.add_parser("batch", help="run a sweep (agents x human x seeds ...) into DIR, resumably")
+    s.add_argument("sweep", help="sweep file (.toml), e.g. scenarios/sweeps/smoke.toml")
+    s.add_argument("--out", required=True, help="batch directory (one file per finished cell)")
+    s.add_argument("--executor", choices=("local", "ray"), default="local", help="where cells run")
+    s.add_argument("--address", default=None, help="existing Ray cluster (default: a local Ray instance)")
+    s.add_argument("--workers", type=int, default=None, help="cells at once (default: all cores)")
+    s.set_defaults(func=cmd_batch)
     return p
 
 

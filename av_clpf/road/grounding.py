@@ -194,7 +194,7 @@ class Grounding:
         mdp = self.env.mdp
         if not mdp.terminal[state] or self.road.goal_state[state]:
             return state
-        goal, e, o, pr, s, x = (int(v) for v in self.layout.decode(np.array([state])))
+        goal, e, o, pr, s, x = (int(v[0]) for v in self.layout.decode(np.array([state])))
         for ss in [*range(s, -1, -1), *range(s + 1, self.layout.num_speeds)]:
             for oo, pp in ((o, pr), (o, 1 - pr), (1 - o, pr), (1 - o, 1 - pr)):
                 cand = int(self.layout.encode(goal, e, oo, pp, ss, x))

@@ -1,0 +1,179 @@
+"""SUMO closed loop (``av_clpf.road.sumo_loop``, ``av-clpf sumo-eval``): short smoke runs."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from av_clpf.core.solvers import solve
+from av_clpf.road import load_environment
+from av_clpf.road.grounding import Grounding
+from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
+from av_clpf.road.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)
+"""A short warm-up and small traffic chunks keep each simulation start to a few seconds."""
+KEYS = (
+    "violations violations_ci95 c1 c2 reward reward_ci95 success collisions emergency_brakes "
+    "travel_time steps episodes"
+).split()
+
+
+@pytest.fixture(scope="module")
+def train_env():
+    return load_environment("train")
+
+
+@pytest.fixture(scope="module")
+def nominal(train_env):
+    return solve(train_env.mdp).policy
+
+
+def test_rollouts_keys_finite_and_deterministic(train_env, nominal):
+    a = sumo_rollouts(train_env, nominal, episodes=2, seed=3, config=FAST)
+    b = sumo_rollouts(train_env, nominal, episodes=2, seed=3, config=FAST)
+    assert set(KEYS) <= set(a)
+    assert a["episodes"] == 2
+    for k in KEYS:
+        if k != "travel_time" or a["success"] > 0:
+            assert math.isfinite(a[k]), k
+    assert a["reward"] == -a["steps"] * train_env.info["config"].decision_period
+    assert a == b
+
+
+def _ego_fast(approach: int) -> bool:
+    """A scripted obstruction: the junction ahead appears obstructed while the ego drives fast
+    (above the crawl level), so it never holds a stopped ego at its start."""
+    import libsumo
+
+    ego = next(v for v in libsumo.vehicle.getIDList() if v.startswith("ego"))
+    return libsumo.vehicle.getSpeed(ego) > 5.0
+
+
+def _scripted(env, policy, obstructed, episodes: int = 2):
+    """Run the closed loop with the junction's obstruction scripted (None: measured)."""
+    g = Grounding(env)
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as folder:
+        loop = _ClosedLoop(env, policy, g, FAST, 0, Path(folder))
+        if obstructed is not None:
+            loop.obstructed = obstructed
+        loop.start()
+        try:
+            results = [loop.episode(i, rng) for i in range(episodes)]
+        finally:
+            loop.close()
+    return results
+
+
+def test_high_speed_into_obstructed_zone_counts_c1(train_env, nominal):
+    # The nominal (ignorant) policy keeps its speed through a near zone that appears obstructed.
+    forced = _scripted(train_env, nominal, obstructed=_ego_fast)
+    assert sum(e.c1 for e in forced) > 0
+    assert all(e.success for e in forced)
+    clear = _scripted(train_env, nominal, obstructed=lambda approach: False)
+    assert sum(e.c1 for e in clear) == 0
+
+
+def test_hard_brake_at_stop_line_counts_c2(train_env, nominal):
+    # Script a hard brake wherever the ego reaches the stop line at top speed.
+    env, policy = train_env, nominal.copy()
+    layout = env.info["layout"]
+    goal, e, o, pr, s, x = layout.decode(np.arange(env.mdp.num_states))
+    canon = canonical_direction(env.info["graph"].movements)[e]
+    hard = canon * NUM_MODULATIONS + HARD_BRAKE
+    where = (x == layout.num_positions - 1) & (s == layout.num_speeds - 1) & ~env.mdp.terminal
+    where &= env.mdp.action_mask[np.arange(len(hard)), hard]
+    assert where.any()
+    policy[where] = hard[where]
+    braked = _scripted(env, policy, obstructed=lambda approach: False, episodes=3)
+    assert sum(e.c2 for e in braked) > 0
+    assert sum(e.c2 for e in _scripted(env, nominal, obstructed=lambda approach: False, episodes=3)) < sum(
+        e.c2 for e in braked
+    )
+
+
+def test_junction_view_sees_foes(train_env):
+    g = Grounding(train_env)
+    views = [junction_view(g, k) for k in range(g.graph.num_approaches)]
+    assert any(v.foe_approach for v in views) and any(v.foe_internal for v in views)
+    assert all(lane.startswith(":") for v in views for lane in v.foe_internal)
+
+
+def test_summarize_empty_travel_time_is_nan():
+    assert math.isnan(summarize([], 1.0)["travel_time"])
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError):
+        SumoLoopConfig(step_length=0)
+    with pytest.raises(ValueError):
+        SumoLoopConfig(plan_depth=0)
+
+
+# -- the CLI ---------------------------------------------------------------------------------------
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "av_clpf", *args], capture_output=True, text=True, cwd=cwd, env=env
+    )
+
+
+@pytest.fixture(scope="module")
+def av_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "ignorant"
+    done = _cli(
+        "train", "--domain", "av", "--agent", "ignorant", "--epochs", "0", "--out", str(out), cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_cli_sumo_eval_smoke(av_run, tmp_path):
+    out = tmp_path / "out.json"
+    done = _cli("sumo-eval", str(av_run), "--episodes", "1", "--json", str(out), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    assert set(KEYS) <= set(result) and result["episodes"] == 1 and result["env"] == "train"
+    assert "(SUMO)" in done.stdout
+
+
+def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
+    bp_run = tmp_path / "bp"
+    done = _cli(
+        "train",
+        "--domain",
+        "box-pushing",
+        "--agent",
+        "ignorant",
+        "--epochs",
+        "0",
+        "--out",
+        str(bp_run),
+        cwd=ROOT,
+    )
+    assert done.returncode == 0, done.stderr
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    cases = {
+        "no such run directory": [str(tmp_path / "missing")],
+        "box-pushing run": [str(bp_run)],
+        "box-pushing map": [str(av_run), "--scenario", str(ROOT / "scenarios" / "box-pushing" / "train.map")],
+        "cannot write": [str(av_run), "--json", str(blocker / "out.json")],
+    }
+    for needle, args in cases.items():
+        done = _cli("sumo-eval", *args, "--episodes", "1", cwd=tmp_path)
+        assert done.returncode == 2, (needle, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (needle, done.stderr)
