@@ -188,15 +188,15 @@ class Grounding:
         return int(self.layout.encode(goal, approach, o, int(bool(protected)), s, x))
 
     def nearest_live_state(self, state: int) -> int:
-        """``state`` if the MDP acts there, else the closest state it acts in: lower speed levels
-        first, then the other o and pr (continuous worlds can reach states the MDP made absorbing,
-        e.g. too fast to stop for a stop sign)."""
+        """``state`` if the MDP acts there, else the closest state it acts in: the measured o and pr
+        with lower speed levels first (then higher), and only then the other o or pr (continuous
+        worlds can reach states the MDP made absorbing, e.g. too fast to stop for a stop sign)."""
         mdp = self.env.mdp
         if not mdp.terminal[state] or self.road.goal_state[state]:
             return state
         goal, e, o, pr, s, x = (int(v[0]) for v in self.layout.decode(np.array([state])))
-        for ss in [*range(s, -1, -1), *range(s + 1, self.layout.num_speeds)]:
-            for oo, pp in ((o, pr), (o, 1 - pr), (1 - o, pr), (1 - o, 1 - pr)):
+        for oo, pp in ((o, pr), (o, 1 - pr), (1 - o, pr), (1 - o, 1 - pr)):
+            for ss in [*range(s, -1, -1), *range(s + 1, self.layout.num_speeds)]:
                 cand = int(self.layout.encode(goal, e, oo, pp, ss, x))
                 if not mdp.terminal[cand]:
                     return cand

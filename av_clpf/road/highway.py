@@ -1,0 +1,789 @@
+"""SUMO network -> highway-env ``RoadNetwork`` (paper Section VI-A-2, the continuous AV world).
+
+How the net is lifted (every passenger lane of every edge, every connection through its ``via``
+lanes):
+
+* **Nodes and roads.** Each normal SUMO edge ``E`` that ``allows("passenger")`` becomes one
+  highway-env road from node ``">E"`` (its start) to node ``"E>"`` (its end). Each SUMO
+  connection between two such edges ``A -> B`` (passenger lanes on both sides) becomes part of
+  the road ``"A>" -> ">B"``, one lane per (from lane, to lane) pair, whose centre line is the
+  concatenation of the connection's internal ``via`` lane shapes. So ``shortest_path(">A",
+  "B>")`` routes across junctions exactly as SUMO's connections allow.
+* **Lane order.** highway-env's lane 0 is the leftmost, SUMO's lane 0 the rightmost: lane ``i``
+  of a road of ``n`` lanes is SUMO lane ``n - 1 - i``. Connection lanes are ordered by their
+  from-lane the same way (ties: by to-lane).
+* **Axes.** SUMO's y axis points north, pygame's down: every coordinate is ``(x, -y)``, so a
+  northbound lane heads up on screen and highway-env's lateral axis (to the right of travel on
+  screen) matches the lane order above.
+* **Narrow lanes.** Lanes narrower than :attr:`HighwayConfig.min_lane_width` (default 1 m; they
+  break highway-env's lane logic) are dropped, with the connections that use them. A network
+  without a drawable passenger lane raises :class:`~av_clpf.errors.InputError`.
+* **Speed.** :class:`SumoLane` keeps the polyline and computes local/global coordinates with
+  numpy over its segments (upstream ``PolyLane`` loops in Python); :class:`LaneGrid` is a
+  uniform-grid spatial index of all lane segments, so ``get_closest_lane_index`` and "what is on
+  screen" look only at nearby cells (upstream scans every lane). ``shortest_path`` is a BFS with
+  a visited set (upstream enumerates simple paths, exponential on city networks), and
+  ``position_heading_along_route`` clamps lane ids where a route narrows (upstream IndexError).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, LineType
+from highway_env.road.road import LaneIndex, Road, RoadNetwork, Route
+
+from av_clpf.errors import InputError
+
+PASSENGER = "passenger"
+_NORMAL_FUNCTIONS = ("", "normal")
+
+
+@dataclass(frozen=True)
+class HighwayConfig:
+    """How a SUMO network becomes a highway-env world, and how that world is simulated and drawn."""
+
+    min_lane_width: float = 1.0
+    """Lanes narrower than this are dropped (highway-env's lane logic breaks below ~1 m) [m]."""
+    grid_cell: float = 25.0
+    """Cell size of the lane spatial index [m]."""
+    grid_margin: float = 4.0
+    """A segment is indexed in every cell within this distance of it, so a query in one cell
+    finds every lane within that distance [m]."""
+    heading_weight: float = 4.0
+    """Weight of the heading difference in closest-lane queries (as upstream's
+    ``distance_with_heading``) [m/rad]."""
+    simulation_frequency: int = 15
+    """Simulation substeps per second, highway-env's default [Hz]."""
+    screen_width: int = 600
+    """Rendered frame width [px]."""
+    screen_height: int = 600
+    """Rendered frame height [px]."""
+    scaling: float = 4.0
+    """Zoom of the rendered frame [px/m]."""
+
+    def __post_init__(self) -> None:
+        if min(self.min_lane_width, self.grid_cell, self.scaling) <= 0 or self.grid_margin < 0:
+            raise ValueError("min_lane_width, grid_cell, scaling must be positive, grid_margin >= 0")
+        if self.simulation_frequency < 1 or min(self.screen_width, self.screen_height) < 16:
+            raise ValueError("simulation_frequency >= 1 and a screen of at least 16 x 16 px")
+
+
+def start_node(edge_id: str) -> str:
+    """highway-env node at the start of a SUMO edge."""
+    return f">{edge_id}"
+
+
+def end_node(edge_id: str) -> str:
+    """highway-env node at the end of a SUMO edge."""
+    return f"{edge_id}>"
+
+
+def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+class SumoLane(AbstractLane):
+    """A fixed-width polyline lane with vectorized local/global coordinates.
+
+    Args:
+        points: Centre line in highway-env coordinates (already y-flipped), [n, 2] [m].
+        width: Lane width [m].
+        speed_limit: SUMO speed limit [m/s].
+        line_types: highway-env line types (left, right).
+        sumo_lanes: SUMO lane ids along the lane (one for an edge lane; the via lanes of a
+            connection).
+        sumo_length: SUMO's length of the lane (``lane.getLength()``, may differ from the
+            shape's) [m]; used to convert longitudinal coordinates to SUMO lane positions.
+    """
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        width: float,
+        speed_limit: float,
+        line_types: tuple[int, int],
+        sumo_lanes: tuple[str, ...],
+        sumo_length: float,
+    ) -> None:
+        pts = np.asarray(points, dtype=np.float64)[:, :2]
+        keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])
+        pts = pts[keep]
+        if len(pts) < 2:  # a zero-length internal lane: give it a stub so headings exist
+            pts = np.vstack([pts[:1], pts[:1] + [0.05, 0.0]])
+        d = np.diff(pts, axis=0)
+        seg = np.hypot(d[:, 0], d[:, 1])
+        self.points = pts
+        self.p0 = pts[:-1]
+        self.u = d / seg[:, None]
+        self.seg_length = seg
+        self.s0 = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+        self._s0 = self.s0.tolist()
+        self.headings = np.arctan2(self.u[:, 1], self.u[:, 0])
+        self._headings = self.headings.tolist()
+        self.length = float(seg.sum())
+        self.width = float(width)
+        self.speed_limit = float(speed_limit)
+        self.line_types = list(line_types)
+        self.forbidden = False
+        self.priority = 0
+        self.sumo_lanes = tuple(sumo_lanes)
+        self.sumo_length = float(sumo_length)
+        self._single = len(seg) == 1
+
+    def _segment(self, longitudinal: float) -> int:
+        return min(max(bisect.bisect_right(self._s0, float(longitudinal)) - 1, 0), len(self._s0) - 1)
+
+    def position(self, longitudinal: float, lateral: float) -> np.ndarray:
+        i = self._segment(longitudinal)
+        ux, uy = self.u[i]
+        ds = float(longitudinal) - self._s0[i]
+        return np.array(
+            [self.p0[i, 0] + ux * ds - uy * lateral, self.p0[i, 1] + uy * ds + ux * lateral], dtype=np.float64
+        )
+
+    def positions(self, longitudinal: np.ndarray, lateral: float | np.ndarray = 0.0) -> np.ndarray:
+        """World positions of many longitudinal coordinates at once, [n, 2] [m]."""
+        s = np.asarray(longitudinal, dtype=np.float64)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1)
+        u = self.u[i]
+        ds = (s - self.s0[i])[:, None]
+        normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        return self.p0[i] + u * ds + normal * np.asarray(lateral, dtype=np.float64).reshape(-1, 1)
+
+    def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
+        px, py = float(position[0]), float(position[1])
+        if self._single:
+            ux, uy = self.u[0]
+            dx, dy = px - self.p0[0, 0], py - self.p0[0, 1]
+            return dx * ux + dy * uy, dy * ux - dx * uy
+        dx = px - self.p0[:, 0]
+        dy = py - self.p0[:, 1]
+        proj = dx * self.u[:, 0] + dy * self.u[:, 1]
+        t = np.clip(proj, 0.0, self.seg_length)
+        cx = dx - t * self.u[:, 0]
+        cy = dy - t * self.u[:, 1]
+        i = int(np.argmin(cx * cx + cy * cy))
+        last = len(t) - 1
+        if (i == 0 and proj[0] < 0) or (i == last and proj[i] > self.seg_length[i]):
+            lon = float(self.s0[i] + proj[i])  # before the start / past the end: extrapolate
+        else:
+            lon = float(self.s0[i] + t[i])
+        lat = float(dy[i] * self.u[i, 0] - dx[i] * self.u[i, 1])
+        return lon, lat
+
+    def heading_at(self, longitudinal: float) -> float:
+        return self._headings[self._segment(longitudinal)]
+
+    def width_at(self, longitudinal: float) -> float:
+        return self.width
+
+    def sumo_position(self, longitudinal: float) -> tuple[str, float]:
+        """(SUMO lane id, lane position [m]) of a longitudinal coordinate (first via lane of a
+        connection: a junction position counts as on the junction)."""
+        scale = self.sumo_length / self.length if self.length > 0 else 1.0
+        return self.sumo_lanes[0], float(min(max(longitudinal, 0.0), self.length) * scale)
+
+    @classmethod
+    def from_config(cls, config: dict) -> SumoLane:
+        return cls(**config)
+
+    def to_config(self) -> dict:
+        return {
+            "class_path": f"{type(self).__module__}.{type(self).__name__}",
+            "config": {
+                "points": self.points.tolist(),
+                "width": self.width,
+                "speed_limit": self.speed_limit,
+                "line_types": list(self.line_types),
+                "sumo_lanes": list(self.sumo_lanes),
+                "sumo_length": self.sumo_length,
+            },
+        }
+
+
+class LaneGrid:
+    """Uniform-grid spatial index of lane segments (closest-lane and on-screen queries).
+
+    Each cell holds the segments within ``margin`` of it as flat arrays, so a query is a few
+    vectorized operations over one cell's segments.
+    """
+
+    def __init__(self, lanes: list[tuple[LaneIndex, SumoLane]], cell: float, margin: float) -> None:
+        self.cell = float(cell)
+        self.keys = [k for k, _ in lanes]
+        buckets: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        p0s, us, lens, heads = [], [], [], []
+        owner = []
+        for li, (_, lane) in enumerate(lanes):
+            for j in range(len(lane.seg_length)):
+                a = lane.p0[j]
+                b = a + lane.u[j] * lane.seg_length[j]
+                lo = np.minimum(a, b) - margin
+                hi = np.maximum(a, b) + margin
+                sid = len(owner)
+                owner.append(li)
+                p0s.append(a)
+                us.append(lane.u[j])
+                lens.append(lane.seg_length[j])
+                heads.append(lane.headings[j])
+                for cx in range(int(math.floor(lo[0] / cell)), int(math.floor(hi[0] / cell)) + 1):
+                    for cy in range(int(math.floor(lo[1] / cell)), int(math.floor(hi[1] / cell)) + 1):
+                        buckets.setdefault((cx, cy), []).append((sid, li))
+        self.p0 = np.asarray(p0s).reshape(-1, 2)
+        self.u = np.asarray(us).reshape(-1, 2)
+        self.seg_length = np.asarray(lens)
+        self.heading = np.asarray(heads)
+        self.owner = np.asarray(owner, dtype=np.int64)
+        self.cells: dict[tuple[int, int], np.ndarray] = {
+            k: np.array(sorted({s for s, _ in v}), dtype=np.int64) for k, v in buckets.items()
+        }
+        self.cell_lanes: dict[tuple[int, int], np.ndarray] = {
+            k: np.array(sorted({li for _, li in v}), dtype=np.int64) for k, v in buckets.items()
+        }
+
+    def _cell_of(self, x: float, y: float) -> tuple[int, int]:
+        return int(math.floor(x / self.cell)), int(math.floor(y / self.cell))
+
+    def closest(self, position: np.ndarray, heading: float | None, heading_weight: float) -> int | None:
+        """Index (into ``keys``) of the lane closest to a position (with heading), or None."""
+        segs = self.cells.get(self._cell_of(position[0], position[1]))
+        if segs is None or len(segs) == 0:
+            return None
+        d = position[None, :2] - self.p0[segs]
+        u = self.u[segs]
+        proj = d[:, 0] * u[:, 0] + d[:, 1] * u[:, 1]
+        t = np.clip(proj, 0.0, self.seg_length[segs])
+        c = d - u * t[:, None]
+        cost = np.hypot(c[:, 0], c[:, 1])
+        if heading is not None:
+            cost = cost + heading_weight * np.abs(_wrap(heading - self.heading[segs]))
+        return int(self.owner[segs[int(np.argmin(cost))]])
+
+    def lanes_in_box(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Indices of lanes with a segment near the axis-aligned box [lo, hi] [m]."""
+        c0, c1 = self._cell_of(lo[0], lo[1]), self._cell_of(hi[0], hi[1])
+        found = [
+            self.cell_lanes[(cx, cy)]
+            for cx in range(c0[0], c1[0] + 1)
+            for cy in range(c0[1], c1[1] + 1)
+            if (cx, cy) in self.cell_lanes
+        ]
+        return np.unique(np.concatenate(found)) if found else np.zeros(0, np.int64)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """One SUMO connection lifted to a highway-env connection lane."""
+
+    lane: LaneIndex
+    """Its highway-env lane index."""
+    from_lane: LaneIndex
+    """The edge lane it leaves."""
+    to_lane: LaneIndex
+    """The edge lane it enters."""
+    junction: str
+    """SUMO junction id."""
+    link_index: int
+    """Index of the link in the junction's ``<request>`` table (-1 if unknown)."""
+    state: str
+    """SUMO link state letter (M, m, =, s, w, o, O; at a traffic light its default-state)."""
+    direction: str
+    """SUMO direction letter (s, l, r, L, R, t)."""
+    tls: str
+    """Traffic-light id, or ''."""
+    tl_index: int
+    """Link index in the traffic light's phase strings (-1 without one)."""
+
+
+class SumoRoadNetwork(RoadNetwork):
+    """highway-env's ``RoadNetwork`` of a SUMO net, with the mapping back to SUMO ids.
+
+    Build it with :func:`build_road_network`. Besides ``graph``: ``edge_lanes[edge]`` (highway
+    lane indices in SUMO lane order), ``sumo_lane_index[sumo lane id]``, ``connections``
+    (per highway connection lane), ``next_lanes`` / ``prev_lanes`` (lane topology), the
+    spatial index ``grid``, and per-junction regulation data for traffic.
+    """
+
+    def __init__(self, heading_weight: float = 4.0) -> None:
+        super().__init__()
+        self.heading_weight = heading_weight
+        self.lanes: dict[LaneIndex, SumoLane] = {}
+        self.edge_lanes: dict[str, tuple[LaneIndex, ...]] = {}
+        self.sumo_lane_index: dict[str, LaneIndex] = {}
+        self.connections: dict[LaneIndex, Connection] = {}
+        self.connections_from: dict[LaneIndex, list[Connection]] = {}
+        self.next_lanes: dict[LaneIndex, list[LaneIndex]] = {}
+        self.prev_lanes: dict[LaneIndex, list[LaneIndex]] = {}
+        self.junction_of_edge_end: dict[str, str] = {}
+        self.tls_programs: dict[str, tuple[np.ndarray, tuple[str, ...]]] = {}
+        """tls id -> (cumulative phase end times [s], phase state strings) of the default program."""
+        self.foes: dict[str, dict[int, str]] = {}
+        """junction id -> link index -> SUMO ``foes`` bit string (bit j: the links cross)."""
+        self.prohibits: dict[str, dict[int, str]] = {}
+        """junction id -> link index -> SUMO ``response`` bit string (bit j: yields to link j)."""
+        self.grid: LaneGrid | None = None
+        self.grid_keys: list[LaneIndex] = []
+        self._search: dict[LaneIndex, list[tuple[LaneIndex, SumoLane, float]]] = {}
+        self.build_seconds = 0.0
+
+    # -- queries --------------------------------------------------------------------------------
+    def get_lane(self, index: LaneIndex) -> SumoLane:
+        lane = self.lanes.get(index)
+        if lane is not None:
+            return lane
+        _from, _to, _id = index
+        lanes = self.graph[_from][_to]
+        if _id is None:
+            _id = 0
+        return lanes[min(int(_id), len(lanes) - 1)]
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
+        """The closest lane via the spatial index (upstream scans every lane)."""
+        hit = self.grid.closest(np.asarray(position, dtype=np.float64), heading, self.heading_weight)
+        if hit is None:  # far from every lane: fall back on the full scan over the grid's segments
+            d = np.hypot(*(self.grid.p0 - np.asarray(position)[None, :2]).T)
+            hit = int(self.grid.owner[int(np.argmin(d))])
+        return self.grid_keys[hit]
+
+    def shortest_path(self, start: str, goal: str) -> list[str]:
+        """Fewest-roads path of node names (BFS with a visited set; [] if none)."""
+        if start == goal:
+            return [start]
+        parent = {start: None}
+        queue = deque([start])
+        while queue:
+            node = queue.popleft()
+            for nxt in sorted(self.graph.get(node, {})):
+                if nxt in parent:
+                    continue
+                parent[nxt] = node
+                if nxt == goal:
+                    path = [nxt]
+                    while parent[path[-1]] is not None:
+                        path.append(parent[path[-1]])
+                    return path[::-1]
+                queue.append(nxt)
+        return []
+
+    def next_lane_given_next_road(
+        self, _from: str, _to: str, _id: int, next_to: str, next_id: int | None, position: np.ndarray
+    ) -> tuple[int, float]:
+        """The route's lane if it names one (upstream overrides it whenever lane counts differ),
+        else the SUMO successor of the current lane on that road, else the closest lane."""
+        lanes = self.graph[_to][next_to]
+        if next_id is None:
+            succ = [k[2] for k in self.next_lanes.get((_from, _to, _id), []) if k[:2] == (_to, next_to)]
+            if succ:
+                next_id = succ[0]
+            else:
+                next_id = min(range(len(lanes)), key=lambda i: lanes[i].distance(position))
+        next_id = min(int(next_id), len(lanes) - 1)
+        return next_id, lanes[next_id].distance(position)
+
+    def position_heading_along_route(
+        self, route: Route, longitudinal: float, lateral: float, current_lane_index: LaneIndex
+    ) -> tuple[np.ndarray, float]:
+        """Upstream's, with lane ids clamped to the road's lane count (a route that narrows from
+        three lanes to one raised IndexError upstream)."""
+        route = [(a, b, None if i is None else min(int(i), len(self.graph[a][b]) - 1)) for a, b, i in route]
+        cur = current_lane_index
+        if cur is not None and cur[2] is not None:
+            cur = (cur[0], cur[1], min(int(cur[2]), len(self.graph[cur[0]][cur[1]]) - 1))
+        try:
+            return super().position_heading_along_route(route, longitudinal, lateral, cur)
+        except IndexError:
+            a, b, _ = route[0]
+            lane = self.get_lane((a, b, 0))
+            return lane.position(longitudinal, lateral), lane.heading_at(longitudinal)
+
+    def neighbour_search(self, lane_index: LaneIndex) -> list[tuple[LaneIndex, SumoLane, float]]:
+        """(lane, geometry, longitudinal offset [m]) searched for neighbours of a vehicle on
+        ``lane_index``: the lane, two lanes ahead along SUMO's topology, one behind (cached)."""
+        found = self._search.get(lane_index)
+        if found is None:
+            lane = self.get_lane(lane_index)
+            found = [(lane_index, lane, 0.0)]
+            for nxt in self.next_lanes.get(lane_index, []):
+                nl = self.get_lane(nxt)
+                found.append((nxt, nl, lane.length))
+                for nxt2 in self.next_lanes.get(nxt, []):
+                    found.append((nxt2, self.get_lane(nxt2), lane.length + nl.length))
+            for prev in self.prev_lanes.get(lane_index, []):
+                pl = self.get_lane(prev)
+                found.append((prev, pl, -pl.length))
+            self._search[lane_index] = found
+        return found
+
+    def lanes_in_box(self, lo: np.ndarray, hi: np.ndarray) -> list[LaneIndex]:
+        """Lane indices near an axis-aligned box of world coordinates (drawing, spawning)."""
+        return [self.grid_keys[i] for i in self.grid.lanes_in_box(lo, hi)]
+
+    def sumo_position(self, lane_index: LaneIndex, longitudinal: float) -> tuple[str, float]:
+        """(SUMO edge id, position on the edge [m]) of a highway-env lane coordinate; on a
+        connection lane it is the first internal edge (``:junction_k``)."""
+        lane_id, pos = self.get_lane(lane_index).sumo_position(longitudinal)
+        return lane_id[: lane_id.rfind("_")], pos
+
+    def lane_of(self, sumo_lane_id: str) -> LaneIndex:
+        """highway-env lane index of a SUMO lane id (normal edge lanes)."""
+        return self.sumo_lane_index[sumo_lane_id]
+
+    def edge_road(self, edge_id: str) -> tuple[str, str]:
+        return start_node(edge_id), end_node(edge_id)
+
+    def connection_road(self, from_edge: str, to_edge: str) -> tuple[str, str] | None:
+        a, b = end_node(from_edge), start_node(to_edge)
+        return (a, b) if b in self.graph.get(a, {}) else None
+
+    def tls_state(self, tls: str, index: int, t: float) -> str:
+        """Signal letter of a traffic-light link at simulated time ``t`` [s] (default program,
+        cycling from t = 0); 'O' when unknown."""
+        prog = self.tls_programs.get(tls)
+        if prog is None or index < 0:
+            return "O"
+        ends, states = prog
+        i = int(np.searchsorted(ends, t % ends[-1], side="right"))
+        state = states[min(i, len(states) - 1)]
+        return state[index] if index < len(state) else "O"
+
+
+def _line_types(i: int, n: int) -> tuple[int, int]:
+    left = LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED
+    right = LineType.CONTINUOUS_LINE if i == n - 1 else LineType.NONE
+    return left, right
+
+
+def _flip(shape) -> np.ndarray:
+    pts = np.asarray(shape, dtype=np.float64)[:, :2].copy()
+    pts[:, 1] *= -1.0
+    return pts
+
+
+def _via_chain(net, conn) -> tuple[list[str], np.ndarray, float, float]:
+    """(via lane ids, concatenated flipped shape, SUMO length, width) of a connection."""
+    ids: list[str] = []
+    pts: list[np.ndarray] = []
+    length = 0.0
+    width = conn.getFromLane().getWidth()
+    via = conn.getViaLaneID()
+    seen = set()
+    while via and via not in seen:
+        seen.add(via)
+        try:
+            lane = net.getLane(via)
+        except KeyError:
+            break
+        ids.append(via)
+        pts.append(_flip(lane.getShape()))
+        length += lane.getLength()
+        width = lane.getWidth()
+        nxt = [c.getViaLaneID() or "" for c in lane.getOutgoing()]
+        nxt_internal = [
+            c.getToLane().getID() for c in lane.getOutgoing() if c.getToLane().getID().startswith(":")
+        ]
+        via = next((v for v in nxt if v.startswith(":")), "") or next(iter(nxt_internal), "")
+    if not pts:  # a net without internal lanes: a straight hop from one lane's end to the next's start
+        a = _flip(conn.getFromLane().getShape())[-1]
+        b = _flip(conn.getToLane().getShape())[0]
+        pts = [np.vstack([a, b])]
+        length = 0.0  # read as the start of the next lane (sumo_position scales to 0)
+        ids = [conn.getToLane().getID()]
+    return ids, np.vstack(pts), length, width
+
+
+def _lane_ok(lane, min_width: float) -> bool:
+    return lane.allows(PASSENGER) and lane.getWidth() >= min_width
+
+
+def build_road_network(net, config: HighwayConfig | None = None, source: str = "network") -> SumoRoadNetwork:
+    """Lift a sumolib net (read with internal edges and programs) to a :class:`SumoRoadNetwork`.
+
+    Raises:
+        InputError: if no passenger lane of the network can be drawn.
+    """
+    from av_clpf.road.network import _junction_link_indices
+
+    cfg = config or HighwayConfig()
+    t0 = time.perf_counter()
+    rn = SumoRoadNetwork(cfg.heading_weight)
+    for edge in net.getEdges(withInternal=False):
+        if edge.getFunction() not in _NORMAL_FUNCTIONS or not edge.allows(PASSENGER):
+            continue
+        kept = [ln for ln in edge.getLanes() if _lane_ok(ln, cfg.min_lane_width)]
+        if not kept:
+            continue
+        a, b = start_node(edge.getID()), end_node(edge.getID())
+        n = len(kept)
+        ids = []
+        for i, ln in enumerate(reversed(kept)):  # highway lane 0 = SUMO's leftmost
+            lane = SumoLane(
+                _flip(ln.getShape()),
+                ln.getWidth(),
+                ln.getSpeed(),
+                _line_types(i, n),
+                (ln.getID(),),
+                ln.getLength(),
+            )
+            rn.add_lane(a, b, lane)
+            key = (a, b, i)
+            rn.lanes[key] = lane
+            rn.sumo_lane_index[ln.getID()] = key
+            ids.append(key)
+        rn.edge_lanes[edge.getID()] = tuple(reversed(ids))  # SUMO lane order (rightmost first)
+        rn.junction_of_edge_end[edge.getID()] = edge.getToNode().getID()
+    if not rn.lanes:
+        raise InputError(
+            f"{source}: no drawable passenger lane (none allows passenger cars with width >= "
+            f"{cfg.min_lane_width:g} m)"
+        )
+    link_cache: dict[int, dict[int, int]] = {}
+    by_road: dict[tuple[str, str], list[tuple[tuple[int, int], SumoLane, dict]]] = {}
+    for edge_id in rn.edge_lanes:
+        edge = net.getEdge(edge_id)
+        for to_edge, conns in edge.getOutgoing().items():
+            if to_edge.getID() not in rn.edge_lanes:
+                continue
+            for c in conns:
+                fl, tl = c.getFromLane(), c.getToLane()
+                if fl.getID() not in rn.sumo_lane_index or tl.getID() not in rn.sumo_lane_index:
+                    continue
+                if not c.allows(PASSENGER):
+                    continue
+                vias, pts, length, width = _via_chain(net, c)
+                node = c.getJunction()
+                if id(node) not in link_cache:
+                    link_cache[id(node)] = _junction_link_indices(node)
+                    rn.prohibits[node.getID()] = dict(getattr(node, "_prohibits", {}))
+                    rn.foes[node.getID()] = dict(getattr(node, "_foes", {}))
+                lane = SumoLane(
+                    pts,
+                    max(width, cfg.min_lane_width),
+                    tl.getSpeed(),
+                    (LineType.NONE, LineType.NONE),
+                    tuple(vias),
+                    length,
+                )
+                road = (end_node(edge_id), start_node(to_edge.getID()))
+                info = dict(
+                    from_lane=rn.sumo_lane_index[fl.getID()],
+                    to_lane=rn.sumo_lane_index[tl.getID()],
+                    junction=node.getID(),
+                    link_index=link_cache[id(node)].get(id(c), -1),
+                    state=c.getState(),
+                    direction=c.getDirection(),
+                    tls=c.getTLSID() or "",
+                    tl_index=int(c.getTLLinkIndex()) if c.getTLSID() else -1,
+                )
+                by_road.setdefault(road, []).append(((-fl.getIndex(), -tl.getIndex()), lane, info))
+    for road, items in by_road.items():
+        items.sort(key=lambda item: item[0])
+        for i, (_, lane, info) in enumerate(items):
+            rn.add_lane(*road, lane)
+            key = (*road, i)
+            rn.lanes[key] = lane
+            conn = Connection(lane=key, **info)
+            rn.connections[key] = conn
+            rn.connections_from.setdefault(conn.from_lane, []).append(conn)
+            rn.next_lanes.setdefault(conn.from_lane, []).append(key)
+            rn.next_lanes.setdefault(key, []).append(conn.to_lane)
+            rn.prev_lanes.setdefault(key, []).append(conn.from_lane)
+            rn.prev_lanes.setdefault(conn.to_lane, []).append(key)
+            for v in lane.sumo_lanes:
+                rn.sumo_lane_index.setdefault(v, key)
+    for tls in net.getTrafficLights():
+        programs = tls.getPrograms()
+        if not programs:
+            continue
+        prog = programs["0"] if "0" in programs else programs[sorted(programs)[0]]
+        phases = prog.getPhases()
+        durations = np.array([float(p.duration) for p in phases])
+        if len(phases) and durations.sum() > 0:
+            rn.tls_programs[tls.getID()] = (np.cumsum(durations), tuple(p.state for p in phases))
+    keys = list(rn.lanes)
+    rn.grid = LaneGrid([(k, rn.lanes[k]) for k in keys], cfg.grid_cell, cfg.grid_margin)
+    rn.grid_keys = keys
+    rn.build_seconds = time.perf_counter() - t0
+    return rn
+
+
+@lru_cache(maxsize=4)
+def network_for_file(network_file: str, config: HighwayConfig | None = None) -> SumoRoadNetwork:
+    """The highway-env network of a SUMO file, built once per process (read via
+    :func:`av_clpf.road.grounding.sumo_net`)."""
+    from av_clpf.road.grounding import sumo_net
+
+    return build_road_network(sumo_net(network_file), config, source=str(Path(network_file)))
+
+
+class SumoRoad(Road):
+    """highway-env's ``Road`` on a :class:`SumoRoadNetwork`: neighbour search over the lane
+    topology (this lane, two lanes ahead, one behind) instead of every vehicle x every lane."""
+
+    network: SumoRoadNetwork
+
+    def __init__(self, network: SumoRoadNetwork, np_random: np.random.Generator, **kwargs) -> None:
+        super().__init__(network=network, vehicles=[], np_random=np_random, **kwargs)
+        self._by_lane: dict[LaneIndex, list] | None = None
+        self.time = 0.0
+        """Simulated time [s] (traffic-light phases)."""
+
+    def vehicles_by_lane(self) -> dict[LaneIndex, list]:
+        """Vehicles grouped by their current lane index (cached until the next step)."""
+        if self._by_lane is None:
+            groups: dict[LaneIndex, list] = {}
+            for v in self.vehicles:
+                if v.lane_index is not None:
+                    groups.setdefault(tuple(v.lane_index), []).append(v)
+            self._by_lane = groups
+        return self._by_lane
+
+    def neighbour_vehicles(self, vehicle, lane_index: LaneIndex | None = None):
+        front, _, rear, _ = self.neighbours_with_distance(vehicle, lane_index)
+        return front, rear
+
+    def neighbours_with_distance(self, vehicle, lane_index: LaneIndex | None = None):
+        """(front vehicle, its distance along the lanes [m], rear vehicle, its distance [m])."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None, None, None
+        lane_index = tuple(lane_index)
+        net = self.network
+        s = net.get_lane(lane_index).local_coordinates(vehicle.position)[0]
+        groups = self.vehicles_by_lane()
+        s_front = s_rear = None
+        v_front = v_rear = None
+        seen = set()
+        for key, lane, offset in net.neighbour_search(lane_index):
+            group = groups.get(key)
+            if not group:
+                continue
+            for v in group:
+                if v is vehicle or id(v) in seen:
+                    continue
+                seen.add(id(v))
+                s_v = lane.local_coordinates(v.position)[0] + offset
+                if s <= s_v and (s_front is None or s_v <= s_front):
+                    s_front, v_front = s_v, v
+                if s_v < s and (s_rear is None or s_v > s_rear):
+                    s_rear, v_rear = s_v, v
+        return (
+            v_front,
+            None if s_front is None else s_front - s,
+            v_rear,
+            None if s_rear is None else s - s_rear,
+        )
+
+    def step(self, dt: float) -> None:
+        """Upstream's step, with collisions checked only between vehicles closer than
+        :data:`COLLISION_RANGE` (upstream tests every pair with polygons)."""
+        vehicles = self.vehicles
+        for v in vehicles:
+            v.step(dt)
+        if len(vehicles) > 1:
+            pos = np.array([v.position for v in vehicles])
+            d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
+            ii, jj = np.nonzero(np.triu(d2 < COLLISION_RANGE**2, k=1))
+            for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
+                vehicles[i].handle_collisions(vehicles[j], dt)
+        for v in vehicles:
+            for other in self.objects:
+                v.handle_collisions(other, dt)
+        self.time += dt
+        self._by_lane = None
+
+
+COLLISION_RANGE = 12.0
+"""Vehicles farther apart than this cannot touch within one substep [m]."""
+
+
+PURSUIT_TIME = 0.5
+"""Lookahead time of the pure-pursuit lateral controller along the lane [s]."""
+PURSUIT_MIN = 3.0
+"""Shortest lookahead distance of the lateral controller [m]."""
+
+
+class FastKinematics:
+    """Mixin: highway-env's kinematic bicycle model in scalar math (upstream's numpy-on-scalars
+    dominates the simulation time on city networks), steered by pure pursuit: upstream's
+    cascaded lateral controller (0.1 s lookahead) lags in SUMO's tight junction curves at urban
+    speeds and swings into the oncoming lane."""
+
+    def steering_control(self, target_lane_index: LaneIndex) -> float:
+        """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
+        :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
+        lane = self.road.network.get_lane(target_lane_index)
+        lon, _ = lane.local_coordinates(self.position)
+        lookahead = max(PURSUIT_MIN, self.speed * PURSUIT_TIME)
+        tx, ty = lane.position(lon + lookahead, 0.0)
+        dx, dy = tx - self.position[0], ty - self.position[1]
+        dist = max(math.hypot(dx, dy), 1e-6)
+        alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
+        beta = math.asin(max(-1.0, min(1.0, self.LENGTH * math.sin(alpha) / dist)))
+        steer = math.atan(2 * math.tan(beta))
+        return max(-self.MAX_STEERING_ANGLE, min(self.MAX_STEERING_ANGLE, steer))
+
+    def step(self, dt: float) -> None:
+        if self.crashed:
+            self.action["steering"] = 0.0
+            self.action["acceleration"] = -1.0 * self.speed
+        delta_f = float(self.action["steering"])
+        acc = float(self.action["acceleration"])
+        beta = math.atan(0.5 * math.tan(delta_f))
+        h = self.heading + beta
+        self.position = self.position + self.speed * dt * np.array([math.cos(h), math.sin(h)])
+        if self.impact is not None:
+            self.position = self.position + self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed += acc * dt
+        self.on_state_update()
+
+
+def on_route_lane_update(vehicle) -> None:
+    """Lane tracking with hysteresis: keep the target lane while the vehicle is on it, else the
+    spatial index's closest lane (vehicles' ``on_state_update``)."""
+    road = vehicle.road
+    if road is None:
+        return
+    net = road.network
+    target = getattr(vehicle, "target_lane_index", None)
+    if target is not None:
+        lane = net.get_lane(target)
+        lon, lat = lane.local_coordinates(vehicle.position)
+        if abs(lat) <= lane.width / 2 + 0.5 and -0.5 <= lon <= lane.length + 0.5:
+            vehicle.lane_index = tuple(target)
+            vehicle.lane = lane
+            return
+    vehicle.lane_index = net.get_closest_lane_index(vehicle.position, vehicle.heading)
+    vehicle.lane = net.get_lane(vehicle.lane_index)
+
+
+def routes_between(network: SumoRoadNetwork, from_edge: str, to_edge: str) -> list[str]:
+    """Node path from the start of one SUMO edge to the end of another ([] if unreachable)."""
+    return network.shortest_path(start_node(from_edge), end_node(to_edge))
+
+
+__all__ = [
+    "Connection",
+    "HighwayConfig",
+    "LaneGrid",
+    "FastKinematics",
+    "SumoLane",
+    "SumoRoad",
+    "SumoRoadNetwork",
+    "build_road_network",
+    "end_node",
+    "network_for_file",
+    "on_route_lane_update",
+    "routes_between",
+    "start_node",
+]

@@ -1,0 +1,297 @@
+"""The highway-env AV world (paper Section VI-A-2): SUMO -> highway-env conversion invariants,
+the gymnasium env (check_env, determinism), bad networks, and rendered rollouts."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from av_clpf.errors import InputError
+
+sumo = pytest.importorskip("sumo")
+pytest.importorskip("highway_env")
+BIN = Path(sumo.SUMO_HOME) / "bin"
+
+from av_clpf.envs.sumo_intersection import EGO_COLOR, SumoIntersectionEnv  # noqa: E402
+from av_clpf.road.grounding import sumo_net  # noqa: E402
+from av_clpf.road.highway import SumoLane, build_road_network, end_node, start_node  # noqa: E402
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios" / "av"
+
+
+def cross(tmp_path: Path, lanes: int = 2, width: float | None = None, allow: str | None = None) -> Path:
+    """A 4-arm cross C with ``lanes`` lanes per direction (netconvert), N-S and E-W."""
+    pos = {"C": (0, 0), "N": (0, 150), "E": (150, 0), "S": (0, -150), "W": (-150, 0)}
+    nodes = ET.Element("nodes")
+    for nid, (x, y) in pos.items():
+        ET.SubElement(nodes, "node", id=nid, x=str(x), y=str(y), type="priority")
+    edges = ET.Element("edges")
+    for arm in "NESW":
+        for u, v in ((arm, "C"), ("C", arm)):
+            attrib = {"from": u, "to": v, "numLanes": str(lanes), "speed": "13.89"}
+            if width is not None:
+                attrib["width"] = str(width)
+            if allow is not None:
+                attrib["allow"] = allow
+            ET.SubElement(edges, "edge", id=f"{u}{v}", attrib=attrib)
+    nod, edg, out = tmp_path / "x.nod.xml", tmp_path / "x.edg.xml", tmp_path / "x.net.xml"
+    ET.ElementTree(nodes).write(nod)
+    ET.ElementTree(edges).write(edg)
+    subprocess.run(
+        [BIN / "netconvert", "-n", nod, "-e", edg, "-o", out, "--no-warnings"],
+        check=True,
+        capture_output=True,
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def cross_net(tmp_path_factory) -> Path:
+    return cross(tmp_path_factory.mktemp("cross"))
+
+
+def _passenger_edges(net):
+    return [
+        e
+        for e in net.getEdges(withInternal=False)
+        if e.getFunction() in ("", "normal") and e.allows("passenger")
+    ]
+
+
+@pytest.mark.parametrize("name", ["train", "test2"])
+def test_every_passenger_lane_present_in_order(name):
+    net = sumo_net(str(SCENARIOS / f"{name}.net.xml.gz"))
+    rn = build_road_network(net)
+    for edge in _passenger_edges(net):
+        kept = [ln for ln in edge.getLanes() if ln.allows("passenger") and ln.getWidth() >= 1.0]
+        road = rn.graph[start_node(edge.getID())][end_node(edge.getID())]
+        assert len(road) == len(kept)
+        for i, lane in enumerate(road):  # highway lane 0 = SUMO's leftmost (highest index)
+            assert lane.sumo_lanes == (kept[len(kept) - 1 - i].getID(),)
+
+
+def test_lane_order_is_left_to_right_on_screen(cross_net):
+    rn = build_road_network(sumo_net(str(cross_net)))
+    for edge in ("NC", "CE", "SC", "WC"):
+        a, b = start_node(edge), end_node(edge)
+        left, right = rn.get_lane((a, b, 0)), rn.get_lane((a, b, 1))
+        s = left.length / 2
+        # highway-env's lateral axis points to the right of travel: lane 1 sits at +lateral of lane 0
+        _, lat = left.local_coordinates(right.position(s, 0.0))
+        assert lat == pytest.approx(right.width, rel=0.05)
+        assert rn.edge_lanes[edge] == ((a, b, 1), (a, b, 0))  # SUMO order: rightmost first
+
+
+def test_y_axis_flipped(cross_net):
+    rn = build_road_network(sumo_net(str(cross_net)))
+    north = rn.get_lane((start_node("SC"), end_node("SC"), 0))  # S -> C drives north in SUMO
+    east = rn.get_lane((start_node("WC"), end_node("WC"), 0))
+    assert north.heading_at(north.length / 2) == pytest.approx(-np.pi / 2, abs=1e-6)  # up on screen
+    assert east.heading_at(east.length / 2) == pytest.approx(0.0, abs=1e-6)
+    # right-hand traffic: the northbound road lies east of the southbound one
+    south = rn.get_lane((start_node("CS"), end_node("CS"), 0))
+    assert north.position(10, 0)[0] > south.position(south.length - 10, 0)[0]
+
+
+@pytest.mark.parametrize("name", ["train", "test1", "test3"])
+def test_connectivity_preserved(name):
+    from av_clpf.road import load_environment
+
+    net = sumo_net(str(SCENARIOS / f"{name}.net.xml.gz"))
+    rn = build_road_network(net)
+    kept = set(rn.sumo_lane_index)
+    pairs = set()
+    for edge in _passenger_edges(net):
+        for to_edge, conns in edge.getOutgoing().items():
+            for c in conns:
+                if (
+                    c.getFromLane().getID() in kept
+                    and c.getToLane().getID() in kept
+                    and c.allows("passenger")
+                ):
+                    pairs.add((rn.lane_of(c.getFromLane().getID()), rn.lane_of(c.getToLane().getID())))
+                    assert rn.connection_road(edge.getID(), to_edge.getID()) is not None
+    lifted = {(c.from_lane, c.to_lane) for c in rn.connections.values()}
+    assert pairs == lifted
+    env = load_environment(SCENARIOS / f"{name}.toml")
+    graph = env.info["graph"]
+    for k, chain in enumerate(graph.approach_edges):
+        for t in graph.movements[k]:
+            if t >= 0:
+                path = rn.shortest_path(start_node(chain[0]), end_node(graph.approach_edges[t][-1]))
+                assert path and path[0] == start_node(chain[0])
+                assert all(b in rn.graph[a] for a, b in zip(path[:-1], path[1:], strict=True))
+    first, last = graph.approach_edges[0][0], graph.approach_edges[-1][-1]
+    assert rn.shortest_path(start_node(first), end_node(last))  # across the whole network
+
+
+def test_lane_coordinates_and_closest_lane():
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    rng = np.random.default_rng(0)
+    keys = [k for k in rn.lanes if k not in rn.connections]
+    for i in rng.choice(len(keys), 40, replace=False):
+        key = keys[int(i)]
+        lane = rn.get_lane(key)
+        s = float(rng.uniform(0.2, 0.8) * lane.length)
+        lat = float(rng.uniform(-0.3, 0.3))
+        p = lane.position(s, lat)
+        lon2, lat2 = lane.local_coordinates(p)
+        assert np.allclose(lane.position(lon2, lat2), p, atol=1e-6)
+        found = rn.get_closest_lane_index(lane.position(s, 0.0), lane.heading_at(s))
+        assert np.allclose(
+            rn.get_lane(found).position(*rn.get_lane(found).local_coordinates(p)), p, atol=1e-6
+        )
+        assert abs(rn.get_lane(found).local_coordinates(p)[1]) <= abs(lat) + 1e-6
+    # a route narrowing from several lanes to one does not raise (upstream IndexError)
+    lane = SumoLane(np.array([[0.0, 0.0], [10.0, 0.0]]), 3.0, 10.0, (0, 0), ("x_0",), 10.0)
+    assert lane.local_coordinates(np.array([-2.0, 1.0])) == pytest.approx((-2.0, 1.0))
+    multi = next(k for k in keys if len(rn.graph[k[0]][k[1]]) > 1)
+    route = [(multi[0], multi[1], len(rn.graph[multi[0]][multi[1]]) - 1)]
+    nxt = next(iter(rn.graph[multi[1]]))
+    route.append((multi[1], nxt, None))
+    rn.position_heading_along_route(route, 5.0, 0.0, route[0])
+
+
+def test_check_env():
+    from gymnasium.utils.env_checker import check_env
+
+    try:
+        import gymnasium
+
+        import av_clpf.envs  # noqa: F401
+
+        env = gymnasium.make("av_clpf/SumoIntersection-v0", render_mode="rgb_array")
+    except Exception:  # registration belongs to av_clpf.envs; fall back on the class
+        env = SumoIntersectionEnv(render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and info["action_mask"].shape == (16,)
+
+
+def _rollout(seed: int, steps: int = 12):
+    env = SumoIntersectionEnv("train", render_mode="rgb_array")
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = [obs]
+    digest = hashlib.sha256()
+    for _ in range(steps):
+        action = int(rng.choice(np.flatnonzero(info["action_mask"])))
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace.append((obs, reward, terminated, truncated, info["c1"], info["c2"], round(info["speed"], 9)))
+        digest.update(env.render().tobytes())
+        if terminated or truncated:
+            obs, info = env.reset()
+    return trace, digest.hexdigest()
+
+
+def test_same_seed_same_episode():
+    a, b = _rollout(3), _rollout(3)
+    assert a == b
+    assert _rollout(4)[1] != a[1]
+
+
+def test_footpath_network_is_an_input_error(tmp_path):
+    net = cross(tmp_path, lanes=1, allow="pedestrian")
+    with pytest.raises(InputError) as exc:
+        build_road_network(sumo_net(str(net)), source=str(net))
+    assert "drawable passenger lane" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_too_narrow_lanes_are_an_input_error(tmp_path):
+    from av_clpf.road import load_environment
+
+    net = tmp_path / "narrow.net.xml"
+    subprocess.run(
+        [
+            BIN / "netgenerate",
+            "--grid",
+            "--grid.number=3",
+            "--grid.length=100",
+            "--default.lanewidth=0.8",
+            "--no-turnarounds",
+            "-o",
+            net,
+            "--no-warnings",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    load_environment(net)  # the tabular AV domain accepts it; highway-env cannot draw it
+    with pytest.raises(InputError) as exc:
+        SumoIntersectionEnv(str(net))
+    assert "drawable" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_render_smoke_ego_centred():
+    from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+    from av_clpf.domains import load_environment
+    from av_clpf.road.replay import av_frames
+    from av_clpf.runs import RunSpec
+
+    env = load_environment("av", "train")
+    spec = RunSpec("av", "train", "ignorant", 0, HumanConfig(), TrainConfig(), DeployConfig())
+    frames = []
+    for frame in av_frames(spec, None, env, episodes=1, seed=0, size=(320, 240)):
+        frames.append(frame)
+        if len(frames) >= 8:
+            break
+    assert len(frames) == 8
+    for f in frames:
+        assert f.shape == (240, 320, 3) and f.dtype == np.uint8 and f.std() > 5
+        centre = f[120 - 6 : 120 + 6, 160 - 6 : 160 + 6].reshape(-1, 3).astype(int)
+        assert (np.abs(centre - np.array(EGO_COLOR)).sum(axis=1) < 60).any()
+
+
+def test_highway_rollouts_keys():
+    from av_clpf.core.solvers import solve
+    from av_clpf.domains import load_environment
+    from av_clpf.road.replay import highway_rollouts
+
+    env = load_environment("av", "train")
+    out = highway_rollouts(env, solve(env.mdp).policy, episodes=2, seed=0)
+    for key in (
+        "violations",
+        "violations_ci95",
+        "c1",
+        "c2",
+        "reward",
+        "reward_ci95",
+        "success",
+        "collisions",
+        "steps",
+        "episodes",
+    ):
+        assert key in out
+    assert out["episodes"] == 2 and out["reward"] == pytest.approx(-out["steps"] * 1.0)
+
+
+def test_obstruction_is_read_from_traffic():
+    from av_clpf.road.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv("train")
+    env.reset(seed=0)
+    approach = env._approach
+    env.road.vehicles = [env.ego]
+    env.road._by_lane = None
+    env.road._occupancy = None
+    assert not env._obstructed(approach)
+    foes = env._foe_links(approach)
+    junction = env.graph.junction_ids[int(env.graph.to_junction[approach])]
+    lane_key = next(
+        k for k, c in env.network.connections.items() if c.junction == junction and c.link_index in foes
+    )
+    lane = env.network.get_lane(lane_key)
+    other = TrafficVehicle(
+        env.road, lane.position(lane.length / 2, 0.0), lane.heading_at(lane.length / 2), 3.0, lane_key
+    )
+    env.road.vehicles.append(other)
+    env.road._by_lane = None
+    env.road._occupancy = None
+    assert env._obstructed(approach)
+    state = env._read_state()
+    assert env.environment.info["paper_state"](np.array([state]))["o"][0] == 1
