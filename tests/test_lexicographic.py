@@ -130,8 +130,9 @@ def test_hand_checked_tie_break_by_secondary() -> None:
 
 def test_lexicographic_input_errors() -> None:
     succ = np.zeros((1, 2, 1), dtype=np.int64)
-    mdp = TabularMDP(Transitions(succ, np.ones((1, 2, 1))), np.zeros((1, 2)), np.array([False]),
-                     np.ones((1, 2), bool), 0.5)
+    mdp = TabularMDP(
+        Transitions(succ, np.ones((1, 2, 1))), np.zeros((1, 2)), np.array([False]), np.ones((1, 2), bool), 0.5
+    )
     with pytest.raises(ValueError, match="one slack"):
         lexicographic(mdp, [mdp.rewards, mdp.rewards], [])
     with pytest.raises(ValueError, match="non-negative"):

@@ -176,8 +176,12 @@ def test_against_mdpsolver() -> None:
     mdp = random_sparse_mdp(300, 4, 3, np.random.default_rng(7), discount=0.95)
     t = mdp.transitions
     m = mdpsolver.model()
-    m.mdp(discount=0.95, rewards=mdp.rewards.tolist(), tranMatProbs=t.probabilities.tolist(),
-          tranMatColumns=t.successors.tolist())
+    m.mdp(
+        discount=0.95,
+        rewards=mdp.rewards.tolist(),
+        tranMatProbs=t.probabilities.tolist(),
+        tranMatColumns=t.successors.tolist(),
+    )
     m.solve(algorithm="pi", tolerance=1e-9, parallel=False)
     theirs = np.array(m.getValueVector())
     for method in METHODS:
@@ -197,8 +201,13 @@ def test_deterministic_across_threads_and_kernels(method: str) -> None:
     # Large enough that the default picks the parallel kernels.
     mdp = random_sparse_mdp(12_000, 4, 3, np.random.default_rng(1), discount=0.95)
     assert mdp.num_states * mdp.num_actions * 3 >= solvers.PARALLEL_MIN_ENTRIES
-    mdp = TabularMDP(mdp.transitions, mdp.rewards, np.arange(12_000) % 97 == 0,
-                     np.arange(12_000 * 4).reshape(-1, 4) % 5 != 1, 0.95)
+    mdp = TabularMDP(
+        mdp.transitions,
+        mdp.rewards,
+        np.arange(12_000) % 97 == 0,
+        np.arange(12_000 * 4).reshape(-1, 4) % 5 != 1,
+        0.95,
+    )
     first = _bits(solve(mdp, method=method))
     assert _bits(solve(mdp, method=method)) == first
     assert _bits(solve(mdp, method=method, parallel=False)) == first
@@ -240,8 +249,13 @@ def test_transitions_padding_is_ignored() -> None:
     """Padding slots (probability 0, pointing anywhere valid) must not leak into values."""
     succ = np.array([[[1, 0, 0]], [[1, 1, 1]]])
     prob = np.array([[[1.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]]])
-    mdp = TabularMDP(Transitions(succ, prob), np.array([[1.0], [2.0]]), np.array([False, False]),
-                     np.ones((2, 1), bool), 0.5)
+    mdp = TabularMDP(
+        Transitions(succ, prob),
+        np.array([[1.0], [2.0]]),
+        np.array([False, False]),
+        np.ones((2, 1), bool),
+        0.5,
+    )
     np.testing.assert_allclose(solve(mdp, tol=TOL).values, [1.0 + 0.5 * 4.0, 4.0], atol=1e-8)
 
 
@@ -265,7 +279,14 @@ def test_bench_encoding_of_masks_and_terminals_for_mdpsolver() -> None:
     np.testing.assert_allclose(np.array(m.getValueVector()), solve(mdp, tol=1e-9).values, atol=1e-6)
     row = {"solver": "x", "seconds": 0.5, "iterations": None}
     rows = [row, {**row, "build_seconds": 1.0, "warm_seconds": 0.1}]
-    entry = {"shape": (1, 2, 3), "discount": 0.9, "rows": rows, "fastest": ("x", "x"), "ratio": 1.0,
-             "max_value_diff": 0.0, "to_list_seconds": 0.0}
+    entry = {
+        "shape": (1, 2, 3),
+        "discount": 0.9,
+        "rows": rows,
+        "fastest": ("x", "x"),
+        "ratio": 1.0,
+        "max_value_diff": 0.0,
+        "to_list_seconds": 0.0,
+    }
     text = format_solver_bench({"tol": 1e-6, "repeats": 1, "notes": ["n"], "mdps": {"m": entry}})
     assert "note: n" in text and "ratio x / x = 1.000" in text

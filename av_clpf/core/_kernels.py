@@ -143,7 +143,15 @@ def _valid_min(rewards, mask):  # pragma: no cover - compiled
 
 
 def _policy_rows(
-    succ, prob, rewards, terminal, policy, rows_action, rows_succ, rows_prob, rows_reward,
+    succ,
+    prob,
+    rewards,
+    terminal,
+    policy,
+    rows_action,
+    rows_succ,
+    rows_prob,
+    rows_reward,
 ):  # pragma: no cover - compiled
     """Gather a policy's rows into contiguous [S, K] arrays (terminal rows zeroed).
 

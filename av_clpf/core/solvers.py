@@ -95,7 +95,14 @@ class _Workspace:
     def backup(self, values: np.ndarray, out: np.ndarray, rows: bool = False) -> tuple[float, float, int]:
         """out = T values, greedy policy (and its rows); returns (min, max) of out - values, #changed."""
         lo, hi, changes = self._bellman(
-            self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, out,
+            self.succ,
+            self.prob,
+            self.rewards,
+            self.mask,
+            self.terminal,
+            self.discount,
+            values,
+            out,
             self.policy,
         )
         if rows:
@@ -151,8 +158,9 @@ def _g(mdp: TabularMDP) -> float:
     return mdp.discount / (1.0 - mdp.discount)
 
 
-def _solution(ws: _Workspace, v_in: np.ndarray, tv: np.ndarray, lo: float, hi: float, backups: int,
-              converged: bool) -> Solution:
+def _solution(
+    ws: _Workspace, v_in: np.ndarray, tv: np.ndarray, lo: float, hi: float, backups: int, converged: bool
+) -> Solution:
     """Values, lazy Q and policy from the last backup tv = T v_in (MacQueen midpoint when converged)."""
     shift = _g(ws.mdp) * (hi + lo) / 2.0 if converged else 0.0
     values = tv.copy()
@@ -271,8 +279,13 @@ def policy_iteration(
 ) -> Solution:
     """Policy iteration (Puterman 6.4): every greedy policy is evaluated to the final accuracy."""
     return modified_policy_iteration(
-        mdp, tol=tol, evaluation_sweeps=1 << 30, max_iterations=max_iterations,
-        initial_values=initial_values, sweep_ratio=0.0, parallel=parallel,
+        mdp,
+        tol=tol,
+        evaluation_sweeps=1 << 30,
+        max_iterations=max_iterations,
+        initial_values=initial_values,
+        sweep_ratio=0.0,
+        parallel=parallel,
     )
 
 
