@@ -73,6 +73,27 @@ class Deployment:
     """The lexicographic deployment policy pi [S] (Section V-D)."""
 
 
+def check_scenario(domain: str, scenario: str, run_dir: Path) -> None:
+    """The scenario must belong to the run's domain; name a mismatch in one line (InputError)."""
+    from av_clpf.errors import InputError
+    from av_clpf.scenarios import DOMAINS, resolve
+
+    try:
+        resolve(domain, scenario)
+    except InputError as err:
+        for other in DOMAINS:
+            if other == domain:
+                continue
+            try:
+                resolve(other, scenario)
+            except InputError:
+                continue
+            raise InputError(
+                f"{scenario}: a scenario of the {other} domain, but {run_dir} is a run of the {domain} domain"
+            ) from None
+        raise err from None
+
+
 def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str | None = None) -> Deployment:
     """Load a run and deploy it on ``scenario`` (default: its training scenario).
 
@@ -80,13 +101,12 @@ def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str |
     ``domain`` (if given), or a scenario of the other domain.
     """
     from av_clpf.errors import InputError
-    from av_clpf.scenarios import resolve
 
     spec, ensemble, _ = load_run(Path(run_dir))
     if domain is not None and spec.domain != domain:
         raise InputError(f"{run_dir}: a {spec.domain} run; this command needs a {domain} run")
     name = scenario or spec.scenario
-    resolve(spec.domain, name)  # a scenario of the other domain fails here, with one line
+    check_scenario(spec.domain, name, Path(run_dir))
     env = load_environment(spec.domain, name, human=spec.human)
     c_hat = agent_constraints(spec.agent, ensemble, env)
     return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))

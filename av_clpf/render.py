@@ -15,18 +15,16 @@ Box-pushing frames come from :mod:`gridworld.rendering`; AV frames from
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from av_clpf.core.config import DeployConfig, HumanConfig
-from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
+from av_clpf.core.evaluation import rollout
 from av_clpf.core.human import SimulatedHuman
 from av_clpf.errors import InputError
-from av_clpf.scenarios import DOMAINS, resolve
 
 if TYPE_CHECKING:
     from gridworld.rendering import RenderConfig
@@ -36,42 +34,6 @@ DEFAULT_FPS = {"box-pushing": 4.0, "av": 5.0}
 frames per decision (``av_clpf.road.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
 HOLD_SECONDS = 1.0
 """How long the last frame of each box-pushing episode stays on screen [s]."""
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    """Recorded deployment episodes (the same steps :func:`~av_clpf.core.evaluation.rollout` takes)."""
-
-    states: list[np.ndarray]
-    """Per episode, the visited states s_0 .. s_T, int64 [T + 1]."""
-    actions: list[np.ndarray]
-    """Per episode, the actions a_0 .. a_{T-1}, int64 [T]."""
-
-
-def record_rollout(
-    env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator
-) -> Trajectories:
-    """Step ``episodes`` episodes at once like ``rollout`` (same RNG draws) and keep every step."""
-    mdp = env.mdp
-    cur = env.sample_starts(rng, episodes).astype(np.int64)
-    alive = ~mdp.terminal[cur]
-    states: list[list[int]] = [[int(s)] for s in cur]
-    actions: list[list[int]] = [[] for _ in range(episodes)]
-    for _ in range(env.max_steps):
-        idx = np.nonzero(alive)[0]
-        if len(idx) == 0:
-            break
-        s = cur[idx]
-        a = policy[s]
-        nxt = mdp.transitions.sample(s, a, rng)
-        for i, ai, ni in zip(idx, a, nxt, strict=True):
-            actions[i].append(int(ai))
-            states[i].append(int(ni))
-        cur[idx] = nxt
-        alive[idx] = ~mdp.terminal[nxt]
-    return Trajectories(
-        [np.asarray(x, dtype=np.int64) for x in states], [np.asarray(x, dtype=np.int64) for x in actions]
-    )
 
 
 def intervention_probability(env: Environment, human: HumanConfig, policy: np.ndarray) -> np.ndarray:
@@ -103,7 +65,7 @@ def box_pushing_frames(
     from gridworld.rendering import GridRenderer
 
     renderer = GridRenderer(env, config)
-    traj = record_rollout(env, policy, episodes, env_rng(seed, env.name))
+    traj = rollout(env, policy, episodes, env_rng(seed, env.name), record=True)
     p_f = intervention_probability(env, human, policy)
     mu = deploy.threshold
     would = p_f > mu
@@ -154,24 +116,6 @@ def box_pushing_frames(
                 yield frame
 
 
-def _check_scenario(domain: str, scenario: str, run_dir: Path) -> None:
-    """The scenario must belong to the run's domain; name the mismatch in one line."""
-    try:
-        resolve(domain, scenario)
-    except InputError as err:
-        for other in DOMAINS:
-            if other == domain:
-                continue
-            try:
-                resolve(other, scenario)
-            except InputError:
-                continue
-            raise InputError(
-                f"{scenario}: a scenario of the {other} domain, but {run_dir} is a run of the {domain} domain"
-            ) from None
-        raise err from None
-
-
 def render_run(
     run_dir: Path, scenario: str | None, episodes: int, seed: int | None, out: Path, fps: float | None = None
 ) -> dict:
@@ -188,9 +132,7 @@ def render_run(
     Returns:
         ``{"path", "frames", "seconds", "fps", "domain", "scenario", "agent", "episodes", "seed"}``.
     """
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import agent_constraints
-    from av_clpf.runs import load_run
+    from av_clpf.experiment import load_deployment
     from av_clpf.video import check_output, write_video
 
     if int(episodes) != episodes or episodes < 1:
@@ -198,11 +140,8 @@ def render_run(
     if fps is not None and not fps > 0:
         raise InputError(f"--fps must be positive, got {fps}")
     out = check_output(Path(out))
-    run_dir = Path(run_dir)
-    spec, ensemble, _ = load_run(run_dir)
-    scenario = spec.scenario if scenario is None else scenario
-    _check_scenario(spec.domain, scenario, run_dir)
-    env = load_environment(spec.domain, scenario, human=spec.human)
+    dep = load_deployment(Path(run_dir), scenario)
+    spec, env = dep.spec, dep.env
     seed = spec.seed if seed is None else int(seed)
     fps = DEFAULT_FPS[spec.domain] if fps is None else float(fps)
     if spec.domain == "av":
@@ -210,12 +149,18 @@ def render_run(
             from av_clpf.road.replay import av_frames
         except ImportError as err:
             raise InputError(f"AV rendering is not available ({err})") from None
-        frames = av_frames(spec, ensemble, env, episodes=episodes, seed=seed)
+        frames = av_frames(spec, dep.ensemble, env, episodes=episodes, seed=seed)
     else:
-        c_hat = agent_constraints(spec.agent, ensemble, env)
-        policy = deployment_policy(env.mdp, c_hat, spec.deploy)
         frames = box_pushing_frames(
-            env, spec.agent, c_hat, policy, spec.human, spec.deploy, episodes=episodes, seed=seed, fps=fps
+            env,
+            spec.agent,
+            dep.c_hat,
+            dep.policy,
+            spec.human,
+            spec.deploy,
+            episodes=episodes,
+            seed=seed,
+            fps=fps,
         )
     count = write_video(frames, out, fps)
     return {

@@ -16,17 +16,6 @@ DEFAULT_EPISODES = 100
 """Ego trips per evaluation [episodes]."""
 
 
-def _check_scenario(scenario: str) -> None:
-    """An AV scenario name or file; a box-pushing map (or anything else) is an InputError."""
-    from av_clpf.scenarios import resolve
-
-    if scenario.endswith(".map"):
-        raise InputError(
-            f"{scenario}: a box-pushing map; sumo-eval needs an AV scenario (.toml, .net.xml[.gz])"
-        )
-    resolve("av", scenario)
-
-
 def _check_json(path: Path) -> None:
     """The JSON output can be written: its folder exists or can be made, and it is no folder."""
     from av_clpf.runs import check_writable
@@ -49,27 +38,18 @@ def sumo_eval(
 
     Every input is checked before the simulation starts; bad input raises :class:`InputError`.
     """
-    from av_clpf.runs import load_run
+    from av_clpf.experiment import load_deployment
 
-    spec, ensemble, _ = load_run(Path(run_dir))
-    if spec.domain != "av":
-        raise InputError(f"{run_dir}: a {spec.domain} run; sumo-eval needs an AV run (train --domain av)")
-    scenario = scenario or spec.scenario
-    _check_scenario(scenario)
     if json_path is not None:
         _check_json(Path(json_path))
+    dep = load_deployment(Path(run_dir), scenario, domain="av")
+    spec, env, policy = dep.spec, dep.env, dep.policy
 
-    from av_clpf.core.deployment import deployment_policy
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import agent_constraints
     from av_clpf.road.grounding import GroundingConfig
     from av_clpf.road.sumo_loop import SumoLoopConfig, sumo_rollouts
     from av_clpf.runs import write_json
 
-    env = load_environment(spec.domain, scenario, human=spec.human)
     seed = spec.seed if seed is None else seed
-    c_hat = agent_constraints(spec.agent, ensemble, env)
-    policy = deployment_policy(env.mdp, c_hat, spec.deploy)
     loop, grounding = SumoLoopConfig(), GroundingConfig()
     m = sumo_rollouts(
         env, policy, episodes=episodes, seed=seed, config=loop, grounding=grounding, progress=progress

@@ -63,7 +63,7 @@ def test_load_deployment_defaults_to_training_scenario(tmp_path):
     "domain, scenario, need, message",
     [
         ("box-pushing", None, "av", "a box-pushing run"),
-        ("av", "test1.map", None, "not a av scenario"),
+        ("av", "test1.map", None, "a scenario of the box-pushing domain"),
         ("av", "nosuch", None, "unknown av scenario"),
     ],
 )

@@ -17,7 +17,7 @@ from av_clpf.core.evaluation import rollout
 from av_clpf.core.training import train_agent
 from av_clpf.domains import load_environment
 from av_clpf.experiment import agent_constraints, env_rng
-from av_clpf.render import HOLD_SECONDS, box_pushing_frames, record_rollout, render_run
+from av_clpf.render import HOLD_SECONDS, box_pushing_frames, render_run
 from av_clpf.runs import RunSpec, load_run, save_run
 from av_clpf.scenarios import scenarios_root
 from av_clpf.video import MACRO_BLOCK
@@ -84,7 +84,7 @@ def test_cli_writes_a_playable_mp4(run_dir, tmp_path):
 
 def test_episodes_are_those_evaluate_scores(deployed):
     _, env, _, policy = deployed
-    traj = record_rollout(env, policy, 25, env_rng(4, env.name))
+    traj = rollout(env, policy, 25, env_rng(4, env.name), record=True)
     ref = rollout(env, policy, 25, env_rng(4, env.name))
     assert [len(a) for a in traj.actions] == ref.steps.tolist()
     viol = [env.constraints[s[:-1], a].sum() for s, a in zip(traj.states, traj.actions, strict=True)]
@@ -102,7 +102,7 @@ def test_one_frame_per_step_and_a_held_last_frame(deployed):
     _, env, _, policy = deployed
     fps = 6.0
     frames = frames_of(deployed, 3, 2, fps)
-    traj = record_rollout(env, policy, 3, env_rng(2, env.name))
+    traj = rollout(env, policy, 3, env_rng(2, env.name), record=True)
     hold = round(HOLD_SECONDS * fps)
     assert len(frames) == sum(len(a) + hold for a in traj.actions)
     assert np.array_equal(frames[-1], frames[-hold]) and frames[0].dtype == np.uint8

@@ -169,7 +169,11 @@ def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
     cases = {
         "no such run directory": [str(tmp_path / "missing")],
         "box-pushing run": [str(bp_run)],
-        "box-pushing map": [str(av_run), "--scenario", str(ROOT / "scenarios" / "box-pushing" / "train.map")],
+        "a scenario of the box-pushing domain": [
+            str(av_run),
+            "--scenario",
+            str(ROOT / "scenarios" / "box-pushing" / "train.map"),
+        ],
         "cannot write": [str(av_run), "--json", str(blocker / "out.json")],
     }
     for needle, args in cases.items():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -22,6 +22,10 @@ class Rollouts:
     """Episode lengths [steps]."""
     success: np.ndarray
     """Reached a terminal (goal) state before max_steps, bool [episodes]."""
+    states: list[np.ndarray] | None = None
+    """With ``record=True``: per episode, the visited states s_0 .. s_T, int64 [T + 1]."""
+    actions: list[np.ndarray] | None = None
+    """With ``record=True``: per episode, the actions a_0 .. a_{T-1}, int64 [T]."""
 
     def summary(self) -> dict[str, float]:
         v, v_ci = mean_ci95(self.violations)
@@ -37,14 +41,22 @@ class Rollouts:
         }
 
 
-def rollout(env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator) -> Rollouts:
-    """Run ``episodes`` episodes at once under a deterministic policy, no human present."""
+def rollout(
+    env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator, *, record: bool = False
+) -> Rollouts:
+    """Run ``episodes`` episodes at once under a deterministic policy, no human present.
+
+    With ``record`` the visited states and actions are kept too (videos); the random draws,
+    and so the episodes, are the same either way.
+    """
     mdp = env.mdp
     cur = env.sample_starts(rng, episodes).astype(np.int64)
     alive = ~mdp.terminal[cur]
     viol = np.zeros(episodes)
     rew = np.zeros(episodes)
     steps = np.zeros(episodes, np.int64)
+    first = cur.copy()
+    trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for _ in range(env.max_steps):
         idx = np.nonzero(alive)[0]
         if len(idx) == 0:
@@ -55,9 +67,24 @@ def rollout(env: Environment, policy: np.ndarray, episodes: int, rng: np.random.
         rew[idx] += mdp.rewards[s, a]
         steps[idx] += 1
         nxt = mdp.transitions.sample(s, a, rng)
+        if record:
+            trace.append((idx, a, nxt))
         cur[idx] = nxt
         alive[idx] = ~mdp.terminal[nxt]
-    return Rollouts(viol, rew, steps, mdp.terminal[cur])
+    out = Rollouts(viol, rew, steps, mdp.terminal[cur])
+    if not record:
+        return out
+    states: list[list[int]] = [[int(x)] for x in first]
+    actions: list[list[int]] = [[] for _ in range(episodes)]
+    for idx, a, nxt in trace:
+        for i, ai, ni in zip(idx.tolist(), a.tolist(), nxt.tolist(), strict=True):
+            actions[i].append(ai)
+            states[i].append(ni)
+    as_arrays = (
+        [np.asarray(x, dtype=np.int64) for x in states],
+        [np.asarray(x, dtype=np.int64) for x in actions],
+    )
+    return replace(out, states=as_arrays[0], actions=as_arrays[1])
 
 
 def all_pair_features(env: Environment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
