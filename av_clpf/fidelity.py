@@ -80,7 +80,11 @@ def format_table(result: dict, title: str) -> str:
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m in METRICS:
         vals = [result["worlds"][w].get(m) for w in worlds]
-        cells = [m] + ["—" if v is None else f"{v:.3f}" for v in vals]
+        cis = [result["worlds"][w].get(f"{m}_ci95") for w in worlds]
+        cells = [m] + [
+            "—" if v is None else f"{v:.3f}" + ("" if ci is None else f" ± {ci:.3f}")
+            for v, ci in zip(vals, cis, strict=True)
+        ]
         if "tabular" in worlds:
             base = result["worlds"]["tabular"].get(m)
             for w, v in zip(worlds, vals, strict=True):
