@@ -27,16 +27,18 @@ SWEEPS = REPO / "scenarios" / "sweeps"
 
 TINY = """\
 name = "tiny"
-seeds = [0, 1]
+seeds = [0, 1, 2]
 episodes = 100
-epochs = 1
+epochs = 3
 [[scenarios]]
 domain = "box-pushing"
 train = "train"
 tests = ["test1"]
 agents = ["ignorant", "reactive", "U(1,4)"]
 """
-"""6 cells of about a second each: the sweep of the resume, interruption and Ray tests."""
+"""9 cells of about a second each (6 learners, 3 baselines): the sweep of the resume, interruption
+and Ray tests; long enough that an interruption after the first cell lands mid-run."""
+N_TINY = 9
 
 BASE = {
     "name": "t",
@@ -82,7 +84,7 @@ def reference(tiny, tmp_path_factory) -> Path:
     """The tiny sweep, uninterrupted, inline in this process."""
     out = tmp_path_factory.mktemp("reference")
     r = run_batch(load_sweep(tiny), out, workers=1, sweep_text=tiny.read_text())
-    assert (r.total, r.done, r.skipped, r.failed) == (6, 6, 0, 0)
+    assert (r.total, r.done, r.skipped, r.failed) == (N_TINY, N_TINY, 0, 0)
     return out
 
 
@@ -289,14 +291,14 @@ def test_resume_recomputes_only_missing_cells(reference, tiny, tmp_path, monkeyp
     real = executors_mod.compute_cell
     monkeypatch.setattr(executors_mod, "compute_cell", lambda k, **kw: calls.append(k) or real(k, **kw))
     r = run_batch(load_sweep(tiny), out, workers=1)
-    assert (r.total, r.done, r.skipped, r.failed) == (6, 1, 5, 0)
+    assert (r.total, r.done, r.skipped, r.failed) == (N_TINY, 1, N_TINY - 1, 0)
     assert [cell_id(k) for k in calls] == [victim[: -len(".json")]]
     after = mtimes(out)
     assert {k: after[k] for k in before} == before  # finished cells untouched
     assert numbers(out) == numbers(reference)
     assert not list((out / "cells").glob(".*.tmp"))
     r = run_batch(load_sweep(tiny), out, workers=1)
-    assert (r.done, r.skipped) == (0, 6) and len(calls) == 1
+    assert (r.done, r.skipped) == (0, N_TINY) and len(calls) == 1
 
 
 def test_changed_sweep_is_refused(reference, tiny, tmp_path):
@@ -310,7 +312,7 @@ def test_changed_sweep_is_refused(reference, tiny, tmp_path):
 
 def test_failing_cell_is_recorded_and_retried(tmp_path, monkeypatch, capsys):
     path = tmp_path / "s.toml"
-    path.write_text(TINY.replace("seeds = [0, 1]", "seeds = [0]").replace('"U(1,4)"', '"oracle"'))
+    path.write_text(TINY.replace("seeds = [0, 1, 2]", "seeds = [0]").replace('"U(1,4)"', '"oracle"'))
     real = experiment.run_job
 
     def flaky(job):
@@ -361,14 +363,14 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "interrupted" in err
     first = mtimes(out)
-    assert 1 <= len(first) < 6
+    assert 1 <= len(first) < N_TINY
     # SIGKILL after one more cell: no chance to clean up.
     p = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for_cells(p, out, len(first) + 1)
     p.kill()
     p.communicate(timeout=60)
     second = mtimes(out)
-    assert len(second) < 6, "the batch finished before it could be killed"
+    assert len(second) < N_TINY, "the batch finished before it could be killed"
     for name in second:
         json.loads((out / "cells" / name).read_text())  # every cell file is complete
     # The rerun (inline, to save the workers' start-up) completes the sweep, recomputes nothing
@@ -378,7 +380,7 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     assert p.returncode == 0, p.stderr
     assert f"{len(second)} skipped" in p.stdout
     after = mtimes(out)
-    assert len(after) == 6 and {k: after[k] for k in second} == second
+    assert len(after) == N_TINY and {k: after[k] for k in second} == second
     assert numbers(out) == numbers(reference)  # the same numbers as uninterrupted
 
 
@@ -387,7 +389,7 @@ def test_ray_executor_matches_local(reference, tiny, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", env()["PYTHONPATH"])  # Ray's workers find this checkout
     out = tmp_path / "ray"
     r = run_batch(load_sweep(tiny), out, executor="ray", workers=2)
-    assert (r.total, r.done, r.failed) == (6, 6, 0)
+    assert (r.total, r.done, r.failed) == (N_TINY, N_TINY, 0)
     assert numbers(out) == numbers(reference)
     import ray
 
