@@ -353,11 +353,19 @@ def _wait_for_cells(p: subprocess.Popen, out: Path, n: int, timeout: float = 120
         time.sleep(0.05)
 
 
+def _default_sigint() -> None:
+    """Run the child with SIGINT's default action: a shell's background job (as CI may start the
+    tests) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "av_clpf", "batch", str(tiny), "--out", str(out), "--workers", "2"]
     # Ctrl-C after the first cell: exit 130, only complete cells on disk.
-    p = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+    )
     _wait_for_cells(p, out, 1)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
@@ -365,7 +373,9 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     first = mtimes(out)
     assert 1 <= len(first) < N_TINY
     # SIGKILL after one more cell: no chance to clean up.
-    p = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint
+    )
     _wait_for_cells(p, out, len(first) + 1)
     p.kill()
     p.communicate(timeout=60)
