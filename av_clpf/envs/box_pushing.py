@@ -31,16 +31,8 @@ class BoxPushingEnv(gym.Env):
     ``Discrete(S)``: the state index s.
 
     ## Action space
-    | Index | Name | Move (dx, dy), y grows downwards |
-    |-------|------|----------------------------------|
-    | 0 | N  | (0, -1)  |
-    | 1 | NE | (1, -1)  |
-    | 2 | E  | (1, 0)   |
-    | 3 | SE | (1, 1)   |
-    | 4 | S  | (0, 1)   |
-    | 5 | SW | (-1, 1)  |
-    | 6 | W  | (-1, 0)  |
-    | 7 | NW | (-1, -1) |
+    ``Discrete(8)``: the eight moves N, NE, E, SE, S, SW, W, NW (indices 0-7; the table with
+    their (dx, dy) is in :mod:`gridworld.box_pushing`, ``gridworld.ACTION_NAMES``).
 
     The intended move happens with probability ``1 - slip``, each neighbouring direction
     with ``slip / 2``; moves into walls leave the robot in place. Every action is valid on
