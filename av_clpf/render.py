@@ -149,7 +149,7 @@ def render_run(
             from av_clpf.road.replay import av_frames
         except ImportError as err:
             raise InputError(f"AV rendering is not available ({err})") from None
-        frames = av_frames(spec, dep.ensemble, env, episodes=episodes, seed=seed)
+        frames = av_frames(dep, episodes=episodes, seed=seed)
     else:
         frames = box_pushing_frames(
             env,

@@ -229,14 +229,17 @@ def test_too_narrow_lanes_are_an_input_error(tmp_path):
 
 def test_render_smoke_ego_centred():
     from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+    from av_clpf.core.deployment import deployment_policy
     from av_clpf.domains import load_environment
+    from av_clpf.experiment import Deployment
     from av_clpf.road.replay import av_frames
     from av_clpf.runs import RunSpec
 
     env = load_environment("av", "train")
     spec = RunSpec("av", "train", "ignorant", 0, HumanConfig(), TrainConfig(), DeployConfig())
+    deployed = Deployment(spec, None, env, None, deployment_policy(env.mdp, None, spec.deploy))
     frames = []
-    for frame in av_frames(spec, None, env, episodes=1, seed=0, size=(320, 240)):
+    for frame in av_frames(deployed, episodes=1, seed=0, size=(320, 240)):
         frames.append(frame)
         if len(frames) >= 8:
             break

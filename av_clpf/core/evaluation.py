@@ -28,17 +28,23 @@ class Rollouts:
     """With ``record=True``: per episode, the actions a_0 .. a_{T-1}, int64 [T]."""
 
     def summary(self) -> dict[str, float]:
-        v, v_ci = mean_ci95(self.violations)
-        r, r_ci = mean_ci95(self.rewards)
-        return {
-            "violations": v,
-            "violations_ci95": v_ci,
-            "reward": r,
-            "reward_ci95": r_ci,
-            "success": float(self.success.mean()),
-            "steps": float(self.steps.mean()),
-            "episodes": int(len(self.violations)),
-        }
+        return episode_summary(self.violations, self.rewards, success=self.success, steps=self.steps)
+
+
+def episode_summary(violations: np.ndarray, rewards: np.ndarray, **columns: np.ndarray) -> dict:
+    """Table II's numbers from per-episode values: violations and reward per episode with 95% CIs,
+    the mean of every other per-episode column (NaN without episodes), and the episode count.
+
+    One summary for every world (the MDP, highway-env, SUMO), so their results line up key by key.
+    """
+    v, v_ci = mean_ci95(violations)
+    r, r_ci = mean_ci95(rewards)
+    out = {"violations": v, "violations_ci95": v_ci, "reward": r, "reward_ci95": r_ci}
+    for key, x in columns.items():
+        x = np.asarray(x, np.float64)
+        out[key] = float(x.mean()) if len(x) else float("nan")
+    out["episodes"] = int(len(violations))
+    return out
 
 
 def rollout(

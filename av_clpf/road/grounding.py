@@ -22,12 +22,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.road.mdp import NUM_MODULATIONS, new_speed, zone_start
+from av_clpf.road.network import sumo_net
 
 
 @dataclass(frozen=True)
@@ -51,14 +51,6 @@ class GroundingConfig:
             raise ValueError("speed_tolerance, hard_brake_decel and obstruction_lookahead must be positive")
         if self.obstruction_distance <= 0:
             raise ValueError("obstruction_distance must be positive")
-
-
-@lru_cache(maxsize=2)
-def sumo_net(network_file: str):
-    """The sumolib network of a file, read once per process (with internal edges)."""
-    from av_clpf.road.network import _read_sumo
-
-    return _read_sumo(Path(network_file))
 
 
 @lru_cache(maxsize=4)

@@ -618,7 +618,7 @@ def build_road_network(net, config: HighwayConfig | None = None, source: str = "
 def network_for_file(network_file: str, config: HighwayConfig | None = None) -> SumoRoadNetwork:
     """The highway-env network of a SUMO file, built once per process (read via
     :func:`av_clpf.road.grounding.sumo_net`)."""
-    from av_clpf.road.grounding import sumo_net
+    from av_clpf.road.network import sumo_net
 
     return build_road_network(sumo_net(network_file), config, source=str(Path(network_file)))
 

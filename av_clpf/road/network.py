@@ -33,6 +33,7 @@ The paper's AV "must traverse a graph from a start node (intersection) to a goal
 from __future__ import annotations
 
 import contextlib
+import functools
 import gzip
 import io
 import os
@@ -159,6 +160,22 @@ def _read_sumo(path: Path):
     return net
 
 
+@functools.lru_cache(maxsize=2)
+def _cached_net(path: str, mtime_ns: int, size: int):
+    return _read_sumo(Path(path))
+
+
+def sumo_net(path: str | os.PathLike[str]):
+    """The sumolib network of a file (internal edges, programs), read once per process and file
+    version: the AV domain, the grounding of continuous worlds and the highway-env lift share it."""
+    path = Path(path)
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    return _cached_net(os.fspath(path.resolve()), st.st_mtime_ns, st.st_size)
+
+
 def _tls_green_fraction(net, tls_id: str, index: int) -> float | None:
     """Fraction of the default program's cycle in which link ``index`` shows protected green 'G'."""
     try:
@@ -237,7 +254,7 @@ def read_network(path: str | os.PathLike[str]) -> RoadGraph:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such network file")
-    net = _read_sumo(path)
+    net = sumo_net(path)
     if not net.getNodes() and not net.getEdges():
         raise InputError(f"{path}: SUMO network without junctions or edges")
 

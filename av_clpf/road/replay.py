@@ -1,8 +1,8 @@
 """Replaying deployed MB-CLPF policies in the highway-env AV world (paper Section VI-A-2).
 
-The deployment policy is computed exactly as :func:`av_clpf.experiment.evaluate_agent` does
-(:func:`~av_clpf.experiment.agent_constraints` -> :func:`~av_clpf.core.deployment.deployment_policy`),
-then driven in :class:`~av_clpf.envs.sumo_intersection.SumoIntersectionEnv`: each decision step
+The deployment policy is the one :func:`av_clpf.experiment.evaluate_agent` scores (as
+:func:`~av_clpf.experiment.load_deployment` builds it), driven in
+:class:`~av_clpf.envs.sumo_intersection.SumoIntersectionEnv`: each decision step
 reads the discrete state off the world, takes the policy's action there (or in the nearest state
 the MDP acts in, :meth:`~av_clpf.road.grounding.Grounding.act`) and simulates one decision
 period. Episode starts are the MDP's (:meth:`Grounding.sample_trip`); the route is chosen turn
@@ -12,16 +12,17 @@ by turn by the policy's direction at each junction.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
-from av_clpf.core.ensemble import ConstraintEnsemble
+from av_clpf.core.evaluation import episode_summary
 from av_clpf.core.human import SimulatedHuman
-from av_clpf.core.metrics import mean_ci95
 from av_clpf.road.grounding import GroundingConfig
-from av_clpf.runs import RunSpec
+
+if TYPE_CHECKING:
+    from av_clpf.experiment import Deployment
 
 FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""
@@ -84,44 +85,36 @@ def highway_rollouts(
         crashes.append(float(info.get("collision", False)))
         success.append(float(g.goal_reached(state) and not info.get("collision", False)))
         steps.append(n)
-    v, v_ci = mean_ci95(np.array(viol, np.float64))
-    r, r_ci = mean_ci95(np.array(rewards, np.float64))
-    return {
-        "violations": v,
-        "violations_ci95": v_ci,
-        "c1": float(np.mean(c1s)) if c1s else float("nan"),
-        "c2": float(np.mean(c2s)) if c2s else float("nan"),
-        "reward": r,
-        "reward_ci95": r_ci,
-        "success": float(np.mean(success)) if success else float("nan"),
-        "collisions": float(np.mean(crashes)) if crashes else float("nan"),
-        "steps": float(np.mean(steps)) if steps else float("nan"),
-        "episodes": int(episodes),
-    }
+    return episode_summary(
+        np.array(viol, np.float64),
+        np.array(rewards, np.float64),
+        c1=c1s,
+        c2=c2s,
+        success=success,
+        collisions=crashes,
+        steps=steps,
+    )
 
 
 def av_frames(
-    spec: RunSpec,
-    ensemble: ConstraintEnsemble | None,
-    env: Environment,
+    deployment: Deployment,
     *,
     episodes: int,
     seed: int,
     size: tuple[int, int] = (600, 600),
 ) -> Iterator[np.ndarray]:
-    """Rendered rollouts of a run's deployment policy: H x W x 3 uint8 frames centred on the ego.
+    """Rendered rollouts of a deployed run (:func:`av_clpf.experiment.load_deployment`):
+    H x W x 3 uint8 frames centred on the ego.
 
     :data:`FRAMES_PER_DECISION` frames per decision period, each with the overlay of that
     decision: discrete state, action, C-hat(s, a) of the chosen action (``-`` for agents
     without a constraint model), and the simulated human's P(f = 1 | s) with a marker where it
     exceeds :data:`INTERVENTION_THRESHOLD`.
     """
-    from av_clpf.experiment import agent_constraints
     from av_clpf.road.graphics import SceneRenderer, overlay_lines
 
-    c_hat = agent_constraints(spec.agent, ensemble, env)
-    policy = deployment_policy(env.mdp, c_hat, spec.deploy)
-    p_int = SimulatedHuman(spec.human, env).intervention_probability(policy)
+    env, policy, c_hat = deployment.env, deployment.policy, deployment.c_hat
+    p_int = SimulatedHuman(deployment.spec.human, env).intervention_probability(policy)
     width, height = int(size[0]), int(size[1])
     hw = _make_env(env, "rgb_array", {"screen_width": width, "screen_height": height})
     g = hw.grounding

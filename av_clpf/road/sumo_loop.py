@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from av_clpf.core.domain import Environment
-from av_clpf.core.metrics import mean_ci95
-from av_clpf.road.grounding import Grounding, GroundingConfig, sumo_net
-from av_clpf.road.network import _junction_link_indices
+from av_clpf.core.evaluation import episode_summary
+from av_clpf.road.grounding import Grounding, GroundingConfig
+from av_clpf.road.network import _junction_link_indices, sumo_net
 
 PROTECTED_LINKS = frozenset("MOG")
 """Link states of a protected movement at this moment: major, uncontrolled, green major."""
@@ -622,31 +622,26 @@ def sumo_rollouts(
 
 def summarize(results: list[_Episode], decision_period: float) -> dict:
     """The summary dict of :func:`sumo_rollouts` from per-episode tallies."""
-    n = len(results)
 
     def arr(name: str) -> np.ndarray:
         return np.array([getattr(r, name) for r in results], np.float64)
 
-    viol, viol_ci = mean_ci95(arr("violations"))
-    reward, reward_ci = mean_ci95(-decision_period * arr("steps"))
-    times = arr("travel_time")
     ok = arr("success") > 0
+    times = arr("travel_time")
     near = arr("near_steps").sum()
-    return {
-        "violations": viol,
-        "violations_ci95": viol_ci,
-        "c1": float(arr("c1").mean()) if n else float("nan"),
-        "c2": float(arr("c2").mean()) if n else float("nan"),
-        "reward": reward,
-        "reward_ci95": reward_ci,
-        "success": float(ok.mean()) if n else float("nan"),
-        "collisions": float(arr("collision").mean()) if n else float("nan"),
-        "emergency_brakes": float(arr("emergency_brakes").mean()) if n else float("nan"),
-        "travel_time": float(times[ok].mean()) if ok.any() else float("nan"),
-        "steps": float(arr("steps").mean()) if n else float("nan"),
-        "episodes": n,
-        "obstructed": float(arr("obstructed_steps").sum() / near) if near else 0.0,
-        "teleports": float(arr("teleport").mean()) if n else float("nan"),
-        "unstarted": float(arr("unstarted").mean()) if n else float("nan"),
-        "model_violations": float(arr("model_violations").mean()) if n else float("nan"),
-    }
+    out = episode_summary(
+        arr("violations"),
+        -decision_period * arr("steps"),
+        c1=arr("c1"),
+        c2=arr("c2"),
+        success=ok,
+        collisions=arr("collision"),
+        emergency_brakes=arr("emergency_brakes"),
+        steps=arr("steps"),
+        teleports=arr("teleport"),
+        unstarted=arr("unstarted"),
+        model_violations=arr("model_violations"),
+    )
+    out["travel_time"] = float(times[ok].mean()) if ok.any() else float("nan")
+    out["obstructed"] = float(arr("obstructed_steps").sum() / near) if near else 0.0
+    return out
