@@ -3,14 +3,14 @@
 The deployed policy pi (lexicographic, Section V-D) is scored three times on the same network:
 
 * **tabular**: randomized episodes of the AV MDP itself (what Table II reports);
-* **highway-env**: :func:`av_clpf.road.replay.highway_rollouts`, the policy driving an ego
+* **highway-env**: :func:`av_clpf.worlds.replay.highway_rollouts`, the policy driving an ego
   vehicle among IDM traffic on the network's geometry, state read off the world each decision
-  period (:mod:`av_clpf.road.grounding`);
-* **SUMO**: :func:`av_clpf.road.sumo_loop.sumo_rollouts`, the policy commanding a SUMO vehicle
+  period (:mod:`av_clpf.worlds.grounding`);
+* **SUMO**: :func:`av_clpf.worlds.sumo_loop.sumo_rollouts`, the policy commanding a SUMO vehicle
   among SUMO's own random traffic (libsumo).
 
 Violations of the two unknown constraints are counted per decision step in all three (in the
-continuous worlds by the thresholds of :class:`~av_clpf.road.grounding.GroundingConfig`), and
+continuous worlds by the thresholds of :class:`~av_clpf.worlds.grounding.GroundingConfig`), and
 the reward is the MDP's: minus the decision period per step until the goal.
 """
 
@@ -63,11 +63,11 @@ def fidelity(
     if "tabular" in worlds:
         out["tabular"] = tabular_rollouts(env, policy, episodes=tabular_episodes, seed=seed)
     if "highway-env" in worlds:
-        from av_clpf.road.replay import highway_rollouts
+        from av_clpf.worlds.replay import highway_rollouts
 
         out["highway-env"] = highway_rollouts(env, policy, episodes=episodes, seed=seed)
     if "sumo" in worlds:
-        from av_clpf.road.sumo_loop import sumo_rollouts
+        from av_clpf.worlds.sumo_loop import sumo_rollouts
 
         out["sumo"] = sumo_rollouts(env, policy, episodes=episodes, seed=seed)
     return out

@@ -9,7 +9,7 @@ episode i of ``evaluate --episodes N --seed S``. No human acts during deployment
 shows where the run's simulated human (eqs. 4, 5) *would* have intervened.
 
 Box-pushing frames come from :mod:`gridworld.rendering`; AV frames from
-``av_clpf.road.replay.av_frames`` (the highway-env scene centred on the ego).
+``av_clpf.worlds.replay.av_frames`` (the highway-env scene centred on the ego).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 
 DEFAULT_FPS = {"box-pushing": 4.0, "av": 5.0}
 """Video frame rate per domain when ``--fps`` is not given [Hz]; AV: real time, i.e. the replay's
-frames per decision (``av_clpf.road.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
+frames per decision (``av_clpf.worlds.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
 HOLD_SECONDS = 1.0
 """How long the last frame of each box-pushing episode stays on screen [s]."""
 
@@ -146,7 +146,7 @@ def render_run(
     fps = DEFAULT_FPS[spec.domain] if fps is None else float(fps)
     if spec.domain == "av":
         try:
-            from av_clpf.road.replay import av_frames
+            from av_clpf.worlds.replay import av_frames
         except ImportError as err:
             raise InputError(f"AV rendering is not available ({err})") from None
         frames = av_frames(dep, episodes=episodes, seed=seed)

@@ -2,7 +2,7 @@
 
 The deployment policy is exactly the one ``evaluate`` scores on the tabular MDP (the
 lexicographic MDP over [-C-hat, R], or the nominal policy for ``ignorant``); here it drives an
-ego car through SUMO background traffic (:mod:`av_clpf.road.sumo_loop`).
+ego car through SUMO background traffic (:mod:`av_clpf.worlds.sumo_loop`).
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ def sumo_eval(
     dep = load_deployment(Path(run_dir), scenario, domain="av")
     spec, env, policy = dep.spec, dep.env, dep.policy
 
-    from av_clpf.road.grounding import GroundingConfig
-    from av_clpf.road.sumo_loop import SumoLoopConfig, sumo_rollouts
     from av_clpf.runs import write_json
+    from av_clpf.worlds.grounding import GroundingConfig
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig, sumo_rollouts
 
     seed = spec.seed if seed is None else seed
     loop, grounding = SumoLoopConfig(), GroundingConfig()

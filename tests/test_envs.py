@@ -21,11 +21,11 @@ from gridworld.rendering import FRAME_MULTIPLE, GridRenderer, RenderConfig
 REPO = Path(__file__).resolve().parents[1]
 BOX = "av_clpf/BoxPushing-v0"
 SUMO = "av_clpf/SumoIntersection-v0"
-HAVE_SUMO_ENV = importlib.util.find_spec("av_clpf.envs.sumo_intersection") is not None
+HAVE_SUMO_ENV = importlib.util.find_spec("av_clpf.worlds.sumo_intersection") is not None
 ENV_IDS = [
     BOX,
     pytest.param(
-        SUMO, marks=pytest.mark.skipif(not HAVE_SUMO_ENV, reason="no av_clpf.envs.sumo_intersection")
+        SUMO, marks=pytest.mark.skipif(not HAVE_SUMO_ENV, reason="no av_clpf.worlds.sumo_intersection")
     ),
 ]
 

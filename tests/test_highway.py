@@ -17,9 +17,9 @@ sumo = pytest.importorskip("sumo")
 pytest.importorskip("highway_env")
 BIN = Path(sumo.SUMO_HOME) / "bin"
 
-from av_clpf.envs.sumo_intersection import EGO_COLOR, SumoIntersectionEnv  # noqa: E402
-from av_clpf.road.grounding import sumo_net  # noqa: E402
-from av_clpf.road.highway import SumoLane, build_road_network, end_node, start_node  # noqa: E402
+from av_clpf.worlds.grounding import sumo_net  # noqa: E402
+from av_clpf.worlds.highway import SumoLane, build_road_network, end_node, start_node  # noqa: E402
+from av_clpf.worlds.sumo_intersection import EGO_COLOR, SumoIntersectionEnv  # noqa: E402
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios" / "av"
 
@@ -232,8 +232,8 @@ def test_render_smoke_ego_centred():
     from av_clpf.core.deployment import deployment_policy
     from av_clpf.domains import load_environment
     from av_clpf.experiment import Deployment
-    from av_clpf.road.replay import av_frames
     from av_clpf.runs import RunSpec
+    from av_clpf.worlds.replay import av_frames
 
     env = load_environment("av", "train")
     spec = RunSpec("av", "train", "ignorant", 0, HumanConfig(), TrainConfig(), DeployConfig())
@@ -253,7 +253,7 @@ def test_render_smoke_ego_centred():
 def test_highway_rollouts_keys():
     from av_clpf.core.solvers import solve
     from av_clpf.domains import load_environment
-    from av_clpf.road.replay import highway_rollouts
+    from av_clpf.worlds.replay import highway_rollouts
 
     env = load_environment("av", "train")
     out = highway_rollouts(env, solve(env.mdp).policy, episodes=2, seed=0)
@@ -274,7 +274,7 @@ def test_highway_rollouts_keys():
 
 
 def test_obstruction_is_read_from_traffic():
-    from av_clpf.road.traffic import TrafficVehicle
+    from av_clpf.worlds.traffic import TrafficVehicle
 
     env = SumoIntersectionEnv("train")
     env.reset(seed=0)

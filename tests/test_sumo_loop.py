@@ -1,4 +1,4 @@
-"""SUMO closed loop (``av_clpf.road.sumo_loop``, ``av-clpf sumo-eval``): short smoke runs."""
+"""SUMO closed loop (``av_clpf.worlds.sumo_loop``, ``av-clpf sumo-eval``): short smoke runs."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ import pytest
 
 from av_clpf.core.solvers import solve
 from av_clpf.road import load_environment
-from av_clpf.road.grounding import Grounding
 from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
-from av_clpf.road.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
+from av_clpf.worlds.grounding import Grounding
+from av_clpf.worlds.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)

@@ -16,7 +16,7 @@ Ids, entry points and variants (``kwargs``):
 
 - ``av_clpf/BoxPushing-v0``: :class:`av_clpf.envs.box_pushing.BoxPushingEnv`;
   ``map`` (bundled name or ``.map`` file, default ``train``), ``max_steps``, ``config``.
-- ``av_clpf/SumoIntersection-v0``: ``av_clpf.envs.sumo_intersection:SumoIntersectionEnv``;
+- ``av_clpf/SumoIntersection-v0``: ``av_clpf.worlds.sumo_intersection:SumoIntersectionEnv``;
   ``network`` (default: the bundled training network).
 """
 
@@ -26,7 +26,7 @@ from gymnasium.envs.registration import register, registry
 
 ENVS = {
     "av_clpf/BoxPushing-v0": "av_clpf.envs.box_pushing:BoxPushingEnv",
-    "av_clpf/SumoIntersection-v0": "av_clpf.envs.sumo_intersection:SumoIntersectionEnv",
+    "av_clpf/SumoIntersection-v0": "av_clpf.worlds.sumo_intersection:SumoIntersectionEnv",
 }
 """Environment id -> string entry point (the modules are imported only by ``gymnasium.make``)."""
 

@@ -20,8 +20,9 @@ from gymnasium import spaces
 from highway_env.vehicle.controller import ControlledVehicle
 
 from av_clpf.core.domain import Environment
-from av_clpf.road.grounding import Grounding, GroundingConfig
-from av_clpf.road.highway import (
+from av_clpf.road.mdp import NUM_ACTIONS, canonical_direction
+from av_clpf.worlds.grounding import Grounding, GroundingConfig
+from av_clpf.worlds.highway import (
     FastKinematics,
     HighwayConfig,
     SumoRoad,
@@ -29,8 +30,7 @@ from av_clpf.road.highway import (
     network_for_file,
     on_route_lane_update,
 )
-from av_clpf.road.mdp import NUM_ACTIONS, canonical_direction
-from av_clpf.road.traffic import TrafficConfig, TrafficManager, junction_occupancy
+from av_clpf.worlds.traffic import TrafficConfig, TrafficManager, junction_occupancy
 
 EGO_COLOR = (50, 200, 0)
 """highway-env's ego green [RGB]."""
@@ -484,7 +484,7 @@ class SumoIntersectionEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from av_clpf.road.graphics import SceneRenderer
+        from av_clpf.worlds.graphics import SceneRenderer
 
         if self._renderer is None:
             self._renderer = SceneRenderer(self.network, self.cfg.highway)

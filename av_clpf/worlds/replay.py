@@ -19,7 +19,7 @@ import numpy as np
 from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import episode_summary
 from av_clpf.core.human import SimulatedHuman
-from av_clpf.road.grounding import GroundingConfig
+from av_clpf.worlds.grounding import GroundingConfig
 
 if TYPE_CHECKING:
     from av_clpf.experiment import Deployment
@@ -31,7 +31,7 @@ INTERVENTION_THRESHOLD = 0.5
 
 
 def _make_env(env: Environment, render_mode: str | None = None, overrides: dict | None = None):
-    from av_clpf.envs.sumo_intersection import SumoIntersectionEnv
+    from av_clpf.worlds.sumo_intersection import SumoIntersectionEnv
 
     return SumoIntersectionEnv(env, render_mode=render_mode, config=overrides)
 
@@ -111,7 +111,7 @@ def av_frames(
     without a constraint model), and the simulated human's P(f = 1 | s) with a marker where it
     exceeds :data:`INTERVENTION_THRESHOLD`.
     """
-    from av_clpf.road.graphics import SceneRenderer, overlay_lines
+    from av_clpf.worlds.graphics import SceneRenderer, overlay_lines
 
     env, policy, c_hat = deployment.env, deployment.policy, deployment.c_hat
     p_int = SimulatedHuman(deployment.spec.human, env).intervention_probability(policy)

@@ -33,7 +33,7 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from av_clpf.road.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
+from av_clpf.worlds.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
 
 GO_STATES = frozenset("MOG")
 """Link letters that never yield."""

@@ -38,8 +38,8 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import episode_summary
-from av_clpf.road.grounding import Grounding, GroundingConfig
 from av_clpf.road.network import _junction_link_indices, sumo_net
+from av_clpf.worlds.grounding import Grounding, GroundingConfig
 
 PROTECTED_LINKS = frozenset("MOG")
 """Link states of a protected movement at this moment: major, uncontrolled, green major."""

@@ -1,0 +1,19 @@
+"""The continuous AV worlds: where a tabular AV policy drives a car (paper Section VI-A-2).
+
+Pipeline, in module order:
+
+- :mod:`~av_clpf.worlds.grounding`: continuous driving state <-> the discrete AV MDP, and the
+  constraints measured in metres and m/s^2 (shared by both worlds);
+- :mod:`~av_clpf.worlds.highway`, :mod:`~av_clpf.worlds.traffic`: a SUMO network lifted to
+  highway-env, with IDM traffic that yields by SUMO's link states;
+- :mod:`~av_clpf.worlds.sumo_intersection`: that world as the gymnasium env
+  ``av_clpf/SumoIntersection-v0``;
+- :mod:`~av_clpf.worlds.replay`: a deployed policy driven in it (rollouts, video frames);
+- :mod:`~av_clpf.worlds.sumo_loop`: the same policy commanding a car in SUMO itself (libsumo);
+- :mod:`~av_clpf.worlds.graphics`: H x W x 3 frames of the highway-env scene.
+
+May import: :mod:`av_clpf.core`, the tabular AV domain :mod:`av_clpf.road`, and the leaf
+modules (:mod:`av_clpf.errors`, :mod:`av_clpf.progress`, :mod:`av_clpf.scenarios`). Never
+:mod:`av_clpf.experiments` or :mod:`av_clpf.commands` (above it); nothing here is imported by
+``import av_clpf`` (highway-env, pygame and libsumo load only when a world is used).
+"""
