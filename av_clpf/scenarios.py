@@ -2,14 +2,16 @@
 
 A scenario is a bundled name (``train``, ``test1`` ... within a domain) or a path to
 a file of that domain (an ASCII ``.map`` for box-pushing; ``.net.xml``/``.net.xml.gz``
-or a scenario ``.toml`` for the AV domain). Bundled files live in the repository's
-``scenarios/`` folder, found relative to this package (never the working directory);
-``AV_CLPF_SCENARIOS`` overrides that folder.
+or a scenario ``.toml`` for the AV domain). Bundled files are package data,
+``av_clpf/data/scenarios/{box-pushing,av,sweeps}/``, found through :mod:`importlib.resources`
+(never the working directory, so a wheel install has them too); ``AV_CLPF_SCENARIOS``
+overrides that folder.
 """
 
 from __future__ import annotations
 
 import os
+from importlib.resources import files
 from pathlib import Path
 
 from av_clpf.errors import InputError
@@ -21,7 +23,12 @@ _SUFFIXES = {"box-pushing": (".map",), "av": (".toml", ".net.xml", ".net.xml.gz"
 def scenarios_root() -> Path:
     """The folder holding the bundled scenarios."""
     env = os.environ.get("AV_CLPF_SCENARIOS")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "scenarios"
+    if env:
+        return Path(env)
+    root = files("av_clpf") / "data" / "scenarios"
+    if not isinstance(root, Path):  # a zipped install: SUMO and sumolib need real files
+        raise InputError(f"{root}: the bundled scenarios are not plain files; set AV_CLPF_SCENARIOS")
+    return root
 
 
 def check_domain(domain: str) -> str:

@@ -21,9 +21,10 @@ from av_clpf.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse
 from av_clpf.batch import cells as cells_mod
 from av_clpf.batch import executors as executors_mod
 from av_clpf.errors import InputError
+from av_clpf.scenarios import scenarios_root
 
 REPO = Path(__file__).resolve().parents[1]
-SWEEPS = REPO / "scenarios" / "sweeps"
+SWEEPS = scenarios_root() / "sweeps"
 
 TINY = """\
 name = "tiny"
@@ -140,7 +141,7 @@ def test_product_order_defaults_and_replace():
 
 def test_scenario_paths_are_relative_to_the_sweep_file(tmp_path):
     (tmp_path / "maps").mkdir()
-    shutil.copy(REPO / "scenarios" / "box-pushing" / "test2.map", tmp_path / "maps" / "mine.map")
+    shutil.copy(scenarios_root() / "box-pushing" / "test2.map", tmp_path / "maps" / "mine.map")
     text = TINY.replace('tests = ["test1"]', 'tests = ["maps/mine.map"]')
     (tmp_path / "s.toml").write_text(text)
     key = load_sweep(tmp_path / "s.toml").cells()[0]

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from av_clpf.errors import InputError
+from av_clpf.scenarios import scenarios_root
 
 sumo = pytest.importorskip("sumo")
 pytest.importorskip("highway_env")
@@ -21,7 +22,7 @@ from av_clpf.worlds.grounding import sumo_net  # noqa: E402
 from av_clpf.worlds.highway import SumoLane, build_road_network, end_node, start_node  # noqa: E402
 from av_clpf.worlds.sumo_intersection import EGO_COLOR, SumoIntersectionEnv  # noqa: E402
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios" / "av"
+SCENARIOS = scenarios_root() / "av"
 
 
 def cross(tmp_path: Path, lanes: int = 2, width: float | None = None, allow: str | None = None) -> Path:

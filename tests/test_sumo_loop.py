@@ -16,6 +16,7 @@ import pytest
 from av_clpf.core.solvers import solve
 from av_clpf.road import load_environment
 from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
+from av_clpf.scenarios import scenarios_root
 from av_clpf.worlds.grounding import Grounding
 from av_clpf.worlds.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
 
@@ -172,7 +173,7 @@ def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
         "a scenario of the box-pushing domain": [
             str(av_run),
             "--scenario",
-            str(ROOT / "scenarios" / "box-pushing" / "train.map"),
+            str(scenarios_root() / "box-pushing" / "train.map"),
         ],
         "cannot write": [str(av_run), "--json", str(blocker / "out.json")],
     }
