@@ -42,7 +42,7 @@ def _human_args(p: argparse.ArgumentParser) -> None:
 def _human(args: argparse.Namespace, domain: str):
     from av_clpf.core.config import HumanConfig
     from av_clpf.core.priors import parse_prior
-    from av_clpf.domains import TRUE_HORIZON
+    from av_clpf.experiments.domains import TRUE_HORIZON
 
     base = HumanConfig()
     horizon = args.human_horizon if args.human_horizon is not None else str(TRUE_HORIZON[domain])
@@ -65,8 +65,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from av_clpf.core.agents import agent_prior
     from av_clpf.core.config import DeployConfig
     from av_clpf.core.training import train_agent
-    from av_clpf.domains import DEFAULTS, load_environment
-    from av_clpf.runs import RunSpec, check_writable, save_run
+    from av_clpf.experiments.domains import DEFAULTS, load_environment
+    from av_clpf.experiments.runs import RunSpec, check_writable, save_run
 
     agent_prior(args.agent)
     human = _human(args, args.domain)
@@ -96,9 +96,9 @@ def _portable(domain: str, scenario: str) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import evaluate_agent
-    from av_clpf.runs import load_run, write_json
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.runs import load_run, write_json
+    from av_clpf.experiments.study import evaluate_agent
 
     spec, ensemble, _ = load_run(Path(args.run_dir))
     scenario = args.scenario or spec.scenario
@@ -118,7 +118,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from av_clpf.reproduce import reproduce, reproduce_all
+    from av_clpf.experiments.reproduce import reproduce, reproduce_all
 
     if args.domain == "all":
         reproduce_all(Path(args.out), seeds=args.seeds, executor=args.executor, workers=args.workers)
@@ -137,10 +137,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from av_clpf.core.config import DeployConfig
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import study
-    from av_clpf.reproduce import write_outputs
-    from av_clpf.runs import check_writable
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.reproduce import write_outputs
+    from av_clpf.experiments.runs import check_writable
+    from av_clpf.experiments.study import study
 
     domain = "av"
     agents = args.agent or ["ignorant", "reactive", "tN(4,0.5)"]
@@ -168,14 +168,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from av_clpf.reporting.report import write_report
+    from av_clpf.experiments.reporting.report import write_report
 
     print(f"wrote {write_report(Path(args.dir))}")
     return 0
 
 
 def cmd_sumo_eval(args: argparse.Namespace) -> int:
-    from av_clpf.sumo_eval import sumo_eval
+    from av_clpf.commands.sumo_eval import sumo_eval
 
     json_path = Path(args.json) if args.json else None
     sumo_eval(
@@ -189,7 +189,7 @@ def cmd_sumo_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from av_clpf import bench
+    from av_clpf.experiments import bench
 
     result = {}
     if args.section in ("solvers", "all"):
@@ -200,15 +200,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(("\n" if len(result) > 1 else "") + bench.format_e2e_bench(result["e2e"]))
     result = result if len(result) > 1 else next(iter(result.values()))
     if args.json:
-        from av_clpf.runs import write_json
+        from av_clpf.experiments.runs import write_json
 
         write_json(Path(args.json), result)
     return 0
 
 
 def cmd_fidelity(args: argparse.Namespace) -> int:
-    from av_clpf.fidelity import format_table, run_fidelity
-    from av_clpf.runs import check_writable, write_json
+    from av_clpf.experiments.fidelity import format_table, run_fidelity
+    from av_clpf.experiments.runs import check_writable, write_json
 
     if args.json:
         check_writable(Path(args.json).resolve().parent)
@@ -227,7 +227,7 @@ def cmd_fidelity(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from av_clpf.render import render_run
+    from av_clpf.commands.render import render_run
 
     r = render_run(Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps)
     print(
@@ -238,7 +238,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    from av_clpf.batch import load_sweep, run_batch
+    from av_clpf.experiments.batch import load_sweep, run_batch
 
     path = Path(args.sweep)
     sweep = load_sweep(path)

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from av_clpf import cli, experiment
-from av_clpf.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse_sweep, run_batch
-from av_clpf.batch import cells as cells_mod
-from av_clpf.batch import executors as executors_mod
+from av_clpf import cli
 from av_clpf.errors import InputError
+from av_clpf.experiments import study as experiment
+from av_clpf.experiments.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse_sweep, run_batch
+from av_clpf.experiments.batch import cells as cells_mod
+from av_clpf.experiments.batch import executors as executors_mod
 from av_clpf.scenarios import scenarios_root
 
 REPO = Path(__file__).resolve().parents[1]

@@ -174,7 +174,7 @@ def test_bad_networks_exit_2(tmp_path, content, suffix, message):
 def test_env_keys_disambiguate_equal_stems(tmp_path):
     import shutil
 
-    from av_clpf.experiment import env_keys
+    from av_clpf.experiments.study import env_keys
     from av_clpf.scenarios import resolve
 
     src = resolve("av", "test3")

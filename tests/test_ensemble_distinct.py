@@ -36,7 +36,7 @@ def test_constraint_probs_match_the_full_evaluation(monkeypatch):
 
 def test_av_training_is_deterministic_and_matches_full_rows(monkeypatch, tiny_train_config):
     from av_clpf.core.training import train_agent
-    from av_clpf.domains import load_environment
+    from av_clpf.experiments.domains import load_environment
 
     human = HumanConfig(horizon="H=4")
     env = load_environment("av", "train", human=human)

@@ -8,13 +8,13 @@ import pytest
 from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
 from av_clpf.core.training import TrainResult
 from av_clpf.errors import InputError
-from av_clpf.experiment import load_deployment
-from av_clpf.runs import RunSpec, save_run
+from av_clpf.experiments.runs import RunSpec, save_run
+from av_clpf.experiments.study import load_deployment
 
 
 @pytest.fixture(scope="module")
 def av_test1():
-    from av_clpf.domains import load_environment
+    from av_clpf.experiments.domains import load_environment
 
     return load_environment("av", "test1")
 
@@ -26,7 +26,7 @@ def _baseline_run(path, domain: str, agent: str = "ignorant"):
 
 
 def test_constraint_parts_split_c(av_test1):
-    from av_clpf.fidelity import tabular_parts
+    from av_clpf.experiments.fidelity import tabular_parts
     from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS
 
     c1, c2 = tabular_parts(av_test1)
@@ -43,7 +43,7 @@ def test_constraint_parts_split_c(av_test1):
 
 def test_tabular_rollouts_split_adds_up(av_test1):
     from av_clpf.core.deployment import deployment_policy
-    from av_clpf.fidelity import tabular_rollouts
+    from av_clpf.experiments.fidelity import tabular_rollouts
 
     policy = deployment_policy(av_test1.mdp, None, DeployConfig())  # ignorant: violates both
     out = tabular_rollouts(av_test1, policy, episodes=2000, seed=0)

@@ -231,9 +231,9 @@ def test_too_narrow_lanes_are_an_input_error(tmp_path):
 def test_render_smoke_ego_centred():
     from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
     from av_clpf.core.deployment import deployment_policy
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import Deployment
-    from av_clpf.runs import RunSpec
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.runs import RunSpec
+    from av_clpf.experiments.study import Deployment
     from av_clpf.worlds.replay import av_frames
 
     env = load_environment("av", "train")
@@ -253,7 +253,7 @@ def test_render_smoke_ego_centred():
 
 def test_highway_rollouts_keys():
     from av_clpf.core.solvers import solve
-    from av_clpf.domains import load_environment
+    from av_clpf.experiments.domains import load_environment
     from av_clpf.worlds.replay import highway_rollouts
 
     env = load_environment("av", "train")

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from av_clpf.cli import main
+from av_clpf.commands.render import HOLD_SECONDS, box_pushing_frames, render_run
 from av_clpf.core.config import DeployConfig, HumanConfig
 from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.evaluation import rollout
 from av_clpf.core.training import train_agent
-from av_clpf.domains import load_environment
-from av_clpf.experiment import agent_constraints, env_rng
-from av_clpf.render import HOLD_SECONDS, box_pushing_frames, render_run
-from av_clpf.runs import RunSpec, load_run, save_run
+from av_clpf.experiments.domains import load_environment
+from av_clpf.experiments.runs import RunSpec, load_run, save_run
+from av_clpf.experiments.study import agent_constraints, env_rng
 from av_clpf.scenarios import scenarios_root
 from av_clpf.video import MACRO_BLOCK
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from av_clpf.errors import InputError
-from av_clpf.reporting import aggregate, paper, tables
-from av_clpf.reporting.report import write_report
+from av_clpf.experiments.reporting import aggregate, paper, tables
+from av_clpf.experiments.reporting.report import write_report
 
 ENVS = ["train", "test1", "test2", "test3"]
 T975_2 = 4.302652729749464
@@ -213,7 +213,9 @@ def test_report_cli_bad_dir_exits_2(tmp_path):
     assert p.returncode == 2 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.skipif(importlib.util.find_spec("av_clpf.batch") is None, reason="needs the batch engine")
+@pytest.mark.skipif(
+    importlib.util.find_spec("av_clpf.experiments.batch") is None, reason="needs the batch engine"
+)
 def test_batch_then_report_end_to_end(tmp_path):
     sweep = tmp_path / "tiny.toml"
     sweep.write_text(
@@ -233,7 +235,7 @@ def test_batch_then_report_end_to_end(tmp_path):
 
 
 def test_bench_e2e_tiny():
-    from av_clpf import bench
+    from av_clpf.experiments import bench
 
     result = bench.run_e2e_bench(
         domains=("box-pushing",), epochs=1, episodes=500, train_config=bench.tiny_train_config()

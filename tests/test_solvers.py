@@ -269,7 +269,7 @@ def test_scalarize() -> None:
 def test_bench_encoding_of_masks_and_terminals_for_mdpsolver() -> None:
     """The benchmark's mdpsolver encoding (masked actions copied, terminals as self-loops) keeps V*."""
     mdpsolver = pytest.importorskip("mdpsolver")
-    from av_clpf.bench import _mdpsolver_lists, format_solver_bench
+    from av_clpf.experiments.bench import _mdpsolver_lists, format_solver_bench
 
     mdp = _messy(4, n=80)
     rewards, prob, succ = _mdpsolver_lists(mdp)

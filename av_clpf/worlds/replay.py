@@ -22,7 +22,7 @@ from av_clpf.core.human import SimulatedHuman
 from av_clpf.worlds.grounding import GroundingConfig
 
 if TYPE_CHECKING:
-    from av_clpf.experiment import Deployment
+    from av_clpf.experiments.study import Deployment
 
 FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""

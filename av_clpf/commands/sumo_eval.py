@@ -18,7 +18,7 @@ DEFAULT_EPISODES = 100
 
 def _check_json(path: Path) -> None:
     """The JSON output can be written: its folder exists or can be made, and it is no folder."""
-    from av_clpf.runs import check_writable
+    from av_clpf.experiments.runs import check_writable
 
     if path.is_dir():
         raise InputError(f"{path}: is a directory, not a JSON file path")
@@ -38,14 +38,14 @@ def sumo_eval(
 
     Every input is checked before the simulation starts; bad input raises :class:`InputError`.
     """
-    from av_clpf.experiment import load_deployment
+    from av_clpf.experiments.study import load_deployment
 
     if json_path is not None:
         _check_json(Path(json_path))
     dep = load_deployment(Path(run_dir), scenario, domain="av")
     spec, env, policy = dep.spec, dep.env, dep.policy
 
-    from av_clpf.runs import write_json
+    from av_clpf.experiments.runs import write_json
     from av_clpf.worlds.grounding import GroundingConfig
     from av_clpf.worlds.sumo_loop import SumoLoopConfig, sumo_rollouts
 

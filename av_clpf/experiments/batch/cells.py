@@ -38,7 +38,8 @@ CELLS = "cells"
 RUNS = "runs"
 """Subfolder of DIR that holds the cells' run directories."""
 RUN_FILES = ("config.json", "models.pt", "metrics.json")
-"""Files of a run directory (``av_clpf.runs``), copied in this order; metrics.json marks completion."""
+"""Files of a run directory (``av_clpf.experiments.runs``), copied in this order; metrics.json
+marks completion."""
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,7 @@ def canonical_json(obj: Any) -> str:
 
 def cell_id(key: dict) -> str:
     """``domain_agent_hH[_noE]_sSEED_`` + the first ``ID_HEX`` hex digits of sha256(canonical key)."""
-    from av_clpf.experiment import slug
+    from av_clpf.experiments.study import slug
 
     digest = hashlib.sha256(canonical_json(key).encode()).hexdigest()[:ID_HEX]
     h = key["human"]["horizon"]
@@ -131,9 +132,9 @@ def cell_id(key: dict) -> str:
 
 
 def run_spec(key: CellKey):
-    """The :class:`~av_clpf.runs.RunSpec` a cell trains."""
+    """The :class:`~av_clpf.experiments.runs.RunSpec` a cell trains."""
     from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
-    from av_clpf.runs import RunSpec
+    from av_clpf.experiments.runs import RunSpec
 
     human = HumanConfig(eps=key.eps, horizon=key.horizon, beta=key.beta)
     base = TrainConfig()
@@ -147,7 +148,7 @@ def compute_cell(key: dict, numba_threads: int = 1) -> dict:
     Returns ``{"cell": <cell dict>, "run": {file name: bytes}}``: the run directory's files
     travel with the result, so the caller (a local parent or a Ray driver) writes everything.
     """
-    from av_clpf.experiment import Job, run_job
+    from av_clpf.experiments.study import Job, run_job
 
     t0 = time.perf_counter()
     ck = CellKey.from_dict(key)
@@ -206,7 +207,7 @@ def cell_path(out: Path, cid: str) -> Path:
 
 def write_cell(out: Path, outcome: dict) -> Path:
     """Write a computed cell: its run directory (if any), then the cell file, each atomically."""
-    from av_clpf.runs import atomic_write, write_json
+    from av_clpf.experiments.runs import atomic_write, write_json
 
     cell = outcome["cell"]
     files = outcome.get("run") or {}

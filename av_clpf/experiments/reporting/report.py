@@ -19,9 +19,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from av_clpf.reporting import aggregate
+from av_clpf.experiments.reporting import aggregate
 
-# Heavier modules (torch via av_clpf.runs, matplotlib) are imported once the batch directory
+# Heavier modules (torch via av_clpf.experiments.runs, matplotlib) are imported once the batch directory
 # has been read, so that a bad DIR fails fast.
 
 REPORT_DIR = "report"
@@ -47,8 +47,8 @@ def _describe(study: aggregate.Study) -> str:
 
 
 def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[list[str]]]) -> None:
-    from av_clpf.reporting import tables
-    from av_clpf.runs import atomic_write
+    from av_clpf.experiments.reporting import tables
+    from av_clpf.experiments.runs import atomic_write
 
     atomic_write(folder / f"{name}.md", md)
     atomic_write(folder / f"{name}.csv", tables.csv_text(*rows))
@@ -56,10 +56,10 @@ def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[l
 
 def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[list[str], dict]:
     """Write one study's tables and figures; return its README lines and JSON entry."""
-    from av_clpf.experiment import best_proactive
-    from av_clpf.reporting import figures, tables
-    from av_clpf.reproduce import findings
-    from av_clpf.runs import atomic_write
+    from av_clpf.experiments.reporting import figures, tables
+    from av_clpf.experiments.reproduce import findings
+    from av_clpf.experiments.runs import atomic_write
+    from av_clpf.experiments.study import best_proactive
 
     folder = report / study.name
     folder.mkdir(parents=True, exist_ok=True)
@@ -155,7 +155,7 @@ def write_report(out: Path) -> Path:
     """
     from tqdm.auto import tqdm
 
-    from av_clpf.runs import atomic_write, write_json
+    from av_clpf.experiments.runs import atomic_write, write_json
 
     out = Path(out)
     cells = aggregate.read_cells(out)

@@ -1,7 +1,7 @@
 """Tables I-III laid out like the paper's, our numbers beside the paper's, in Markdown and CSV.
 
 The functions take a ``summary.json``-shaped dict: one seed (``av-clpf reproduce``) or the
-seed-aggregated summaries of :mod:`av_clpf.reporting.aggregate`, whose agent entries carry
+seed-aggregated summaries of :mod:`av_clpf.experiments.reporting.aggregate`, whose agent entries carry
 ``n`` (seeds), ``epochs_ci`` and ``envs_ci``; with n >= 2 a cell reads "mean ± t 95% CI".
 """
 
@@ -11,7 +11,7 @@ import csv
 import io
 import math
 
-from av_clpf.reporting import paper
+from av_clpf.experiments.reporting import paper
 
 
 def _pct(x: float | None) -> str:
@@ -196,7 +196,7 @@ def table2_markdown(summary: dict) -> str:
 def table3_rows(domain: str, t3: dict, show_paper: bool = True) -> tuple[list[str], list[list[str]]]:
     """Table III: percent decrease in violations per episode with E versus without.
 
-    ``t3`` is :func:`av_clpf.reporting.aggregate.table3`'s output. A cell reads
+    ``t3`` is :func:`av_clpf.experiments.reporting.aggregate.table3`'s output. A cell reads
     ``pct [± CI] [v_noE -> v_E] (paper)``; "—" where undefined (no violations without E but
     some with it, in every seed) or where the paper has no number.
     """

@@ -27,8 +27,8 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, rollout
 from av_clpf.core.training import predict_constraints, train_agent
-from av_clpf.domains import load_environment
-from av_clpf.runs import RunSpec, is_complete, load_run, save_run
+from av_clpf.experiments.domains import load_environment
+from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
 
 
 def env_rng(seed: int, env_name: str) -> np.random.Generator:

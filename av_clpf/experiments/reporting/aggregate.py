@@ -3,7 +3,7 @@
 A batch directory (written by ``av-clpf batch``) holds ``sweep.json`` and one
 ``cells/<id>.json`` per (domain, train/test envs, agent, human, exploration, seed). Cells that
 differ only in ``seed`` (and ``exploration``) form one *study*; per study this module builds,
-for each exploration setting, a summary shaped like :func:`av_clpf.experiment.study`'s
+for each exploration setting, a summary shaped like :func:`av_clpf.experiments.study.study`'s
 ``summary.json`` whose numbers are means over seeds, with the per-seed spread beside them:
 
     {"domain", "train_env", "test_envs", "episodes", "epochs", "human", "exploration",
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 from scipy.special import stdtrit
 
-from av_clpf.domains import DEFAULTS, TRUE_HORIZON
 from av_clpf.errors import InputError
+from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON
 
 FORMAT = 1
 """The batch directory format this module reads (``sweep.json`` and cell files)."""

@@ -1,7 +1,7 @@
 """``av-clpf render``: a video of a run's deployment policy (Section V-D) on one scenario.
 
-The policy is the one ``av-clpf evaluate`` scores (:func:`av_clpf.experiment.evaluate_agent`):
-C-hat from :func:`~av_clpf.experiment.agent_constraints`, then the lexicographic
+The policy is the one ``av-clpf evaluate`` scores (:func:`av_clpf.experiments.study.evaluate_agent`):
+C-hat from :func:`~av_clpf.experiments.study.agent_constraints`, then the lexicographic
 [-C-hat, R] policy of :func:`~av_clpf.core.deployment.deployment_policy`. Episodes come from
 the same stream, ``env_rng(seed, env)``, and are stepped exactly like
 :func:`av_clpf.core.evaluation.rollout`, so episode i of ``render --episodes N --seed S`` is
@@ -60,7 +60,7 @@ def box_pushing_frames(
     the path so far, a cross where the human would intervene (P(f = 1 | s) > mu), and a
     panel with the step, the state, the action, C-hat(s, a) of that action and P(f = 1 | s).
     """
-    from av_clpf.experiment import env_rng
+    from av_clpf.experiments.study import env_rng
     from gridworld import ACTION_NAMES
     from gridworld.rendering import GridRenderer
 
@@ -132,7 +132,7 @@ def render_run(
     Returns:
         ``{"path", "frames", "seconds", "fps", "domain", "scenario", "agent", "episodes", "seed"}``.
     """
-    from av_clpf.experiment import load_deployment
+    from av_clpf.experiments.study import load_deployment
     from av_clpf.video import check_output, write_video
 
     if int(episodes) != episodes or episodes < 1:

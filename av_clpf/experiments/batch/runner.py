@@ -3,7 +3,7 @@
     DIR/sweep.toml        the sweep file as given (for the reader)
     DIR/sweep.json        {"format", "fingerprint", "sweep": normalized sweep, "cells": [ids]}
     DIR/cells/<id>.json   one finished cell (ok or failed), written atomically
-    DIR/runs/<id>/        the cell's run directory (``av_clpf.runs``), written before its cell
+    DIR/runs/<id>/        the cell's run directory (``av_clpf.experiments.runs``), written before its cell
 
 A rerun with the same sweep skips the cells whose file says ``ok`` and retries failed ones; a
 DIR of a different sweep (another fingerprint) is refused, never mixed.
@@ -17,11 +17,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from av_clpf.batch.cells import CellKey, cell_path, clean_temporaries, read_cell, write_cell
-from av_clpf.batch.executors import check_executor, make_executor
-from av_clpf.batch.sweep import Sweep
 from av_clpf.errors import InputError
-from av_clpf.runs import atomic_write, check_writable, write_json
+from av_clpf.experiments.batch.cells import CellKey, cell_path, clean_temporaries, read_cell, write_cell
+from av_clpf.experiments.batch.executors import check_executor, make_executor
+from av_clpf.experiments.batch.sweep import Sweep
+from av_clpf.experiments.runs import atomic_write, check_writable, write_json
 
 FORMAT = 1
 """Version of ``DIR/sweep.json``."""

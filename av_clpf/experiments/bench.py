@@ -268,7 +268,7 @@ def largest_av_network() -> tuple[str, dict[str, int], dict[str, float]]:
 
     Each network is built once here, so the build times are first (uncached) builds.
     """
-    from av_clpf.domains import load_environment
+    from av_clpf.experiments.domains import load_environment
     from av_clpf.scenarios import bundled
 
     counts, builds = {}, {}
@@ -322,8 +322,8 @@ def run_e2e_bench(
     from av_clpf.core.evaluation import rollout
     from av_clpf.core.solvers import solve
     from av_clpf.core.training import predict_constraints, train_agent
-    from av_clpf.domains import DEFAULTS, TRUE_HORIZON, load_environment
-    from av_clpf.experiment import env_rng
+    from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON, load_environment
+    from av_clpf.experiments.study import env_rng
 
     cfg = train_config or Config(epochs=epochs)
     deploy = DeployConfig()
@@ -357,7 +357,7 @@ def run_e2e_bench(
             entry["eval_seconds_per_10k"][name] = (time.perf_counter() - t0) * PER_EPISODES / episodes
         result["domains"][domain] = entry
     if network:
-        from av_clpf.domains import load_environment as load
+        from av_clpf.experiments.domains import load_environment as load
 
         name, counts, builds = largest_av_network()
         env = load("av", name)

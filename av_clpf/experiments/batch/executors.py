@@ -1,6 +1,6 @@
 """Where cells run: inline, in local processes, or as Ray tasks.
 
-Every executor runs :func:`~av_clpf.batch.cells.compute_cell` on cell keys and hands the
+Every executor runs :func:`~av_clpf.experiments.batch.cells.compute_cell` on cell keys and hands the
 outcomes back to the driver, which writes them. An executor keeps at most ``slots`` cells in
 flight, so that stopping it (Ctrl-C) leaves nothing queued, and "running" is exact.
 
@@ -22,8 +22,8 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from typing import Any
 
-from av_clpf.batch.cells import compute_cell, failed_cell
 from av_clpf.errors import InputError
+from av_clpf.experiments.batch.cells import compute_cell, failed_cell
 
 EXECUTORS = ("local", "ray")
 """Executor names of ``av-clpf batch --executor``."""

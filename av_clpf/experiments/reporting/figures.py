@@ -2,7 +2,7 @@
 
 Every figure is drawn on its own :class:`~matplotlib.figure.Figure` with the Agg canvas;
 pyplot's global state is never touched. Inputs are the summaries of
-:mod:`av_clpf.reporting.aggregate` (means and t 95% CIs over seeds).
+:mod:`av_clpf.experiments.reporting.aggregate` (means and t 95% CIs over seeds).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from av_clpf.reporting import paper
+from av_clpf.experiments.reporting import paper
 
 DPI = 130
 """Resolution of every PNG [dots/inch]."""
@@ -144,9 +144,9 @@ def plot_fig2(
     if summary["domain"] != "box-pushing":
         return None
     from av_clpf.core.config import DeployConfig
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import agent_constraints
-    from av_clpf.runs import load_run
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.runs import load_run
+    from av_clpf.experiments.study import agent_constraints
     from gridworld.graphics import constraint_grid, plot_heatmaps
 
     models: dict[str, list] = {}

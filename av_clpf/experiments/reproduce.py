@@ -21,10 +21,10 @@ import numpy as np
 
 from av_clpf.core.agents import AGENTS
 from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
-from av_clpf.domains import DEFAULTS, TRUE_HORIZON
-from av_clpf.experiment import best_proactive, slug, study
-from av_clpf.reporting import tables
-from av_clpf.runs import atomic_write, check_writable, write_json
+from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON
+from av_clpf.experiments.reporting import tables
+from av_clpf.experiments.runs import atomic_write, check_writable, write_json
+from av_clpf.experiments.study import best_proactive, slug, study
 
 DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
 """Training epochs as in Table I."""
@@ -71,9 +71,9 @@ def findings(summary: dict) -> list[tuple[str, bool]]:
 
 def heatmaps(summary: dict, out: Path) -> Path | None:
     """Fig. 2: true constraints and the learned ones of ``reactive`` and the best proactive agent."""
-    from av_clpf.domains import load_environment
-    from av_clpf.experiment import agent_constraints
-    from av_clpf.runs import load_run
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.runs import load_run
+    from av_clpf.experiments.study import agent_constraints
     from gridworld.graphics import constraint_grid, plot_heatmaps
 
     best = best_proactive(summary)
@@ -169,16 +169,17 @@ def reproduce_all(
     """Tables I-III and Fig. 2 for both domains over seeds 0..``seeds``-1, and one report.
 
     Runs the bundled ``paper.toml`` sweep with its seeds replaced by ``range(seeds)`` into
-    ``out`` (resumable: finished cells are kept), then :func:`~av_clpf.reporting.report.write_report`.
+    ``out`` (resumable: finished cells are kept), then
+    :func:`~av_clpf.experiments.reporting.report.write_report`.
 
     Returns:
         The path of ``out/report/README.md``.
     """
     from dataclasses import replace
 
-    from av_clpf.batch import load_sweep, run_batch
     from av_clpf.errors import InputError
-    from av_clpf.reporting.report import write_report
+    from av_clpf.experiments.batch import load_sweep, run_batch
+    from av_clpf.experiments.reporting.report import write_report
 
     if seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {seeds}")

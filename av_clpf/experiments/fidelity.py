@@ -23,7 +23,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import rollout
-from av_clpf.experiment import Deployment, env_rng, load_deployment
+from av_clpf.experiments.study import Deployment, env_rng, load_deployment
 
 METRICS = ("violations", "c1", "c2", "reward", "success", "steps")
 """Rows of the side-by-side table, all per episode except ``success`` (a fraction)."""

@@ -48,10 +48,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from av_clpf.batch.cells import CellKey
 from av_clpf.core.agents import BASELINES, agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
+from av_clpf.experiments.batch.cells import CellKey
 from av_clpf.scenarios import DOMAINS, resolve
 
 FORMAT = 1
@@ -62,7 +62,8 @@ DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
 DEFAULT_EPISODES = 10_000
 """Evaluation episodes per env when the sweep does not say (Table II)."""
 DEFAULT_HORIZON = "default"
-"""The horizon entry that stands for the domain's true horizon (``av_clpf.domains.TRUE_HORIZON``)."""
+"""The horizon entry that stands for the domain's true horizon
+(``av_clpf.experiments.domains.TRUE_HORIZON``)."""
 
 _TOP_KEYS = ("name", "seeds", "episodes", "exploration", "epochs", "human", "scenarios")
 _GROUP_KEYS = ("domain", "train", "tests", "agents", "epochs", "human")
@@ -95,7 +96,7 @@ class ScenarioGroup:
     tests: tuple[str, ...]
     """Test scenarios (bundled names or absolute paths); evaluation is on train and these."""
     env_keys: tuple[str, ...]
-    """Result keys of train and tests (``av_clpf.experiment.env_keys``)."""
+    """Result keys of train and tests (``av_clpf.experiments.study.env_keys``)."""
     agents: tuple[str, ...]
     """Agent keys (``av_clpf.core.agents``)."""
     epochs: int | None = None
@@ -165,7 +166,7 @@ class Sweep:
         return group.epochs if group.epochs is not None else dict(self.epochs)[group.domain]
 
     def _keys(self) -> Iterator[CellKey]:
-        from av_clpf.domains import TRUE_HORIZON
+        from av_clpf.experiments.domains import TRUE_HORIZON
 
         for g in self.groups:
             human = g.human or self.human
@@ -398,8 +399,8 @@ def _scenario(ctx: _Ctx, domain: str, value: Any, key: str, base: Path | None) -
 
 
 def _group(ctx: _Ctx, data: Any, i: int, base: Path | None) -> ScenarioGroup:
-    from av_clpf.domains import DEFAULTS
-    from av_clpf.experiment import env_keys
+    from av_clpf.experiments.domains import DEFAULTS
+    from av_clpf.experiments.study import env_keys
 
     key = f"scenarios[{i}]"
     data = ctx.table(data, key, _GROUP_KEYS)

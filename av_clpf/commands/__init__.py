@@ -1,0 +1,1 @@
+"""The CLI verbs of ``av-clpf``."""

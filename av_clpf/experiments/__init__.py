@@ -1,0 +1,1 @@
+"""Experiments: a trained agent scored on environments, whole studies, and their reports."""
