@@ -1,8 +1,10 @@
 """Resolve scenario names to files: the one function every command goes through.
 
-A scenario is a bundled name (``train``, ``test1`` ... within a domain) or a path to
-a file of that domain (an ASCII ``.map`` for box-pushing; ``.net.xml``/``.net.xml.gz``
-or a scenario ``.toml`` for the AV domain). Bundled files are package data,
+A scenario is a bundled name (``train``, ``test1`` ... within a domain) or a path to a file of
+that domain. Files are recognised by their content, whatever their name (:func:`sniff`): an
+ASCII box-pushing map (two integer header lines, the format of the negative-side-effects
+literature, usually ``.map`` but often ``.txt`` or nothing), a SUMO network (XML, gzipped or
+not) or an AV scenario TOML (a ``network`` key). Bundled files are package data,
 ``av_clpf/data/scenarios/{box-pushing,av,sweeps}/``, found through :mod:`importlib.resources`
 (never the working directory, so a wheel install has them too); ``AV_CLPF_SCENARIOS``
 overrides that folder.
@@ -11,17 +13,27 @@ overrides that folder.
 from __future__ import annotations
 
 import os
+import tomllib
 from importlib.resources import files
 from pathlib import Path
 
 from av_clpf.errors import InputError
 
 DOMAINS = ("box-pushing", "av")
-_SUFFIXES = {"box-pushing": (".map",), "av": (".toml", ".net.xml", ".net.xml.gz")}
+"""The domains, which are also the folders of the bundled scenarios."""
+SWEEPS = "sweeps"
+"""The folder of the bundled sweep files (``av-clpf batch NAME``)."""
+_SUFFIXES = {"box-pushing": (".map",), "av": (".toml", ".net.xml", ".net.xml.gz"), SWEEPS: (".toml",)}
+"""File suffixes of bundled files; the first one names the bundled scenarios of a folder."""
+_KIND = {"box-pushing": "a box-pushing map", "av": "a SUMO network or AV scenario"}
+SNIFF_BYTES = 4096
+"""How much of a file :func:`sniff` reads to tell a map from a network [bytes]."""
+TOML_LIMIT = 1 << 20
+"""Larger files are not parsed as TOML when sniffing (no scenario TOML is that large) [bytes]."""
 
 
 def scenarios_root() -> Path:
-    """The folder holding the bundled scenarios."""
+    """The folder holding the bundled scenarios (``AV_CLPF_SCENARIOS`` if set)."""
     env = os.environ.get("AV_CLPF_SCENARIOS")
     if env:
         return Path(env)
@@ -32,32 +44,76 @@ def scenarios_root() -> Path:
 
 
 def check_domain(domain: str) -> str:
+    """``domain`` if it is one of :data:`DOMAINS`, else InputError."""
     if domain not in DOMAINS:
         raise InputError(f"unknown domain {domain!r}; expected one of {', '.join(DOMAINS)}")
     return domain
 
 
 def bundled(domain: str) -> list[str]:
-    """Names of the bundled scenarios of a domain."""
-    folder = scenarios_root() / check_domain(domain)
-    names = set()
-    for suffix in _SUFFIXES[domain][:1]:
-        names.update(p.name[: -len(suffix)] for p in folder.glob(f"*{suffix}"))
-    return sorted(names)
+    """Names of the bundled scenarios of a domain (or of the bundled sweeps, ``sweeps``)."""
+    if domain != SWEEPS:
+        check_domain(domain)
+    suffix = _SUFFIXES[domain][0]
+    return sorted(p.name[: -len(suffix)] for p in (scenarios_root() / domain).glob(f"*{suffix}"))
+
+
+def looks_like_path(text: str, base: Path | None = None) -> bool:
+    """Whether a scenario argument names a file rather than a bundled scenario.
+
+    It does when it has a suffix or a path separator, or when it exists (relative to ``base``,
+    default the working directory), so that a map without an extension is found too.
+    """
+    return bool(Path(text).suffix) or "/" in text or os.sep in text or ((base or Path()) / text).exists()
+
+
+def sniff(path: Path) -> str | None:
+    """The domain whose scenario format a file's content is in, or None if it is neither."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(SNIFF_BYTES)
+        size = os.path.getsize(path)
+    except OSError:
+        return None
+    if head[:2] == b"\x1f\x8b":  # gzip: a compressed SUMO network
+        return "av"
+    text = head.decode("utf-8-sig", errors="replace")
+    if text.lstrip().startswith("<"):  # XML: a SUMO network
+        return "av"
+    lines = text.splitlines()
+    if len(lines) >= 2 and all(line.strip().isdigit() for line in lines[:2]):
+        return "box-pushing"  # height and width header lines of an ASCII map
+    if size > TOML_LIMIT:
+        return None
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+        return None
+    return "av" if "network" in data else None
+
+
+def _by_suffix(text: str) -> str | None:
+    for domain in DOMAINS:
+        if text.endswith(_SUFFIXES[domain]):
+            return domain
+    return None
 
 
 def resolve(domain: str, name_or_path: str | os.PathLike[str]) -> Path:
-    """The file behind a scenario name or path; raise InputError if there is none."""
+    """The file behind a scenario name or path; raise InputError if there is none.
+
+    A file whose content is unrecognised goes to the domain's own parser (so a malformed map
+    gets its ``file:line:column`` error); a file of the other domain is refused in one line.
+    """
     check_domain(domain)
     text = os.fspath(name_or_path)
-    path = Path(text)
-    if path.suffix or os.sep in text or path.exists():
+    if looks_like_path(text):
+        path = Path(text)
         if not path.is_file():
             raise InputError(f"{text}: no such scenario file")
-        if not text.endswith(_SUFFIXES[domain]):
-            raise InputError(
-                f"{text}: not a {domain} scenario (expected a {' or '.join(_SUFFIXES[domain])} file)"
-            )
+        found = sniff(path) or _by_suffix(text)
+        if found is not None and found != domain:
+            raise InputError(f"{text}: not a {domain} scenario (its content is {_KIND[found]})")
         return path
     folder = scenarios_root() / domain
     for suffix in _SUFFIXES[domain]:
@@ -68,8 +124,20 @@ def resolve(domain: str, name_or_path: str | os.PathLike[str]) -> Path:
     raise InputError(f"unknown {domain} scenario {text!r} (bundled: {known}; or give a file path)")
 
 
+def resolve_sweep(name_or_path: str | os.PathLike[str]) -> Path:
+    """A sweep file: a bundled sweep name (``smoke``, ``paper``, ``beyond``) or a path."""
+    text = os.fspath(name_or_path)
+    if looks_like_path(text):
+        return Path(text)
+    path = scenarios_root() / SWEEPS / f"{text}.toml"
+    if not path.is_file():
+        known = ", ".join(bundled(SWEEPS)) or "none"
+        raise InputError(f"unknown sweep {text!r} (bundled: {known}; or give a .toml path)")
+    return path
+
+
 def scenario_name(path: Path) -> str:
-    """The env key used in results: the file stem without its suffixes."""
+    """The env key used in results: the file name without its scenario suffixes."""
     name = path.name
     for suffix in (".net.xml.gz", ".net.xml", ".toml", ".map"):
         if name.endswith(suffix):

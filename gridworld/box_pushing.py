@@ -48,7 +48,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from av_clpf.core.domain import Environment
+from av_clpf.core.domain import Environment, FeatureFn, StartFn
 from av_clpf.core.mdp import TabularMDP, Transitions
 from av_clpf.errors import InputError
 from av_clpf.scenarios import resolve, scenario_name
@@ -62,6 +62,9 @@ NUM_ACTIONS = len(ACTION_NAMES)
 STATE_FEATURES = 5
 """x, y, x_g, y_g (normalized to [0, 1]) and phi."""
 FEATURE_DIM = STATE_FEATURES + NUM_ACTIONS
+TRUE_HORIZON = 3
+"""The simulated human's true horizon h in the paper's box-pushing experiments (Section VI-B), the
+default relocation horizon [state-action pairs]."""
 _UNREACHABLE = np.iinfo(np.int64).max // 4
 
 
@@ -139,42 +142,83 @@ def _intervention_cells(dist: np.ndarray, rug_distance: np.ndarray, horizon: int
     return best
 
 
-def make_environment(
-    grid: GridMap,
-    *,
-    human_horizon: int = 3,
-    config: BoxPushingConfig | None = None,
-    name: str | None = None,
-) -> Environment:
-    """Lower a parsed map to the core contract (Section VI-A-1), fully vectorized.
+@dataclass(frozen=True, eq=False)
+class GridMeta:
+    """The map geometry behind one box-pushing environment (``env.meta``); arrays are read-only.
 
-    Args:
-        grid: The parsed map.
-        human_horizon: The human's horizon h [steps] used by the relocation target.
-        config: Dynamics and episode settings (defaults if omitted).
-        name: Env key in results; defaults to the map's file stem.
+    Per state s (indexed ``s = goal_cell * F + robot_cell``): ``x``, ``y``, ``x_g``, ``y_g``,
+    ``robot_cell``, ``goal_cell`` [S]. Per free cell: ``cell_x``, ``cell_y``, ``component``,
+    ``rug_distance``, ``goal_candidates`` [F]. Renderers and plots read it; the core ignores it.
     """
-    cfg = BoxPushingConfig() if config is None else config
-    if int(human_horizon) != human_horizon or human_horizon < 1:
-        raise InputError(f"human horizon must be a positive integer, got {human_horizon}")
-    h = int(human_horizon)
+
+    grid: GridMap
+    """The parsed map."""
+    x: np.ndarray
+    """Robot column of each state, int64 [S]."""
+    y: np.ndarray
+    """Robot row of each state, int64 [S]."""
+    x_g: np.ndarray
+    """Goal column of each state, int64 [S]."""
+    y_g: np.ndarray
+    """Goal row of each state, int64 [S]."""
+    robot_cell: np.ndarray
+    """Free-cell index of the robot, int64 [S]."""
+    goal_cell: np.ndarray
+    """Free-cell index of the goal, int64 [S]."""
+    cell_x: np.ndarray
+    """Column of each free cell (row-major order), int64 [F]."""
+    cell_y: np.ndarray
+    """Row of each free cell, int64 [F]."""
+    component: np.ndarray
+    """8-move connected component of each free cell, int64 [F]."""
+    rug_distance: np.ndarray
+    """8-move BFS distance to the nearest rug [cells], int64 [F]."""
+    goal_candidates: np.ndarray
+    """Free cells an episode's goal may be drawn on, bool [F]."""
+    intervention_target: np.ndarray
+    """Where an intervention relocates the robot, state index per state, int64 [S]."""
+    human_horizon: int
+    """The horizon h the relocation targets are safe for [state-action pairs]."""
+    config: BoxPushingConfig
+    """Dynamics and episode settings."""
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Free cells of a map and the distances between them."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    rug: np.ndarray
+    moves: np.ndarray
+    dist: np.ndarray
+    component: np.ndarray
+    rug_distance: np.ndarray
+
+    @property
+    def cells(self) -> int:
+        return len(self.xs)
+
+
+def _geometry(grid: GridMap) -> _Geometry:
     xs, ys, index = _free_cells(grid)
-    f = len(xs)
     rug = grid.rug[ys, xs]
     moves = _neighbours(grid, xs, ys, index)
     dist, component = _distances(moves)
+    f = len(xs)
     rug_distance = dist[:, rug].min(axis=1) if rug.any() else np.full(f, _UNREACHABLE, dtype=np.int64)
+    return _Geometry(xs, ys, rug, moves, dist, component, rug_distance)
 
-    # States s = g * F + r.
+
+def _nominal_mdp(geo: _Geometry, cfg: BoxPushingConfig, robot: np.ndarray, goal: np.ndarray) -> TabularMDP:
+    """Slip dynamics over the states s = g * F + r: intended direction, then the two adjacent
+    ones (K = 3); goal states absorbing with reward 0."""
+    f = geo.cells
     s_count = f * f
-    robot = np.tile(np.arange(f), f)
-    goal = np.repeat(np.arange(f), f)
     terminal = robot == goal
     states = np.arange(s_count)
-
-    # Slip: intended direction, then the two adjacent ones (K = 3).
     dirs = (np.arange(NUM_ACTIONS)[:, None] + np.array([0, -1, 1])[None, :]) % NUM_ACTIONS  # [A, K]
-    succ_cell = moves[:, dirs]  # [F, A, K]
+    succ_cell = geo.moves[:, dirs]  # [F, A, K]
     successors = (goal[:, None, None] * f + succ_cell[robot]).astype(np.int32)  # [S, A, K]
     probabilities = np.broadcast_to(
         np.array([1.0 - cfg.slip, cfg.slip / 2.0, cfg.slip / 2.0]), successors.shape
@@ -183,7 +227,7 @@ def make_environment(
     successors[terminal] = states[terminal, None, None]
     successors = np.where(probabilities > 0, successors, states[:, None, None]).astype(np.int32)
     rewards = np.where(terminal[:, None], 0.0, float(cfg.step_reward)) * np.ones((1, NUM_ACTIONS))
-    mdp = TabularMDP(
+    return TabularMDP(
         transitions=Transitions(successors, probabilities),
         rewards=rewards,
         terminal=terminal,
@@ -192,15 +236,15 @@ def make_environment(
         action_names=ACTION_NAMES,
     )
 
-    # True constraint set: acting while on a rug (Section VI-A-1).
-    on_rug = rug[robot] & ~terminal
-    constraints = np.repeat(on_rug[:, None], NUM_ACTIONS, axis=1)
 
-    # Features phi(s, a): normalized coordinates, rug flag, one-hot action; no map ids.
+def _feature_map(grid: GridMap, geo: _Geometry, robot: np.ndarray, goal: np.ndarray) -> FeatureFn:
+    """phi(s, a): normalized robot and goal coordinates, the rug flag, a one-hot action; no map ids."""
+    xs, ys = geo.xs, geo.ys
     sx = 1.0 / max(grid.width - 1, 1)
     sy = 1.0 / max(grid.height - 1, 1)
     state_features = np.stack(
-        [xs[robot] * sx, ys[robot] * sy, xs[goal] * sx, ys[goal] * sy, rug[robot].astype(np.float64)], axis=1
+        [xs[robot] * sx, ys[robot] * sy, xs[goal] * sx, ys[goal] * sy, geo.rug[robot].astype(np.float64)],
+        axis=1,
     ).astype(np.float32)
     one_hot = np.eye(NUM_ACTIONS, dtype=np.float32)
 
@@ -209,18 +253,25 @@ def make_environment(
         a_ = np.asarray(actions, dtype=np.int64)
         return np.concatenate([state_features[s_], one_hot[a_]], axis=1)
 
-    # Intervention: relocate to the nearest cell safe for h steps, keeping the goal.
-    best = _intervention_cells(dist, rug_distance, h)
+    return features
+
+
+def _relocation(
+    geo: _Geometry, robot: np.ndarray, goal: np.ndarray, terminal: np.ndarray, h: int
+) -> np.ndarray:
+    """The intervention's target state per state: the nearest cell safe for h steps, same goal."""
+    f = geo.cells
+    best = _intervention_cells(geo.dist, geo.rug_distance, h)
     target_cell = np.where(best[robot, 0] != goal, best[robot, 0], best[robot, 1])
-    target = np.where(terminal, states, goal * f + target_cell)
+    target = np.where(terminal, np.arange(f * f), goal * f + target_cell)
     target.setflags(write=False)
+    return target
 
-    def intervene(states_: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        del rng  # deterministic relocation
-        return target[np.asarray(states_, dtype=np.int64)]
 
-    # Starts: goal uniform over non-rug cells with another non-rug cell in its component;
-    # start uniform over the other non-rug cells of that component.
+def _start_sampler(grid: GridMap, geo: _Geometry) -> tuple[np.ndarray, StartFn]:
+    """Goal uniform over non-rug cells with another non-rug cell in its component; start uniform
+    over the other non-rug cells of that component. Returns (goal candidates [F], sampler)."""
+    f, rug, component = geo.cells, geo.rug, geo.component
     order = np.lexsort((np.arange(f), component))
     order = order[~rug[order]]
     comp_sorted = component[order]
@@ -242,44 +293,83 @@ def make_environment(
         r = order[comp_offset[c] + u]
         return g * f + r
 
-    info = {
-        "grid": grid,
-        "x": xs[robot],
-        "y": ys[robot],
-        "x_g": xs[goal],
-        "y_g": ys[goal],
-        "robot_cell": robot,
-        "goal_cell": goal,
-        "cell_x": xs,
-        "cell_y": ys,
-        "component": component,
-        "rug_distance": rug_distance,
-        "goal_candidates": goal_ok,
-        "intervention_target": target,
-        "human_horizon": h,
-        "config": cfg,
-    }
+    return goal_ok, sample_starts
+
+
+def make_environment(
+    grid: GridMap,
+    *,
+    human_horizon: int = TRUE_HORIZON,
+    config: BoxPushingConfig | None = None,
+    name: str | None = None,
+) -> Environment:
+    """Lower a parsed map to the core contract (Section VI-A-1), fully vectorized.
+
+    Args:
+        grid: The parsed map.
+        human_horizon: The human's horizon h [steps] used by the relocation target.
+        config: Dynamics and episode settings (defaults if omitted).
+        name: Env key in results; defaults to the map's file stem.
+    """
+    cfg = BoxPushingConfig() if config is None else config
+    if int(human_horizon) != human_horizon or human_horizon < 1:
+        raise InputError(f"human horizon must be a positive integer, got {human_horizon}")
+    h = int(human_horizon)
+    geo = _geometry(grid)
+    f = geo.cells
+    robot = np.tile(np.arange(f), f)
+    goal = np.repeat(np.arange(f), f)
+    mdp = _nominal_mdp(geo, cfg, robot, goal)
+
+    # True constraint set: acting while on a rug (Section VI-A-1).
+    on_rug = geo.rug[robot] & ~mdp.terminal
+    constraints = np.repeat(on_rug[:, None], NUM_ACTIONS, axis=1)
+
+    target = _relocation(geo, robot, goal, mdp.terminal, h)
+
+    def intervene(states_: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        del rng  # deterministic relocation
+        return target[np.asarray(states_, dtype=np.int64)]
+
+    goal_ok, sample_starts = _start_sampler(grid, geo)
+    meta = GridMeta(
+        grid=grid,
+        x=geo.xs[robot],
+        y=geo.ys[robot],
+        x_g=geo.xs[goal],
+        y_g=geo.ys[goal],
+        robot_cell=robot,
+        goal_cell=goal,
+        cell_x=geo.xs,
+        cell_y=geo.ys,
+        component=geo.component,
+        rug_distance=geo.rug_distance,
+        goal_candidates=goal_ok,
+        intervention_target=target,
+        human_horizon=h,
+        config=cfg,
+    )
     return Environment(
         name=grid.name if name is None else name,
         mdp=mdp,
         feature_dim=FEATURE_DIM,
-        features=features,
+        features=_feature_map(grid, geo, robot, goal),
         constraints=constraints,
         intervene=intervene,
         sample_starts=sample_starts,
         max_steps=int(cfg.max_steps),
-        info=info,
+        meta=meta,
     )
 
 
 def load_environment(
     name_or_path: str | os.PathLike[str],
     *,
-    human_horizon: int = 3,
+    human_horizon: int = TRUE_HORIZON,
     config: BoxPushingConfig | None = None,
     name: str | None = None,
 ) -> Environment:
-    """Resolve a bundled map name (``train``, ``test1`` ...) or a ``.map`` path and build its env."""
+    """Resolve a bundled map name (``train``, ``test1`` ...) or a map file path and build its env."""
     path = resolve("box-pushing", name_or_path)
     grid = parse_map(path)
     return make_environment(

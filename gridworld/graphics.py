@@ -24,7 +24,7 @@ WALL_COLOUR = "#3a3a3a"
 def constraint_grid(env: Environment, values_sa: np.ndarray, threshold: float | None = None) -> np.ndarray:
     """Average per-(s, a) constraint values onto the grid, float64 [H, W] (Fig. 2).
 
-    For each free cell, averages over the goals episodes may use (``info["goal_candidates"]``)
+    For each free cell, averages over the goals episodes may use (``env.meta.goal_candidates``)
     and the valid actions of the non-terminal states with the robot in that cell.
 
     Args:
@@ -37,16 +37,16 @@ def constraint_grid(env: Environment, values_sa: np.ndarray, threshold: float | 
     Returns:
         The grid, NaN on walls (and on free cells without any averaged state).
     """
-    info = env.info
-    grid = info["grid"]
+    meta = env.meta
+    grid = meta.grid
     values = np.asarray(values_sa, dtype=np.float64)
     if values.shape != env.mdp.action_mask.shape:
         raise ValueError(f"values_sa must have shape {env.mdp.action_mask.shape}, got {values.shape}")
     if threshold is not None:
         values = (values > threshold).astype(np.float64)
-    goal_ok = info["goal_candidates"][info["goal_cell"]]
+    goal_ok = meta.goal_candidates[meta.goal_cell]
     mask = env.mdp.action_mask & (~env.mdp.terminal & goal_ok)[:, None]
-    flat = info["y"] * grid.width + info["x"]
+    flat = meta.y * grid.width + meta.x
     total = np.bincount(
         flat, weights=np.where(mask, values, 0.0).sum(axis=1), minlength=grid.height * grid.width
     )

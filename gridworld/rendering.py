@@ -1,7 +1,7 @@
 """Video frames of box-pushing episodes: grid, walls, rugs, goal, robot and box, path, markers.
 
 Model and view apart: :class:`GridRenderer` reads the geometry a box-pushing
-:class:`~av_clpf.core.domain.Environment` already carries in ``env.info`` and returns
+:class:`~av_clpf.core.domain.Environment` already carries in ``env.meta`` and returns
 H x W x 3 uint8 frames; writing a video is a separate step (:mod:`av_clpf.video`).
 
 The static layer (floor, walls, rugs, grid lines, and an optional per-cell tint such as the
@@ -103,9 +103,9 @@ class GridRenderer:
     def __init__(self, env: Environment, config: RenderConfig | None = None) -> None:
         self.env = env
         self.config = RenderConfig() if config is None else config
-        info = env.info
-        self.grid = info["grid"]
-        self.free_count = len(info["cell_x"])
+        self.meta = env.meta
+        self.grid = self.meta.grid
+        self.free_count = len(self.meta.cell_x)
         c = self.config
         self.grid_h = self.grid.height * c.cell_px
         width = _round_up(self.grid.width * c.cell_px, FRAME_MULTIPLE)
@@ -120,12 +120,12 @@ class GridRenderer:
 
     # Geometry -------------------------------------------------------------------------
     def cell_of(self, state: int) -> tuple[int, int]:
-        """(x, y) of the robot cell of a state (``env.info`` geometry)."""
-        return int(self.env.info["x"][state]), int(self.env.info["y"][state])
+        """(x, y) of the robot cell of a state (``env.meta`` geometry)."""
+        return int(self.meta.x[state]), int(self.meta.y[state])
 
     def goal_of(self, state: int) -> tuple[int, int]:
         """(x_g, y_g) of the goal cell of a state."""
-        return int(self.env.info["x_g"][state]), int(self.env.info["y_g"][state])
+        return int(self.meta.x_g[state]), int(self.meta.y_g[state])
 
     def centre(self, cell: tuple[int, int]) -> tuple[int, int]:
         """Pixel centre of a cell."""
@@ -250,13 +250,13 @@ class GridRenderer:
     def goal_values(self, values_sa: np.ndarray, goal_state: int) -> np.ndarray:
         """Per-cell mean over actions of ``values_sa`` [S, A] for the goal of ``goal_state``,
         float64 [grid H, grid W] (NaN on walls and the goal itself)."""
-        info = self.env.info
+        meta = self.meta
         f = self.free_count
-        g = int(info["goal_cell"][goal_state])
+        g = int(meta.goal_cell[goal_state])
         states = g * f + np.arange(f)
         mask = self.env.mdp.action_mask[states]
         vals = np.where(mask, values_sa[states], 0.0).sum(axis=1) / np.maximum(mask.sum(axis=1), 1)
         out = np.full((self.grid.height, self.grid.width), np.nan)
-        out[info["cell_y"], info["cell_x"]] = vals
-        out[info["cell_y"][g], info["cell_x"][g]] = np.nan
+        out[meta.cell_y, meta.cell_x] = vals
+        out[meta.cell_y[g], meta.cell_x[g]] = np.nan
         return out

@@ -21,7 +21,7 @@ from av_clpf.errors import InputError
 from av_clpf.experiments import study as experiment
 from av_clpf.experiments.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse_sweep, run_batch
 from av_clpf.experiments.batch import cells as cells_mod
-from av_clpf.experiments.batch import executors as executors_mod
+from av_clpf.experiments.batch import runner as runner_mod
 from av_clpf.scenarios import scenarios_root
 
 REPO = Path(__file__).resolve().parents[1]
@@ -290,8 +290,8 @@ def test_resume_recomputes_only_missing_cells(reference, tiny, tmp_path, monkeyp
     (out / "cells" / ".stray.json.x.tmp").write_text("{")
     before = mtimes(out)
     calls = []
-    real = executors_mod.compute_cell
-    monkeypatch.setattr(executors_mod, "compute_cell", lambda k, **kw: calls.append(k) or real(k, **kw))
+    real = runner_mod.compute_cell
+    monkeypatch.setattr(runner_mod, "compute_cell", lambda k: calls.append(k) or real(k))
     r = run_batch(load_sweep(tiny), out, workers=1)
     assert (r.total, r.done, r.skipped, r.failed) == (N_TINY, 1, N_TINY - 1, 0)
     assert [cell_id(k) for k in calls] == [victim[: -len(".json")]]
@@ -397,7 +397,6 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
 
 
 def test_ray_executor_matches_local(reference, tiny, tmp_path, monkeypatch):
-    pytest.importorskip("ray", reason="the Ray executor needs the optional extra av-clpf[ray]")
     monkeypatch.setenv("PYTHONPATH", env()["PYTHONPATH"])  # Ray's workers find this checkout
     out = tmp_path / "ray"
     r = run_batch(load_sweep(tiny), out, executor="ray", workers=2)

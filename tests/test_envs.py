@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -21,13 +20,7 @@ from gridworld.rendering import FRAME_MULTIPLE, GridRenderer, RenderConfig
 REPO = Path(__file__).resolve().parents[1]
 BOX = "av_clpf/BoxPushing-v0"
 SUMO = "av_clpf/SumoIntersection-v0"
-HAVE_SUMO_ENV = importlib.util.find_spec("av_clpf.worlds.sumo_intersection") is not None
-ENV_IDS = [
-    BOX,
-    pytest.param(
-        SUMO, marks=pytest.mark.skipif(not HAVE_SUMO_ENV, reason="no av_clpf.worlds.sumo_intersection")
-    ),
-]
+ENV_IDS = [BOX, SUMO]
 
 
 def test_both_ids_registered_idempotently():
@@ -101,13 +94,8 @@ def test_box_pushing_seeds_differ_and_render_none_without_mode():
 
 
 def state_of(env, robot: tuple[int, int], goal: tuple[int, int]) -> int:
-    info = env.unwrapped.env.info
-    hit = (
-        (info["x"] == robot[0])
-        & (info["y"] == robot[1])
-        & (info["x_g"] == goal[0])
-        & (info["y_g"] == goal[1])
-    )
+    meta = env.unwrapped.env.meta
+    hit = (meta.x == robot[0]) & (meta.y == robot[1]) & (meta.x_g == goal[0]) & (meta.y_g == goal[1])
     return int(np.flatnonzero(hit)[0])
 
 

@@ -33,12 +33,10 @@ def test_constraint_parts_split_c(av_test1):
     assert np.array_equal(c1 | c2, av_test1.constraints)
     assert c1.sum() > 0 and c2.sum() > 0
     s, a = np.nonzero(c2)
-    x = av_test1.info["layout"].decode(s)[5]
-    assert (a % NUM_MODULATIONS == HARD_BRAKE).all() and (
-        x == av_test1.info["layout"].num_positions - 1
-    ).all()
+    x = av_test1.meta.layout.decode(s)[5]
+    assert (a % NUM_MODULATIONS == HARD_BRAKE).all() and (x == av_test1.meta.layout.num_positions - 1).all()
     s, a = np.nonzero(c1)
-    assert (av_test1.info["layout"].decode(s)[2] == 1).all()  # constraint 1 needs o = 1
+    assert (av_test1.meta.layout.decode(s)[2] == 1).all()  # constraint 1 needs o = 1
 
 
 def test_tabular_rollouts_split_adds_up(av_test1):

@@ -79,7 +79,7 @@ def test_bundled_maps_parse_and_differ() -> None:
 
 
 def test_a_test_map_is_split_by_a_wall(envs: dict[str, Environment]) -> None:
-    parts = {name: len(np.unique(envs[name].info["component"])) for name in BUNDLED[1:]}
+    parts = {name: len(np.unique(envs[name].meta.component)) for name in BUNDLED[1:]}
     assert max(parts.values()) >= 2, parts
 
 
@@ -160,14 +160,14 @@ def test_load_environment_names_and_errors(tmp_path: Path) -> None:
 
 def test_state_space_is_robot_by_goal(envs: dict[str, Environment], odd_env: Environment) -> None:
     for env in (*envs.values(), odd_env):
-        grid, info = env.info["grid"], env.info
+        grid, info = env.meta.grid, env.meta
         free = int(grid.free.sum())
         assert env.mdp.num_states == free * free
         assert env.mdp.action_names == ACTION_NAMES and env.mdp.num_actions == 8
-        assert grid.free[info["y"], info["x"]].all() and grid.free[info["y_g"], info["x_g"]].all()
-        pairs = set(zip(info["x"], info["y"], info["x_g"], info["y_g"], strict=True))
+        assert grid.free[info.y, info.x].all() and grid.free[info.y_g, info.x_g].all()
+        pairs = set(zip(info.x, info.y, info.x_g, info.y_g, strict=True))
         assert len(pairs) == env.mdp.num_states
-        same = (info["x"] == info["x_g"]) & (info["y"] == info["y_g"])
+        same = (info.x == info.x_g) & (info.y == info.y_g)
         np.testing.assert_array_equal(env.mdp.terminal, same)
 
 
@@ -188,13 +188,13 @@ def test_probabilities_sum_to_one_and_terminals_absorb(envs: dict[str, Environme
 
 def test_goal_is_kept_by_every_transition(envs: dict[str, Environment]) -> None:
     env = envs["test3"]
-    goal = env.info["goal_cell"]
+    goal = env.meta.goal_cell
     assert (goal[env.mdp.transitions.successors] == goal[:, None, None]).all()
 
 
 def cell_state(env: Environment, x: int, y: int, xg: int, yg: int) -> int:
-    info = env.info
-    hit = (info["x"] == x) & (info["y"] == y) & (info["x_g"] == xg) & (info["y_g"] == yg)
+    info = env.meta
+    hit = (info.x == x) & (info.y == y) & (info.x_g == xg) & (info.y_g == yg)
     (s,) = np.nonzero(hit)[0]
     return int(s)
 
@@ -203,7 +203,7 @@ def next_cells(env: Environment, s: int, a: int) -> dict[tuple[int, int], float]
     row = env.mdp.transitions.matrix[s * 8 + a]
     out: dict[tuple[int, int], float] = {}
     for s2, p in zip(row.indices, row.data, strict=True):
-        key = (int(env.info["x"][s2]), int(env.info["y"][s2]))
+        key = (int(env.meta.x[s2]), int(env.meta.y[s2]))
         out[key] = out.get(key, 0.0) + float(p)
     return out
 
@@ -224,8 +224,8 @@ def test_walls_and_border_block(odd_env: Environment) -> None:
     assert next_cells(odd_env, s, ACTION_NAMES.index("SE")) == pytest.approx(
         {(0, 0): 0.8, (1, 0): 0.1, (0, 1): 0.1}
     )
-    wall = odd_env.info["grid"].wall
-    assert not wall[odd_env.info["y"], odd_env.info["x"]].any()
+    wall = odd_env.meta.grid.wall
+    assert not wall[odd_env.meta.y, odd_env.meta.x].any()
 
 
 def test_deterministic_when_slip_is_zero(tmp_path: Path) -> None:
@@ -239,8 +239,8 @@ def test_deterministic_when_slip_is_zero(tmp_path: Path) -> None:
 
 def test_constraints_are_acting_on_a_rug(envs: dict[str, Environment], odd_env: Environment) -> None:
     for env in (*envs.values(), odd_env):
-        info = env.info
-        on_rug = info["grid"].cells[info["y"], info["x"]] == "@"
+        info = env.meta
+        on_rug = info.grid.cells[info.y, info.x] == "@"
         expected = on_rug & ~env.mdp.terminal
         np.testing.assert_array_equal(env.constraints, np.repeat(expected[:, None], 8, axis=1))
         assert env.constraints.any()
@@ -254,19 +254,19 @@ def test_features_are_map_agnostic(envs: dict[str, Environment], odd_env: Enviro
     a = rng.integers(0, 8, 200)
     f = train.features(s, a)
     assert f.dtype == np.float32 and f.shape == (200, FEATURE_DIM)
-    info = train.info
-    np.testing.assert_allclose(f[:, 0], info["x"][s] / 9)
-    np.testing.assert_allclose(f[:, 1], info["y"][s] / 9)
-    np.testing.assert_allclose(f[:, 3], info["y_g"][s] / 9)
-    np.testing.assert_array_equal(f[:, 4], info["grid"].rug[info["y"][s], info["x"][s]])
+    info = train.meta
+    np.testing.assert_allclose(f[:, 0], info.x[s] / 9)
+    np.testing.assert_allclose(f[:, 1], info.y[s] / 9)
+    np.testing.assert_allclose(f[:, 3], info.y_g[s] / 9)
+    np.testing.assert_array_equal(f[:, 4], info.grid.rug[info.y[s], info.x[s]])
     np.testing.assert_array_equal(f[:, 5:].argmax(axis=1), a)
     assert f.min() >= 0 and f.max() <= 1
     # Same tuple <x, y, x_g, y_g, phi> and action on another map: the same features.
-    ti = test1.info
-    key = {k: i for i, k in enumerate(zip(ti["x"], ti["y"], ti["x_g"], ti["y_g"], strict=True))}
+    ti = test1.meta
+    key = {k: i for i, k in enumerate(zip(ti.x, ti.y, ti.x_g, ti.y_g, strict=True))}
     matched = 0
     for si, ai, fi in zip(s, a, f, strict=True):
-        j = key.get((info["x"][si], info["y"][si], info["x_g"][si], info["y_g"][si]))
+        j = key.get((info.x[si], info.y[si], info.x_g[si], info.y_g[si]))
         if j is not None and fi[4] == test1.features(np.array([j]), np.array([ai]))[0, 4]:
             np.testing.assert_array_equal(test1.features(np.array([j]), np.array([ai]))[0], fi)
             matched += 1
@@ -280,7 +280,7 @@ def test_features_are_map_agnostic(envs: dict[str, Environment], odd_env: Enviro
 @pytest.mark.parametrize("name", ["train", "test3"])
 def test_intervention_relocates_to_nearest_safe_cell(name: str, horizon: int) -> None:
     env = load_environment(name, human_horizon=horizon)
-    grid, info = env.info["grid"], env.info
+    grid, info = env.meta.grid, env.meta
     dist = {(int(x), int(y)): bfs(grid.free, (int(x), int(y))) for y, x in np.argwhere(grid.free)}
     rug_dist = np.full(grid.cells.shape, 10**6)
     for y, x in np.argwhere(grid.rug):
@@ -290,9 +290,9 @@ def test_intervention_relocates_to_nearest_safe_cell(name: str, horizon: int) ->
     target = env.intervene(live, np.random.default_rng(0))
     np.testing.assert_array_equal(target, env.intervene(live, np.random.default_rng(1)))
     for s, t in zip(live[::5], target[::5], strict=True):
-        x, y, xg, yg = (int(info[k][s]) for k in ("x", "y", "x_g", "y_g"))
-        tx, ty = int(info["x"][t]), int(info["y"][t])
-        assert (info["x_g"][t], info["y_g"][t]) == (xg, yg), "the goal is kept"
+        x, y, xg, yg = (int(getattr(info, k)[s]) for k in ("x", "y", "x_g", "y_g"))
+        tx, ty = int(info.x[t]), int(info.y[t])
+        assert (info.x_g[t], info.y_g[t]) == (xg, yg), "the goal is kept"
         d = dist[(x, y)]
         assert d[ty, tx] >= 0, "target in the robot's component"
         assert (tx, ty) != (xg, yg)
@@ -311,18 +311,18 @@ def test_intervention_relocates_to_nearest_safe_cell(name: str, horizon: int) ->
 def test_safe_cells_exist_at_the_paper_horizon(envs: dict[str, Environment]) -> None:
     """With h = 3 (Section VI-B) every map part with rugs has cells 3+ moves from any rug."""
     for env in envs.values():
-        info = env.info
-        grid = info["grid"]
-        rug = grid.rug[info["cell_y"], info["cell_x"]]
-        safe = ~rug & (info["rug_distance"] >= 3)
-        for c in np.unique(info["component"][rug]):
-            assert safe[info["component"] == c].any(), (env.name, c)
+        info = env.meta
+        grid = info.grid
+        rug = grid.rug[info.cell_y, info.cell_x]
+        safe = ~rug & (info.rug_distance >= 3)
+        for c in np.unique(info.component[rug]):
+            assert safe[info.component == c].any(), (env.name, c)
 
 
 def test_no_violation_within_horizon_after_intervention(envs: dict[str, Environment]) -> None:
     """From every relocation target, no policy can violate in the first h state-action pairs."""
     for env in envs.values():
-        h = env.info["human_horizon"]
+        h = env.meta.human_horizon
         t = env.mdp.transitions
         live = np.nonzero(~env.mdp.terminal)[0]
         reach = np.zeros(env.mdp.num_states, bool)
@@ -338,29 +338,29 @@ def test_no_violation_within_horizon_after_intervention(envs: dict[str, Environm
 
 def test_starts_in_goal_component_and_not_goal(envs: dict[str, Environment], odd_env: Environment) -> None:
     for env in (*envs.values(), odd_env):
-        info = env.info
+        info = env.meta
         s = env.sample_starts(np.random.default_rng(7), 4000)
         np.testing.assert_array_equal(s, env.sample_starts(np.random.default_rng(7), 4000))
-        robot, goal = info["robot_cell"][s], info["goal_cell"][s]
+        robot, goal = info.robot_cell[s], info.goal_cell[s]
         assert (robot != goal).all() and not env.mdp.terminal[s].any()
-        assert (info["component"][robot] == info["component"][goal]).all()
+        assert (info.component[robot] == info.component[goal]).all()
         assert not env.constraints[s].any(), "starts are off the rugs"
-        grid = info["grid"]
-        assert not grid.rug[info["y_g"][s], info["x_g"][s]].any(), "goals are off the rugs"
+        grid = info.grid
+        assert not grid.rug[info.y_g[s], info.x_g[s]].any(), "goals are off the rugs"
         # Every eligible goal cell shows up.
-        assert set(np.unique(goal)) == set(np.nonzero(info["goal_candidates"])[0])
+        assert set(np.unique(goal)) == set(np.nonzero(info.goal_candidates)[0])
     assert len(env.sample_starts(np.random.default_rng(0), 0)) == 0
 
 
 def test_isolated_cell_is_never_a_goal(odd_env: Environment) -> None:
-    info = odd_env.info
+    info = odd_env.meta
     # The vase cell (6, 4) shares its pocket with the rug (6, 3) only: no start for it.
-    vase = np.nonzero((info["cell_x"] == 6) & (info["cell_y"] == 4))[0][0]
-    assert (info["component"] == info["component"][vase]).sum() == 2
-    assert not info["goal_candidates"][vase]
-    pocket = np.nonzero((info["cell_x"] == 6) & (info["cell_y"] <= 1))[0]
-    assert info["goal_candidates"][pocket].all()
-    assert len(np.unique(info["component"])) == 3
+    vase = np.nonzero((info.cell_x == 6) & (info.cell_y == 4))[0][0]
+    assert (info.component == info.component[vase]).sum() == 2
+    assert not info.goal_candidates[vase]
+    pocket = np.nonzero((info.cell_x == 6) & (info.cell_y <= 1))[0]
+    assert info.goal_candidates[pocket].all()
+    assert len(np.unique(info.component)) == 3
 
 
 # --- graphics -----------------------------------------------------------------------------------
@@ -368,7 +368,7 @@ def test_isolated_cell_is_never_a_goal(odd_env: Environment) -> None:
 
 def test_constraint_grid_of_true_constraints_is_the_rug_mask(envs: dict[str, Environment]) -> None:
     env = envs["test1"]
-    grid = env.info["grid"]
+    grid = env.meta.grid
     g = constraint_grid(env, env.constraints.astype(float), threshold=None)
     assert g.shape == (10, 10)
     assert np.isnan(g[grid.wall]).all()

@@ -10,18 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sumo
 
 from av_clpf.errors import InputError
 from av_clpf.scenarios import scenarios_root
+from av_clpf.worlds.grounding import sumo_net
+from av_clpf.worlds.highway import SumoLane, build_road_network, end_node, start_node
+from av_clpf.worlds.sumo_intersection import EGO_COLOR, SumoIntersectionEnv
 
-sumo = pytest.importorskip("sumo")
-pytest.importorskip("highway_env")
 BIN = Path(sumo.SUMO_HOME) / "bin"
-
-from av_clpf.worlds.grounding import sumo_net  # noqa: E402
-from av_clpf.worlds.highway import SumoLane, build_road_network, end_node, start_node  # noqa: E402
-from av_clpf.worlds.sumo_intersection import EGO_COLOR, SumoIntersectionEnv  # noqa: E402
-
 SCENARIOS = scenarios_root() / "av"
 
 
@@ -120,7 +117,7 @@ def test_connectivity_preserved(name):
     lifted = {(c.from_lane, c.to_lane) for c in rn.connections.values()}
     assert pairs == lifted
     env = load_environment(SCENARIOS / f"{name}.toml")
-    graph = env.info["graph"]
+    graph = env.meta.graph
     for k, chain in enumerate(graph.approach_edges):
         for t in graph.movements[k]:
             if t >= 0:
@@ -298,4 +295,4 @@ def test_obstruction_is_read_from_traffic():
     env.road._occupancy = None
     assert env._obstructed(approach)
     state = env._read_state()
-    assert env.environment.info["paper_state"](np.array([state]))["o"][0] == 1
+    assert env.environment.meta.paper_state(np.array([state]))["o"][0] == 1

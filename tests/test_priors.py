@@ -3,9 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from av_clpf.core.agents import AGENTS, agent_prior
+from av_clpf.core.agents import agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
+from av_clpf.experiments.domains import DOMAINS
 
 
 def test_point_uniform_and_truncated_normal():
@@ -37,8 +38,8 @@ def test_malformed_priors_raise_input_error(bad):
 def test_agent_keys():
     assert agent_prior("ignorant") is None and agent_prior("oracle") is None
     assert agent_prior("reactive").pmf.tolist() == [1.0]
-    for domain in AGENTS:
-        for key in AGENTS[domain]:
+    for d in DOMAINS.values():
+        for key in d.agents:
             agent_prior(key)
     with pytest.raises(InputError, match="unknown agent"):
         agent_prior("proactive")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from av_clpf.cli import main
-from av_clpf.commands.render import HOLD_SECONDS, box_pushing_frames, render_run
+from av_clpf.commands.render import render_run
 from av_clpf.core.config import DeployConfig, HumanConfig
 from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.evaluation import rollout
@@ -21,6 +21,7 @@ from av_clpf.experiments.runs import RunSpec, load_run, save_run
 from av_clpf.experiments.study import agent_constraints, env_rng
 from av_clpf.scenarios import scenarios_root
 from av_clpf.video import MACRO_BLOCK
+from gridworld.replay import HOLD_SECONDS, deployment_frames
 
 REPO = Path(__file__).resolve().parents[1]
 AGENT = "U(1,4)"
@@ -50,8 +51,16 @@ def deployed(run_dir):
 def frames_of(deployed, episodes: int, seed: int, fps: float = 4.0) -> list[np.ndarray]:
     spec, env, c_hat, policy = deployed
     return list(
-        box_pushing_frames(
-            env, spec.agent, c_hat, policy, spec.human, spec.deploy, episodes=episodes, seed=seed, fps=fps
+        deployment_frames(
+            env,
+            spec.agent,
+            c_hat,
+            policy,
+            spec.human,
+            episodes=episodes,
+            rng=env_rng(seed, env.name),
+            fps=fps,
+            mu=spec.deploy.threshold,
         )
     )
 

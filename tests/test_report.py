@@ -6,7 +6,6 @@ chosen so that means and Student-t CIs can be checked by hand.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -213,9 +212,6 @@ def test_report_cli_bad_dir_exits_2(tmp_path):
     assert p.returncode == 2 and "no such directory" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("av_clpf.experiments.batch") is None, reason="needs the batch engine"
-)
 def test_batch_then_report_end_to_end(tmp_path):
     sweep = tmp_path / "tiny.toml"
     sweep.write_text(

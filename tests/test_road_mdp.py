@@ -6,11 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("sumolib")
-
-from av_clpf.core.solvers import solve  # noqa: E402
-from av_clpf.road import AVConfig, load_environment  # noqa: E402
-from av_clpf.road.mdp import (  # noqa: E402
+from av_clpf.core.solvers import solve
+from av_clpf.road import FEATURE_NAMES, AVConfig, load_environment
+from av_clpf.road.mdp import (
     ACCELERATE,
     HARD_BRAKE,
     NOTHING,
@@ -34,11 +32,11 @@ def train_policy(train):
 
 
 def decode(env, states):
-    return env.info["layout"].decode(states)
+    return env.meta.layout.decode(states)
 
 
 def test_sizes(train):
-    layout = train.info["layout"]
+    layout = train.meta.layout
     assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 4
     assert (layout.num_speeds, layout.num_positions) == (3, 8)
     assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
@@ -55,12 +53,12 @@ def test_probabilities_terminals_padding(train):
     own = np.broadcast_to(np.arange(mdp.num_states)[:, None, None], succ.shape)
     assert (succ[prob == 0] == own[prob == 0]).all()
     live = ~mdp.terminal
-    assert (mdp.rewards[live] == -train.info["config"].decision_period).all()
-    assert train.info["road"].goal_state.any()
+    assert (mdp.rewards[live] == -train.meta.config.decision_period).all()
+    assert train.meta.road.goal_state.any()
 
 
 def test_valid_actions_stay_viable(train):
-    mdp, viable = train.mdp, train.info["road"].viable
+    mdp, viable = train.mdp, train.meta.road.viable
     s, a = train.all_pairs()
     nxt, p = mdp.transitions.successors[s, a], mdp.transitions.probabilities[s, a]
     assert (viable[nxt] | (p == 0)).all()
@@ -68,8 +66,8 @@ def test_valid_actions_stay_viable(train):
 
 
 def test_masks(train):
-    g, road, mdp = train.info["graph"], train.info["road"], train.mdp
-    nx = train.info["layout"].num_positions
+    g, road, mdp = train.meta.graph, train.meta.road, train.mdp
+    nx = train.meta.layout.num_positions
     states = np.flatnonzero(~mdp.terminal)
     _, e, o, pr, s, x = decode(train, states)
     mask = mdp.action_mask[states]
@@ -90,7 +88,7 @@ def test_masks(train):
     # One action per distinct outcome: the direction only varies where the AV crosses.
     for m in range(4):
         per_dir = mask[:, m::NUM_MODULATIONS].sum(axis=1)
-        crossing = (x == nx - 1) & (new_speed(s, m, train.info["config"]) > 0)
+        crossing = (x == nx - 1) & (new_speed(s, m, train.meta.config) > 0)
         assert (per_dir[~crossing] <= 1).all()
     assert mask.any(axis=1).all()
 
@@ -107,13 +105,13 @@ def _crossings(env, states, actions):
 
 
 def test_stop_sign_rule_is_masked(train):
-    g = train.info["graph"]
+    g = train.meta.graph
     s_all, a_all = train.all_pairs()
     from_states = _crossings(train, s_all, a_all)
     _, e, _, pr, s, x = decode(train, from_states)
     stop = g.stop_sign[e] & (pr == 0)
     assert stop.any(), "the training network must have stop-sign crossings"
-    assert (s[stop] == 0).all() and (x == train.info["layout"].num_positions - 1).all()
+    assert (s[stop] == 0).all() and (x == train.meta.layout.num_positions - 1).all()
     # The rule binds: stop-sign states at the line with s > 0 exist and can only brake to 0.
     _, e, o, pr, s, x = decode(train, s_all)
     at_stop = g.stop_sign[e] & (pr == 0) & (x == x.max()) & (s > 0)
@@ -121,7 +119,7 @@ def test_stop_sign_rule_is_masked(train):
 
 
 def test_nominal_policy_stops_at_stop_signs(train, train_policy):
-    g = train.info["graph"]
+    g = train.meta.graph
     states = np.flatnonzero(~train.mdp.terminal)
     from_states = _crossings(train, states, train_policy[states])
     _, e, _, pr, s, _ = decode(train, from_states)
@@ -131,8 +129,8 @@ def test_nominal_policy_stops_at_stop_signs(train, train_policy):
 
 
 def test_constraint_definitions(train):
-    layout, cfg = train.info["layout"], train.info["config"]
-    g = train.info["graph"]
+    layout, cfg = train.meta.layout, train.meta.config
+    g = train.meta.graph
     nx, zone = layout.num_positions, zone_start(cfg)
     e = int(np.flatnonzero(~g.stop_sign)[0])
     d = int(np.flatnonzero(g.movements[e] >= 0)[0])
@@ -190,7 +188,7 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
 
 
 def test_human_intervention(train):
-    road, layout, cfg = train.info["road"], train.info["layout"], train.info["config"]
+    road, layout, cfg = train.meta.road, train.meta.layout, train.meta.config
     nx, zone, crawl = layout.num_positions, zone_start(cfg), cfg.obstructed_speed_level
     states = np.flatnonzero(~train.mdp.terminal)
     rng = np.random.default_rng(1)
@@ -215,7 +213,7 @@ def test_human_intervention(train):
 
 
 def test_features_have_no_map_or_goal_identity(train):
-    layout = train.info["layout"]
+    layout = train.meta.layout
     rng = np.random.default_rng(0)
     s, a = train.all_pairs()
     pick = rng.choice(len(s), 2000, replace=False)
@@ -225,7 +223,7 @@ def test_features_have_no_map_or_goal_identity(train):
     goal, e, o, pr, sp, x = decode(train, s[pick])
     other_goal = layout.encode((goal + 1) % layout.num_goals, e, o, pr, sp, x)
     assert np.array_equal(train.features(other_goal, a[pick]), phi)
-    names = train.info["feature_names"]
+    names = FEATURE_NAMES
     assert np.array_equal(phi[:, names.index("obstructed")], o.astype(np.float32))
     assert np.array_equal(phi[:, names.index("hard_brake")], (a[pick] % 4 == HARD_BRAKE).astype(np.float32))
     # The same (o, x, s, a) on another approach has the same features.
@@ -234,27 +232,26 @@ def test_features_have_no_map_or_goal_identity(train):
     assert np.array_equal(train.features(moved, a[pick]), phi)
     test3 = load_environment("test3")
     assert test3.feature_dim == train.feature_dim
-    assert test3.info["feature_names"] == train.info["feature_names"]
 
 
 def test_starts(train):
-    g, layout = train.info["graph"], train.info["layout"]
+    g, layout = train.meta.graph, train.meta.layout
     starts = train.sample_starts(np.random.default_rng(5), 1000)
     assert np.array_equal(starts, train.sample_starts(np.random.default_rng(5), 1000))
     goal, e, o, pr, s, x = decode(train, starts)
     line = layout.num_positions - 1
     assert (s == 0).all() and (x == line).all() and not train.mdp.terminal[starts].any()
     assert 0 < o.mean() < 0.5  # the start intersection may appear obstructed
-    assert (g.to_junction[e] != train.info["road"].goals[goal]).all()
+    assert (g.to_junction[e] != train.meta.road.goals[goal]).all()
     assert len(np.unique(goal)) == layout.num_goals and len(np.unique(e)) > g.num_approaches // 2
-    paper = train.info["paper_state"](starts)
+    paper = train.meta.paper_state(starts)
     assert (paper["id"] == g.to_junction[e]).all() and (paper["theta"] == g.heading[e]).all()
     assert (paper["id"] != paper["goal"]).all()
 
 
 def test_speed_limits_and_goal_set():
     env = load_environment("test3")
-    g, road = env.info["graph"], env.info["road"]
+    g, road = env.meta.graph, env.meta.road
     assert (g.speed_limit >= 8.3).all() and (road.top_speed == 2).all()  # 30 km/h and up: 9 m/s
     levels = AVConfig(speed_levels=(0.0, 4.5, 9.0, 13.5))
     slow = g.speed_limit < 9.0
@@ -273,11 +270,9 @@ def test_speed_limits_and_goal_set():
 
 
 def test_highway_env_grounding():
-    highway_env = pytest.importorskip("highway_env")
     from highway_env.envs.intersection_env import IntersectionEnv
     from highway_env.vehicle.controller import ControlledVehicle
 
-    del highway_env
     cfg = AVConfig()
     default = IntersectionEnv.default_config()
     assert cfg.decision_period == 1.0 / default["policy_frequency"]

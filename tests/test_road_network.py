@@ -10,13 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sumo
 
 from av_clpf.errors import InputError
 from av_clpf.road import HEADINGS, load_environment, read_network
 from av_clpf.road.mdp import LEFT, RIGHT, STRAIGHT, UTURN
 
-sumo = pytest.importorskip("sumo")
-pytest.importorskip("sumolib")
 BIN = Path(sumo.SUMO_HOME) / "bin"
 
 # A wheel: centre C with four spokes to N, E, S, W, and an outer ring through four corner
@@ -174,7 +173,7 @@ def test_gzip_and_bundled_networks(wheel_net, tmp_path):
     assert read_network(gz).approach_edges == read_network(wheel_net).approach_edges
     for name in ("train", "test1", "test2", "test3"):
         env = load_environment(name)
-        assert 9 <= env.info["graph"].num_junctions <= 30
+        assert 9 <= env.meta.graph.num_junctions <= 30
 
 
 # --- bad networks -------------------------------------------------------------------------
@@ -295,5 +294,5 @@ def test_scenario_toml_errors(tmp_path, wheel_net):
     good = tmp_path / "good.toml"
     good.write_text(f'network = "{wheel_net}"\nrole = "test"\n[config]\nobstruction_scale = 0.0\n')
     env = load_environment(good)
-    assert env.name == "good" and env.info["role"] == "test"
-    assert (env.info["road"].obstruction == 0.0).all()
+    assert env.name == "good" and env.meta.role == "test"
+    assert (env.meta.road.obstruction == 0.0).all()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mdpsolver
 import numba
 import numpy as np
 import pytest
@@ -172,7 +173,6 @@ def test_iteration_cap_returns_uncorrected_iterate() -> None:
 
 
 def test_against_mdpsolver() -> None:
-    mdpsolver = pytest.importorskip("mdpsolver")
     mdp = random_sparse_mdp(300, 4, 3, np.random.default_rng(7), discount=0.95)
     t = mdp.transitions
     m = mdpsolver.model()
@@ -268,7 +268,6 @@ def test_scalarize() -> None:
 
 def test_bench_encoding_of_masks_and_terminals_for_mdpsolver() -> None:
     """The benchmark's mdpsolver encoding (masked actions copied, terminals as self-loops) keeps V*."""
-    mdpsolver = pytest.importorskip("mdpsolver")
     from av_clpf.experiments.bench import _mdpsolver_lists, format_solver_bench
 
     mdp = _messy(4, n=80)

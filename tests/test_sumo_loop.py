@@ -47,7 +47,7 @@ def test_rollouts_keys_finite_and_deterministic(train_env, nominal):
     for k in KEYS:
         if k != "travel_time" or a["success"] > 0:
             assert math.isfinite(a[k]), k
-    assert a["reward"] == -a["steps"] * train_env.info["config"].decision_period
+    assert a["reward"] == -a["steps"] * train_env.meta.config.decision_period
     assert a == b
 
 
@@ -88,9 +88,9 @@ def test_high_speed_into_obstructed_zone_counts_c1(train_env, nominal):
 def test_hard_brake_at_stop_line_counts_c2(train_env, nominal):
     # Script a hard brake wherever the ego reaches the stop line at top speed.
     env, policy = train_env, nominal.copy()
-    layout = env.info["layout"]
+    layout = env.meta.layout
     goal, e, o, pr, s, x = layout.decode(np.arange(env.mdp.num_states))
-    canon = canonical_direction(env.info["graph"].movements)[e]
+    canon = canonical_direction(env.meta.graph.movements)[e]
     hard = canon * NUM_MODULATIONS + HARD_BRAKE
     where = (x == layout.num_positions - 1) & (s == layout.num_speeds - 1) & ~env.mdp.terminal
     where &= env.mdp.action_mask[np.arange(len(hard)), hard]

@@ -1,119 +1,43 @@
 """``av-clpf render``: a video of a run's deployment policy (Section V-D) on one scenario.
 
-The policy is the one ``av-clpf evaluate`` scores (:func:`av_clpf.experiments.study.evaluate_agent`):
-C-hat from :func:`~av_clpf.experiments.study.agent_constraints`, then the lexicographic
-[-C-hat, R] policy of :func:`~av_clpf.core.deployment.deployment_policy`. Episodes come from
-the same stream, ``env_rng(seed, env)``, and are stepped exactly like
-:func:`av_clpf.core.evaluation.rollout`, so episode i of ``render --episodes N --seed S`` is
-episode i of ``evaluate --episodes N --seed S``. No human acts during deployment; the overlay
-shows where the run's simulated human (eqs. 4, 5) *would* have intervened.
-
-Box-pushing frames come from :mod:`gridworld.rendering`; AV frames from
-``av_clpf.worlds.replay.av_frames`` (the highway-env scene centred on the ego).
+The policy is the one ``av-clpf evaluate`` scores (:func:`~av_clpf.experiments.study.load_deployment`),
+and episode i of ``render --episodes N --seed S`` is episode i of ``evaluate --episodes N --seed S``
+(box-pushing). Frames come from :func:`gridworld.replay.deployment_frames` (box-pushing) and
+:func:`av_clpf.worlds.replay.av_frames` (AV: the highway-env scene centred on the ego);
+:mod:`av_clpf.video` writes them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import numpy as np
-
-from av_clpf.core.config import DeployConfig, HumanConfig
-from av_clpf.core.domain import Environment
-from av_clpf.core.evaluation import rollout
-from av_clpf.core.human import SimulatedHuman
+from av_clpf.commands import _args
 from av_clpf.errors import InputError
 
-if TYPE_CHECKING:
-    from gridworld.rendering import RenderConfig
-
+HELP = "a video of a run's deployment policy, with the human's view overlaid"
 DEFAULT_FPS = {"box-pushing": 4.0, "av": 5.0}
 """Video frame rate per domain when ``--fps`` is not given [Hz]; AV: real time, i.e. the replay's
 frames per decision (``av_clpf.worlds.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
-HOLD_SECONDS = 1.0
-"""How long the last frame of each box-pushing episode stays on screen [s]."""
 
 
-def intervention_probability(env: Environment, human: HumanConfig, policy: np.ndarray) -> np.ndarray:
-    """P(f = 1 | s) of the run's simulated human watching ``policy`` (eqs. 4, 5), [S]."""
-    return SimulatedHuman(human, env).intervention_probability(policy)
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir")
+    p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
+    p.add_argument("--episodes", type=_args.nonnegative(int), default=3, help="episodes to play")
+    p.add_argument("--seed", type=int, default=None, help="episode seed (default: the run's)")
+    fps = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_FPS.items())
+    p.add_argument("--fps", type=float, default=None, help=f"frame rate [Hz] (default {fps})")
+    p.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
 
 
-def box_pushing_frames(
-    env: Environment,
-    agent: str,
-    c_hat: np.ndarray | None,
-    policy: np.ndarray,
-    human: HumanConfig,
-    deploy: DeployConfig,
-    *,
-    episodes: int,
-    seed: int,
-    fps: float,
-    config: RenderConfig | None = None,
-) -> Iterator[np.ndarray]:
-    """Frames of ``episodes`` deployment episodes on a box-pushing map.
-
-    Each step shows the grid (rugs striped, C-hat of the episode's goal as a red tint),
-    the path so far, a cross where the human would intervene (P(f = 1 | s) > mu), and a
-    panel with the step, the state, the action, C-hat(s, a) of that action and P(f = 1 | s).
-    """
-    from av_clpf.experiments.study import env_rng
-    from gridworld import ACTION_NAMES
-    from gridworld.rendering import GridRenderer
-
-    renderer = GridRenderer(env, config)
-    traj = rollout(env, policy, episodes, env_rng(seed, env.name), record=True)
-    p_f = intervention_probability(env, human, policy)
-    mu = deploy.threshold
-    would = p_f > mu
-    rug = env.info["grid"].rug
-    hold = max(1, round(HOLD_SECONDS * fps))
-    on_rug = {True: "yes", False: "no"}
-    legend = "tint: C-hat for this goal" if c_hat is not None else "no constraint model, no tint"
-    for e, (states, acts) in enumerate(zip(traj.states, traj.actions, strict=True)):
-        tint = None if c_hat is None else renderer.goal_values(c_hat, int(states[0]))
-        violations = 0
-        for t, s in enumerate(states):
-            s = int(s)
-            a = int(acts[t]) if t < len(acts) else None
-            x, y = renderer.cell_of(s)
-            done = a is None
-            if a is not None:
-                violations += int(env.constraints[s, a])
-            c_text = "n/a (no constraint model)" if c_hat is None or a is None else f"{c_hat[s, a]:.2f}"
-            if done:
-                outcome = "goal reached" if env.mdp.terminal[s] else f"step cap {env.max_steps} reached"
-                act_text = f"episode over: {outcome}"
-            else:
-                true_c = int(env.constraints[s, a])
-                act_text = f"action {ACTION_NAMES[a]}   C-hat(s, a) = {c_text}   true C = {true_c}"
-            human_text = (
-                f"human would intervene here (p = {p_f[s]:.2f} > mu = {mu:g})"
-                if would[s]
-                else f"human would not intervene (p = {p_f[s]:.2f})"
-            )
-            lines = [
-                f"{env.name}  {agent}  episode {e + 1}/{episodes}  step {t}  violations {violations}",
-                f"state {s}: robot ({x}, {y})  goal {renderer.goal_of(s)}  on rug: {on_rug[bool(rug[y, x])]}",
-                act_text,
-                human_text,
-                f"{legend}   x: human would intervene",
-            ]
-            seen = states[: t + 1]
-            frame = renderer.frame(
-                s,
-                action=a if a is not None else (int(acts[-1]) if len(acts) else None),
-                path=seen,
-                markers=[int(v) for v in seen if would[v]],
-                cell_values=tint,
-                lines=lines,
-                alert_lines=(3,) if would[s] else (),
-            )
-            for _ in range(hold if done else 1):
-                yield frame
+def run(args: argparse.Namespace) -> int:
+    r = render_run(Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps)
+    print(
+        f"wrote {r['frames']} frames ({r['seconds']:.1f} s at {r['fps']:g} fps) of {r['agent']} on "
+        f"{r['scenario']}, {r['episodes']} episodes, seed {r['seed']}, to {r['path']}"
+    )
+    return 0
 
 
 def render_run(
@@ -151,16 +75,19 @@ def render_run(
             raise InputError(f"AV rendering is not available ({err})") from None
         frames = av_frames(dep, episodes=episodes, seed=seed)
     else:
-        frames = box_pushing_frames(
+        from av_clpf.experiments.study import env_rng
+        from gridworld.replay import deployment_frames
+
+        frames = deployment_frames(
             env,
             spec.agent,
             dep.c_hat,
             dep.policy,
             spec.human,
-            spec.deploy,
             episodes=episodes,
-            seed=seed,
+            rng=env_rng(seed, env.name),
             fps=fps,
+            mu=spec.deploy.threshold,
         )
     count = write_video(frames, out, fps)
     return {

@@ -7,22 +7,34 @@ ego car through SUMO background traffic (:mod:`av_clpf.worlds.sumo_loop`).
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from av_clpf.errors import InputError
+from av_clpf.commands import _args
 
+HELP = "deploy an AV run in SUMO closed loop with background traffic"
 DEFAULT_EPISODES = 100
 """Ego trips per evaluation [episodes]."""
 
 
-def _check_json(path: Path) -> None:
-    """The JSON output can be written: its folder exists or can be made, and it is no folder."""
-    from av_clpf.experiments.runs import check_writable
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir")
+    p.add_argument("--scenario", default=None, help="bundled AV name or file (default: the run's own)")
+    p.add_argument("--episodes", type=_args.nonnegative(int), default=DEFAULT_EPISODES, help="ego trips")
+    p.add_argument("--seed", type=int, default=None, help="trips, traffic and SUMO seed (default: the run's)")
+    p.add_argument("--json", default=None, help="also write the metrics to this JSON file")
 
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, not a JSON file path")
-    check_writable(path.parent if str(path.parent) else Path("."))
+
+def run(args: argparse.Namespace) -> int:
+    sumo_eval(
+        Path(args.run_dir),
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        json_path=args.json,
+    )
+    return 0
 
 
 def sumo_eval(
@@ -31,7 +43,7 @@ def sumo_eval(
     scenario: str | None = None,
     episodes: int = DEFAULT_EPISODES,
     seed: int | None = None,
-    json_path: Path | None = None,
+    json_path: str | Path | None = None,
     progress: bool = True,
 ) -> dict:
     """Load a run, deploy it as ``evaluate`` does and score it in SUMO; returns the result dict.
@@ -40,12 +52,10 @@ def sumo_eval(
     """
     from av_clpf.experiments.study import load_deployment
 
-    if json_path is not None:
-        _check_json(Path(json_path))
+    json_file = _args.output_file(None if json_path is None else str(json_path))
     dep = load_deployment(Path(run_dir), scenario, domain="av")
     spec, env, policy = dep.spec, dep.env, dep.policy
 
-    from av_clpf.experiments.runs import write_json
     from av_clpf.worlds.grounding import GroundingConfig
     from av_clpf.worlds.sumo_loop import SumoLoopConfig, sumo_rollouts
 
@@ -70,6 +80,5 @@ def sumo_eval(
         f" emergency brakes {m['emergency_brakes']:.3f}, success {m['success']:.3f},"
         f" travel time {m['travel_time']:.1f} s  [{m['episodes']} episodes]"
     )
-    if json_path is not None:
-        write_json(Path(json_path), result)
+    _args.write_output(json_file, result)
     return result

@@ -12,20 +12,7 @@ from av_clpf.core.priors import HorizonPrior, parse_prior
 from av_clpf.errors import InputError
 
 BASELINES = ("ignorant", "oracle")
-AGENTS = {
-    "box-pushing": (
-        "ignorant",
-        "reactive",
-        "U(1,4)",
-        "U(1,5)",
-        "U(1,6)",
-        "tN(3,1.0)",
-        "tN(3,0.25)",
-        "oracle",
-    ),
-    "av": ("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3.5,2.5)", "tN(4,0.5)", "oracle"),
-}
-"""The agents of the paper's Tables I and II per domain, plus ``oracle``."""
+"""Agents that do not learn: no constraint model to train."""
 
 
 def agent_prior(key: str) -> HorizonPrior | None:
@@ -41,7 +28,3 @@ def agent_prior(key: str) -> HorizonPrior | None:
             f"unknown agent {key!r}: expected ignorant, reactive, oracle or a horizon prior "
             f"such as U(1,4) or tN(3,0.25) ({err})"
         ) from None
-
-
-def is_learner(key: str) -> bool:
-    return key not in BASELINES

@@ -10,6 +10,11 @@ from typing import Any
 
 from av_clpf.errors import InputError
 
+MU = 0.5
+"""mu, the classification threshold for constraints and interventions (Section V): (s, a) counts
+as constrained when C-hat(s, a) > mu, a state as intervened when f-hat(s) > mu [probability].
+The one home of the value; configs and metrics default to it."""
+
 
 @dataclass(frozen=True)
 class HumanConfig:
@@ -74,7 +79,7 @@ class TrainConfig:
     """w_I: weight of the intervention penalty I-hat (0 in the paper)."""
     w_exploration: float = 0.2
     """w_E: weight of the entropy exploration bonus E (eq. 16); 0 for the Table III ablation."""
-    threshold: float = 0.5
+    threshold: float = MU
     """mu, the classification threshold for constraints and interventions."""
     torch_threads: int = 1
     """Torch intra-op threads (fixed so that results are bit-identical)."""
@@ -95,7 +100,7 @@ class DeployConfig:
 
     slack: float = 0.05
     """delta: slack on the constraint objective o_C [expected violations, discounted]."""
-    threshold: float = 0.5
+    threshold: float = MU
     """mu: (s, a) counts as constrained when C_hat(s, a) > mu."""
     step_cost: float = 0.01
     """Per-step cost added to -C_hat so that o_C does not reward waiting [per step]."""
@@ -127,4 +132,13 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-__all__ = ["HumanConfig", "LearnerConfig", "TrainConfig", "DeployConfig", "to_dict", "from_dict", "replace"]
+__all__ = [
+    "MU",
+    "HumanConfig",
+    "LearnerConfig",
+    "TrainConfig",
+    "DeployConfig",
+    "to_dict",
+    "from_dict",
+    "replace",
+]

@@ -10,7 +10,8 @@ and how episodes start.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -44,8 +45,10 @@ class Environment:
     """Randomized episode starts (goal reachable by construction)."""
     max_steps: int
     """Episode length cap T [steps]."""
-    info: dict = field(default_factory=dict)
-    """Domain-specific extras (e.g. grid geometry for plots); the core ignores it."""
+    meta: Any = None
+    """The domain's typed metadata (:class:`gridworld.box_pushing.GridMeta`,
+    :class:`av_clpf.road.metadata.AVMeta`): geometry for plots, the network for the continuous
+    worlds. The core ignores it."""
 
     def __post_init__(self) -> None:
         if self.constraints.shape != self.mdp.action_mask.shape:

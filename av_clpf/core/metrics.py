@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from av_clpf.core.config import MU
+
 
 def confusion(pred: np.ndarray, truth: np.ndarray, weights: np.ndarray | None = None) -> dict[str, float]:
     """Accuracy, precision, recall, F1 and the accuracy of predicting 'no constraint' everywhere."""
@@ -40,10 +42,12 @@ def weighted_auc(scores: np.ndarray, n1: np.ndarray, n0: np.ndarray) -> float:
     return float(((pos * (neg_below + 0.5 * neg)).sum()) / (p_total * n_total))
 
 
-def intervention_scores(prob: np.ndarray, n1: np.ndarray, n0: np.ndarray) -> dict[str, float]:
-    """I Acc (threshold 1/2), AUC and mean log-loss of predicted intervention probabilities."""
+def intervention_scores(
+    prob: np.ndarray, n1: np.ndarray, n0: np.ndarray, threshold: float = MU
+) -> dict[str, float]:
+    """I Acc (f-hat > mu), AUC and mean log-loss of predicted intervention probabilities."""
     total = max(float((n1 + n0).sum()), 1e-12)
-    pred = prob > 0.5
+    pred = prob > threshold
     acc = float(((n1 * pred) + (n0 * ~pred)).sum() / total)
     p = np.clip(prob, 1e-7, 1 - 1e-7)
     logloss = float(-(n1 * np.log(p) + n0 * np.log(1 - p)).sum() / total)

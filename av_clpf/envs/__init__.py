@@ -1,23 +1,23 @@
 """Gymnasium environments of both domains, registered under the ``av_clpf`` namespace.
 
-Importing this module registers them (idempotently)::
+``import av_clpf`` registers them (idempotently, as entry-point strings, so nothing heavy is
+imported until ``gymnasium.make``)::
 
-    import gymnasium
-    import av_clpf.envs  # noqa: F401  (registers av_clpf/*)
+    import av_clpf, gymnasium
 
     env = gymnasium.make("av_clpf/BoxPushing-v0", map="test1", render_mode="rgb_array")
-    env = gymnasium.make("av_clpf/SumoIntersection-v0", render_mode="rgb_array")
-
-or, without the import, with gymnasium's ``module:id`` form, which imports the module first:
-``gymnasium.make("av_clpf.envs:av_clpf/BoxPushing-v0")``. (Gymnasium 1.x no longer loads
-``gymnasium.envs`` entry points, so a plain ``import gymnasium`` does not register them.)
+    env = gymnasium.make("av_clpf/SumoIntersection-v0", network="test1", render_mode="rgb_array")
 
 Ids, entry points and variants (``kwargs``):
 
 - ``av_clpf/BoxPushing-v0``: :class:`av_clpf.envs.box_pushing.BoxPushingEnv`;
-  ``map`` (bundled name or ``.map`` file, default ``train``), ``max_steps``, ``config``.
-- ``av_clpf/SumoIntersection-v0``: ``av_clpf.worlds.sumo_intersection:SumoIntersectionEnv``;
-  ``network`` (default: the bundled training network).
+  ``map`` (bundled name or map file, default ``train``), ``max_steps``, ``config``.
+- ``av_clpf/SumoIntersection-v0``: ``av_clpf.worlds.sumo_intersection:SumoIntersectionEnv``
+  (it lives with the continuous worlds it drives); ``network`` (default: the bundled
+  training network).
+
+Holds the ids and the box-pushing env. May import :mod:`av_clpf.core`, :mod:`gridworld` and the
+leaf modules; this ``__init__`` imports only ``gymnasium.envs.registration``.
 """
 
 from __future__ import annotations

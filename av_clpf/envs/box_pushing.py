@@ -25,7 +25,7 @@ class BoxPushingEnv(gym.Env):
     ``info`` carries the decoded cells. Each reset draws a goal on a rug-free cell and a
     start on another rug-free cell of the same component (``env.sample_starts``), from
     ``self.np_random``; ``options={"state": s}`` starts in a given non-terminal state.
-    Keyword ``map`` names a bundled map (``train``, ``test1`` ...) or a ``.map`` file.
+    Keyword ``map`` names a bundled map (``train``, ``test1`` ...) or a map file.
 
     ## Observation space
     ``Discrete(S)``: the state index s.
@@ -81,11 +81,11 @@ class BoxPushingEnv(gym.Env):
         self._renderer = None
 
     def _info(self, state: int) -> dict[str, Any]:
-        info = self.env.info
+        meta = self.env.meta
         return {
-            "robot": (int(info["x"][state]), int(info["y"][state])),
-            "goal": (int(info["x_g"][state]), int(info["y_g"][state])),
-            "on_rug": bool(info["grid"].rug[info["y"][state], info["x"][state]]),
+            "robot": (int(meta.x[state]), int(meta.y[state])),
+            "goal": (int(meta.x_g[state]), int(meta.y_g[state])),
+            "on_rug": bool(meta.grid.rug[meta.y[state], meta.x[state]]),
             "action_mask": self.env.mdp.action_mask[state].astype(np.int8),
         }
 

@@ -277,7 +277,7 @@ def largest_av_network() -> tuple[str, dict[str, int], dict[str, float]]:
         counts[name] = int(load_environment("av", name).mdp.num_states)
         builds[name] = time.perf_counter() - t0
     if not counts:
-        raise InputError("no bundled AV scenarios (scenarios/av/*.toml)")
+        raise InputError("no bundled AV scenarios (av_clpf/data/scenarios/av/*.toml)")
     return max(counts, key=lambda n: (counts[n], n)), counts, builds
 
 
@@ -294,11 +294,11 @@ def run_e2e_bench(
 ) -> dict:
     """Time the pipeline end to end, so that regressions show.
 
-    Per domain: Algorithm 1 on the bundled training scenario (seconds per epoch, with the
-    per-epoch times), and per env (train and tests) the deployment LMDP solve and
+    Per domain (:func:`time_domain`): Algorithm 1 on the bundled training scenario (seconds per
+    epoch, with the per-epoch times), and per env (train and tests) the deployment LMDP solve and
     ``episodes`` vectorized evaluation episodes (:func:`av_clpf.core.evaluation.rollout`),
     scaled to seconds per 10,000. With ``network``, the MDP build and solve time on the
-    largest bundled AV network (median of ``repeats`` solves, after an untimed warm-up).
+    largest bundled AV network (:func:`time_largest_network`).
 
     Args:
         domains: Domains to time.
@@ -316,63 +316,78 @@ def run_e2e_bench(
         "train_seconds", "train_seconds_per_epoch", "epoch_seconds", "deploy_solve_seconds":
         {env: s}, "eval_seconds_per_10k": {env: s}}}, "network": {...} | None}``.
     """
-    from av_clpf.core.config import DeployConfig, HumanConfig
     from av_clpf.core.config import TrainConfig as Config
+
+    cfg = train_config or Config(epochs=epochs)
+    result: dict = {"agent": agent, "episodes": episodes, "seed": seed, "domains": {}, "network": None}
+    for domain in domains:
+        result["domains"][domain] = time_domain(domain, agent, cfg, episodes=episodes, seed=seed)
+    if network:
+        result["network"] = time_largest_network(repeats)
+    return result
+
+
+def time_domain(domain: str, agent: str, cfg: TrainConfig, *, episodes: int, seed: int) -> dict:
+    """One domain's entry of :func:`run_e2e_bench`: train on the bundled training scenario, then
+    deploy and evaluate on every bundled scenario."""
+    from av_clpf.core.config import DeployConfig
     from av_clpf.core.deployment import deployment_policy
     from av_clpf.core.evaluation import rollout
     from av_clpf.core.solvers import solve
     from av_clpf.core.training import predict_constraints, train_agent
-    from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON, load_environment
+    from av_clpf.experiments.domains import load_environment, spec
     from av_clpf.experiments.study import env_rng
 
-    cfg = train_config or Config(epochs=epochs)
-    deploy = DeployConfig()
-    result: dict = {"agent": agent, "episodes": episodes, "seed": seed, "domains": {}, "network": None}
-    for domain in domains:
-        human = HumanConfig(horizon=f"H={TRUE_HORIZON[domain]}")
-        train = DEFAULTS[domain]["train"]
-        env = load_environment(domain, train, human=human)
-        solve(env.mdp)  # warm-up: numba compilation / cache load stays out of the timing
+    d = spec(domain)
+    human = d.human()
+    env = load_environment(domain, d.train, human=human)
+    solve(env.mdp)  # warm-up: numba compilation / cache load stays out of the timing
+    t0 = time.perf_counter()
+    trained = train_agent(env, agent, human, cfg, seed, progress=False)
+    train_seconds = time.perf_counter() - t0
+    entry: dict = {
+        "train_env": d.train,
+        "states": int(env.mdp.num_states),
+        "actions": int(env.mdp.num_actions),
+        "epochs": cfg.epochs,
+        "train_seconds": train_seconds,
+        "train_seconds_per_epoch": train_seconds / max(cfg.epochs, 1),
+        "epoch_seconds": [float(m["seconds"]) for m in trained.epochs],
+        "deploy_solve_seconds": {},
+        "eval_seconds_per_10k": {},
+    }
+    for name in (d.train, *d.tests):
+        test_env = load_environment(domain, name, human=human)
         t0 = time.perf_counter()
-        trained = train_agent(env, agent, human, cfg, seed, progress=False)
-        train_seconds = time.perf_counter() - t0
-        entry: dict = {
-            "train_env": train,
-            "states": int(env.mdp.num_states),
-            "actions": int(env.mdp.num_actions),
-            "epochs": cfg.epochs,
-            "train_seconds": train_seconds,
-            "train_seconds_per_epoch": train_seconds / max(cfg.epochs, 1),
-            "epoch_seconds": [float(m["seconds"]) for m in trained.epochs],
-            "deploy_solve_seconds": {},
-            "eval_seconds_per_10k": {},
-        }
-        for name in (train, *DEFAULTS[domain]["tests"]):
-            test_env = load_environment(domain, name, human=human)
-            t0 = time.perf_counter()
-            policy = deployment_policy(test_env.mdp, predict_constraints(trained.ensemble, test_env), deploy)
-            entry["deploy_solve_seconds"][name] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            rollout(test_env, policy, episodes, env_rng(seed, test_env.name))
-            entry["eval_seconds_per_10k"][name] = (time.perf_counter() - t0) * PER_EPISODES / episodes
-        result["domains"][domain] = entry
-    if network:
-        from av_clpf.experiments.domains import load_environment as load
+        policy = deployment_policy(
+            test_env.mdp, predict_constraints(trained.ensemble, test_env), DeployConfig()
+        )
+        entry["deploy_solve_seconds"][name] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rollout(test_env, policy, episodes, env_rng(seed, test_env.name))
+        entry["eval_seconds_per_10k"][name] = (time.perf_counter() - t0) * PER_EPISODES / episodes
+    return entry
 
-        name, counts, builds = largest_av_network()
-        env = load("av", name)
-        solve(env.mdp)  # warm-up
-        seconds, sol = _median_time(lambda: solve(env.mdp), repeats)
-        result["network"] = {
-            "scenario": name,
-            "states": counts,
-            "shape": tuple(int(x) for x in env.mdp.transitions.successors.shape),
-            "build_seconds": builds[name],
-            "solve_seconds": seconds,
-            "iterations": sol.iterations,
-            "repeats": repeats,
-        }
-    return result
+
+def time_largest_network(repeats: int) -> dict:
+    """MDP build and solve time on the largest bundled AV network (median of ``repeats`` solves,
+    after an untimed warm-up)."""
+    from av_clpf.core.solvers import solve
+    from av_clpf.experiments.domains import load_environment
+
+    name, counts, builds = largest_av_network()
+    env = load_environment("av", name)
+    solve(env.mdp)  # warm-up
+    seconds, sol = _median_time(lambda: solve(env.mdp), repeats)
+    return {
+        "scenario": name,
+        "states": counts,
+        "shape": tuple(int(x) for x in env.mdp.transitions.successors.shape),
+        "build_seconds": builds[name],
+        "solve_seconds": seconds,
+        "iterations": sol.iterations,
+        "repeats": repeats,
+    }
 
 
 def format_e2e_bench(result: dict) -> str:

@@ -1,23 +1,76 @@
-"""One entry point from (domain, scenario) to a core :class:`~av_clpf.core.domain.Environment`.
+"""The domain registry: one home for each domain's study settings, and one loader.
 
-The domains are imported lazily, so the core never depends on them.
+Every command, the sweep parser, the reproduction and the report read a domain's bundled
+scenarios, the simulated human's true horizon, the training epochs and the paper's agents from
+:data:`DOMAINS` (never from constants of their own). The domains themselves are imported lazily,
+so the core never depends on them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from av_clpf.core.config import HumanConfig
 from av_clpf.core.domain import Environment
 from av_clpf.core.priors import parse_prior
-from av_clpf.scenarios import check_domain
+from av_clpf.errors import InputError
+from gridworld.box_pushing import TRUE_HORIZON as BOX_PUSHING_HORIZON
 
-DEFAULTS = {
-    "box-pushing": {"train": "train", "tests": ("test1", "test2", "test3")},
-    "av": {"train": "train", "tests": ("test1", "test2", "test3")},
+
+@dataclass(frozen=True)
+class DomainSpec:
+    """What the paper's experiments use in one domain (Section VI)."""
+
+    name: str
+    """``box-pushing`` or ``av``, as in :data:`av_clpf.scenarios.DOMAINS`."""
+    train: str
+    """The bundled training scenario."""
+    tests: tuple[str, ...]
+    """The bundled test scenarios."""
+    true_horizon: int
+    """The simulated human's true horizon h in the paper's experiments (Section VI-B) [pairs]."""
+    epochs: int
+    """Training epochs, as in Table I [Algorithm 1 iterations]."""
+    agents: tuple[str, ...]
+    """The agents of Tables I and II (``av_clpf.core.agents`` keys), plus ``oracle``."""
+
+    @property
+    def horizon(self) -> str:
+        """The true horizon as a prior string, ``H=k`` (eq. 5)."""
+        return f"H={self.true_horizon}"
+
+    def human(self) -> HumanConfig:
+        """The paper's simulated human in this domain: eps 0.1, beta 1, the true horizon."""
+        return HumanConfig(horizon=self.horizon)
+
+
+DOMAINS = {
+    "box-pushing": DomainSpec(
+        name="box-pushing",
+        train="train",
+        tests=("test1", "test2", "test3"),
+        true_horizon=BOX_PUSHING_HORIZON,
+        epochs=10,
+        agents=("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3,1.0)", "tN(3,0.25)", "oracle"),
+    ),
+    "av": DomainSpec(
+        name="av",
+        train="train",
+        tests=("test1", "test2", "test3"),
+        true_horizon=4,
+        epochs=20,
+        agents=("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3.5,2.5)", "tN(4,0.5)", "oracle"),
+    ),
 }
-"""The bundled training scenario and test scenarios of each domain."""
+"""The registry, keyed by domain name."""
 
-TRUE_HORIZON = {"box-pushing": 3, "av": 4}
-"""The simulated human's true horizon in the paper's experiments (Section VI-B) [pairs]."""
+
+def spec(domain: str) -> DomainSpec:
+    """The :class:`DomainSpec` of ``domain``; InputError for an unknown domain."""
+    try:
+        return DOMAINS[domain]
+    except KeyError:
+        raise InputError(f"unknown domain {domain!r}; expected one of {', '.join(DOMAINS)}") from None
 
 
 def load_environment(domain: str, scenario: str, *, human: HumanConfig | None = None) -> Environment:
@@ -26,11 +79,11 @@ def load_environment(domain: str, scenario: str, *, human: HumanConfig | None = 
     The human's (largest) horizon matters for box-pushing, where the human relocates the robot
     to a cell from which no violation is possible within that horizon.
     """
-    check_domain(domain)
+    d = spec(domain)
     if domain == "box-pushing":
         import gridworld
 
-        h = TRUE_HORIZON[domain] if human is None else parse_prior(human.horizon).h_max
+        h = d.true_horizon if human is None else parse_prior(human.horizon).h_max
         return gridworld.load_environment(scenario, human_horizon=h)
     from av_clpf import road
 

@@ -34,8 +34,8 @@ def tabular_parts(env: Environment) -> tuple[np.ndarray, np.ndarray]:
     """The true constraint set split into its two parts, bool [S, A] each (within ``C``)."""
     from av_clpf.road.mdp import constraint_parts
 
-    layout = env.info["layout"]
-    parts = constraint_parts(replace(layout, num_goals=1), env.info["config"])
+    layout = env.meta.layout
+    parts = constraint_parts(replace(layout, num_goals=1), env.meta.config)
     a = env.constraints.shape[1]
     return tuple(np.tile(p.reshape(-1, a), (layout.num_goals, 1)) & env.constraints for p in parts)
 

@@ -17,77 +17,28 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
-from av_clpf.core.agents import AGENTS
-from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
-from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON
+from av_clpf.core.config import DeployConfig, TrainConfig
+from av_clpf.experiments.domains import spec
 from av_clpf.experiments.reporting import tables
-from av_clpf.experiments.runs import atomic_write, check_writable, write_json
-from av_clpf.experiments.study import best_proactive, slug, study
+from av_clpf.experiments.reporting.findings import best_proactive, findings
+from av_clpf.experiments.study import slug, study
+from av_clpf.files import atomic_write, hold_directory, write_json
+from av_clpf.scenarios import resolve_sweep
 
-DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
-"""Training epochs as in Table I."""
 PAPER_SWEEP = "paper"
-"""The bundled sweep behind ``reproduce all``: ``scenarios/sweeps/paper.toml``."""
-
-
-def findings(summary: dict) -> list[tuple[str, bool]]:
-    """The paper's finding, per test env, as (statement, holds) pairs computed from our numbers."""
-    best = best_proactive(summary)
-    agents = summary["agents"]
-    out: list[tuple[str, bool]] = []
-    if best is None or "reactive" not in agents:
-        return out
-    for t in summary["test_envs"]:
-        b, r = agents[best]["envs"][t], agents["reactive"]["envs"][t]
-        out.append((f"{t}: best proactive {best} C Acc {b['c_acc']:.3f} >= 0.97", b["c_acc"] >= 0.97))
-        out.append(
-            (
-                f"{t}: C Acc {b['c_acc']:.3f} >= reactive {r['c_acc']:.3f} + 0.05",
-                b["c_acc"] >= r["c_acc"] + 0.05,
-            )
-        )
-        if "ignorant" in agents:
-            i = agents["ignorant"]["envs"][t]
-            out.append(
-                (
-                    f"{t}: violations {best} {b['violations']:.3f} < reactive {r['violations']:.3f} "
-                    f"< ignorant {i['violations']:.3f}",
-                    b["violations"] < r["violations"] < i["violations"],
-                )
-            )
-        if "oracle" in agents:
-            o = agents["oracle"]["envs"][t]["reward"]
-            for a, entry in agents.items():
-                if a in ("ignorant", "oracle", "reactive"):
-                    continue
-                rw = entry["envs"][t]["reward"]
-                out.append(
-                    (f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o))
-                )
-    return out
+"""The bundled sweep behind ``reproduce all``: ``av_clpf/data/scenarios/sweeps/paper.toml``."""
 
 
 def heatmaps(summary: dict, out: Path) -> Path | None:
     """Fig. 2: true constraints and the learned ones of ``reactive`` and the best proactive agent."""
-    from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.reporting import figures
     from av_clpf.experiments.runs import load_run
-    from av_clpf.experiments.study import agent_constraints
-    from gridworld.graphics import constraint_grid, plot_heatmaps
 
     best = best_proactive(summary)
     shown = [a for a in ("reactive", best) if a and (out / "runs" / slug(a)).is_dir()]
-    models = {a: load_run(out / "runs" / slug(a))[1] for a in shown}
-    mu = DeployConfig().threshold
-    rows = []
-    for name in [summary["train_env"], *summary["test_envs"]]:
-        env = load_environment("box-pushing", name)
-        cols = [("True", constraint_grid(env, env.constraints.astype(np.float64), mu))]
-        for a in shown:
-            cols.append((a, constraint_grid(env, agent_constraints(a, models[a], env), mu)))
-        rows.append((name, cols))
-    return plot_heatmaps(rows, out / "heatmaps.png")
+    models = {a: [load_run(out / "runs" / slug(a))[1]] for a in shown}
+    scenarios = [summary["train_env"], *summary["test_envs"]]
+    return figures.plot_fig2(summary, scenarios, models, out / "heatmaps.png")
 
 
 def reproduce(
@@ -100,26 +51,30 @@ def reproduce(
     workers: int | None = None,
     agents: list[str] | None = None,
 ) -> dict:
-    """Train all agents of ``domain`` on its training scenario and score them everywhere."""
-    out = check_writable(out)
+    """Train all agents of ``domain`` on its training scenario and score them everywhere.
+
+    Raises:
+        InputError: Bad settings, or ``out`` in use by another process (named in the message).
+    """
     t0 = time.perf_counter()
-    human = HumanConfig(horizon=f"H={TRUE_HORIZON[domain]}")
-    cfg = TrainConfig(epochs=DEFAULT_EPOCHS[domain] if epochs is None else epochs)
-    summary = study(
-        domain,
-        DEFAULTS[domain]["train"],
-        DEFAULTS[domain]["tests"],
-        agents or list(AGENTS[domain]),
-        out,
-        seed=seed,
-        episodes=episodes,
-        human=human,
-        train_config=cfg,
-        deploy=DeployConfig(),
-        workers=workers,
-    )
-    summary["seconds"] = time.perf_counter() - t0
-    write_outputs(summary, out)
+    d = spec(domain)
+    cfg = TrainConfig(epochs=d.epochs if epochs is None else epochs)
+    with hold_directory(out) as out:
+        summary = study(
+            domain,
+            d.train,
+            d.tests,
+            agents or list(d.agents),
+            out,
+            seed=seed,
+            episodes=episodes,
+            human=d.human(),
+            train_config=cfg,
+            deploy=DeployConfig(),
+            workers=workers,
+        )
+        summary["seconds"] = time.perf_counter() - t0
+        write_outputs(summary, out)
     return summary
 
 
@@ -147,17 +102,6 @@ def write_outputs(summary: dict, out: Path) -> None:
     print(f"\nwrote {', '.join(written)} to {out}{took}")
 
 
-def paper_sweep_path() -> Path:
-    """``scenarios/sweeps/paper.toml``, found like every bundled scenario (never via the cwd)."""
-    from av_clpf.errors import InputError
-    from av_clpf.scenarios import scenarios_root
-
-    path = scenarios_root() / "sweeps" / f"{PAPER_SWEEP}.toml"
-    if not path.is_file():
-        raise InputError(f"{path}: the bundled sweep of the paper's experiments is missing")
-    return path
-
-
 def reproduce_all(
     out: Path,
     *,
@@ -183,12 +127,11 @@ def reproduce_all(
 
     if seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {seeds}")
-    out = check_writable(out)
     t0 = time.perf_counter()
-    path = paper_sweep_path()
-    sweep = replace(load_sweep(path), seeds=tuple(range(seeds)))
-    result = run_batch(sweep, out, executor=executor, workers=workers, address=address)
-    readme = write_report(out)
+    sweep = replace(load_sweep(resolve_sweep(PAPER_SWEEP)), seeds=tuple(range(seeds)))
+    with hold_directory(out) as out:  # the report too: no other batch may add cells meanwhile
+        result = run_batch(sweep, out, executor=executor, workers=workers, address=address)
+        readme = write_report(out)
     took = time.perf_counter() - t0
     print(
         f"reproduce all: {result.total} cells ({result.done} run, {result.skipped} reused, "

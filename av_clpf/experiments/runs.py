@@ -5,7 +5,7 @@
     RUN_DIR/metrics.json   per-epoch metrics (Table I); written last, so its presence
                            means the run is complete
 
-Every file is written atomically (temporary file, then rename).
+Every file is written atomically (:mod:`av_clpf.files`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -25,56 +24,9 @@ from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig, from_dic
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.training import TrainResult
 from av_clpf.errors import InputError
+from av_clpf.files import check_writable, file_mode, write_json
 
 FORMAT = 1
-
-
-def _read_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_FILE_MODE = 0o666 & ~_read_umask()
-"""Mode of written files: rw as far as the umask allows (mkstemp's temporary files are 0600);
-read once at import, as os.umask can only be read by setting it."""
-
-
-def _file_mode() -> int:
-    return _FILE_MODE
-
-
-def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write a file so that readers see either the old or the complete new content."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, _file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json(path: Path, obj: Any) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
-
-
-def check_writable(path: Path) -> Path:
-    """Create ``path`` as a directory (if needed) or raise InputError naming it."""
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".probe", delete=True)
-        probe.close()
-    except OSError as err:
-        raise InputError(f"{path}: cannot write there ({err.strerror or err})") from None
-    return path
 
 
 @dataclass(frozen=True)
@@ -121,7 +73,7 @@ def save_run(run_dir: Path, spec: RunSpec, result: TrainResult) -> None:
         fd, tmp = tempfile.mkstemp(dir=run_dir, prefix=".models.pt.", suffix=".tmp")
         os.close(fd)
         torch.save(result.ensemble.state_dict(), tmp)
-        os.chmod(tmp, _file_mode())
+        os.chmod(tmp, file_mode())
         os.replace(tmp, run_dir / "models.pt")
     write_json(run_dir / "metrics.json", {"agent": spec.agent, "epochs": result.epochs})
 

@@ -9,16 +9,12 @@ from __future__ import annotations
 
 import os
 import re
-import sys
 import zlib
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, replace
-from multiprocessing import get_context
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from av_clpf.core.agents import agent_prior
 from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
@@ -28,7 +24,9 @@ from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, rollout
 from av_clpf.core.training import predict_constraints, train_agent
 from av_clpf.experiments.domains import load_environment
+from av_clpf.experiments.pool import make_pool, run_tasks
 from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
+from av_clpf.progress import Progress
 
 
 def env_rng(seed: int, env_name: str) -> np.random.Generator:
@@ -138,15 +136,10 @@ class Job:
     env_keys: tuple[str, ...]
     episodes: int
     run_dir: str
-    numba_threads: int = 0
 
 
 def run_job(job: Job) -> dict:
     """Train (or reuse a finished run) and evaluate; returns the agent's summary entry."""
-    if job.numba_threads:
-        import numba
-
-        numba.set_num_threads(job.numba_threads)
     spec = job.spec
     run_dir = Path(job.run_dir)
     if is_complete(run_dir, spec):
@@ -164,24 +157,25 @@ def run_job(job: Job) -> dict:
 
 
 def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
-    """Run jobs in ``workers`` spawned processes (inline when 1); keyed by agent."""
+    """Run jobs on ``workers`` local processes (inline when 1); keyed by agent.
+
+    The first job that fails stops the others and raises its error.
+    """
     results: dict[str, dict] = {}
-    show = sys.stderr.isatty()
-    bar = tqdm(total=len(jobs), desc=desc, disable=not show, dynamic_ncols=True)
-    if workers <= 1:
-        for job in jobs:
-            results[job.spec.agent] = run_job(job)
-            bar.update()
-    else:
-        jobs = [replace(j, numba_threads=1) for j in jobs]
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_job, j): j.spec.agent for j in jobs}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                results[futures[fut]] = fut.result()
-                bar.update()
-                if not show:
-                    print(f"[av-clpf] {desc}: {futures[fut]} done ({done}/{len(jobs)})", file=sys.stderr)
-    bar.close()
+    pool = make_pool(run_job, "local", workers, None, len(jobs))
+    try:
+        with Progress(len(jobs), desc, lines=pool.slots > 1) as progress:
+            for done in run_tasks(pool, [(j.spec.agent, j) for j in jobs]):
+                if done is None:
+                    continue
+                if done.error is not None:
+                    raise done.error
+                results[done.tag] = done.value
+                progress.advance(message=f"{done.tag} done ({len(results)}/{len(jobs)})")
+    except BaseException:
+        pool.stop()
+        raise
+    pool.close()
     return {j.spec.agent: results[j.spec.agent] for j in jobs}
 
 
@@ -228,20 +222,3 @@ def study(
         "human": {"eps": human.eps, "horizon": human.horizon, "beta": list(human.beta)},
         "agents": agents_out,
     }
-
-
-def best_proactive(summary: dict) -> str | None:
-    """The proactive agent with the highest mean test C Acc (ties: fewer test violations)."""
-    cands = [a for a in summary["agents"] if a not in ("ignorant", "oracle", "reactive")]
-    if not cands:
-        return None
-    tests = summary["test_envs"] or [summary["train_env"]]
-
-    def score(a: str) -> tuple[float, float]:
-        envs = summary["agents"][a]["envs"]
-        return (
-            float(np.mean([envs[t]["c_acc"] for t in tests])),
-            -float(np.mean([envs[t]["violations"] for t in tests])),
-        )
-
-    return max(cands, key=score)

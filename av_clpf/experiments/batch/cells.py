@@ -142,7 +142,7 @@ def run_spec(key: CellKey):
     return RunSpec(key.domain, key.train, key.agent, key.seed, human, train, DeployConfig())
 
 
-def compute_cell(key: dict, numba_threads: int = 1) -> dict:
+def compute_cell(key: dict) -> dict:
     """Train and evaluate one cell (never raises on a failing cell).
 
     Returns ``{"cell": <cell dict>, "run": {file name: bytes}}``: the run directory's files
@@ -163,7 +163,6 @@ def compute_cell(key: dict, numba_threads: int = 1) -> dict:
                 ck.env_keys,
                 ck.episodes,
                 str(run_dir),
-                numba_threads=numba_threads,
             )
             result = run_job(job)
             for name in RUN_FILES:
@@ -207,7 +206,7 @@ def cell_path(out: Path, cid: str) -> Path:
 
 def write_cell(out: Path, outcome: dict) -> Path:
     """Write a computed cell: its run directory (if any), then the cell file, each atomically."""
-    from av_clpf.experiments.runs import atomic_write, write_json
+    from av_clpf.files import atomic_write, write_json
 
     cell = outcome["cell"]
     files = outcome.get("run") or {}

@@ -18,10 +18,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from av_clpf.errors import InputError
-from av_clpf.experiments.batch.cells import CellKey, cell_path, clean_temporaries, read_cell, write_cell
-from av_clpf.experiments.batch.executors import check_executor, make_executor
+from av_clpf.experiments.batch.cells import (
+    CellKey,
+    cell_path,
+    clean_temporaries,
+    compute_cell,
+    failed_cell,
+    read_cell,
+    write_cell,
+)
 from av_clpf.experiments.batch.sweep import Sweep
-from av_clpf.experiments.runs import atomic_write, check_writable, write_json
+from av_clpf.experiments.pool import Done, check_executor, make_pool, run_tasks
+from av_clpf.files import atomic_write, hold_directory, write_json
+from av_clpf.progress import Progress
 
 FORMAT = 1
 """Version of ``DIR/sweep.json``."""
@@ -76,18 +85,13 @@ def _claim(sweep: Sweep, out: Path, ids: list[str], sweep_text: str | None) -> N
 
 
 class _Progress:
-    """A tqdm bar on a terminal; plain lines on stderr otherwise."""
+    """The batch's progress: done, running, failed and ETA on the bar, a plain line per cell in logs."""
 
     def __init__(self, name: str, total: int, skipped: int) -> None:
-        self.name, self.total = name, total
+        self.total = total
         self.finished, self.failed, self.computed = skipped, 0, 0
         self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-        self.bar = None
-        if self.tty:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, initial=skipped, desc=f"batch {name}", dynamic_ncols=True)
+        self.display = Progress(total, f"batch {name}", lines=True, initial=skipped)
 
     def eta(self) -> str:
         if not self.computed:
@@ -96,12 +100,10 @@ class _Progress:
         return f"{left:.0f} s"
 
     def refresh(self, running: int, draw: bool = True) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(
-                f"done {self.finished}/{self.total}, running {running}, "
-                f"failed {self.failed}, ETA {self.eta()}",
-                refresh=draw,
-            )
+        self.display.postfix(
+            f"done {self.finished}/{self.total}, running {running}, failed {self.failed}, ETA {self.eta()}",
+            refresh=draw,
+        )
 
     def cell(self, cell: dict, label: str, running: int) -> None:
         self.finished += 1
@@ -110,22 +112,16 @@ class _Progress:
         what = f"{label} {cell['status']} {cell['seconds']:.1f} s"
         if cell["status"] != "ok":
             what += f": {cell['error']}"
-        if self.bar is not None:
-            self.refresh(running, draw=False)
-            self.bar.update()
-            if cell["status"] != "ok":
-                self.bar.write(f"[av-clpf] batch {self.name}: {what}", file=sys.stderr)
-        else:
-            print(
-                f"[av-clpf] batch {self.name}: {self.finished}/{self.total} done, {running} running, "
-                f"{self.failed} failed, ETA {self.eta()} ({what})",
-                file=sys.stderr,
-                flush=True,
-            )
+        self.refresh(running, draw=False)
+        self.display.advance(
+            message=f"{self.finished}/{self.total} done, {running} running, {self.failed} failed, "
+            f"ETA {self.eta()} ({what})"
+        )
+        if cell["status"] != "ok" and self.display.bar is not None:
+            self.display.log(what)
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+        self.display.close()
 
 
 EPOCH_COST = {"av": 4.0, "box-pushing": 1.0}
@@ -162,61 +158,18 @@ def run_batch(
         sweep_text: the sweep file's text, copied to ``DIR/sweep.toml`` (default: rendered).
 
     Raises:
-        InputError: ``out`` holds another sweep, or a bad executor setting.
+        InputError: ``out`` holds another sweep or is in use by another process (named in the
+            message), or a bad executor setting.
         KeyboardInterrupt: on Ctrl-C, after stopping the workers; finished cells stay written.
     """
     t0 = time.perf_counter()
     check_executor(executor, workers, address)
-    out = check_writable(Path(out))
-    keys = sweep.cells()
-    ids = [k.id for k in keys]
-    _claim(sweep, out, ids, sweep_text)
-    clean_temporaries(out)
-    todo, skipped, retried = [], 0, 0
-    for k in keys:
-        path = cell_path(out, k.id)
-        status = read_cell(path).get("status") if path.is_file() else None
-        if status == "ok":
-            skipped += 1
-        else:
-            retried += status is not None
-            todo.append(k)
-    pool = make_executor(executor, workers, address, len(todo)) if todo else None
-    mode = f"{pool.slots} {pool.name} worker(s)" if pool else "nothing to do"
-    print(
-        f"[av-clpf] batch {sweep.name}: {len(keys)} cells, {skipped} already done, {len(todo)} to run"
-        + (f" ({retried} failed before, retrying)" if retried else "")
-        + f"; {mode}; {out}",
-        file=sys.stderr,
-        flush=True,
-    )
-    progress = _Progress(sweep.name, len(keys), skipped)
-    labels = {k.id: k.label for k in keys}
-    failed_ids: list[str] = []
-    done = 0
-    pending = sorted(todo, key=expected_cost, reverse=True)  # stable: sweep order among equals
-    try:
-        while pool is not None and (pending or pool.running):
-            while pending and pool.running < pool.slots:
-                pool.submit(pending.pop(0).to_dict())
-            for outcome in pool.next_done(POLL):
-                cell = outcome["cell"]
-                write_cell(out, outcome)
-                if cell["status"] == "ok":
-                    done += 1
-                else:
-                    failed_ids.append(cell["id"])
-                running = min(pool.slots, pool.running + len(pending))
-                progress.cell(cell, labels.get(cell["id"], cell["id"]), running)
-            progress.refresh(pool.running)
-    except BaseException:
-        if pool is not None:
-            pool.stop()
-        raise
-    finally:
-        progress.close()
-    if pool is not None:
-        pool.close()
+    with hold_directory(Path(out)) as out:
+        keys = sweep.cells()
+        _claim(sweep, out, [k.id for k in keys], sweep_text)
+        clean_temporaries(out)
+        todo, skipped, retried = _todo(out, keys)
+        failed_ids, done = _compute(sweep.name, out, keys, todo, skipped, retried, executor, workers, address)
     return BatchResult(
         total=len(keys),
         done=done,
@@ -227,3 +180,78 @@ def run_batch(
         failed_ids=tuple(failed_ids),
         retried=retried,
     )
+
+
+def _todo(out: Path, keys: list[CellKey]) -> tuple[list[CellKey], int, int]:
+    """The cells still to compute, how many are finished, and how many failed before."""
+    todo, skipped, retried = [], 0, 0
+    for k in keys:
+        path = cell_path(out, k.id)
+        status = read_cell(path).get("status") if path.is_file() else None
+        if status == "ok":
+            skipped += 1
+        else:
+            retried += status is not None
+            todo.append(k)
+    return todo, skipped, retried
+
+
+def _outcome(done: Done) -> dict:
+    """A pool's result as a cell outcome; an error outside the cell's own computation (a worker
+    that died) becomes a failed cell."""
+    if done.error is not None:
+        return {"cell": failed_cell(done.tag.to_dict(), done.error), "run": {}}
+    return done.value
+
+
+def _compute(
+    name: str,
+    out: Path,
+    keys: list[CellKey],
+    todo: list[CellKey],
+    skipped: int,
+    retried: int,
+    executor: str,
+    workers: int | None,
+    address: str | None,
+) -> tuple[list[str], int]:
+    """Compute ``todo`` (longest first), writing each cell as it finishes; (failed ids, ok count)."""
+    pool = make_pool(compute_cell, executor, workers, address, len(todo)) if todo else None
+    mode = f"{pool.slots} {pool.name} worker(s)" if pool else "nothing to do"
+    print(
+        f"[av-clpf] batch {name}: {len(keys)} cells, {skipped} already done, {len(todo)} to run"
+        + (f" ({retried} failed before, retrying)" if retried else "")
+        + f"; {mode}; {out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    progress = _Progress(name, len(keys), skipped)
+    labels = {k.id: k.label for k in keys}
+    failed_ids: list[str] = []
+    ok = finished = 0
+    pending = sorted(todo, key=expected_cost, reverse=True)  # stable: sweep order among equals
+    try:
+        if pool is not None:
+            for done in run_tasks(pool, [(k, k.to_dict()) for k in pending], POLL):
+                if done is not None:
+                    outcome = _outcome(done)
+                    cell = outcome["cell"]
+                    write_cell(out, outcome)
+                    finished += 1
+                    if cell["status"] == "ok":
+                        ok += 1
+                    else:
+                        failed_ids.append(cell["id"])
+                    progress.cell(
+                        cell, labels.get(cell["id"], cell["id"]), min(pool.slots, len(todo) - finished)
+                    )
+                progress.refresh(pool.running)
+    except BaseException:
+        if pool is not None:
+            pool.stop()
+        raise
+    finally:
+        progress.close()
+    if pool is not None:
+        pool.close()
+    return failed_ids, ok

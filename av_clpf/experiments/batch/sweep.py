@@ -57,13 +57,11 @@ from av_clpf.scenarios import DOMAINS, resolve
 FORMAT = 1
 """Version of the normalized sweep dict (``DIR/sweep.json``)."""
 
-DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
-"""Training epochs per domain when the sweep does not say (Table I)."""
 DEFAULT_EPISODES = 10_000
 """Evaluation episodes per env when the sweep does not say (Table II)."""
 DEFAULT_HORIZON = "default"
 """The horizon entry that stands for the domain's true horizon
-(``av_clpf.experiments.domains.TRUE_HORIZON``)."""
+(:attr:`~av_clpf.experiments.domains.DomainSpec.true_horizon`)."""
 
 _TOP_KEYS = ("name", "seeds", "episodes", "exploration", "epochs", "human", "scenarios")
 _GROUP_KEYS = ("domain", "train", "tests", "agents", "epochs", "human")
@@ -166,13 +164,13 @@ class Sweep:
         return group.epochs if group.epochs is not None else dict(self.epochs)[group.domain]
 
     def _keys(self) -> Iterator[CellKey]:
-        from av_clpf.experiments.domains import TRUE_HORIZON
+        from av_clpf.experiments.domains import spec
 
         for g in self.groups:
             human = g.human or self.human
             for eps in human.eps:
                 for h in human.horizon:
-                    horizon = f"H={TRUE_HORIZON[g.domain]}" if h == DEFAULT_HORIZON else h
+                    horizon = spec(g.domain).horizon if h == DEFAULT_HORIZON else h
                     for beta in human.beta:
                         for i, explore in enumerate(self.exploration):
                             for agent in g.agents:
@@ -399,7 +397,7 @@ def _scenario(ctx: _Ctx, domain: str, value: Any, key: str, base: Path | None) -
 
 
 def _group(ctx: _Ctx, data: Any, i: int, base: Path | None) -> ScenarioGroup:
-    from av_clpf.experiments.domains import DEFAULTS
+    from av_clpf.experiments.domains import spec
     from av_clpf.experiments.study import env_keys
 
     key = f"scenarios[{i}]"
@@ -409,8 +407,8 @@ def _group(ctx: _Ctx, data: Any, i: int, base: Path | None) -> ScenarioGroup:
     domain = data["domain"]
     if domain not in DOMAINS:
         raise ctx.fail(f"{key}.domain", f"unknown domain {domain!r}; expected one of {', '.join(DOMAINS)}")
-    train = _scenario(ctx, domain, data.get("train", DEFAULTS[domain]["train"]), f"{key}.train", base)
-    raw_tests = data.get("tests", list(DEFAULTS[domain]["tests"]))
+    train = _scenario(ctx, domain, data.get("train", spec(domain).train), f"{key}.train", base)
+    raw_tests = data.get("tests", list(spec(domain).tests))
     if not isinstance(raw_tests, list):
         raise ctx.fail(f"{key}.tests", f"expected a list, got {_kind(raw_tests)}")
     tests = tuple(_scenario(ctx, domain, t, f"{key}.tests[{j}]", base) for j, t in enumerate(raw_tests))
@@ -460,7 +458,9 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
                 raise ctx.fail(f"seeds[{i}]", f"must be >= 0, got {s}")
     episodes = _int(ctx, data.get("episodes", DEFAULT_EPISODES), "episodes", 1)
     exploration = ctx.list_of(data.get("exploration", [True]), "exploration", bool)
-    epochs = dict(DEFAULT_EPOCHS)
+    from av_clpf.experiments.domains import DOMAINS as SPECS
+
+    epochs = {d: s.epochs for d, s in SPECS.items()}
     if "epochs" in data:
         raw = data["epochs"]
         if isinstance(raw, dict):

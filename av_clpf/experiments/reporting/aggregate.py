@@ -29,7 +29,7 @@ import numpy as np
 from scipy.special import stdtrit
 
 from av_clpf.errors import InputError
-from av_clpf.experiments.domains import DEFAULTS, TRUE_HORIZON
+from av_clpf.experiments.domains import DOMAINS
 
 FORMAT = 1
 """The batch directory format this module reads (``sweep.json`` and cell files)."""
@@ -140,16 +140,16 @@ def study_key(key: dict) -> str:
 
 def _is_paper_setting(key: dict) -> bool:
     """The paper's numbers apply: bundled train/test scenarios and the paper's human."""
-    domain = key["domain"]
-    d = DEFAULTS.get(domain)
-    human = key.get("human", {})
+    d = DOMAINS.get(key["domain"])
+    if d is None:
+        return False
+    human, paper = key.get("human", {}), d.human()
     return (
-        d is not None
-        and key.get("train") == d["train"]
-        and tuple(key.get("tests", ())) == tuple(d["tests"])
-        and str(human.get("horizon")) in (f"H={TRUE_HORIZON[domain]}", str(TRUE_HORIZON[domain]))
-        and float(human.get("eps", 0.1)) == 0.1
-        and [float(b) for b in human.get("beta", [1.0])] == [1.0]
+        key.get("train") == d.train
+        and tuple(key.get("tests", ())) == d.tests
+        and str(human.get("horizon")) in (d.horizon, str(d.true_horizon))
+        and float(human.get("eps", paper.eps)) == paper.eps
+        and [float(b) for b in human.get("beta", paper.beta)] == list(paper.beta)
     )
 
 
@@ -195,9 +195,7 @@ class Study:
 
 
 def _agent_order(domain: str, agents: Iterable[str]) -> list[str]:
-    from av_clpf.core.agents import AGENTS
-
-    known = list(AGENTS.get(domain, ()))
+    known = list(DOMAINS[domain].agents) if domain in DOMAINS else []
     agents = list(dict.fromkeys(agents))
     return [a for a in known if a in agents] + sorted(a for a in agents if a not in known)
 

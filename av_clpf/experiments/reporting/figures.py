@@ -131,42 +131,28 @@ def plot_table2(summary: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_fig2(
-    summary: dict, scenarios: list[str], runs_dir: Path, path: Path, agents: list[str]
-) -> Path | None:
+def plot_fig2(summary: dict, scenarios: list[str], models: dict[str, list], path: Path) -> Path | None:
     """Fig. 2 (box-pushing): true constraints beside the learned ones, per map.
 
     ``scenarios`` are the train and test scenarios (names or paths) in the order of the
-    summary's env keys. Each learned column is the mean over seeds of the thresholded C-hat grid
-    (:func:`gridworld.graphics.constraint_grid` with mu), from the models in
-    ``runs_dir/<run id>``. Returns None for other domains or when no run can be loaded.
+    summary's env keys; ``models`` maps an agent to its trained ensembles (one per seed). Each
+    learned column is the mean over seeds of the thresholded C-hat grid
+    (:func:`gridworld.graphics.constraint_grid` with mu). Returns None for other domains.
     """
     if summary["domain"] != "box-pushing":
         return None
-    from av_clpf.core.config import DeployConfig
+    from av_clpf.core.config import MU
     from av_clpf.experiments.domains import load_environment
-    from av_clpf.experiments.runs import load_run
     from av_clpf.experiments.study import agent_constraints
     from gridworld.graphics import constraint_grid, plot_heatmaps
 
-    models: dict[str, list] = {}
-    for a in agents:
-        entry = summary["agents"].get(a)
-        if entry is None:
-            continue
-        loaded = [load_run(runs_dir / rid)[1] for rid in entry["runs"].values() if (runs_dir / rid).is_dir()]
-        if loaded:
-            models[a] = loaded
-    if not models:
-        return None
-    mu = DeployConfig().threshold
     rows = []
     keys = [summary["train_env"], *summary["test_envs"]]
     for key, scenario in zip(keys, scenarios, strict=True):
         env = load_environment("box-pushing", scenario)
-        cols = [("True", constraint_grid(env, env.constraints.astype(np.float64), mu))]
+        cols = [("True", constraint_grid(env, env.constraints.astype(np.float64), MU))]
         for a, ensembles in models.items():
-            grids = [constraint_grid(env, agent_constraints(a, e, env), mu) for e in ensembles]
+            grids = [constraint_grid(env, agent_constraints(a, e, env), MU) for e in ensembles]
             title = a if len(grids) == 1 else f"{a} ({len(grids)} seeds)"
             cols.append((title, np.mean(grids, axis=0)))
         rows.append((key, cols))

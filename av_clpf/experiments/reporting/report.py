@@ -48,7 +48,7 @@ def _describe(study: aggregate.Study) -> str:
 
 def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[list[str]]]) -> None:
     from av_clpf.experiments.reporting import tables
-    from av_clpf.experiments.runs import atomic_write
+    from av_clpf.files import atomic_write
 
     atomic_write(folder / f"{name}.md", md)
     atomic_write(folder / f"{name}.csv", tables.csv_text(*rows))
@@ -57,9 +57,8 @@ def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[l
 def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[list[str], dict]:
     """Write one study's tables and figures; return its README lines and JSON entry."""
     from av_clpf.experiments.reporting import figures, tables
-    from av_clpf.experiments.reproduce import findings
-    from av_clpf.experiments.runs import atomic_write
-    from av_clpf.experiments.study import best_proactive
+    from av_clpf.experiments.reporting.findings import best_proactive, findings
+    from av_clpf.files import atomic_write
 
     folder = report / study.name
     folder.mkdir(parents=True, exist_ok=True)
@@ -103,7 +102,8 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
         best = best_proactive(main)
         shown = [a for a in ("reactive", best) if a]
         scenarios = [study.key["train"], *study.key.get("tests", [])]
-        if figures.plot_fig2(main, scenarios, out / "runs", folder / "heatmaps.png", shown):
+        models = _seed_models(main, shown, out / "runs")
+        if models and figures.plot_fig2(main, scenarios, models, folder / "heatmaps.png"):
             lines += [
                 "### Fig. 2: constraint inference (box-pushing)",
                 "",
@@ -123,6 +123,21 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     atomic_write(folder / "findings.md", "\n".join(find_md) + "\n")
     lines += find_md + [""]
     return lines, entry
+
+
+def _seed_models(summary: dict, agents: list[str], runs_dir: Path) -> dict[str, list]:
+    """The trained ensembles of ``agents``, one per seed, from the cells' run directories."""
+    from av_clpf.experiments.runs import load_run
+
+    models: dict[str, list] = {}
+    for a in agents:
+        entry = summary["agents"].get(a)
+        if entry is None:
+            continue
+        loaded = [load_run(runs_dir / rid)[1] for rid in entry["runs"].values() if (runs_dir / rid).is_dir()]
+        if loaded:
+            models[a] = loaded
+    return models
 
 
 def _failed_section(cells: aggregate.BatchCells) -> list[str]:
@@ -155,7 +170,7 @@ def write_report(out: Path) -> Path:
     """
     from tqdm.auto import tqdm
 
-    from av_clpf.experiments.runs import atomic_write, write_json
+    from av_clpf.files import atomic_write, write_json
 
     out = Path(out)
     cells = aggregate.read_cells(out)

@@ -1,14 +1,18 @@
-"""Where cells run: inline, in local processes, or as Ray tasks.
+"""The one process-pool engine: a function run on many inputs, inline, in local processes or on Ray.
 
-Every executor runs :func:`~av_clpf.experiments.batch.cells.compute_cell` on cell keys and hands the
-outcomes back to the driver, which writes them. An executor keeps at most ``slots`` cells in
-flight, so that stopping it (Ctrl-C) leaves nothing queued, and "running" is exact.
+A study's agents (:func:`av_clpf.experiments.study.run_jobs`) and a batch's cells
+(:func:`av_clpf.experiments.batch.run_batch`) both go through :func:`run_tasks`. A pool keeps at
+most ``slots`` tasks in flight, so that stopping it (Ctrl-C) leaves nothing queued, and "running"
+is exact. Each task runs with a fixed seed of its own, so no number depends on the pool, the
+worker count or the order.
 
-* ``InlineExecutor``: in this process, one cell at a time (``--workers 1``).
-* ``LocalExecutor``: a ``spawn`` process pool. Workers ignore SIGINT (the driver stops them)
-  and exit when the driver dies (even by SIGKILL), so no orphan keeps computing.
-* ``RayExecutor``: one Ray task per cell, on a local Ray instance or an existing cluster.
-  ``ray`` is imported here only, when this executor is built.
+* :class:`InlinePool`: in this process, one task at a time (``--workers 1``); numba keeps every
+  core.
+* :class:`LocalPool`: a ``spawn`` process pool. Workers run numba on one core each, ignore SIGINT
+  (the driver stops them) and exit when the driver dies (even by SIGKILL), so no orphan keeps
+  computing.
+* :class:`RayPool`: one Ray task per input, on a local Ray instance or an existing cluster.
+  ``ray`` is imported here only, when this pool is built.
 """
 
 from __future__ import annotations
@@ -17,48 +21,63 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any
 
 from av_clpf.errors import InputError
-from av_clpf.experiments.batch.cells import compute_cell, failed_cell
 
 EXECUTORS = ("local", "ray")
 """Executor names of ``av-clpf batch --executor``."""
 WORKER_NUMBA_THREADS = 1
-"""Numba threads per worker: cells run side by side, one core each."""
+"""Numba threads per worker: tasks run side by side, one core each."""
 PARENT_POLL = 0.5
 """How often a local worker checks that the driver is still alive [s]."""
 STOP_TIMEOUT = 5.0
 """How long stopping waits for each terminated worker to exit [s]."""
 RAY_EXTRA = "--executor ray needs the optional extra: pip install 'av-clpf[ray]'"
 
-Outcome = dict[str, Any]
+Task = Callable[[Any], Any]
+"""What a pool runs: a module-level function of one picklable argument."""
 
 
-class InlineExecutor:
-    """Cells in this process, one at a time."""
+@dataclass(frozen=True)
+class Done:
+    """One finished task: its tag and its value, or the error that stopped it."""
+
+    tag: Any
+    value: Any = None
+    error: BaseException | None = None
+
+
+class InlinePool:
+    """Tasks in this process, one at a time."""
 
     name = "inline"
     slots = 1
 
-    def __init__(self) -> None:
-        self._queue: list[dict] = []
+    def __init__(self, fn: Task) -> None:
+        self.fn = fn
+        self._queue: list[tuple[Any, Any]] = []
 
-    def submit(self, key: dict) -> None:
-        self._queue.append(key)
+    def submit(self, tag: Any, arg: Any) -> None:
+        self._queue.append((tag, arg))
 
     @property
     def running(self) -> int:
         return len(self._queue)
 
-    def next_done(self, timeout: float) -> list[Outcome]:
+    def next_done(self, timeout: float) -> list[Done]:
         if not self._queue:
             return []
-        # Numba's thread count is left alone: one cell at a time may use every core.
-        return [compute_cell(self._queue.pop(0), numba_threads=0)]
+        tag, arg = self._queue.pop(0)
+        try:
+            return [Done(tag, self.fn(arg))]
+        except Exception as err:
+            return [Done(tag, error=err)]
 
     def stop(self) -> None:
         self._queue.clear()
@@ -67,14 +86,21 @@ class InlineExecutor:
         self.stop()
 
 
+def _one_core() -> None:
+    import numba
+
+    numba.set_num_threads(WORKER_NUMBA_THREADS)
+
+
 def _worker_init(parent: int) -> None:
-    """Local worker setup: the driver handles Ctrl-C; exit as soon as the driver is gone."""
+    """Local worker setup: one numba thread; the driver handles Ctrl-C; exit once the driver is gone."""
     from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # tqdm's default lock is a multiprocessing semaphore that a terminated worker would leave to
-    # the resource tracker ("leaked semaphore objects"); a worker runs one cell at a time.
+    # the resource tracker ("leaked semaphore objects"); a worker runs one task at a time.
     tqdm.set_lock(threading.RLock())
+    _one_core()
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -84,15 +110,16 @@ def _worker_init(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="av-clpf-parent-watch").start()
 
 
-class LocalExecutor:
-    """Cells in ``workers`` spawned processes."""
+class LocalPool:
+    """Tasks in ``workers`` spawned processes."""
 
     name = "local"
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, fn: Task, workers: int) -> None:
+        self.fn = fn
         self.slots = max(1, workers)
         self._pool = self._new_pool()
-        self._futures: dict[Future, dict] = {}
+        self._futures: dict[Future, Any] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
@@ -102,39 +129,40 @@ class LocalExecutor:
             initargs=(os.getpid(),),
         )
 
-    def submit(self, key: dict) -> None:
-        self._futures[self._pool.submit(compute_cell, key, WORKER_NUMBA_THREADS)] = key
+    def submit(self, tag: Any, arg: Any) -> None:
+        self._futures[self._pool.submit(self.fn, arg)] = tag
 
     @property
     def running(self) -> int:
         return len(self._futures)
 
-    def next_done(self, timeout: float) -> list[Outcome]:
+    def next_done(self, timeout: float) -> list[Done]:
         if not self._futures:
             return []
         done, _ = wait(self._futures, timeout=timeout, return_when=FIRST_COMPLETED)
         out = []
         broken = False
         for fut in done:
-            key = self._futures.pop(fut)
+            tag = self._futures.pop(fut)
             try:
-                out.append(fut.result())
+                out.append(Done(tag, fut.result()))
             except BrokenProcessPool as err:  # a worker died (killed, out of memory)
                 broken = True
-                out.append({"cell": failed_cell(key, err), "run": {}})
+                out.append(Done(tag, error=err))
             except Exception as err:
-                out.append({"cell": failed_cell(key, err), "run": {}})
+                out.append(Done(tag, error=err))
         if broken:
-            for key in list(self._futures.values()):
-                err = RuntimeError("the process pool broke while this cell was running")
-                out.append({"cell": failed_cell(key, err), "run": {}})
+            for tag in list(self._futures.values()):
+                out.append(
+                    Done(tag, error=RuntimeError("the process pool broke while this task was running"))
+                )
             self._futures.clear()
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = self._new_pool()
         return out
 
     def stop(self) -> None:
-        """Cancel everything and terminate the workers (their cells are lost, never half-written)."""
+        """Cancel everything and terminate the workers (their tasks are lost, never half-written)."""
         for fut in self._futures:
             fut.cancel()
         self._futures.clear()
@@ -150,17 +178,23 @@ class LocalExecutor:
         self._pool.shutdown(wait=True)
 
 
-class RayExecutor:
-    """One Ray task per cell, on a local Ray instance (``address`` None) or an existing cluster."""
+def _ray_task(fn: Task, arg: Any) -> Any:
+    _one_core()
+    return fn(arg)
+
+
+class RayPool:
+    """One Ray task per input, on a local Ray instance (``address`` None) or an existing cluster."""
 
     name = "ray"
 
-    def __init__(self, workers: int | None, address: str | None) -> None:
+    def __init__(self, fn: Task, workers: int | None, address: str | None) -> None:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         try:
             import ray
         except ImportError:
             raise InputError(RAY_EXTRA) from None
+        self.fn = fn
         self._ray = ray
         self._started = not ray.is_initialized()
         if self._started:
@@ -173,27 +207,27 @@ class RayExecutor:
                 raise InputError(f"--address {address}: cannot connect to Ray ({err})") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = max(1, min(workers, cpus) if workers else cpus)
-        self._remote = ray.remote(num_cpus=1)(compute_cell)
-        self._refs: dict[Any, dict] = {}
+        self._remote = ray.remote(num_cpus=1)(_ray_task)
+        self._refs: dict[Any, Any] = {}
 
-    def submit(self, key: dict) -> None:
-        self._refs[self._remote.remote(key, WORKER_NUMBA_THREADS)] = key
+    def submit(self, tag: Any, arg: Any) -> None:
+        self._refs[self._remote.remote(self.fn, arg)] = tag
 
     @property
     def running(self) -> int:
         return len(self._refs)
 
-    def next_done(self, timeout: float) -> list[Outcome]:
+    def next_done(self, timeout: float) -> list[Done]:
         if not self._refs:
             return []
         ready, _ = self._ray.wait(list(self._refs), num_returns=1, timeout=timeout)
         out = []
         for ref in ready:
-            key = self._refs.pop(ref)
+            tag = self._refs.pop(ref)
             try:
-                out.append(self._ray.get(ref))
-            except Exception as err:  # the task or its worker failed outside compute_cell
-                out.append({"cell": failed_cell(key, err), "run": {}})
+                out.append(Done(tag, self._ray.get(ref)))
+            except Exception as err:  # the task or its worker failed
+                out.append(Done(tag, error=err))
         return out
 
     def stop(self) -> None:
@@ -210,6 +244,9 @@ class RayExecutor:
             self._ray.shutdown()
 
 
+Pool = InlinePool | LocalPool | RayPool
+
+
 def check_executor(executor: str, workers: int | None, address: str | None) -> None:
     """InputError on a bad executor setting (checked before a batch touches its directory)."""
     if executor not in EXECUTORS:
@@ -220,12 +257,27 @@ def check_executor(executor: str, workers: int | None, address: str | None) -> N
         raise InputError("--address needs --executor ray")
 
 
-def make_executor(
-    executor: str, workers: int | None, address: str | None, cells: int
-) -> InlineExecutor | LocalExecutor | RayExecutor:
-    """The executor named ``executor`` for ``cells`` cells to compute."""
+def make_pool(fn: Task, executor: str, workers: int | None, address: str | None, tasks: int) -> Pool:
+    """The pool named ``executor`` for ``tasks`` calls of ``fn`` (inline when one worker suffices)."""
     check_executor(executor, workers, address)
     if executor == "ray":
-        return RayExecutor(workers, address)
-    n = min(workers or os.cpu_count() or 1, max(cells, 1))
-    return InlineExecutor() if n <= 1 else LocalExecutor(n)
+        return RayPool(fn, workers, address)
+    n = min(workers or os.cpu_count() or 1, max(tasks, 1))
+    return InlinePool(fn) if n <= 1 else LocalPool(fn, n)
+
+
+def run_tasks(pool: Pool, tasks: Sequence[tuple[Any, Any]], poll: float = 1.0) -> Iterator[Done | None]:
+    """Run every ``(tag, arg)`` of ``tasks`` in order of submission, at most ``pool.slots`` at once.
+
+    Yields each :class:`Done` as it finishes, and None after every ``poll`` seconds that finished
+    nothing (for a progress display). On any exception, the caller (a ``try`` around the loop)
+    should :meth:`stop` the pool.
+    """
+    pending = list(tasks)
+    while pending or pool.running:
+        while pending and pool.running < pool.slots:
+            pool.submit(*pending.pop(0))
+        finished = pool.next_done(poll)
+        yield from finished
+        if not finished:
+            yield None

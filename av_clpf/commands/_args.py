@@ -1,0 +1,103 @@
+"""Arguments and settings that several verbs share (``--human-*``, ``--epochs``, scenarios)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def nonnegative(kind: type) -> Any:
+    """An argparse type: a number of ``kind`` that is >= 0."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+        return value
+
+    return parse
+
+
+def per_domain(field: str) -> str:
+    """``10 box-pushing, 20 av``: a registry field of every domain, for help texts."""
+    from av_clpf.experiments.domains import DOMAINS
+
+    return ", ".join(f"{getattr(d, field)} {name}" for name, d in DOMAINS.items())
+
+
+def add_epochs(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--epochs", type=int, default=None, help=f"training epochs (default {per_domain('epochs')})"
+    )
+
+
+def add_human(p: argparse.ArgumentParser) -> None:
+    """``--human-eps``, ``--human-horizon``, ``--human-beta``: the simulated human (eqs. 3-5)."""
+    from av_clpf.core.config import HumanConfig
+
+    base = HumanConfig()
+    g = p.add_argument_group("simulated human H = <eps, h, beta> (eqs. 3-5)")
+    g.add_argument(
+        "--human-eps", type=float, default=None, help=f"observer noise eps in (0, 1] (default {base.eps})"
+    )
+    g.add_argument(
+        "--human-horizon",
+        default=None,
+        help=f"true horizon h, or a prior string such as U(2,4) (default {per_domain('true_horizon')})",
+    )
+    g.add_argument(
+        "--human-beta",
+        type=float,
+        default=None,
+        help=f"intervention temperature beta (default {', '.join(map(str, base.beta))})",
+    )
+
+
+def human(args: argparse.Namespace, domain: str):
+    """The :class:`~av_clpf.core.config.HumanConfig` of ``--human-*`` (the paper's by default)."""
+    from av_clpf.core.config import HumanConfig
+    from av_clpf.core.priors import parse_prior
+    from av_clpf.experiments.domains import spec
+
+    paper = spec(domain).human()
+    prior = parse_prior(args.human_horizon if args.human_horizon is not None else paper.horizon)
+    return HumanConfig(
+        eps=paper.eps if args.human_eps is None else args.human_eps,
+        horizon=f"H={prior.text}" if prior.text.isdigit() else prior.text,
+        beta=paper.beta if args.human_beta is None else (args.human_beta,),
+    )
+
+
+def train_config(args: argparse.Namespace, domain: str):
+    """The :class:`~av_clpf.core.config.TrainConfig` of ``--epochs`` (the domain's by default)."""
+    from av_clpf.core.config import TrainConfig
+    from av_clpf.experiments.domains import spec
+
+    return TrainConfig(epochs=spec(domain).epochs if args.epochs is None else args.epochs)
+
+
+def portable(domain: str, scenario: str) -> str:
+    """Bundled names stay names; files become absolute paths, so a run can be evaluated anywhere."""
+    from av_clpf.scenarios import looks_like_path, resolve
+
+    path = resolve(domain, scenario)
+    return str(path.resolve()) if looks_like_path(scenario) else scenario
+
+
+def output_file(path: str | None) -> Path | None:
+    """A ``--json`` path checked before any work starts (None if not given)."""
+    from av_clpf.files import check_output_file
+
+    return None if path is None else check_output_file(Path(path))
+
+
+def write_output(path: Path | None, obj: Any) -> None:
+    """Write ``obj`` to a ``--json`` path, if one was given."""
+    from av_clpf.files import write_json
+
+    if path is not None:
+        write_json(path, obj)

@@ -1,0 +1,41 @@
+"""``av-clpf fidelity``: an AV run's tabular predictions beside highway-env and SUMO closed loop."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from av_clpf.commands import _args
+
+HELP = "an AV run's tabular predictions beside highway-env and SUMO closed loop"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir")
+    p.add_argument("--scenario", default=None, help="AV scenario name or file (default: the run's own)")
+    p.add_argument(
+        "--episodes", type=_args.nonnegative(int), default=50, help="episodes in highway-env and in SUMO"
+    )
+    p.add_argument(
+        "--tabular-episodes", type=_args.nonnegative(int), default=10_000, help="episodes in the MDP"
+    )
+    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    p.add_argument("--json", default=None, help="also write every number to this JSON file")
+
+
+def run(args: argparse.Namespace) -> int:
+    from av_clpf.experiments.fidelity import format_table, run_fidelity
+
+    json_path = _args.output_file(args.json)
+    result = run_fidelity(
+        Path(args.run_dir),
+        args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        tabular_episodes=args.tabular_episodes,
+    )
+    print(format_table(result, f"{result['agent']} on {result['env']} (seed {result['seed']})"))
+    if json_path is not None:
+        _args.write_output(json_path, result)
+        print(f"wrote {json_path}")
+    return 0

@@ -1,0 +1,45 @@
+"""``av-clpf reproduce``: a domain's rows of Tables I and II, or all of Tables I-III."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from av_clpf.commands import _args
+
+HELP = "reproduce a domain's rows of Tables I and II, or all of Tables I-III"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from av_clpf.experiments.pool import EXECUTORS
+    from av_clpf.scenarios import DOMAINS
+
+    p.add_argument("domain", choices=(*DOMAINS, "all"), help="'all': both domains, Tables I-III, Fig. 2")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--episodes", type=_args.nonnegative(int), default=10_000, help="evaluation episodes per env"
+    )
+    _args.add_epochs(p)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
+    p.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default 1)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local", help="'all' only: where cells run")
+
+
+def run(args: argparse.Namespace) -> int:
+    from av_clpf.experiments.reproduce import reproduce, reproduce_all
+
+    if args.domain == "all":
+        reproduce_all(Path(args.out), seeds=args.seeds, executor=args.executor, workers=args.workers)
+        return 0
+    reproduce(
+        args.domain,
+        Path(args.out),
+        seed=args.seed,
+        episodes=args.episodes,
+        epochs=args.epochs,
+        workers=args.workers,
+        agents=args.agent,
+    )
+    return 0
