@@ -60,13 +60,12 @@ from av_clpf.errors import InputError
 from av_clpf.road.discretize import AVConfig
 from av_clpf.road.mdp import (
     HARD_BRAKE,
-    NUM_ACTIONS,
-    NUM_DIRECTIONS,
     NUM_MODULATIONS,
     RoadMDP,
     build_road_mdp,
     new_speed,
 )
+from av_clpf.road.metadata import AVMeta
 from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
@@ -165,18 +164,14 @@ def environment_from_graph(
     """Build the :class:`Environment` of a road graph."""
     road = build_road_mdp(graph, config)
     starts = make_starts(road, graph, graph.source)
-    extra = dict(info or {})
-    extra.update(
-        domain="av",
+    meta = AVMeta(
         graph=graph,
         road=road,
         config=config,
         layout=road.layout,
         goals=tuple(graph.junction_ids[g] for g in road.goals),
-        feature_names=FEATURE_NAMES,
         paper_state=make_paper_state(road, graph),
-        num_actions=NUM_ACTIONS,
-        num_directions=NUM_DIRECTIONS,
+        **(info or {}),
     )
     return Environment(
         name=name,
@@ -187,7 +182,7 @@ def environment_from_graph(
         intervene=make_intervene(road),
         sample_starts=starts,
         max_steps=road.max_steps,
-        info=extra,
+        meta=meta,
     )
 
 

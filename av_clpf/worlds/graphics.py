@@ -167,7 +167,7 @@ def overlay_lines(env, state: int, action: int, c_hat: float | None, p_intervene
     """The overlay's text lines for one decision."""
     from av_clpf.road.mdp import ACTION_NAMES
 
-    ps = env.environment.info["paper_state"](np.array([state]))
+    ps = env.environment.meta.paper_state(np.array([state]))
     graph = env.graph
     goal = graph.junction_ids[int(ps["goal"][0])]
     junction = graph.junction_ids[int(ps["id"][0])]

@@ -27,6 +27,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.road.mdp import NUM_MODULATIONS, new_speed, zone_start
+from av_clpf.road.metadata import AVMeta
 from av_clpf.road.network import sumo_net
 
 
@@ -96,21 +97,21 @@ class Grounding:
     """
 
     def __init__(self, env: Environment, config: GroundingConfig | None = None) -> None:
-        if env.info.get("domain") != "av":
+        if not isinstance(env.meta, AVMeta):
             raise ValueError("Grounding needs an AV environment")
         self.env = env
         self.config = config or GroundingConfig()
-        self.graph = env.info["graph"]
-        self.road = env.info["road"]
-        self.av = env.info["config"]
-        self.layout = env.info["layout"]
+        self.graph = env.meta.graph
+        self.road = env.meta.road
+        self.av = env.meta.config
+        self.layout = env.meta.layout
         g = self.graph
         self.levels = np.asarray(self.av.speed_levels)
         self.bin_length = g.length / self.layout.num_positions
         self.edge_approach: dict[str, int] = {}
         self.edge_offset: dict[str, float] = {}
         self._edge_length: dict[str, float] = {}
-        self._network_file = str(env.info.get("network_file", g.source))
+        self._network_file = str(env.meta.network_file or g.source)
         self._internal: dict[str, tuple[int, str]] | None = None
         lengths = self._lengths()
         for k, chain in enumerate(g.approach_edges):

@@ -417,7 +417,7 @@ class SumoIntersectionEnv(gym.Env):
             "obstructed": bool(self._obs_flag),
             "max_decel": float(max_decel),
             "paper_state": {
-                k: int(v[0]) for k, v in self.environment.info["paper_state"](np.array([state])).items()
+                k: int(v[0]) for k, v in self.environment.meta.paper_state(np.array([state])).items()
             },
         }
 
