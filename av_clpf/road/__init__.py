@@ -4,6 +4,10 @@ Pipeline: :mod:`~av_clpf.road.network` (SUMO ``.net.xml`` -> intersection/approa
 :mod:`~av_clpf.road.discretize` (highway-env-grounded constants, :class:`AVConfig`),
 :mod:`~av_clpf.road.mdp` (graph -> :class:`~av_clpf.core.mdp.TabularMDP`),
 :mod:`~av_clpf.road.domain` (-> :class:`~av_clpf.core.domain.Environment`).
+
+The tabular domain only; the continuous worlds that drive its policies are :mod:`av_clpf.worlds`.
+May import only :mod:`av_clpf.core` and the leaf modules (errors, scenarios); never gridworld,
+the worlds, the experiments or the CLI.
 """
 
 from __future__ import annotations
