@@ -113,7 +113,7 @@ def resolve(domain: str, name_or_path: str | os.PathLike[str]) -> Path:
             raise InputError(f"{text}: no such scenario file")
         found = sniff(path) or _by_suffix(text)
         if found is not None and found != domain:
-            raise InputError(f"{text}: not a {domain} scenario (its content is {_KIND[found]})")
+            raise InputError(f"{text}: its content is {_KIND[found]}, not a scenario of the {domain} domain")
         return path
     folder = scenarios_root() / domain
     for suffix in _SUFFIXES[domain]:

@@ -415,3 +415,37 @@ def test_executor_settings_are_checked(tiny, tmp_path):
     with pytest.raises(InputError, match="unknown executor 'dask'"):
         run_batch(load_sweep(tiny), tmp_path / "c", executor="dask")
     assert not any(tmp_path.iterdir())  # checked before anything is written
+
+
+HOLDER = (
+    "import sys, time\n"
+    "from av_clpf.files import hold_directory\n"
+    "with hold_directory(sys.argv[1], 'test holder'):\n"
+    "    print('held', flush=True)\n"
+    "    time.sleep(600)\n"
+)
+
+
+def test_a_directory_in_use_is_refused_until_its_holder_dies(tiny, tmp_path):
+    out = tmp_path / "out"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(out)], env=env(), stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(
+            InputError, match=rf"{out} is in use by pid {holder.pid} on .*\(test holder, since"
+        ):
+            run_batch(load_sweep(tiny), out, workers=1)
+        assert not (out / "sweep.json").exists()  # refused before touching anything
+        cli = [sys.executable, "-m", "av_clpf", "batch", str(tiny), "--out", str(out), "--workers", "1"]
+        p = subprocess.run(cli, env=env(), capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+        assert f"is in use by pid {holder.pid}" in p.stderr and "Traceback" not in p.stderr
+    finally:
+        holder.kill()  # SIGKILL: no chance to release anything by hand
+        holder.wait(timeout=60)
+    from av_clpf.files import hold_directory
+
+    with hold_directory(out, "after the kill"), hold_directory(out):  # free again; nested holds count
+        assert "after the kill" in (out / ".av-clpf.lock").read_text()

@@ -6,7 +6,7 @@ from torch.nn import functional as F
 
 from av_clpf.core.ensemble import binary_entropy, member_weights
 from av_clpf.core.metrics import confusion, mean_ci95, weighted_auc
-from av_clpf.core.models import BatchedMLP, intervention_loss, ordering_loss
+from av_clpf.core.models import Adam, BatchedMLP, intervention_loss, ordering_loss
 
 
 def test_intervention_loss_is_weighted_bce():
@@ -65,3 +65,30 @@ def test_metrics():
     mean, half = mean_ci95(np.array([1.0, 2.0, 3.0]))
     assert mean == 2.0 and abs(half - 1.96 * 1.0 / np.sqrt(3)) < 1e-3
     np.testing.assert_allclose(binary_entropy(np.array([0.5, 1.0])), [1.0, 0.0], atol=1e-9)
+
+
+def test_adam_matches_torch_optim_adam():
+    """Our Adam (no torch._dynamo import) takes torch.optim.Adam's steps, on a loss with curvature,
+    through betas other than the defaults, and leaves a parameter without a gradient alone."""
+    g = torch.Generator().manual_seed(0)
+    shapes = [(3, 4), (4,), (2, 3, 5), (2,)]
+    start = [torch.randn(shape, generator=g) for shape in shapes]
+    targets = [torch.randn(shape, generator=g) for shape in shapes[:-1]]  # the last one gets no grad
+    for lr, betas in ((0.01, (0.9, 0.999)), (0.1, (0.5, 0.9))):
+        ours_p = [p.clone().requires_grad_() for p in start]
+        ref_p = [p.clone().requires_grad_() for p in start]
+        ours = Adam(ours_p, lr=lr, betas=betas)
+        ref = torch.optim.Adam(ref_p, lr=lr, betas=betas)
+        for _ in range(25):
+            for params, opt in ((ours_p, ours), (ref_p, ref)):
+                opt.zero_grad()
+                loss = sum(
+                    ((p - t) ** 4).sum() + torch.sin(3 * p).sum()
+                    for p, t in zip(params[:-1], targets, strict=True)
+                )
+                loss.backward()
+                opt.step()
+            for a, b in zip(ours_p, ref_p, strict=True):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        assert not torch.equal(ours_p[0], start[0]), "the parameters moved"
+        assert torch.equal(ours_p[-1], start[-1]) and torch.equal(ref_p[-1], start[-1])

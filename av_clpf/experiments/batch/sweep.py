@@ -2,7 +2,7 @@
 
 A sweep names domains, scenarios (train and tests), agents, the simulated human's parameters
 (eps, h, beta) and seeds; their product is the set of *cells* (one trained and evaluated agent
-each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
+each). An example (the bundled ones are ``av_clpf/data/scenarios/sweeps/*.toml``)::
 
     name = "smoke"            # optional (default: the file stem)
     seeds = [0, 1]            # a list, or an int N meaning 0..N-1
@@ -28,8 +28,9 @@ each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
     # [scenarios.human]       # optional: replaces the listed keys of [human] for this group
 
 Every key is checked; unknown keys, wrong types and bad values raise :class:`InputError`
-naming the file and the key. Scenario paths (anything with a suffix or a slash) are resolved
-relative to the sweep file; bundled names stay names.
+naming the file and the key. Scenario paths (:func:`av_clpf.scenarios.looks_like_path`: a suffix,
+a slash, or a file beside the sweep) are resolved relative to the sweep file; bundled names stay
+names.
 
 Cells come in *product order*: scenario groups (file order) x eps x horizon x beta x
 exploration x agents x seeds; a cell that two groups share (overlapping grids) is run once.
@@ -52,7 +53,7 @@ from av_clpf.core.agents import BASELINES, agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
 from av_clpf.experiments.batch.cells import CellKey
-from av_clpf.scenarios import DOMAINS, resolve
+from av_clpf.scenarios import DOMAINS, looks_like_path, resolve
 
 FORMAT = 1
 """Version of the normalized sweep dict (``DIR/sweep.json``)."""
@@ -383,8 +384,7 @@ def _int(ctx: _Ctx, value: Any, key: str, minimum: int) -> int:
 def _scenario(ctx: _Ctx, domain: str, value: Any, key: str, base: Path | None) -> str:
     if not isinstance(value, str) or not value:
         raise ctx.fail(key, f"expected a scenario name or path, got {_kind(value)} {value!r}")
-    looks_like_path = bool(Path(value).suffix) or "/" in value or os.sep in value
-    if looks_like_path:
+    if looks_like_path(value, base):
         path = Path(value).expanduser()
         if not path.is_absolute() and base is not None:
             path = base / path
