@@ -6,7 +6,6 @@ exploration bonus of eq. 16.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -115,16 +114,6 @@ def member_weights(
     loss = -(n1 * np.log(p) + n0 * np.log(1 - p)).sum(axis=1) / total
     w = np.exp(-(loss - loss.min()) / temperature)
     return w / w.sum()
-
-
-@dataclass
-class EnsembleState:
-    """Everything needed to rebuild a trained ensemble (saved in a run directory)."""
-
-    horizons: list[int]
-    weights: list[float]
-    feature_dim: int
-    config: LearnerConfig
 
 
 class ConstraintEnsemble:

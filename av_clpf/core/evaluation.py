@@ -93,12 +93,6 @@ def rollout(
     return replace(out, states=as_arrays[0], actions=as_arrays[1])
 
 
-def all_pair_features(env: Environment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(states, actions, phi) for every valid non-terminal (s, a) of an environment."""
-    s, a = env.all_pairs()
-    return s, a, env.features(s, a)
-
-
 def constraint_scores(env: Environment, c_hat: np.ndarray, threshold: float) -> dict[str, float]:
     """C Acc over every valid (s, a) of the environment, with precision, recall, F1 and the
     accuracy of a model that predicts no constraint at all (``c_acc_none``)."""
