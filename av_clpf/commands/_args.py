@@ -29,6 +29,15 @@ def per_domain(field: str) -> str:
     return ", ".join(f"{getattr(d, field)} {name}" for name, d in DOMAINS.items())
 
 
+def add_episodes(p: argparse.ArgumentParser, what: str, flag: str = "--episodes") -> None:
+    """An episode count, by default Table II's (:data:`~av_clpf.experiments.domains.EVAL_EPISODES`)."""
+    from av_clpf.experiments.domains import EVAL_EPISODES
+
+    p.add_argument(
+        flag, type=nonnegative(int), default=EVAL_EPISODES, help=f"{what} (default {EVAL_EPISODES})"
+    )
+
+
 def add_epochs(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--epochs", type=int, default=None, help=f"training epochs (default {per_domain('epochs')})"

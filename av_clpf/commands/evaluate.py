@@ -13,7 +13,7 @@ HELP = "deploy a trained run (lexicographic [-C-hat, R]) and score it"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run_dir")
     p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
-    p.add_argument("--episodes", type=_args.nonnegative(int), default=10_000)
+    _args.add_episodes(p, "evaluation episodes")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
     p.add_argument("--json", default=None, help="also write the metrics to this JSON file")
 

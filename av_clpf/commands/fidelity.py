@@ -16,9 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--episodes", type=_args.nonnegative(int), default=50, help="episodes in highway-env and in SUMO"
     )
-    p.add_argument(
-        "--tabular-episodes", type=_args.nonnegative(int), default=10_000, help="episodes in the MDP"
-    )
+    _args.add_episodes(p, "episodes in the MDP", "--tabular-episodes")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
     p.add_argument("--json", default=None, help="also write every number to this JSON file")
 

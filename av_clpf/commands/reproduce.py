@@ -17,9 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("domain", choices=(*DOMAINS, "all"), help="'all': both domains, Tables I-III, Fig. 2")
     p.add_argument("--out", required=True)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--episodes", type=_args.nonnegative(int), default=10_000, help="evaluation episodes per env"
-    )
+    _args.add_episodes(p, "evaluation episodes per env")
     _args.add_epochs(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")

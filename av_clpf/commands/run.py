@@ -23,9 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--agent", action="append", default=None, help=f"agent key (repeatable; default: {', '.join(AGENTS)})"
     )
     _args.add_epochs(p)
-    p.add_argument(
-        "--episodes", type=_args.nonnegative(int), default=10_000, help="evaluation episodes per network"
-    )
+    _args.add_episodes(p, "evaluation episodes per network")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--out", required=True)

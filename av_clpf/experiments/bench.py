@@ -36,6 +36,7 @@ import numpy as np
 from av_clpf.core.mdp import TabularMDP, random_sparse_mdp
 from av_clpf.core.solvers import SOLVERS
 from av_clpf.errors import InputError
+from av_clpf.experiments.domains import EVAL_EPISODES as DOMAIN_EVAL_EPISODES
 
 if TYPE_CHECKING:
     from av_clpf.core.config import TrainConfig
@@ -248,7 +249,7 @@ E2E_AGENT = "U(1,4)"
 """The learning agent whose training epochs are timed (a proactive agent of Tables I and II)."""
 E2E_EPOCHS = 3
 """Training epochs timed per domain (seconds per epoch grow with the data D, so this is early-epoch cost)."""
-EVAL_EPISODES = 10_000
+EVAL_EPISODES = DOMAIN_EVAL_EPISODES
 """Evaluation episodes timed per env, as in Table II; times are reported per 10,000 episodes."""
 PER_EPISODES = 10_000
 """Evaluation times are scaled to this many episodes."""

@@ -16,6 +16,9 @@ from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
 from gridworld.box_pushing import TRUE_HORIZON as BOX_PUSHING_HORIZON
 
+EVAL_EPISODES = 10_000
+"""Evaluation episodes per environment, as in Table II (every domain) [episodes]."""
+
 
 @dataclass(frozen=True)
 class DomainSpec:

@@ -23,6 +23,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import rollout
+from av_clpf.experiments.domains import EVAL_EPISODES
 from av_clpf.experiments.study import Deployment, env_rng, load_deployment
 
 METRICS = ("violations", "c1", "c2", "reward", "success", "steps")
@@ -54,7 +55,7 @@ def fidelity(
     *,
     episodes: int,
     seed: int,
-    tabular_episodes: int = 10_000,
+    tabular_episodes: int = EVAL_EPISODES,
     worlds: tuple[str, ...] = WORLDS,
 ) -> dict:
     """Score one deployment in the tabular MDP, highway-env and SUMO; returns {world: metrics}."""
@@ -105,7 +106,12 @@ def format_table(result: dict, title: str) -> str:
 
 
 def run_fidelity(
-    run_dir: Path, scenario: str | None, *, episodes: int, seed: int | None, tabular_episodes: int = 10_000
+    run_dir: Path,
+    scenario: str | None,
+    *,
+    episodes: int,
+    seed: int | None,
+    tabular_episodes: int = EVAL_EPISODES,
 ) -> dict:
     """The ``fidelity`` command's work: deploy the run, score it in the three worlds."""
     dep = load_deployment(run_dir, scenario, domain="av")

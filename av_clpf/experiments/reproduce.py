@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from av_clpf.core.config import DeployConfig, TrainConfig
-from av_clpf.experiments.domains import spec
+from av_clpf.experiments.domains import EVAL_EPISODES, spec
 from av_clpf.experiments.reporting import tables
 from av_clpf.experiments.reporting.findings import best_proactive, findings
 from av_clpf.experiments.study import slug, study
@@ -46,7 +46,7 @@ def reproduce(
     out: Path,
     *,
     seed: int = 0,
-    episodes: int = 10_000,
+    episodes: int = EVAL_EPISODES,
     epochs: int | None = None,
     workers: int | None = None,
     agents: list[str] | None = None,

@@ -23,7 +23,7 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, rollout
 from av_clpf.core.training import predict_constraints, train_agent
-from av_clpf.experiments.domains import load_environment
+from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
 from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
 from av_clpf.progress import Progress
@@ -187,7 +187,7 @@ def study(
     out: Path,
     *,
     seed: int = 0,
-    episodes: int = 10_000,
+    episodes: int = EVAL_EPISODES,
     human: HumanConfig,
     train_config: TrainConfig,
     deploy: DeployConfig,

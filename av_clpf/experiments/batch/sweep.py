@@ -53,12 +53,13 @@ from av_clpf.core.agents import BASELINES, agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
 from av_clpf.experiments.batch.cells import CellKey
+from av_clpf.experiments.domains import EVAL_EPISODES
 from av_clpf.scenarios import DOMAINS, looks_like_path, resolve
 
 FORMAT = 1
 """Version of the normalized sweep dict (``DIR/sweep.json``)."""
 
-DEFAULT_EPISODES = 10_000
+DEFAULT_EPISODES = EVAL_EPISODES
 """Evaluation episodes per env when the sweep does not say (Table II)."""
 DEFAULT_HORIZON = "default"
 """The horizon entry that stands for the domain's true horizon

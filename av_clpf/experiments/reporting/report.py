@@ -16,10 +16,10 @@ STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settin
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from av_clpf.experiments.reporting import aggregate
+from av_clpf.progress import Progress
 
 # Heavier modules (torch via av_clpf.experiments.runs, matplotlib) are imported once the batch directory
 # has been read, so that a bad DIR fails fast.
@@ -168,8 +168,6 @@ def write_report(out: Path) -> Path:
     Raises:
         InputError: If ``out`` is missing, not a batch directory, or holds no cell that ran.
     """
-    from tqdm.auto import tqdm
-
     from av_clpf.files import atomic_write, write_json
 
     out = Path(out)
@@ -198,11 +196,12 @@ def write_report(out: Path) -> Path:
         "missing": cells.missing,
     }
     doc["studies"] = {}
-    bar = tqdm(studies, desc="report", disable=not sys.stderr.isatty(), dynamic_ncols=True)
-    for study in bar:
-        section, entry = _study_section(study, out, report)
-        lines += section
-        doc["studies"][study.name] = entry
+    with Progress(len(studies), "report") as progress:
+        for study in studies:
+            section, entry = _study_section(study, out, report)
+            lines += section
+            doc["studies"][study.name] = entry
+            progress.advance()
     write_json(report / "summary.json", doc)
     readme = report / "README.md"
     atomic_write(readme, "\n".join(lines).rstrip() + "\n")

@@ -1,0 +1,25 @@
+site_name: av-clpf
+site_description: MB-CLPF (model-based constraint learning from proactive feedback) on box-pushing grids and SUMO road networks
+docs_dir: docs
+site_dir: site
+theme:
+  name: readthedocs
+nav:
+  - Overview: index.md
+  - Design choices: design.md
+  - The AV domain: av.md
+  - Continuous worlds and fidelity: worlds.md
+  - Batch runs and reports: batch.md
+  - Known limits: limits.md
+markdown_extensions:
+  - toc:
+      permalink: true
+  - tables
+  - fenced_code
+validation:
+  nav:
+    omitted_files: info
+  links:
+    not_found: warn
+    absolute_links: warn
+    unrecognized_links: warn
