@@ -22,10 +22,11 @@ def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, polic
     """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) and its greedy policy (in place).
 
     Terminal states get V = 0 and their first valid action. Masked actions are
-    excluded with a select, not a branch (which costs ~1.5x), and the arrays are
+    excluded with a select, not a branch (a branch is slower), and the arrays are
     walked flat. Returns (min, max) of T V - V and the number of states whose
     greedy action differs from ``policy`` on entry. Keep this loop lean: even
-    unexecuted extra work in it (gathering rows) measured ~50% slower.
+    unexecuted extra work in it (gathering rows) slows it down (docs/design.md,
+    "Solvers and the MDP", has the measurements).
     """
     n_s, n_a, n_k = succ.shape
     sf = succ.reshape(-1)
@@ -40,8 +41,8 @@ def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, polic
         best_a = -1
         j = s * n_a
         for a in range(n_a):
-            # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, ~25% faster.
-            # Spelling out more cases, or a helper function, measured slower.
+            # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, faster;
+            # spelling out more cases, or a helper function, is slower (docs/design.md).
             base = (j + a) * n_k
             acc = 0.0
             if n_k == 3:

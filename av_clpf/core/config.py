@@ -70,7 +70,8 @@ class TrainConfig:
     """Algorithm 1's outer loop and the training MOMDP M^T (Section IV-A-1, V-C)."""
 
     epochs: int = 10
-    """Training epochs (Algorithm 1 iterations)."""
+    """Training epochs (Algorithm 1 iterations); studies and the CLI take each domain's from
+    :data:`av_clpf.experiments.domains.DOMAINS`."""
     episodes_per_epoch: int = 100
     """Supervised episodes per epoch (CollectInterventionFeedback, K in Algorithm 1)."""
     w_reward: float = 0.8

@@ -125,9 +125,8 @@ class _Progress:
 
 
 EPOCH_COST = {"av": 4.0, "box-pushing": 1.0}
-"""Relative cost of one training epoch per domain (measured: AV ~ 4x box-pushing) [-]; the
-longest cells are started first so that the last ones to finish are short (the order changes
-no cell's numbers)."""
+"""Relative cost of one training epoch per domain [-] (docs/batch.md); the longest cells are
+started first so that the last ones to finish are short (the order changes no cell's numbers)."""
 
 
 def expected_cost(key: CellKey) -> float:
