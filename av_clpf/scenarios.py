@@ -61,10 +61,11 @@ def bundled(domain: str) -> list[str]:
 def looks_like_path(text: str, base: Path | None = None) -> bool:
     """Whether a scenario argument names a file rather than a bundled scenario.
 
-    It does when it has a suffix or a path separator, or when it exists (relative to ``base``,
-    default the working directory), so that a map without an extension is found too.
+    It does when it has a suffix or a path separator, or when it is a file (relative to ``base``,
+    default the working directory), so that a map without an extension is found too. A folder
+    of that name (``av-clpf batch smoke --out smoke``) does not hide the bundled one.
     """
-    return bool(Path(text).suffix) or "/" in text or os.sep in text or ((base or Path()) / text).exists()
+    return bool(Path(text).suffix) or "/" in text or os.sep in text or ((base or Path()) / text).is_file()
 
 
 def sniff(path: Path) -> str | None:

@@ -63,6 +63,8 @@ def test_path_or_name(tmp_path, monkeypatch):
     assert looks_like_path("train.map") and looks_like_path("maps/train")
     (tmp_path / "mine").write_text("3\n3\nxxx\nx.x\nxxx\n")
     assert looks_like_path("mine") and not looks_like_path("mine", base=tmp_path / "elsewhere")
+    (tmp_path / "smoke").mkdir()  # e.g. the output folder of `av-clpf batch smoke --out smoke`
+    assert not looks_like_path("smoke") and resolve_sweep("smoke").parent.name == "sweeps"
 
 
 def test_wrong_domain_is_one_line(tmp_path):
