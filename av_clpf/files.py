@@ -7,13 +7,13 @@
 * :func:`hold_directory`: an OS file lock (``flock``) on ``DIR/.av-clpf.lock`` held while a batch
   or a study writes into ``DIR``. A second process is refused with one line that names the
   holder. The lock belongs to the open file, so it ends with its process, even on SIGKILL:
-  a killed run never leaves a directory locked.
+  a killed run never leaves a directory locked. It needs POSIX ``fcntl`` (Linux, macOS);
+  elsewhere the directory is not locked.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import socket
@@ -120,7 +120,12 @@ def hold_directory(out: Path, what: str | None = None) -> Iterator[Path]:
     path = out / LOCK_FILE
     f = open(path, "a+")  # noqa: SIM115  (held open for the lock's lifetime)
     try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        import fcntl
+    except ImportError:  # not POSIX: no OS lock to take
+        fcntl = None
+    try:
+        if fcntl is not None:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         f.seek(0)
         holder = f.read().strip() or "another process"

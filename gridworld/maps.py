@@ -73,7 +73,7 @@ def _header(path: str, lines: list[str], index: int, what: str) -> int:
 
 
 def parse_map(path: str | os.PathLike[str]) -> GridMap:
-    """Read and validate a ``.map`` file; raise InputError naming ``file:line:column`` on any fault."""
+    """Read and validate a map file (any name); raise InputError naming ``file:line:column`` on any fault."""
     shown = os.fspath(path)
     try:
         raw = Path(path).read_bytes()

@@ -1,8 +1,9 @@
-"""Experiments: train an agent, deploy it on environments, and reproduce Tables I and II.
+"""Studies: train agents, deploy them on environments, score them (Tables I and II).
 
-Each (agent) job trains on the training scenario and evaluates on every scenario; jobs run
-in separate processes (``spawn``), each with a fixed seed, so results do not depend on
-how many run at once. Finished runs are kept under ``OUT/runs/`` and reused on a rerun.
+Each (agent) job trains on the training scenario and evaluates on every scenario; jobs run on
+the process pool (:mod:`av_clpf.experiments.pool`), each with a fixed seed, so results do not
+depend on how many run at once. Finished runs are kept under ``OUT/runs/`` and reused on a
+rerun. :func:`load_deployment` is what ``render``, ``sumo-eval`` and ``fidelity`` play.
 """
 
 from __future__ import annotations
