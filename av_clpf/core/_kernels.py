@@ -196,6 +196,173 @@ def _sweep(rows_succ, rows_prob, rows_reward, discount, values, v_out):  # pragm
     return lo, hi
 
 
+def _reverse_bfs(succ, prob, allowed, sources):  # pragma: no cover - compiled
+    """Breadth-first search backwards from ``sources`` along the allowed (s, a) pairs.
+
+    s is reached at rank k + 1 when an allowed action of s has a positive-probability successor
+    of rank k (sources have rank 0). Returns (rank, via), int64 [S] each: -1 where s is not
+    reached; ``via[s]`` is the first allowed action found that leads one rank down (-1 for
+    sources). Predecessors are stored once as a CSR array (counting sort), so the search is
+    linear in the number of transitions.
+    """
+    n_s, n_a, n_k = succ.shape
+    start = np.zeros(n_s + 1, np.int64)
+    for s in range(n_s):
+        for a in range(n_a):
+            if allowed[s, a]:
+                for k in range(n_k):
+                    if prob[s, a, k] > 0.0:
+                        start[succ[s, a, k] + 1] += 1
+    for s in range(n_s):
+        start[s + 1] += start[s]
+    fill = start[:-1].copy()
+    pred = np.empty(start[n_s], np.int64)
+    for s in range(n_s):
+        for a in range(n_a):
+            if allowed[s, a]:
+                for k in range(n_k):
+                    if prob[s, a, k] > 0.0:
+                        t = succ[s, a, k]
+                        pred[fill[t]] = s * n_a + a
+                        fill[t] += 1
+    rank = np.full(n_s, -1, np.int64)
+    via = np.full(n_s, -1, np.int64)
+    queue = np.empty(n_s, np.int64)
+    head = 0
+    tail = 0
+    for s in range(n_s):
+        if sources[s]:
+            rank[s] = 0
+            queue[tail] = s
+            tail += 1
+    while head < tail:
+        t = queue[head]
+        head += 1
+        for j in range(start[t], start[t + 1]):
+            s = pred[j] // n_a
+            if rank[s] < 0:
+                rank[s] = rank[t] + 1
+                via[s] = pred[j] % n_a
+                queue[tail] = s
+                tail += 1
+    return rank, via
+
+
+def _chain_values(succ, prob, rewards, policy, fixed, max_block):  # pragma: no cover - compiled
+    """V = R_pi + P_pi V for a proper deterministic policy, by the strongly connected components of its chain.
+
+    Tarjan's algorithm (iterative) closes each component after every component it can reach, so
+    the components are solved in that order, each with its successors' values known: a singleton
+    in closed form V = (R + sum_{s' != s} p V(s')) / (1 - p(s, s)), a larger one by a dense solve.
+    States in ``fixed`` (terminal, or not evaluated) have V = 0 and no rows. Returns (V, ok);
+    ok is False when a component is larger than ``max_block`` (the caller solves another way) or
+    has no way out (the policy is not proper there).
+    """
+    n_s, _, n_k = succ.shape
+    values = np.zeros(n_s)
+    index = np.full(n_s, -1, np.int64)
+    low = np.zeros(n_s, np.int64)
+    on_stack = np.zeros(n_s, np.bool_)
+    stack = np.empty(n_s, np.int64)
+    call = np.empty(n_s, np.int64)
+    edge = np.empty(n_s, np.int64)
+    pos = np.full(n_s, -1, np.int64)
+    top = 0
+    counter = 0
+    for root in range(n_s):
+        if fixed[root] or index[root] >= 0:
+            continue
+        depth = 0
+        call[0] = root
+        edge[0] = 0
+        index[root] = low[root] = counter
+        counter += 1
+        stack[top] = root
+        top += 1
+        on_stack[root] = True
+        while depth >= 0:
+            v = call[depth]
+            if edge[depth] < n_k:
+                k = edge[depth]
+                edge[depth] += 1
+                w = succ[v, policy[v], k]
+                if prob[v, policy[v], k] <= 0.0 or fixed[w]:
+                    continue
+                if index[w] < 0:
+                    index[w] = low[w] = counter
+                    counter += 1
+                    stack[top] = w
+                    top += 1
+                    on_stack[w] = True
+                    depth += 1
+                    call[depth] = w
+                    edge[depth] = 0
+                elif on_stack[w]:
+                    low[v] = min(low[v], index[w])
+                continue
+            if low[v] == index[v]:
+                # v roots a component: stack[first:top]; everything it reaches outside is done.
+                first = top - 1
+                while stack[first] != v:
+                    first -= 1
+                m = top - first
+                if m == 1:
+                    # The leak sum_{s' != s} p, not 1 - p(s, s): exact when p(s, s) is near 1.
+                    acc = rewards[v, policy[v]]
+                    leak = 0.0
+                    for k in range(n_k):
+                        w = succ[v, policy[v], k]
+                        p = prob[v, policy[v], k]
+                        if p > 0.0 and w != v:
+                            leak += p
+                            if not fixed[w]:
+                                acc += p * values[w]
+                    if leak <= 0.0:
+                        return values, False
+                    values[v] = acc / leak
+                else:
+                    if m > max_block:
+                        return values, False
+                    for i in range(m):
+                        pos[stack[first + i]] = i
+                    a = np.eye(m)
+                    b = np.empty(m)
+                    leaks = False
+                    for i in range(m):
+                        u = stack[first + i]
+                        acc = rewards[u, policy[u]]
+                        for k in range(n_k):
+                            w = succ[u, policy[u], k]
+                            p = prob[u, policy[u], k]
+                            if p <= 0.0:
+                                continue
+                            if pos[w] >= 0:
+                                a[i, pos[w]] -= p
+                            else:
+                                leaks = True
+                                if not fixed[w]:
+                                    acc += p * values[w]
+                        b[i] = acc
+                    for i in range(m):
+                        pos[stack[first + i]] = -1
+                    if not leaks:  # a closed class without the goal: I - P is singular
+                        return values, False
+                    x = np.linalg.solve(a, b)
+                    for i in range(m):
+                        values[stack[first + i]] = x[i]
+                for i in range(first, top):
+                    on_stack[stack[i]] = False
+                top = first
+            depth -= 1
+            if depth >= 0:
+                parent = call[depth]
+                low[parent] = min(low[parent], low[v])
+    for s in range(n_s):
+        if not fixed[s] and not np.isfinite(values[s]):
+            return values, False
+    return values, True
+
+
 def _compile(fn: types.FunctionType, parallel: bool) -> nb.core.registry.CPUDispatcher:
     """njit ``fn`` under a name of its own per variant.
 
@@ -220,3 +387,5 @@ policy_rows = _compile(_policy_rows, parallel=True)
 policy_rows_serial = _compile(_policy_rows, parallel=False)
 sweep = _compile(_sweep, parallel=True)
 sweep_serial = _compile(_sweep, parallel=False)
+reverse_bfs = _compile(_reverse_bfs, parallel=False)
+chain_values = _compile(_chain_values, parallel=False)

@@ -5,7 +5,11 @@
 * :func:`policy_evaluation` for a fixed deterministic policy,
 * :func:`scalarize` for the linear-scalarized MOMDP of Section III,
 * :func:`lexicographic` for the lexicographic MDP with slack (Section III):
-  A_{i+1}(s) = {a in A_i(s) : max_a' Q_i(s, a') - Q_i(s, a) <= delta_i}.
+  A_{i+1}(s) = {a in A_i(s) : max_a' Q_i(s, a') - Q_i(s, a) <= delta_i},
+* the goal-reaching (stochastic shortest path, SSP) counterparts, undiscounted and over
+  *proper* policies only (those that reach a terminal state with probability 1):
+  :func:`goal_reach` (where that is possible, and one such policy),
+  :func:`ssp_policy_iteration` and :func:`lexicographic_ssp`.
 
 Stopping rule (Puterman, Thm. 6.6.6): for any V, with d = T V - V,
 T V + g min(d) <= V* <= T V + g max(d), g = gamma / (1 - gamma). Solvers stop once
@@ -25,10 +29,13 @@ only materialized when ``Solution.q`` is first read.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import MatrixRankWarning, spsolve
 
 from av_clpf.core import _kernels
 from av_clpf.core.mdp import TabularMDP
@@ -37,6 +44,9 @@ PARALLEL_MIN_ENTRIES = 1 << 17
 """Backups run multi-threaded when S * A * K reaches this (below it a parallel region costs more)."""
 PARALLEL_SWEEP_MIN_ENTRIES = 1 << 20
 """Evaluation sweeps run multi-threaded when S * K reaches this."""
+CHAIN_BLOCK = 256
+"""Largest strongly connected component of a policy's chain solved densely by the SSP solvers;
+a larger one sends the whole evaluation to sparse LU [states]."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -390,4 +400,193 @@ def lexicographic(
             keep = sol.q >= sol.values[:, None] - margin
             mask = mask & keep
             mask[mdp.terminal] = mdp.action_mask[mdp.terminal]
+    return LexSolution(tuple(sols), tuple(masks))
+
+
+# -- Goal-reaching (SSP) solvers ------------------------------------------------------------------
+#
+# An SSP (Bertsekas & Tsitsiklis 1991) has costs -R >= 0 and no discount. With zero-cost cycles
+# (a loop through unflagged pairs costs nothing on o_C) the Bellman equation has many solutions
+# and value iteration from 0 converges to the optimum over *all* policies, which may never arrive.
+# The optimum over proper policies, J^ (Bertsekas & Yu 2016), is the only fixed point of T that
+# is >= J^, so a proper policy mu with T J_mu = J_mu is optimal among proper policies. Policy
+# iteration that switches an action only on a strict improvement keeps every policy proper: a
+# closed class E of the new policy that avoids the goal would need a switched state in E (else
+# E is closed under the old, proper policy), and summing T_mu' J_mu <= J_mu over E's stationary
+# distribution gives a negative expected cost on E, impossible with costs >= 0. So: start from
+# a proper policy, evaluate exactly (one sparse LU solve), improve strictly, stop when nothing
+# improves by more than tol. The stopping rule is exact (no residual bound of value iteration,
+# which has no contraction here), and the number of iterations is that of policy iteration.
+
+
+@dataclass(frozen=True, eq=False)
+class GoalReach:
+    """Where a terminal (goal) state can be reached with probability 1, and a way to do it."""
+
+    reach: np.ndarray
+    """W: terminal states and the states from which some policy reaches one almost surely, bool [S]."""
+    action_mask: np.ndarray
+    """A_W(s): valid actions of a non-terminal state of W whose successors all lie in W (they keep
+    the episode inside W); terminal states keep their valid actions; empty outside W, bool [S, A]."""
+    policy: np.ndarray
+    """A proper policy on W: each state takes an action of A_W that can reach a state one step
+    nearer (in transitions) to a terminal one; elsewhere the first valid action, int64 [S]."""
+
+
+def goal_reach(mdp: TabularMDP, action_mask: np.ndarray | None = None) -> GoalReach:
+    """The almost-sure reachability set W of the terminal states, by the nested fixpoint
+    nu U. mu R. terminal | {s : exists a, Post(s, a) within U and meeting R} (Baier & Katoen,
+    Principles of Model Checking, Alg. 45), each inner fixpoint one backward breadth-first search.
+
+    Args:
+        mdp: The MDP; its terminal states are the goal.
+        action_mask: Actions to consider, bool [S, A] (default: the MDP's valid actions).
+    """
+    t = mdp.transitions
+    mask = np.ascontiguousarray(mdp.action_mask if action_mask is None else action_mask, dtype=np.bool_)
+    terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
+    inside = np.ones(mdp.num_states, dtype=bool)
+    while True:
+        stays = (inside[t.successors] | (t.probabilities <= 0)).all(axis=2)
+        allowed = np.ascontiguousarray(mask & stays & ~terminal[:, None])
+        rank, via = _kernels.reverse_bfs(t.successors, t.probabilities, allowed, terminal)
+        reached = rank >= 0
+        if np.array_equal(reached, inside):
+            break
+        inside = reached
+    allowed[terminal] = mask[terminal]
+    policy = np.where(via >= 0, via, mask.argmax(axis=1)).astype(np.int64)
+    return GoalReach(reached, allowed, policy)
+
+
+def _proper_values(mdp: TabularMDP, rewards: np.ndarray, policy: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """V^pi [S] of a policy that is proper on ``live`` (whose successors stay in live or terminal
+    states), undiscounted; 0 elsewhere.
+
+    Component by component of pi's chain (:func:`~av_clpf.core._kernels.chain_values`: linear in
+    S when the chain is nearly acyclic, as a policy heading for a goal is); a chain with a
+    component above ``CHAIN_BLOCK`` states is solved as (I - P_pi) V = R_pi by sparse LU instead.
+    """
+    t = mdp.transitions
+    values, ok = _kernels.chain_values(t.successors, t.probabilities, rewards, policy, ~live, CHAIN_BLOCK)
+    if ok:
+        return values
+    idx = np.flatnonzero(live)
+    values = np.zeros(mdp.num_states)
+    index = np.full(mdp.num_states, -1, dtype=np.int64)
+    index[idx] = np.arange(idx.size)
+    act = policy[idx]
+    cols = index[t.successors[idx, act]]  # [L, K]; -1 at terminal successors (V = 0)
+    prob = t.probabilities[idx, act]
+    at = np.broadcast_to(np.arange(idx.size)[:, None], cols.shape)
+    keep = (cols >= 0) & (prob > 0)
+    n = idx.size
+    m = sp.csc_matrix((-prob[keep], (at[keep], cols[keep])), shape=(n, n)) + sp.identity(n, format="csc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MatrixRankWarning)  # an improper policy: refused below
+        v = np.atleast_1d(spsolve(m, rewards[idx, act]))
+    if not np.isfinite(v).all():
+        raise RuntimeError("policy evaluation failed: the policy is not proper (a goal-avoiding loop)")
+    values[idx] = v
+    return values
+
+
+def _ssp_iterate(
+    mdp: TabularMDP,
+    rewards: np.ndarray,
+    mask: np.ndarray,
+    reach: np.ndarray,
+    policy: np.ndarray,
+    tol: float,
+    max_iterations: int,
+) -> Solution:
+    """Strict-improvement policy iteration on W from a policy proper there (see the section note)."""
+    rewards = np.ascontiguousarray(rewards, dtype=np.float64)
+    if rewards.shape != mdp.rewards.shape:
+        raise ValueError(f"rewards must have shape {mdp.rewards.shape}, got {rewards.shape}")
+    live = reach & ~mdp.terminal
+    if (rewards[live[:, None] & mask] > 0).any():
+        raise ValueError("the goal-reaching (SSP) solvers need rewards <= 0 (costs) on non-terminal states")
+    t = mdp.transitions
+    n, a, k = t.successors.shape
+    q_values = _kernels.q_values if n * a * k >= PARALLEL_MIN_ENTRIES else _kernels.q_values_serial
+    mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
+    idx = np.flatnonzero(live)
+    policy = policy.copy()
+    for it in range(1, max_iterations + 1):
+        values = _proper_values(mdp, rewards, policy, live)
+        q = np.empty(rewards.shape)
+        q_values(t.successors, t.probabilities, rewards, mask, terminal, 1.0, values, q)
+        best = q[idx].argmax(axis=1)
+        gain = q[idx, best] - values[idx]
+        switch = gain > tol * np.maximum(1.0, np.abs(values[idx]))
+        if not switch.any() or it == max_iterations:
+            break
+        policy[idx[switch]] = best[switch]
+    values[~reach] = -np.inf
+    return Solution(values, q, policy, it)
+
+
+def ssp_policy_iteration(mdp: TabularMDP, tol: float = 1e-9, max_iterations: int = 1_000) -> Solution:
+    """The best proper policy of the undiscounted MDP (an SSP; rewards must be <= 0).
+
+    Maximises E[sum of R until a terminal state] over the policies that reach one with
+    probability 1, from every state of W (:func:`goal_reach`), starting from W's proper policy.
+
+    Args:
+        mdp: The MDP (its discount is not used).
+        tol: An action replaces the current one only if it improves V(s) by more than
+            tol * max(1, |V(s)|); the result is optimal up to that.
+        max_iterations: Policy improvements before giving up (the last policy is still proper).
+
+    Returns:
+        Values -inf outside W (no proper policy exists there), Q on A_W (-inf on actions that
+        leave W), and the policy (the first valid action outside W).
+    """
+    wr = goal_reach(mdp)
+    return _ssp_iterate(mdp, mdp.rewards, wr.action_mask, wr.reach, wr.policy, tol, max_iterations)
+
+
+def lexicographic_ssp(
+    mdp: TabularMDP,
+    rewards: Sequence[np.ndarray],
+    slack: Sequence[float],
+    tol: float = 1e-9,
+    max_iterations: int = 1_000,
+) -> LexSolution:
+    """The lexicographic MDP of Section III over proper policies, undiscounted (rewards <= 0).
+
+    Objective i is optimised by :func:`ssp_policy_iteration` over A_i, and
+    A_{i+1}(s) = {a in A_i(s) : max_a' Q_i(s, a') - Q_i(s, a) <= delta_i} as in the paper (plus
+    the solver margin tol * max(1, |V_i(s)|)). A_1 = A_W keeps episodes inside W. Every A_i holds
+    a proper policy (objective i-1's optimum, whose Q equals V), so the final policy is proper:
+    from W it reaches a terminal state with probability 1, whatever the objectives reward.
+
+    Slack is per state: a kept action gives up at most delta_i of Q_i at that decision, so the
+    final policy pi loses at most delta_i * E_pi[steps to the goal] of V_i from any state
+    (V_i - V_i^pi = E_pi[sum of the per-step Q_i gaps]); with delta_i = 0, nothing.
+
+    Outside W values are -inf, the masks keep the valid actions and the policy is a placeholder
+    (the first valid action): no policy reaches the goal almost surely from there.
+    """
+    if len(slack) != len(rewards) - 1:
+        raise ValueError("lexicographic needs one slack per objective but the last")
+    if any(d < 0 for d in slack):
+        raise ValueError("slack must be non-negative")
+    wr = goal_reach(mdp)
+    live = wr.reach & ~mdp.terminal
+    mask, policy = wr.action_mask, wr.policy
+    outside = ~wr.reach
+    sols, masks = [], []
+    for i, r in enumerate(rewards):
+        sol = _ssp_iterate(mdp, r, mask, wr.reach, policy, tol, max_iterations)
+        sols.append(sol)
+        masks.append(np.where(outside[:, None], mdp.action_mask, mask))
+        if i < len(slack):
+            v = sol.values
+            margin = slack[i] + tol * np.maximum(1.0, np.abs(np.where(live, v, 0.0)))
+            keep = sol.q >= v[:, None] - margin[:, None]
+            mask = mask & (keep | ~live[:, None])
+            policy = sol.policy
     return LexSolution(tuple(sols), tuple(masks))
