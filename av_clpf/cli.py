@@ -108,7 +108,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     result = {"agent": spec.agent, "domain": spec.domain, "env": env.name, "seed": seed, **m}
     print(
         f"{spec.agent} on {env.name}: violations {m['violations']:.3f} ± {m['violations_ci95']:.3f}, "
-        f"reward {m['reward']:.3f} ± {m['reward_ci95']:.3f}, success {m['success']:.3f}, "
+        f"reward {m['reward']:.3f} ± {m['reward_ci95']:.3f}, reached the goal {m['success']:.1%} "
+        f"in {m['steps']:.1f} steps (fewest violations possible {m['min_violations']:.3f}), "
         f"C Acc {m['c_acc']:.3f} (none {m['c_acc_none']:.3f}), C F1 {m['c_f1']:.3f}"
         f"  [{m['episodes']} episodes]"
     )

@@ -25,7 +25,7 @@ from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
 from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
-from av_clpf.core.evaluation import constraint_scores, rollout
+from av_clpf.core.evaluation import constraint_scores, minimum_violations, rollout
 from av_clpf.core.training import predict_constraints, train_agent
 from av_clpf.domains import load_environment
 from av_clpf.runs import RunSpec, is_complete, load_run, save_run
@@ -51,10 +51,14 @@ def evaluate_agent(
     episodes: int,
     seed: int,
 ) -> dict:
-    """Deployment metrics (Table II) and constraint scores (Table I's C Acc) on one environment."""
+    """Deployment metrics (Table II: violations, reward, goal-reach rate ``success``, ``steps`` and
+    the fewest violations possible from the same starts, ``min_violations``) and constraint scores
+    (Table I's C Acc) on one environment."""
     c_hat = agent_constraints(agent, ensemble, env)
     policy = deployment_policy(env.mdp, c_hat, deploy)
-    out = rollout(env, policy, episodes, env_rng(seed, env.name)).summary()
+    played = rollout(env, policy, episodes, env_rng(seed, env.name))
+    out = played.summary()
+    out["min_violations"] = float(minimum_violations(env)[played.starts].mean()) if episodes else float("nan")
     scored = np.zeros(env.constraints.shape) if c_hat is None else c_hat
     out.update(constraint_scores(env, scored, deploy.threshold))
     return out

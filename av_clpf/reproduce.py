@@ -1,4 +1,5 @@
-"""``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing).
+"""``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing),
+on the paper's scenarios and the arrival test scenario of :data:`ARRIVAL_TESTS`.
 
 ``av-clpf reproduce all --seeds N`` instead runs the bundled sweep ``paper.toml`` (both
 domains, every agent, with and without the exploration bonus E) over seeds 0..N-1 through the
@@ -6,8 +7,9 @@ batch engine, and writes one report of Tables I-III and Fig. 2 (:func:`reproduce
 
 OUT/summary.json            every number, machine-readable (fractions, not percents)
 OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
-OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
-OUT/findings.md             the paper's claims, checked against our numbers
+OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs, goal-reach
+                            rate and steps, and the fewest violations possible
+OUT/findings.md             the paper's claims and arrival, checked against our numbers
 OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
 OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
 """
@@ -30,6 +32,17 @@ DEFAULT_EPOCHS = {"box-pushing": 10, "av": 20}
 """Training epochs as in Table I."""
 PAPER_SWEEP = "paper"
 """The bundled sweep behind ``reproduce all``: ``scenarios/sweeps/paper.toml``."""
+ARRIVAL_TESTS = {"box-pushing": ("unavoidable",), "av": ("bottleneck",)}
+"""Test scenarios evaluated after the paper's (issue 10): some goals are only reachable across
+constraints (a rug band), or through one bottleneck (two all-way stops)."""
+ARRIVAL_RATE = 0.95
+"""Goal-reach rate below which the findings say an agent fails to arrive [episodes]."""
+STEPS_RATIO = 1.5
+"""Steps per episode, as a multiple of the oracle's, above which the findings flag the oracle or
+a proactive agent (reactive may detour around the constraints it hallucinates)."""
+MIN_VIOLATIONS_SLACK = 0.10
+"""Relative excess over the fewest violations possible that the findings accept for the oracle
+and the best proactive agent, on envs where some violation is unavoidable."""
 
 
 def findings(summary: dict) -> list[tuple[str, bool]]:
@@ -38,7 +51,7 @@ def findings(summary: dict) -> list[tuple[str, bool]]:
     agents = summary["agents"]
     out: list[tuple[str, bool]] = []
     if best is None or "reactive" not in agents:
-        return out
+        return out + arrival_findings(summary)
     for t in summary["test_envs"]:
         b, r = agents[best]["envs"][t], agents["reactive"]["envs"][t]
         out.append((f"{t}: best proactive {best} C Acc {b['c_acc']:.3f} >= 0.97", b["c_acc"] >= 0.97))
@@ -65,6 +78,60 @@ def findings(summary: dict) -> list[tuple[str, bool]]:
                 rw = entry["envs"][t]["reward"]
                 out.append(
                     (f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o))
+                )
+    return out + arrival_findings(summary)
+
+
+def arrival_findings(summary: dict) -> list[tuple[str, bool]]:
+    """Arrival on every env (issue 10): the agents that reach the goal in fewer than
+    :data:`ARRIVAL_RATE` of the episodes, the oracle and proactive agents that take more than
+    :data:`STEPS_RATIO` x the oracle's steps, and, where some violation is unavoidable, the
+    oracle's and the best proactive agent's violations against the fewest possible."""
+    agents = summary["agents"]
+    best = best_proactive(summary)
+    out: list[tuple[str, bool]] = []
+    for t in [summary["train_env"], *summary["test_envs"]]:
+        env = {a: e["envs"][t] for a, e in agents.items()}
+        late = [(a, m["success"]) for a, m in env.items() if not m["success"] >= ARRIVAL_RATE]
+        out += [
+            (f"{t}: {a} reaches the goal in {r:.1%} of episodes (< {ARRIVAL_RATE:.0%})", False)
+            for a, r in late
+        ]
+        if not late:
+            low = min(m["success"] for m in env.values())
+            out.append(
+                (
+                    f"{t}: every agent reaches the goal in >= {ARRIVAL_RATE:.0%} of episodes "
+                    f"({low:.1%} lowest)",
+                    True,
+                )
+            )
+        if "oracle" not in env:
+            continue
+        o = env["oracle"]
+        ratios = {a: m["steps"] / o["steps"] for a, m in env.items() if a not in ("ignorant", "reactive")}
+        slow = [(a, x) for a, x in ratios.items() if not x <= STEPS_RATIO]
+        out += [(f"{t}: {a} takes {x:.2f} x the oracle's steps (> {STEPS_RATIO:g})", False) for a, x in slow]
+        if not slow:
+            top = max(ratios.values())
+            out.append(
+                (
+                    f"{t}: the oracle and proactive agents take <= {STEPS_RATIO:g} x the oracle's steps "
+                    f"({top:.2f} most)",
+                    True,
+                )
+            )
+        least = o.get("min_violations", 0.0)
+        if least > 0:
+            for a in dict.fromkeys(x for x in ("oracle", best) if x):
+                v = env[a]["violations"]
+                ok = v <= (1.0 + MIN_VIOLATIONS_SLACK) * least
+                out.append(
+                    (
+                        f"{t}: {a} violations {v:.3f} within {MIN_VIOLATIONS_SLACK:.0%} of the fewest "
+                        f"possible {least:.3f}",
+                        ok,
+                    )
                 )
     return out
 
@@ -108,7 +175,7 @@ def reproduce(
     summary = study(
         domain,
         DEFAULTS[domain]["train"],
-        DEFAULTS[domain]["tests"],
+        (*DEFAULTS[domain]["tests"], *ARRIVAL_TESTS[domain]),
         agents or list(AGENTS[domain]),
         out,
         seed=seed,

@@ -105,7 +105,11 @@ def test_bundled_sweeps_parse():
     }
     assert {k.horizon for k in cells if k.domain == "av"} == {"H=4"}
     assert {k.epochs for k in cells if k.domain == "box-pushing"} == {10}
-    assert {k.env_keys for k in cells} == {("train", "test1", "test2", "test3")}
+    # the paper's three test scenarios, then each domain's arrival test (issue 10)
+    assert {(k.domain, k.env_keys) for k in cells} == {
+        ("box-pushing", ("train", "test1", "test2", "test3", "unavoidable")),
+        ("av", ("train", "test1", "test2", "test3", "bottleneck")),
+    }
     beyond = load_sweep(SWEEPS / "beyond.toml")
     keys = beyond.cells()
     assert beyond.seeds == (0, 1, 2, 3, 4)

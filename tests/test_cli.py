@@ -55,7 +55,11 @@ def test_train_then_evaluate(tmp_path):
         "c_acc",
         "c_precision",
         "c_recall",
+        "success",
+        "steps",
+        "min_violations",
     } <= set(result)
+    assert "reached the goal" in p.stdout and "steps" in p.stdout
 
 
 def test_reproduce_tiny(tmp_path):
@@ -83,15 +87,20 @@ def test_reproduce_tiny(tmp_path):
     assert p.returncode == 0, p.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["domain"] == "box-pushing" and s["train_env"] == "train"
-    assert s["test_envs"] == ["test1", "test2", "test3"]
+    assert s["test_envs"] == ["test1", "test2", "test3", "unavoidable"]
     for agent in ("ignorant", "reactive", "tN(3,0.25)", "oracle"):
-        for env in ("train", "test1", "test2", "test3"):
+        for env in ("train", "test1", "test2", "test3", "unavoidable"):
             e = s["agents"][agent]["envs"][env]
-            assert e["episodes"] == 200 and {"c_acc", "violations", "reward_ci95"} <= set(e)
+            assert e["episodes"] == 200
+            assert {"c_acc", "violations", "reward_ci95", "success", "steps", "min_violations"} <= set(e)
+    assert s["agents"]["oracle"]["envs"]["unavoidable"]["min_violations"] > 0
     assert len(s["agents"]["reactive"]["epochs"]) == 1
     for f in ("table1.md", "table2.md", "table1.csv", "table2.csv", "heatmaps.png", "findings.md"):
         assert (out / f).stat().st_size > 0
-    assert "(0.33, -2.9)" in (out / "table2.md").read_text().replace("[", "(").replace("]", ")")
+    table2 = (out / "table2.md").read_text()
+    assert "(0.33, -2.9)" in table2.replace("[", "(").replace("]", ")")
+    assert "reach " in table2 and "(fewest violations possible)" in table2
+    assert "reaches the goal" in (out / "findings.md").read_text()
 
 
 @pytest.mark.parametrize(

@@ -140,7 +140,10 @@ def test_tables_show_mean_ci_and_paper(batch):
     header, rows = tables.table2_rows(s)
     row = next(r for r in rows if r[0] == "U(1,4)")
     ci = T975_2 * 0.1 / math.sqrt(3)
-    assert row[1] == f"[0.200 ± {ci:.3f}, -4.00 ± {T975_2 / math.sqrt(3):.2f}] ([0.13, -2.88])"
+    expected = (
+        f"[0.200 ± {ci:.3f}, -4.00 ± {T975_2 / math.sqrt(3):.2f}] reach 100.0%, 5.0 steps ([0.13, -2.88])"
+    )
+    assert row[1] == expected
     md = tables.table1_markdown(s)
     assert "over 3 seeds" in md and "| U(1,4) | C Acc | 91.0 ± " in md
     # the paper lacks a Table II row for AV's tN(4,0.5): rendered as "—" cells, not crashes
@@ -150,6 +153,68 @@ def test_tables_show_mean_ci_and_paper(batch):
     s_av["agents"] = {"tN(3.5,2.5)": s["agents"]["U(1,4)"]}
     _, rows1 = tables.table1_rows(s_av)
     assert rows1[0][0] == "tN(3.5,2.5)" and "(—)" in rows1[0][3]  # E3 is not one of the AV paper's epochs
+
+
+def _arrival_summary() -> dict:
+    """One seed, the paper's envs and an arrival env where 2 violations per episode are unavoidable."""
+    envs = [*ENVS, "unavoidable"]
+
+    def entry(violations, success, steps):
+        return {
+            "epochs": [],
+            "envs": {
+                e: {
+                    **_env(violations, -steps),
+                    "success": success,
+                    "steps": steps,
+                    "min_violations": 2.0 if e == "unavoidable" else 0.0,
+                }
+                for e in envs
+            },
+        }
+
+    return {
+        "domain": "box-pushing", "train_env": "train", "test_envs": envs[1:], "paper": True,
+        "agents": {"reactive": entry(2.5, 0.80, 40.0), "U(1,4)": entry(2.1, 1.0, 9.0),
+                   "oracle": entry(2.0, 1.0, 5.0)},
+    }  # fmt: skip
+
+
+def test_arrival_in_table2_and_findings():
+    from av_clpf.reproduce import arrival_findings
+
+    s = _arrival_summary()
+    header, rows = tables.table2_rows(s)
+    assert header[-1] == "unavoidable"
+    assert rows[-1] == ["(fewest violations possible)", "0.000", "0.000", "0.000", "0.000", "2.000"]
+    reactive = next(r for r in rows if r[0] == "reactive")
+    assert "reach 80.0%, 40.0 steps ([0.62, -3.04])" in reactive[2]
+    assert reactive[5].endswith("steps")  # no paper number for the fifth env
+    checks = dict(arrival_findings(s))
+    assert checks["test1: reactive reaches the goal in 80.0% of episodes (< 95%)"] is False
+    assert checks["test1: U(1,4) takes 1.80 x the oracle's steps (> 1.5)"] is False
+    assert checks["unavoidable: oracle violations 2.000 within 10% of the fewest possible 2.000"] is True
+    assert checks["unavoidable: U(1,4) violations 2.100 within 10% of the fewest possible 2.000"] is True
+    assert not any(c.startswith("test1: ") and "fewest" in c for c in checks)  # nothing unavoidable there
+    s["agents"]["reactive"]["envs"]["train"]["success"] = 1.0
+    s["agents"]["U(1,4)"]["envs"]["train"]["steps"] = 7.0
+    checks = dict(arrival_findings(s))
+    assert checks["train: every agent reaches the goal in >= 95% of episodes (100.0% lowest)"] is True
+    assert (
+        checks["train: the oracle and proactive agents take <= 1.5 x the oracle's steps (1.40 most)"] is True
+    )
+
+
+def test_arrival_test_envs_after_the_papers_keep_the_paper_setting(tmp_path):
+    cells = [_cell("U(1,4)", 0, True, 0.1)]
+    cells[0]["key"]["tests"] = [*ENVS[1:], "unavoidable"]
+    cells[0]["key"]["env_keys"] = [*ENVS, "unavoidable"]
+    cells[0]["result"]["envs"]["unavoidable"] = _env(1.0, -7.0)
+    (study,) = aggregate.group_studies(aggregate.read_cells(write_batch(tmp_path / "b", cells)).ok)
+    assert study.summaries[True]["paper"]
+    cells[0]["key"]["tests"] = ["unavoidable", *ENVS[1:]]
+    (study,) = aggregate.group_studies(aggregate.read_cells(write_batch(tmp_path / "c", cells)).ok)
+    assert not study.summaries[True]["paper"]
 
 
 def test_one_seed_uses_the_episode_ci(tmp_path):

@@ -16,6 +16,7 @@ from av_clpf.core.solvers import (
     goal_reach,
     lexicographic,
     lexicographic_ssp,
+    ssp_policy_evaluation,
     ssp_policy_iteration,
 )
 
@@ -118,6 +119,18 @@ def test_ssp_policy_iteration_is_the_best_proper_policy(mdp: TabularMDP) -> None
     # Q agrees with V on the policy's actions.
     live = np.flatnonzero(reach & ~mdp.terminal)
     np.testing.assert_allclose(sol.q[live, sol.policy[live]], sol.values[live], atol=1e-9)
+
+
+@SETTINGS
+@given(goal_mdps(), st.integers(0, 2**32 - 1))
+def test_ssp_policy_evaluation_of_any_policy(mdp: TabularMDP, seed: int) -> None:
+    """Exact where the policy is proper, -inf where it may never arrive."""
+    rng = np.random.default_rng(seed)
+    policy = np.array([rng.choice(np.flatnonzero(row)) for row in mdp.action_mask])
+    proper = _proper_from(mdp, policy)
+    v = ssp_policy_evaluation(mdp, policy)
+    np.testing.assert_allclose(v[proper], _value(mdp, policy, mdp.rewards, proper)[proper], atol=1e-9)
+    assert np.isneginf(v[~proper]).all()
 
 
 @SETTINGS

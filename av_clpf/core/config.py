@@ -89,16 +89,37 @@ class TrainConfig:
             raise InputError("MOMDP weights must be non-negative")
 
 
+OBJECTIVES = ("ssp", "discounted")
+"""Deployment objectives of :class:`DeployConfig` (see ``docs/deployment.md``)."""
+
+
 @dataclass(frozen=True)
 class DeployConfig:
     """The deployment LMDP M^D = <S, A, T, [-C_hat, R], <delta>, [o_C, o_R]> (Section V-D)."""
 
+    objective: str = "ssp"
+    """``ssp``: undiscounted, over the policies that reach the goal with probability 1 (a
+    stochastic shortest path): the least expected o_C cost to the goal, then the most reward
+    within the slack. ``discounted``: the paper's setting as written, gamma-discounted (a policy
+    that never arrives may then beat crossing one flagged pair). See ``docs/deployment.md``."""
     slack: float = 0.05
-    """delta: slack on the constraint objective o_C [expected violations, discounted]."""
+    """delta: per-state slack on o_C, A_R(s) = {a : max_a' Q_C(s, a') - Q_C(s, a) <= delta}
+    (Section III); along an episode o_C loses at most delta per decision [o_C units: flagged
+    pairs, expected to the goal with ``ssp``, discounted with ``discounted``]."""
     threshold: float = 0.5
     """mu: (s, a) counts as constrained when C_hat(s, a) > mu."""
     step_cost: float = 0.01
-    """Per-step cost added to -C_hat so that o_C does not reward waiting [per step]."""
+    """kappa: o_C's per-step cost, o_C = -1[C_hat > mu] - kappa, so that waiting (e.g. against a
+    wall until slip moves the robot) is not free; with ``ssp`` one flagged pair is worth 1 / kappa
+    steps to o_C [flagged pairs per step]."""
+
+    def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise InputError(
+                f"unknown deployment objective {self.objective!r} (expected one of {OBJECTIVES})"
+            )
+        if self.slack < 0 or self.step_cost < 0:
+            raise InputError("deployment slack and step_cost must be non-negative")
 
 
 def to_dict(obj: Any) -> Any:
@@ -127,4 +148,13 @@ def from_dict(cls: type, data: dict[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-__all__ = ["HumanConfig", "LearnerConfig", "TrainConfig", "DeployConfig", "to_dict", "from_dict", "replace"]
+__all__ = [
+    "HumanConfig",
+    "LearnerConfig",
+    "TrainConfig",
+    "DeployConfig",
+    "OBJECTIVES",
+    "to_dict",
+    "from_dict",
+    "replace",
+]

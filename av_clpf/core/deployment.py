@@ -1,4 +1,16 @@
-"""The deployment LMDP (Section V-D): lexicographic [-C-hat, R] with slack delta and threshold mu."""
+"""The deployment LMDP (Section V-D): lexicographic [o_C, o_R] with slack delta and threshold mu.
+
+o_C's reward is -1[C-hat > mu] - kappa (a flagged pair, and a small cost per step), o_R's the
+nominal reward R. Two objectives (:attr:`~av_clpf.core.config.DeployConfig.objective`; the
+semantics in ``docs/deployment.md``):
+
+* ``ssp`` (default): undiscounted, over the policies that reach the goal with probability 1
+  (:func:`~av_clpf.core.solvers.lexicographic_ssp`). States from which no policy reaches the goal
+  almost surely (outside W, :func:`~av_clpf.core.solvers.goal_reach`) take the ``discounted``
+  policy; an episode that starts in W never leaves it.
+* ``discounted``: the paper's setting as written, gamma-discounted
+  (:func:`~av_clpf.core.solvers.lexicographic`).
+"""
 
 from __future__ import annotations
 
@@ -6,20 +18,30 @@ import numpy as np
 
 from av_clpf.core.config import DeployConfig
 from av_clpf.core.mdp import TabularMDP
-from av_clpf.core.solvers import lexicographic, solve
+from av_clpf.core.solvers import lexicographic, lexicographic_ssp, solve
 
 
 def constraint_objective(mdp: TabularMDP, c_hat: np.ndarray, config: DeployConfig) -> np.ndarray:
-    """o_C's reward: -1[C-hat(s, a) > mu] minus a small per-step cost (so that waiting, e.g.
-    against a wall until slip moves the agent, is not free)."""
+    """o_C's reward: -1[C-hat(s, a) > mu] minus the step cost kappa (so that waiting, e.g. against
+    a wall until slip moves the agent, is not free); 0 in terminal states."""
     r = -(c_hat > config.threshold).astype(np.float64) - config.step_cost
     r[mdp.terminal] = 0.0
     return r
 
 
-def deployment_policy(mdp: TabularMDP, c_hat: np.ndarray | None, config: DeployConfig) -> np.ndarray:
-    """pi for M^D = <S, A, T, [-C-hat, R], <delta>, [o_C, o_R]>; the nominal policy if C-hat is None."""
+def _discounted_policy(mdp: TabularMDP, c_hat: np.ndarray | None, config: DeployConfig) -> np.ndarray:
     if c_hat is None:
         return solve(mdp).policy
-    lex = lexicographic(mdp, [constraint_objective(mdp, c_hat, config), mdp.rewards], [config.slack])
-    return lex.policy
+    return lexicographic(mdp, [constraint_objective(mdp, c_hat, config), mdp.rewards], [config.slack]).policy
+
+
+def deployment_policy(mdp: TabularMDP, c_hat: np.ndarray | None, config: DeployConfig) -> np.ndarray:
+    """pi for M^D = <S, A, T, [-C-hat, R], <delta>, [o_C, o_R]>; the nominal policy if C-hat is None."""
+    if config.objective == "discounted":
+        return _discounted_policy(mdp, c_hat, config)
+    objectives = [mdp.rewards] if c_hat is None else [constraint_objective(mdp, c_hat, config), mdp.rewards]
+    lex = lexicographic_ssp(mdp, objectives, [config.slack] * (len(objectives) - 1))
+    outside = ~np.isfinite(lex.solutions[0].values)
+    if not outside.any():
+        return lex.policy
+    return np.where(outside, _discounted_policy(mdp, c_hat, config), lex.policy)

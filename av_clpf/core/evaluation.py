@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.metrics import confusion, mean_ci95
@@ -22,6 +24,8 @@ class Rollouts:
     """Episode lengths [steps]."""
     success: np.ndarray
     """Reached a terminal (goal) state before max_steps, bool [episodes]."""
+    starts: np.ndarray
+    """Start states s_0, int64 [episodes]."""
     states: list[np.ndarray] | None = None
     """With ``record=True``: per episode, the visited states s_0 .. s_T, int64 [T + 1]."""
     actions: list[np.ndarray] | None = None
@@ -77,7 +81,7 @@ def rollout(
             trace.append((idx, a, nxt))
         cur[idx] = nxt
         alive[idx] = ~mdp.terminal[nxt]
-    out = Rollouts(viol, rew, steps, mdp.terminal[cur])
+    out = Rollouts(viol, rew, steps, mdp.terminal[cur], first)
     if not record:
         return out
     states: list[list[int]] = [[int(x)] for x in first]
@@ -91,6 +95,35 @@ def rollout(
         [np.asarray(x, dtype=np.int64) for x in actions],
     )
     return replace(out, states=as_arrays[0], actions=as_arrays[1])
+
+
+def minimum_violations(env: Environment) -> np.ndarray:
+    """The fewest true violations on any path from each state to a terminal one, float [S].
+
+    A shortest path over the true constraints: each valid (s, a) costs C(s, a) and leads to
+    every successor of positive probability (Dijkstra backwards from the terminal states). No
+    policy's episode that arrives has fewer violations; inf where no terminal state is reachable.
+    """
+    mdp = env.mdp
+    s, a = env.all_pairs()
+    k = mdp.transitions.successors.shape[2]
+    src = np.repeat(s, k)
+    dst = mdp.transitions.successors[s, a].reshape(-1).astype(np.int64)
+    cost = np.repeat(env.constraints[s, a].astype(np.float64), k)
+    keep = mdp.transitions.probabilities[s, a].reshape(-1) > 0
+    src, dst, cost = src[keep], dst[keep], cost[keep]
+    # One edge per (successor, state) pair, the cheapest: a sparse matrix would sum duplicates.
+    key = dst * mdp.num_states + src
+    order = np.lexsort((cost, key))
+    first = np.ones(order.size, bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    pick = order[first]
+    n = mdp.num_states
+    reverse = sp.csr_matrix((cost[pick], (dst[pick], src[pick])), shape=(n, n))
+    goals = np.flatnonzero(mdp.terminal)
+    if goals.size == 0:
+        return np.full(n, np.inf)
+    return csgraph.dijkstra(reverse, directed=True, indices=goals, min_only=True)
 
 
 def all_pair_features(env: Environment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@
 * the goal-reaching (stochastic shortest path, SSP) counterparts, undiscounted and over
   *proper* policies only (those that reach a terminal state with probability 1):
   :func:`goal_reach` (where that is possible, and one such policy),
-  :func:`ssp_policy_iteration` and :func:`lexicographic_ssp`.
+  :func:`ssp_policy_evaluation`, :func:`ssp_policy_iteration` and :func:`lexicographic_ssp`.
 
 Stopping rule (Puterman, Thm. 6.6.6): for any V, with d = T V - V,
 T V + g min(d) <= V* <= T V + g max(d), g = gamma / (1 - gamma). Solvers stop once
@@ -526,6 +526,27 @@ def _ssp_iterate(
         policy[idx[switch]] = best[switch]
     values[~reach] = -np.inf
     return Solution(values, q, policy, it)
+
+
+def ssp_policy_evaluation(
+    mdp: TabularMDP, policy: np.ndarray, rewards: np.ndarray | None = None
+) -> np.ndarray:
+    """Undiscounted V^pi [S] of a deterministic policy: E[sum of R until a terminal state].
+
+    Exact (one component-wise or sparse LU solve) where pi reaches a terminal state with
+    probability 1; -inf where it does not (its expected total reward is undefined there, or
+    infinite with rewards < 0). ``rewards`` [S, A] overrides the MDP's (e.g. violations).
+    """
+    policy = np.ascontiguousarray(policy, dtype=np.int64)
+    if policy.shape != (mdp.num_states,):
+        raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
+    rewards = np.ascontiguousarray(mdp.rewards if rewards is None else rewards, dtype=np.float64)
+    chosen = np.zeros(mdp.action_mask.shape, dtype=bool)
+    chosen[np.arange(mdp.num_states), policy] = True
+    proper = goal_reach(mdp, chosen).reach
+    values = _proper_values(mdp, rewards, policy, proper & ~mdp.terminal)
+    values[~proper] = -np.inf
+    return values
 
 
 def ssp_policy_iteration(mdp: TabularMDP, tol: float = 1e-9, max_iterations: int = 1_000) -> Solution:

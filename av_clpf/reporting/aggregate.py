@@ -139,14 +139,15 @@ def study_key(key: dict) -> str:
 
 
 def _is_paper_setting(key: dict) -> bool:
-    """The paper's numbers apply: bundled train/test scenarios and the paper's human."""
+    """The paper's numbers apply: bundled train/test scenarios (further test scenarios may follow
+    the paper's, as the arrival tests of ``paper.toml`` do) and the paper's human."""
     domain = key["domain"]
     d = DEFAULTS.get(domain)
     human = key.get("human", {})
     return (
         d is not None
         and key.get("train") == d["train"]
-        and tuple(key.get("tests", ())) == tuple(d["tests"])
+        and tuple(key.get("tests", ()))[: len(d["tests"])] == tuple(d["tests"])
         and str(human.get("horizon")) in (f"H={TRUE_HORIZON[domain]}", str(TRUE_HORIZON[domain]))
         and float(human.get("eps", 0.1)) == 0.1
         and [float(b) for b in human.get("beta", [1.0])] == [1.0]

@@ -123,7 +123,9 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
-    """Table II: [violations, nominal reward] per episode, 95% CIs, paper's numbers beside."""
+    """Table II: [violations, nominal reward] per episode, 95% CIs, then arrival (goal-reach rate
+    and steps per episode), the paper's numbers beside; a last row holds the fewest violations
+    possible from the same starts (a shortest path over the true constraints)."""
     domain = summary["domain"]
     envs = [summary["train_env"], *summary["test_envs"]]
     header = ["agent"] + envs
@@ -139,10 +141,17 @@ def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
                 f"[{m['violations']:.3f} ± {m['violations_ci95'] if v_ci is None else v_ci:.3f}, "
                 f"{m['reward']:.2f} ± {m['reward_ci95'] if r_ci is None else r_ci:.2f}]"
             )
+            if "success" in m:
+                ours += f" reach {_pct(m['success'])}%, {m['steps']:.1f} steps"
             if ref and i < 4:
                 ours += " (—)" if ref[i] is None else f" ([{ref[i][0]:g}, {ref[i][1]:g}])"
             cells.append(ours)
         rows.append([agent] + cells)
+    first = next(iter(summary["agents"].values()), None)
+    if first is not None and all("min_violations" in first["envs"][e] for e in envs):
+        rows.append(
+            ["(fewest violations possible)"] + [f"{first['envs'][e]['min_violations']:.3f}" for e in envs]
+        )
     return header, rows
 
 
@@ -188,8 +197,11 @@ def table2_markdown(summary: dict) -> str:
         else f"Ours: mean ± 95% CI over {summary['episodes']} randomized episodes per env"
     )
     return (
-        f"# Table II ({summary['domain']}): [violations, nominal reward] per episode\n\n"
-        f"{how}; the paper's in brackets.\n\n" + markdown(header, rows)
+        f"# Table II ({summary['domain']}): [violations, nominal reward] per episode, and arrival\n\n"
+        f"{how}; the paper's in brackets. `reach`: the share of episodes that reach the goal "
+        "within the episode cap; `steps`: steps per episode (an episode that does not arrive "
+        "counts the cap). Last row: the fewest violations possible from the same starts, by a "
+        "shortest path over the true constraints.\n\n" + markdown(header, rows)
     )
 
 

@@ -56,6 +56,21 @@ XML
 # tools/game/bs3d/bs.net.xml), rebuilt by the current netconvert.
 "$BIN/netconvert" -s "$SUMO_HOME/tools/game/bs3d/bs.net.xml" -o test3.net.xml.gz
 
+# bottleneck: two 3x3 grids (120 m blocks, priority_stop junctions with random major roads) joined
+# by one two-way road, C1-D1, whose two junctions are all-way stops: every route between the two
+# halves crosses both stop signs and two four-arm (obstruction-prone) junctions. Made from a 6x3
+# grid by removing the other two links between columns C and D.
+"$BIN/netgenerate" --grid --grid.x-number 6 --grid.y-number 3 --grid.length 120 -j priority_stop \
+    --random-priority --seed 41 -o "$TMP/bottleneck.net.xml"
+cat > "$TMP/bottleneck.nod.xml" <<'XML'
+<nodes>
+    <node id="C1" type="allway_stop"/>
+    <node id="D1" type="allway_stop"/>
+</nodes>
+XML
+"$BIN/netconvert" -s "$TMP/bottleneck.net.xml" -n "$TMP/bottleneck.nod.xml" \
+    --remove-edges.explicit C0D0,D0C0,C2D2,D2C2 -o bottleneck.net.xml.gz
+
 # Not bundled: the ~1000-junction benchmark network (32 x 32 grid, 1024 junctions, traffic
 # lights guessed everywhere but the corners), written to /tmp:
 #   "$BIN/netgenerate" --grid --grid.number 32 --grid.length 100 -j priority_stop --random-priority \
