@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from av_clpf.core import solvers
-from av_clpf.core.mdp import TabularMDP, Transitions, from_dense
+from av_clpf.core.mdp import TabularMDP, Transitions, from_dense, random_sparse_mdp
 from av_clpf.core.solvers import (
     goal_reach,
     lexicographic,
@@ -31,14 +31,13 @@ def goal_mdps(draw: st.DrawFn) -> TabularMDP:
     a = draw(st.integers(1, 3))
     k = draw(st.integers(1, 2))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    succ = rng.integers(0, n, size=(n, a, k))
-    prob = rng.dirichlet(np.ones(k), size=(n, a))
+    base = random_sparse_mdp(n, a, k, rng, discount=0.9)
     mask = rng.random((n, a)) < 0.8
     mask[np.arange(n), rng.integers(0, a, n)] = True
     terminal = rng.random(n) < 0.3
     terminal[rng.integers(0, n)] = True
     rewards = -rng.integers(0, 3, size=(n, a)).astype(float)
-    return TabularMDP(Transitions(succ, prob), rewards, terminal, mask, 0.9)
+    return TabularMDP(base.transitions, rewards, terminal, mask, 0.9)
 
 
 def _policies(mdp: TabularMDP):
