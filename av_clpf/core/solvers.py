@@ -414,9 +414,10 @@ def lexicographic(
 # closed class E of the new policy that avoids the goal would need a switched state in E (else
 # E is closed under the old, proper policy), and summing T_mu' J_mu <= J_mu over E's stationary
 # distribution gives a negative expected cost on E, impossible with costs >= 0. So: start from
-# a proper policy, evaluate exactly (one sparse LU solve), improve strictly, stop when nothing
-# improves by more than tol. The stopping rule is exact (no residual bound of value iteration,
-# which has no contraction here), and the number of iterations is that of policy iteration.
+# a proper policy, evaluate it exactly (component by component of its chain, or sparse LU),
+# improve strictly, stop when nothing improves by more than tol. The stopping rule is exact (value
+# iteration's residual bounds nothing here: T is no contraction), and the number of iterations
+# is that of policy iteration.
 
 
 @dataclass(frozen=True, eq=False)
@@ -491,6 +492,13 @@ def _proper_values(mdp: TabularMDP, rewards: np.ndarray, policy: np.ndarray, liv
     return values
 
 
+def _checked_rewards(mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
+    rewards = np.ascontiguousarray(rewards, dtype=np.float64)
+    if rewards.shape != mdp.rewards.shape:
+        raise ValueError(f"rewards must have shape {mdp.rewards.shape}, got {rewards.shape}")
+    return rewards
+
+
 def _ssp_iterate(
     mdp: TabularMDP,
     rewards: np.ndarray,
@@ -501,9 +509,9 @@ def _ssp_iterate(
     max_iterations: int,
 ) -> Solution:
     """Strict-improvement policy iteration on W from a policy proper there (see the section note)."""
-    rewards = np.ascontiguousarray(rewards, dtype=np.float64)
-    if rewards.shape != mdp.rewards.shape:
-        raise ValueError(f"rewards must have shape {mdp.rewards.shape}, got {rewards.shape}")
+    if max_iterations < 1:
+        raise ValueError("max_iterations must be at least 1")
+    rewards = _checked_rewards(mdp, rewards)
     live = reach & ~mdp.terminal
     if (rewards[live[:, None] & mask] > 0).any():
         raise ValueError("the goal-reaching (SSP) solvers need rewards <= 0 (costs) on non-terminal states")
@@ -540,7 +548,9 @@ def ssp_policy_evaluation(
     policy = np.ascontiguousarray(policy, dtype=np.int64)
     if policy.shape != (mdp.num_states,):
         raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
-    rewards = np.ascontiguousarray(mdp.rewards if rewards is None else rewards, dtype=np.float64)
+    if policy.size and (policy.min() < 0 or policy.max() >= mdp.num_actions):
+        raise ValueError("policy holds an action index out of range")
+    rewards = _checked_rewards(mdp, mdp.rewards if rewards is None else rewards)
     chosen = np.zeros(mdp.action_mask.shape, dtype=bool)
     chosen[np.arange(mdp.num_states), policy] = True
     proper = goal_reach(mdp, chosen).reach
