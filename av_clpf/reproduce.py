@@ -46,7 +46,8 @@ and the best proactive agent, on envs where some violation is unavoidable."""
 
 
 def findings(summary: dict) -> list[tuple[str, bool]]:
-    """The paper's finding, per test env, as (statement, holds) pairs computed from our numbers."""
+    """The paper's findings per test env, then arrival on every env (:func:`arrival_findings`), as
+    (statement, holds) pairs computed from our numbers."""
     best = best_proactive(summary)
     agents = summary["agents"]
     out: list[tuple[str, bool]] = []

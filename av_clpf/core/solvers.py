@@ -514,7 +514,10 @@ def _ssp_iterate(
     rewards = _checked_rewards(mdp, rewards)
     live = reach & ~mdp.terminal
     if (rewards[live[:, None] & mask] > 0).any():
-        raise ValueError("the goal-reaching (SSP) solvers need rewards <= 0 (costs) on non-terminal states")
+        raise ValueError(
+            "the goal-reaching (SSP) solvers need rewards <= 0 (costs) on non-terminal states; "
+            "a positive reward needs a discount (DeployConfig objective 'discounted')"
+        )
     t = mdp.transitions
     n, a, k = t.successors.shape
     q_values = _kernels.q_values if n * a * k >= PARALLEL_MIN_ENTRIES else _kernels.q_values_serial
