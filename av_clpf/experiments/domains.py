@@ -29,7 +29,10 @@ class DomainSpec:
     train: str
     """The bundled training scenario."""
     tests: tuple[str, ...]
-    """The bundled test scenarios."""
+    """The bundled test scenarios of the paper's tables."""
+    arrival_tests: tuple[str, ...]
+    """Test scenarios that ``reproduce`` and the paper sweep add after the paper's (issue 10): goals
+    reachable only across constraints (a rug band) or through one bottleneck junction."""
     true_horizon: int
     """The simulated human's true horizon h in the paper's experiments (Section VI-B) [pairs]."""
     epochs: int
@@ -52,6 +55,7 @@ DOMAINS = {
         name="box-pushing",
         train="train",
         tests=("test1", "test2", "test3"),
+        arrival_tests=("unavoidable",),
         true_horizon=BOX_PUSHING_HORIZON,
         epochs=10,
         agents=("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3,1.0)", "tN(3,0.25)", "oracle"),
@@ -60,6 +64,7 @@ DOMAINS = {
         name="av",
         train="train",
         tests=("test1", "test2", "test3"),
+        arrival_tests=("bottleneck",),
         true_horizon=4,
         epochs=20,
         agents=("ignorant", "reactive", "U(1,4)", "U(1,5)", "U(1,6)", "tN(3.5,2.5)", "tN(4,0.5)", "oracle"),

@@ -1,4 +1,5 @@
-"""``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing).
+"""``av-clpf reproduce DOMAIN``: a domain's rows of Tables I and II (and Fig. 2 for box-pushing),
+on the paper's scenarios and the domain's arrival test scenarios (``DomainSpec.arrival_tests``).
 
 ``av-clpf reproduce all --seeds N`` instead runs the bundled sweep ``paper.toml`` (both
 domains, every agent, with and without the exploration bonus E) over seeds 0..N-1 through the
@@ -6,8 +7,9 @@ batch engine, and writes one report of Tables I-III and Fig. 2 (:func:`reproduce
 
 OUT/summary.json            every number, machine-readable (fractions, not percents)
 OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
-OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs
-OUT/findings.md             the paper's claims, checked against our numbers
+OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs, goal-reach
+                            rate and steps, and the fewest violations possible
+OUT/findings.md             the paper's claims and arrival, checked against our numbers
 OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
 OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
 """
@@ -63,7 +65,7 @@ def reproduce(
         summary = study(
             domain,
             d.train,
-            d.tests,
+            (*d.tests, *d.arrival_tests),
             agents or list(d.agents),
             out,
             seed=seed,

@@ -139,14 +139,15 @@ def study_key(key: dict) -> str:
 
 
 def _is_paper_setting(key: dict) -> bool:
-    """The paper's numbers apply: bundled train/test scenarios and the paper's human."""
+    """The paper's numbers apply: bundled train/test scenarios (further test scenarios may follow
+    the paper's, as the arrival tests of ``paper.toml`` do) and the paper's human."""
     d = DOMAINS.get(key["domain"])
     if d is None:
         return False
     human, paper = key.get("human", {}), d.human()
     return (
         key.get("train") == d.train
-        and tuple(key.get("tests", ())) == d.tests
+        and tuple(key.get("tests", ()))[: len(d.tests)] == d.tests
         and str(human.get("horizon")) in (d.horizon, str(d.true_horizon))
         and float(human.get("eps", paper.eps)) == paper.eps
         and [float(b) for b in human.get("beta", paper.beta)] == list(paper.beta)

@@ -8,6 +8,14 @@ from av_clpf.core.agents import BASELINES
 
 NON_PROACTIVE = (*BASELINES, "reactive")
 """Agents that are not proactive learners."""
+ARRIVAL_RATE = 0.95
+"""Goal-reach rate below which the findings say an agent fails to arrive [episodes]."""
+STEPS_RATIO = 1.5
+"""Steps per episode, as a multiple of the oracle's, above which the findings flag the oracle or
+a proactive agent (reactive may detour around the constraints it hallucinates)."""
+MIN_VIOLATIONS_SLACK = 0.10
+"""Relative excess over the fewest violations possible that the findings accept for the oracle
+and the best proactive agent, on envs where some violation is unavoidable."""
 
 
 def best_proactive(summary: dict) -> str | None:
@@ -28,12 +36,13 @@ def best_proactive(summary: dict) -> str | None:
 
 
 def findings(summary: dict) -> list[tuple[str, bool]]:
-    """The paper's finding, per test env, as (statement, holds) pairs computed from our numbers."""
+    """The paper's findings per test env, then arrival on every env (:func:`arrival_findings`), as
+    (statement, holds) pairs computed from our numbers."""
     best = best_proactive(summary)
     agents = summary["agents"]
     out: list[tuple[str, bool]] = []
     if best is None or "reactive" not in agents:
-        return out
+        return out + arrival_findings(summary)
     for t in summary["test_envs"]:
         b, r = agents[best]["envs"][t], agents["reactive"]["envs"][t]
         out.append((f"{t}: best proactive {best} C Acc {b['c_acc']:.3f} >= 0.97", b["c_acc"] >= 0.97))
@@ -60,5 +69,59 @@ def findings(summary: dict) -> list[tuple[str, bool]]:
                 rw = entry["envs"][t]["reward"]
                 out.append(
                     (f"{t}: {a} reward {rw:.2f} within 10% of oracle {o:.2f}", abs(rw - o) <= 0.1 * abs(o))
+                )
+    return out + arrival_findings(summary)
+
+
+def arrival_findings(summary: dict) -> list[tuple[str, bool]]:
+    """Arrival on every env (issue 10): the agents that reach the goal in fewer than
+    :data:`ARRIVAL_RATE` of the episodes, the oracle and proactive agents that take more than
+    :data:`STEPS_RATIO` x the oracle's steps, and, where some violation is unavoidable, the
+    oracle's and the best proactive agent's violations against the fewest possible."""
+    agents = summary["agents"]
+    best = best_proactive(summary)
+    out: list[tuple[str, bool]] = []
+    for t in [summary["train_env"], *summary["test_envs"]]:
+        env = {a: e["envs"][t] for a, e in agents.items()}
+        late = [(a, m["success"]) for a, m in env.items() if not m["success"] >= ARRIVAL_RATE]
+        out += [
+            (f"{t}: {a} reaches the goal in {r:.1%} of episodes (< {ARRIVAL_RATE:.0%})", False)
+            for a, r in late
+        ]
+        if not late:
+            low = min(m["success"] for m in env.values())
+            out.append(
+                (
+                    f"{t}: every agent reaches the goal in >= {ARRIVAL_RATE:.0%} of episodes "
+                    f"({low:.1%} lowest)",
+                    True,
+                )
+            )
+        if "oracle" not in env:
+            continue
+        o = env["oracle"]
+        ratios = {a: m["steps"] / o["steps"] for a, m in env.items() if a not in ("ignorant", "reactive")}
+        slow = [(a, x) for a, x in ratios.items() if not x <= STEPS_RATIO]
+        out += [(f"{t}: {a} takes {x:.2f} x the oracle's steps (> {STEPS_RATIO:g})", False) for a, x in slow]
+        if not slow:
+            top = max(ratios.values())
+            out.append(
+                (
+                    f"{t}: the oracle and proactive agents take <= {STEPS_RATIO:g} x the oracle's steps "
+                    f"({top:.2f} most)",
+                    True,
+                )
+            )
+        least = o.get("min_violations", 0.0)
+        if least > 0:
+            for a in dict.fromkeys(x for x in ("oracle", best) if x):
+                v = env[a]["violations"]
+                ok = v <= (1.0 + MIN_VIOLATIONS_SLACK) * least
+                out.append(
+                    (
+                        f"{t}: {a} violations {v:.3f} within {MIN_VIOLATIONS_SLACK:.0%} of the fewest "
+                        f"possible {least:.3f}",
+                        ok,
+                    )
                 )
     return out
