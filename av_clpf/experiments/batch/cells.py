@@ -1,6 +1,7 @@
 """Cells: one trained and evaluated agent of a sweep, and its file ``DIR/cells/<id>.json``.
 
-A cell's key (domain, scenarios, agent, human, seed, exploration, epochs, episodes) fixes its
+A cell's key (domain, scenarios, agent, human, seed, exploration, epochs, supervised episodes,
+learner, evaluation episodes) fixes its
 computation: the numbers depend on the key only, never on the executor, the worker count or
 the order. The cell id is a pure function of the key (a readable slug and the first hex digits
 of the sha256 of the key's canonical JSON), so a rerun finds finished cells by content, and a
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from av_clpf.core.config import TrainConfig
 from av_clpf.errors import InputError
 
 FORMAT = 1
@@ -37,6 +39,10 @@ CELLS = "cells"
 """Subfolder of DIR that holds the cell files."""
 RUNS = "runs"
 """Subfolder of DIR that holds the cells' run directories."""
+SUPERVISED_EPISODES = TrainConfig.episodes_per_epoch
+"""Supervised episodes per epoch when a sweep does not say (the paper's K)."""
+LEARNERS = ("default", "paper")
+"""Learner names a sweep may give."""
 RUN_FILES = ("config.json", "models.pt", "metrics.json")
 """Files of a run directory (``av_clpf.experiments.runs``), copied in this order; metrics.json
 marks completion."""
@@ -70,6 +76,11 @@ class CellKey:
     """Training epochs [Algorithm 1 iterations]."""
     episodes: int
     """Evaluation episodes per env [episodes]."""
+    supervised: int = SUPERVISED_EPISODES
+    """Supervised episodes per training epoch (K of Algorithm 1, the feedback budget) [episodes]."""
+    learner: str = "default"
+    """The learner: ``default`` (:class:`~av_clpf.core.config.LearnerConfig`) or ``paper`` (eqs.
+    7-16 as the paper writes them, :meth:`~av_clpf.core.config.LearnerConfig.paper`)."""
 
     def to_dict(self) -> dict:
         """The ``key`` of the cell file."""
@@ -84,6 +95,8 @@ class CellKey:
             "exploration": self.exploration,
             "epochs": self.epochs,
             "episodes": self.episodes,
+            "supervised": self.supervised,
+            "learner": self.learner,
         }
 
     @staticmethod
@@ -102,6 +115,8 @@ class CellKey:
             exploration=bool(d["exploration"]),
             epochs=int(d["epochs"]),
             episodes=int(d["episodes"]),
+            supervised=int(d.get("supervised", SUPERVISED_EPISODES)),
+            learner=str(d.get("learner", "default")),
         )
 
     @property
@@ -113,6 +128,10 @@ class CellKey:
         """Short human-readable description for progress lines."""
         h = self.horizon[2:] if self.horizon.startswith("H=") else self.horizon
         extra = "" if self.exploration else " no-E"
+        if self.supervised != SUPERVISED_EPISODES:
+            extra += f" K{self.supervised}"
+        if self.learner != "default":
+            extra += f" {self.learner}"
         return f"{self.domain} {self.agent} h{h}{extra} seed {self.seed}"
 
 
@@ -133,12 +152,17 @@ def cell_id(key: dict) -> str:
 
 def run_spec(key: CellKey):
     """The :class:`~av_clpf.experiments.runs.RunSpec` a cell trains."""
-    from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+    from av_clpf.core.config import DeployConfig, HumanConfig, LearnerConfig, TrainConfig
     from av_clpf.experiments.runs import RunSpec
 
     human = HumanConfig(eps=key.eps, horizon=key.horizon, beta=key.beta)
     base = TrainConfig()
-    train = TrainConfig(epochs=key.epochs, w_exploration=base.w_exploration if key.exploration else 0.0)
+    train = TrainConfig(
+        epochs=key.epochs,
+        episodes_per_epoch=key.supervised,
+        w_exploration=base.w_exploration if key.exploration else 0.0,
+        learner=LearnerConfig.paper() if key.learner == "paper" else LearnerConfig(),
+    )
     return RunSpec(key.domain, key.train, key.agent, key.seed, human, train, DeployConfig())
 
 

@@ -8,6 +8,8 @@ each). An example (the bundled ones are ``av_clpf/data/scenarios/sweeps/*.toml``
     seeds = [0, 1]            # a list, or an int N meaning 0..N-1
     episodes = 2000           # evaluation episodes per env (default 10000)
     exploration = [true]      # [true, false] adds the Table III ablation (w_E = 0); default [true]
+    supervised = [100]        # supervised episodes per epoch (Algorithm 1's K, the feedback budget)
+    learner = ["default"]     # "default" and/or "paper" (eqs. 7-16 as the paper writes them)
     epochs = 3                # training epochs: an int for every domain, or a table:
     # [epochs]                #   box-pushing = 10
     #                         #   av = 20           (defaults: box-pushing 10, av 20, as Table I)
@@ -33,9 +35,9 @@ a slash, or a file beside the sweep) are resolved relative to the sweep file; bu
 names.
 
 Cells come in *product order*: scenario groups (file order) x eps x horizon x beta x
-exploration x agents x seeds; a cell that two groups share (overlapping grids) is run once.
-The baselines ``ignorant`` and ``oracle`` do not train, so the exploration axis collapses for
-them (one cell, exploration true).
+exploration x supervised x learner x agents x seeds; a cell that two groups share (overlapping
+grids) is run once. The baselines ``ignorant`` and ``oracle`` do not train, so the exploration,
+supervised and learner axes collapse for them (one cell, with the first value of each).
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ from typing import Any
 from av_clpf.core.agents import BASELINES, agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
-from av_clpf.experiments.batch.cells import CellKey
+from av_clpf.experiments.batch.cells import LEARNERS, SUPERVISED_EPISODES, CellKey
 from av_clpf.experiments.domains import EVAL_EPISODES
 from av_clpf.scenarios import DOMAINS, looks_like_path, resolve
 
@@ -65,7 +67,17 @@ DEFAULT_HORIZON = "default"
 """The horizon entry that stands for the domain's true horizon
 (:attr:`~av_clpf.experiments.domains.DomainSpec.true_horizon`)."""
 
-_TOP_KEYS = ("name", "seeds", "episodes", "exploration", "epochs", "human", "scenarios")
+_TOP_KEYS = (
+    "name",
+    "seeds",
+    "episodes",
+    "exploration",
+    "supervised",
+    "learner",
+    "epochs",
+    "human",
+    "scenarios",
+)
 _GROUP_KEYS = ("domain", "train", "tests", "agents", "epochs", "human")
 _HUMAN_KEYS = ("eps", "horizon", "beta")
 
@@ -137,6 +149,10 @@ class Sweep:
     """The ``[[scenarios]]`` entries, in file order."""
     human: HumanGrid = field(default_factory=HumanGrid)
     """The human grid of groups without their own."""
+    supervised: tuple[int, ...] = (SUPERVISED_EPISODES,)
+    """Supervised episodes per training epoch, the feedback budget (Algorithm 1's K) [episodes]."""
+    learner: tuple[str, ...] = ("default",)
+    """Learners: ``default`` and/or ``paper`` (:data:`~av_clpf.experiments.batch.cells.LEARNERS`)."""
     source: str = field(default="", compare=False)
     """The file it was read from (not part of the fingerprint)."""
 
@@ -153,6 +169,14 @@ class Sweep:
             raise InputError(f"{where}: episodes: expected an integer >= 1, got {self.episodes!r}")
         if not self.exploration:
             raise InputError(f"{where}: exploration: empty (the sweep has no cells)")
+        if not self.supervised or any(
+            isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.supervised
+        ):
+            raise InputError(f"{where}: supervised: expected integers >= 1, got {list(self.supervised)}")
+        if not self.learner or any(x not in LEARNERS for x in self.learner):
+            raise InputError(
+                f"{where}: learner: expected some of {', '.join(LEARNERS)}, got {list(self.learner)}"
+            )
         if not self.groups:
             raise InputError(f"{where}: scenarios: empty (the sweep has no cells)")
 
@@ -174,10 +198,15 @@ class Sweep:
                 for h in human.horizon:
                     horizon = spec(g.domain).horizon if h == DEFAULT_HORIZON else h
                     for beta in human.beta:
-                        for i, explore in enumerate(self.exploration):
-                            for agent in g.agents:
-                                if agent in BASELINES and i > 0:
-                                    continue  # baselines do not train: one cell, exploration true
+                        settings = [
+                            (explore, k, learner)
+                            for explore in self.exploration
+                            for k in self.supervised
+                            for learner in self.learner
+                        ]
+                        for agent in g.agents:
+                            # Baselines do not train: one cell, with the first setting.
+                            for explore, k, learner in settings[:1] if agent in BASELINES else settings:
                                 for seed in self.seeds:
                                     yield CellKey(
                                         domain=g.domain,
@@ -192,6 +221,8 @@ class Sweep:
                                         exploration=explore or agent in BASELINES,
                                         epochs=self.epochs_of(g),
                                         episodes=self.episodes,
+                                        supervised=k,
+                                        learner=learner,
                                     )
 
     def cells(self) -> list[CellKey]:
@@ -211,6 +242,8 @@ class Sweep:
             "seeds": list(self.seeds),
             "episodes": self.episodes,
             "exploration": list(self.exploration),
+            "supervised": list(self.supervised),
+            "learner": list(self.learner),
             "epochs": dict(self.epochs),
             "human": self.human.to_dict(),
             "scenarios": [g.to_dict() for g in self.groups],
@@ -242,6 +275,8 @@ class Sweep:
             f"seeds = {_toml(list(self.seeds))}",
             f"episodes = {self.episodes}",
             f"exploration = {_toml(list(self.exploration))}",
+            f"supervised = {_toml(list(self.supervised))}",
+            f"learner = {_toml(list(self.learner))}",
             "",
             "[epochs]",
             *(f"{d} = {n}" for d, n in self.epochs),
@@ -459,6 +494,14 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
                 raise ctx.fail(f"seeds[{i}]", f"must be >= 0, got {s}")
     episodes = _int(ctx, data.get("episodes", DEFAULT_EPISODES), "episodes", 1)
     exploration = ctx.list_of(data.get("exploration", [True]), "exploration", bool)
+    supervised = ctx.list_of(data.get("supervised", [SUPERVISED_EPISODES]), "supervised", int)
+    for i, k in enumerate(supervised):
+        if k < 1:
+            raise ctx.fail(f"supervised[{i}]", f"must be >= 1 (episodes per epoch), got {k}")
+    learner = ctx.list_of(data.get("learner", ["default"]), "learner", str)
+    for i, x in enumerate(learner):
+        if x not in LEARNERS:
+            raise ctx.fail(f"learner[{i}]", f"expected one of {', '.join(LEARNERS)}, got {x!r}")
     from av_clpf.experiments.domains import DOMAINS as SPECS
 
     epochs = {d: s.epochs for d, s in SPECS.items()}
@@ -498,6 +541,8 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
         seeds=tuple(seeds),
         episodes=episodes,
         exploration=tuple(exploration),
+        supervised=tuple(supervised),
+        learner=tuple(learner),
         epochs=tuple((d, epochs[d]) for d in DOMAINS),
         groups=tuple(groups),
         human=human,
