@@ -35,3 +35,35 @@ def load_environment(domain: str, scenario: str, *, human: HumanConfig | None = 
     from av_clpf import road
 
     return road.load_environment(scenario)
+
+
+def state_decoder(env: Environment):
+    """states [n] -> the domain's state tuple as named int arrays (feedback logs, the window).
+
+    Box-pushing: ``x, y, x_g, y_g, rug`` (Section VI-A-1's ``<x, y, x_g, y_g, phi>``); AV: the
+    paper's ``(id, o, pr, s, x, theta)`` with the goal and the approach (``paper_state``).
+    """
+    import numpy as np
+
+    info = env.info
+    if "paper_state" in info:
+        paper_state = info["paper_state"]
+
+        def decode_av(states: np.ndarray) -> dict[str, np.ndarray]:
+            return {k: np.asarray(v, np.int64) for k, v in paper_state(np.asarray(states, np.int64)).items()}
+
+        return decode_av
+    rug = info["grid"].rug
+
+    def decode_box(states: np.ndarray) -> dict[str, np.ndarray]:
+        s = np.asarray(states, np.int64)
+        x, y = info["x"][s], info["y"][s]
+        return {
+            "x": x,
+            "y": y,
+            "x_g": info["x_g"][s],
+            "y_g": info["y_g"][s],
+            "rug": rug[y, x].astype(np.int64),
+        }
+
+    return decode_box

@@ -32,6 +32,14 @@ class Feedback:
     """Number of episodes collected."""
     reached_goal: int
     """Episodes that ended in a terminal state before max_steps."""
+    episode: np.ndarray | None = None
+    """Episode of each visit (0-based within the epoch), int64 [n]; visits are episode-major."""
+    step: np.ndarray | None = None
+    """Step of each visit within its episode, int64 [n]."""
+    actions: np.ndarray | None = None
+    """The agent's action pi(s) at each visit (taken unless intervened), int64 [n]."""
+    next_states: np.ndarray | None = None
+    """Where each visit led: the intervention's target if f = 1, else T(s, pi(s), .), int64 [n]."""
 
     @property
     def interventions(self) -> int:
@@ -42,6 +50,21 @@ class Feedback:
         return float(self.labels.mean()) if len(self.labels) else 0.0
 
 
+def advance(
+    env: Environment, states: np.ndarray, actions: np.ndarray, f: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """One supervised step: where f = 1 the domain's intervention acts (``env.intervene``), else
+    the agent's action is taken (T(s, a, .)). Every collector (simulated human, a person in a
+    window) steps episodes through this one function."""
+    nxt = np.empty_like(states)
+    if f.any():
+        nxt[f] = env.intervene(states[f], rng)
+    go = ~f
+    if go.any():
+        nxt[go] = env.mdp.transitions.sample(states[go], actions[go], rng)
+    return nxt
+
+
 def collect_feedback(
     env: Environment,
     policy: np.ndarray,
@@ -49,38 +72,67 @@ def collect_feedback(
     episodes: int,
     rng: np.random.Generator,
 ) -> Feedback:
-    """Run ``episodes`` supervised episodes at once; the human intervenes w.p. P(f=1|s)."""
+    """Run ``episodes`` supervised episodes at once; the human intervenes w.p. P(f=1|s).
+
+    Visits are returned episode-major (episode, then step), the order a feedback log stores.
+    """
     mdp = env.mdp
     cur = env.sample_starts(rng, episodes).astype(np.int64)
     alive = ~mdp.terminal[cur]
-    states, labels, viol = [], [], []
-    for _ in range(env.max_steps):
+    parts: list[tuple[np.ndarray, ...]] = []
+    for t in range(env.max_steps):
         idx = np.nonzero(alive)[0]
         if len(idx) == 0:
             break
         s = cur[idx]
         f = rng.random(len(s)) < intervention_probability[s]
-        nxt = np.empty_like(s)
-        if f.any():
-            nxt[f] = env.intervene(s[f], rng)
-        go = ~f
-        if go.any():
-            a = policy[s[go]]
-            nxt[go] = mdp.transitions.sample(s[go], a, rng)
-        states.append(s)
-        labels.append(f)
-        v = np.zeros(len(s), bool)
-        v[go] = env.constraints[s[go], policy[s[go]]]
-        viol.append(v)
+        a = policy[s]
+        nxt = advance(env, s, a, f, rng)
+        parts.append((idx, np.full(len(s), t), s, f, a, nxt))
         cur[idx] = nxt
         alive[idx] = ~mdp.terminal[nxt]
-    cat = np.concatenate if states else (lambda _x: np.zeros(0))
-    return Feedback(
-        states=cat(states).astype(np.int64),
-        labels=cat(labels).astype(bool),
-        violations=cat(viol).astype(bool),
-        episodes=episodes,
+    cols = [np.concatenate(c) for c in zip(*parts, strict=True)] if parts else [np.zeros(0, np.int64)] * 6
+    episode, step, states, labels, actions, nxt = cols
+    order = np.lexsort((step, episode))
+    return feedback_from_visits(
+        env,
+        episode[order],
+        step[order],
+        states[order],
+        labels[order].astype(bool),
+        actions[order],
+        nxt[order],
+        episodes,
         reached_goal=int(mdp.terminal[cur].sum()),
+    )
+
+
+def feedback_from_visits(
+    env: Environment,
+    episode: np.ndarray,
+    step: np.ndarray,
+    states: np.ndarray,
+    labels: np.ndarray,
+    actions: np.ndarray,
+    next_states: np.ndarray,
+    episodes: int,
+    reached_goal: int,
+) -> Feedback:
+    """A :class:`Feedback` from episode-major visits; a violation is a true constraint on a pair
+    the agent took (not intervened)."""
+    states = np.asarray(states, np.int64)
+    labels = np.asarray(labels, bool)
+    actions = np.asarray(actions, np.int64)
+    return Feedback(
+        states=states,
+        labels=labels,
+        violations=env.constraints[states, actions] & ~labels,
+        episodes=int(episodes),
+        reached_goal=int(reached_goal),
+        episode=np.asarray(episode, np.int64),
+        step=np.asarray(step, np.int64),
+        actions=actions,
+        next_states=np.asarray(next_states, np.int64),
     )
 
 

@@ -2,18 +2,30 @@
 
 pi_0 <- ComputePolicy(D, R)
 for i = 0, 1, ...:
-    F_i <- CollectInterventionFeedback(pi_i, K)        # feedback.collect_feedback
-    D <- D u (F_i, pi_i)                               # feedback.FeedbackData.add
-    Train(C_theta1, I_theta2; D, h)                     # ensemble.ConstraintEnsemble.fit
-    R^T <- w_R R + w_I I-hat + w_E E                    # training_reward
-    pi_{i+1} <- CalculatePolicy(D, R^T)
+    F_i <- CollectInterventionFeedback(pi_i, K)        # FeedbackSource.collect
+    D <- D u (F_i, pi_i)                               # feedback.FeedbackData.add  } learn_epoch
+    Train(C_theta1, I_theta2; D, h)                     # ensemble.ConstraintEnsemble.fit  }
+    R^T <- w_R R + w_I I-hat + w_E E                    # training_reward              }
+    pi_{i+1} <- CalculatePolicy(D, R^T)                                              }
+
+Line 6 is the one seam: a :class:`FeedbackSource` hands over each epoch's feedback, from the
+simulated human (:class:`SimulatedSource`), a person in a window (``av_clpf.supervise``) or a
+feedback log (:class:`av_clpf.core.feedback_log.LogSource`); the rest, :func:`learn_epoch`, is
+the same for all three.
+
+Randomness: one seed, two streams. Collection (starts, the simulated human's draws,
+transitions, interventions) uses :func:`collection_rng`; learning (bootstrap resamples) uses
+:func:`learning_rng`. So learning from a log of feedback draws exactly what learning online
+drew, and offline training reproduces the online run bit for bit.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -24,7 +36,7 @@ from av_clpf.core.config import HumanConfig, TrainConfig
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble, binary_entropy
 from av_clpf.core.evaluation import constraint_scores
-from av_clpf.core.feedback import FeedbackData, collect_feedback
+from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman, expected_violations
 from av_clpf.core.metrics import intervention_scores
 from av_clpf.core.solvers import solve
@@ -101,6 +113,136 @@ def _progress(total: int, desc: str, show: bool | None):
     return tqdm(total=total, desc=desc, disable=not show, leave=False, dynamic_ncols=True)
 
 
+COLLECTION_STREAM = 2
+"""Key of the collection stream: ``default_rng([seed, COLLECTION_STREAM, ...])``."""
+LEARNING_STREAM = 3
+"""Key of the learning stream (bootstrap resamples of eq. 15's members)."""
+
+T = TypeVar("T")
+
+
+def collection_rng(seed: int, *key: int) -> np.random.Generator:
+    """The collection stream of a run (``key``: e.g. epoch and episode, for per-episode streams)."""
+    return np.random.default_rng([int(seed), COLLECTION_STREAM, *map(int, key)])
+
+
+def learning_rng(seed: int) -> np.random.Generator:
+    """The learning stream of a run: independent of how the feedback was collected."""
+    return np.random.default_rng([int(seed), LEARNING_STREAM])
+
+
+@dataclass(frozen=True)
+class EpochFeedback:
+    """One block of an epoch's feedback and the policy pi_i in force when it was collected."""
+
+    feedback: Feedback
+    policy: np.ndarray
+    """pi_i [S]: eq. 8's W_h of these visits is built under it."""
+    true_probability: np.ndarray | None = None
+    """The simulated human's P(f = 1 | s) under ``policy`` [S], for scoring only (None: a person)."""
+
+
+class FeedbackSource:
+    """Where Algorithm 1's feedback comes from (line 6, CollectInterventionFeedback)."""
+
+    def collect(self, epoch: int, policy: np.ndarray) -> list[EpochFeedback]:
+        """The feedback of ``epoch`` (1-based) while the agent follows ``policy``."""
+        raise NotImplementedError
+
+    def run_learning(self, epoch: int, learn: Callable[[], T]) -> T:
+        """Run the learning step (a window keeps drawing meanwhile)."""
+        return learn()
+
+    def epoch_done(self, epoch: int, metrics: dict) -> None:
+        """Called with each epoch's metrics."""
+
+
+class SimulatedSource(FeedbackSource):
+    """The simulated human of eqs. 3-5 supervising ``episodes`` episodes per epoch.
+
+    ``log``, if given, is called with each epoch's feedback (``train --log-feedback``).
+    """
+
+    def __init__(
+        self,
+        env: Environment,
+        human: HumanConfig,
+        episodes: int,
+        rng: np.random.Generator,
+        log: Callable[[int, EpochFeedback], None] | None = None,
+    ) -> None:
+        self.env = env
+        self.human = SimulatedHuman(human, env)
+        self.episodes = episodes
+        self.rng = rng
+        self.log = log
+
+    def collect(self, epoch: int, policy: np.ndarray) -> list[EpochFeedback]:
+        p_true = self.human.intervention_probability(policy)
+        fb = collect_feedback(self.env, policy, p_true, self.episodes, self.rng)
+        block = EpochFeedback(fb, policy, p_true)
+        if self.log is not None:
+            self.log(epoch, block)
+        return [block]
+
+
+def learn_epoch(
+    env: Environment,
+    ensemble: ConstraintEnsemble,
+    data: FeedbackData,
+    blocks: list[EpochFeedback],
+    policy: np.ndarray,
+    config: TrainConfig,
+    rng: np.random.Generator,
+    epoch: int,
+) -> tuple[dict, np.ndarray]:
+    """Algorithm 1, lines 7-10 for one epoch: add the blocks to D, fit, score, re-plan.
+
+    Returns the epoch's metrics and pi_{i+1}.
+    """
+    mdp = env.mdp
+    for b in blocks:
+        data.add(b.feedback, b.policy, b.true_probability)  # line 7
+    assembled = data.assemble()
+    pairs = assembled.pairs
+    phi = env.features(pairs // mdp.num_actions, pairs % mdp.num_actions)
+    losses = ensemble.fit(assembled, phi, rng)  # line 8
+    pred = ensemble.intervention_probability(assembled, phi)
+    i_model = intervention_scores(pred, assembled.n1, assembled.n0)
+    keys = ("acc", "auc", "logloss")
+    i_true = (
+        intervention_scores(assembled.true_probability, assembled.n1, assembled.n0)
+        if assembled.true_probability is not None
+        else dict.fromkeys(keys, float("nan"))
+    )
+    c_hat = predict_constraints(ensemble, env)
+    labels = np.concatenate([b.feedback.labels for b in blocks])
+    episodes = sum(b.feedback.episodes for b in blocks)
+    interventions = int(labels.sum())
+    violations = sum(float(b.feedback.violations.sum()) for b in blocks)
+    metrics = {
+        "epoch": epoch,
+        "i_acc": i_model["acc"],
+        "i_auc": i_model["auc"],
+        "i_logloss": i_model["logloss"],
+        "i_acc_true": i_true["acc"],
+        "i_auc_true": i_true["auc"],
+        "i_logloss_true": i_true["logloss"],
+        **constraint_scores(env, c_hat, config.threshold),
+        "interventions": interventions,
+        "intervention_rate": float(labels.mean()) if len(labels) else 0.0,
+        "interventions_per_episode": interventions / episodes,
+        "visits": int(len(labels)),
+        "training_violations_per_episode": violations / episodes,
+        "member_horizons": ensemble.horizons.tolist(),
+        "member_weights": ensemble.weights.tolist(),
+        "loss_f": losses["loss_f"],
+        "loss_c": losses["loss_c"],
+    }
+    policy = solve(mdp.with_rewards(training_reward(env, ensemble, policy, config))).policy  # 9-10
+    return metrics, policy
+
+
 def train_agent(
     env: Environment,
     agent: str,
@@ -108,56 +250,38 @@ def train_agent(
     config: TrainConfig,
     seed: int,
     progress: bool | None = None,
+    source: FeedbackSource | None = None,
 ) -> TrainResult:
-    """Run Algorithm 1 for one agent on one environment. Baselines (ignorant, oracle) skip it."""
+    """Run Algorithm 1 for one agent on one environment. Baselines (ignorant, oracle) skip it.
+
+    ``source`` supplies each epoch's feedback (default: the simulated human ``human`` on the
+    collection stream of ``seed``).
+    """
     prior = agent_prior(agent)
     if prior is None:
         return TrainResult(agent, None)
     torch.set_num_threads(config.torch_threads)
-    rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(int(seed))
     mdp = env.mdp
     ensemble = ConstraintEnsemble(prior, config.learner, env.feature_dim, gen)
-    simulated = SimulatedHuman(human, env)
+    if source is None:
+        source = SimulatedSource(env, human, config.episodes_per_epoch, collection_rng(seed))
+    rng = learning_rng(seed)
     data = FeedbackData(mdp, int(ensemble.horizons.max()))
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
     result = TrainResult(agent, ensemble, policy=policy)
     bar = _progress(config.epochs, f"train {agent}", progress)
     for epoch in range(1, config.epochs + 1):
         t0 = time.perf_counter()
-        p_true = simulated.intervention_probability(policy)
-        fb = collect_feedback(env, policy, p_true, config.episodes_per_epoch, rng)  # line 6
-        data.add(fb, policy, p_true)  # line 7
-        assembled = data.assemble()
-        pairs = assembled.pairs
-        phi = env.features(pairs // mdp.num_actions, pairs % mdp.num_actions)
-        losses = ensemble.fit(assembled, phi, rng)  # line 8
-        pred = ensemble.intervention_probability(assembled, phi)
-        i_model = intervention_scores(pred, assembled.n1, assembled.n0)
-        i_true = intervention_scores(assembled.true_probability, assembled.n1, assembled.n0)
-        c_hat = predict_constraints(ensemble, env)
-        metrics = {
-            "epoch": epoch,
-            "i_acc": i_model["acc"],
-            "i_auc": i_model["auc"],
-            "i_logloss": i_model["logloss"],
-            "i_acc_true": i_true["acc"],
-            "i_auc_true": i_true["auc"],
-            "i_logloss_true": i_true["logloss"],
-            **constraint_scores(env, c_hat, config.threshold),
-            "interventions": fb.interventions,
-            "intervention_rate": fb.intervention_rate,
-            "interventions_per_episode": fb.interventions / fb.episodes,
-            "visits": int(len(fb.states)),
-            "training_violations_per_episode": float(fb.violations.sum()) / fb.episodes,
-            "member_horizons": ensemble.horizons.tolist(),
-            "member_weights": ensemble.weights.tolist(),
-            "loss_f": losses["loss_f"],
-            "loss_c": losses["loss_c"],
-        }
-        policy = solve(mdp.with_rewards(training_reward(env, ensemble, policy, config))).policy  # 9-10
+        blocks = source.collect(epoch, policy)  # line 6
+
+        def learn(blocks=blocks, policy=policy, epoch=epoch) -> tuple[dict, np.ndarray]:
+            return learn_epoch(env, ensemble, data, blocks, policy, config, rng, epoch)
+
+        metrics, policy = source.run_learning(epoch, learn)
         metrics["seconds"] = time.perf_counter() - t0
         result.epochs.append(metrics)
+        source.epoch_done(epoch, metrics)
         bar.set_postfix(c_acc=f"{metrics['c_acc']:.3f}", i_rate=f"{metrics['intervention_rate']:.2f}")
         bar.update()
     bar.close()
