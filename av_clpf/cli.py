@@ -75,7 +75,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = check_writable(Path(args.out))
     env = load_environment(args.domain, scenario, human=human)
     scenario = _portable(args.domain, scenario)
-    result = train_agent(env, args.agent, human, cfg, args.seed)
+    if args.feedback and args.log_feedback:
+        raise InputError("--feedback learns from logs and --log-feedback writes one: give one of them")
+    source, writer = None, None
+    if args.feedback:
+        from av_clpf.offline import log_source
+
+        source, cfg = log_source(args, env, human, cfg)
+    elif args.log_feedback:
+        from av_clpf.offline import simulated_log_source
+
+        source, writer = simulated_log_source(args, env, human, cfg, out)
+    try:
+        result = train_agent(env, args.agent, human, cfg, args.seed, source=source)
+    finally:
+        if writer is not None:
+            writer.close()
     spec = RunSpec(args.domain, scenario, args.agent, args.seed, human, cfg, DeployConfig())
     save_run(out, spec, result)
     for m in result.epochs:
@@ -272,6 +287,18 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--epochs", type=int, default=None, help="training epochs (default 10 box-pushing, 20 AV)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, help="run directory to write")
+    t.add_argument(
+        "--feedback",
+        nargs="+",
+        metavar="FILE",
+        default=None,
+        help="learn from these feedback logs (feedback.jsonl) instead of collecting feedback",
+    )
+    t.add_argument(
+        "--log-feedback",
+        action="store_true",
+        help="also write the simulated human's feedback to RUN_DIR/feedback.jsonl",
+    )
     _human_args(t)
     t.set_defaults(func=cmd_train)
 
