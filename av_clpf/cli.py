@@ -182,6 +182,32 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_supervise(args: argparse.Namespace) -> int:
+    from av_clpf.core.agents import agent_prior
+    from av_clpf.domains import DEFAULTS, load_environment
+    from av_clpf.supervise.session import DEFAULT_AGENT, DEFAULT_EPISODES, DEFAULT_EPOCHS, Study, supervise
+    from av_clpf.supervise.window import WindowConfig
+
+    agent = args.agent or DEFAULT_AGENT[args.domain]
+    if agent_prior(agent) is None:
+        raise InputError(f"{agent}: supervise needs a learning agent (reactive or a horizon prior)")
+    epochs = DEFAULT_EPOCHS if args.epochs is None else args.epochs
+    episodes = DEFAULT_EPISODES if args.episodes is None else args.episodes
+    if epochs < 1 or episodes < 1:
+        raise InputError("--epochs and --episodes must be at least 1")
+    if args.step_seconds is not None and not 0.1 <= args.step_seconds <= 20:
+        raise InputError(f"--step-seconds must lie in [0.1, 20], got {args.step_seconds}")
+    human = _human(args, args.domain)
+    scenario = args.scenario or DEFAULTS[args.domain]["train"]
+    env = load_environment(args.domain, scenario, human=human)
+    study = Study(
+        args.domain, _portable(args.domain, scenario), agent, args.seed, epochs, episodes, args.participant
+    )
+    window = WindowConfig() if args.step_seconds is None else WindowConfig(step_seconds=args.step_seconds)
+    supervise(study, env, human, Path(args.out), show_model=args.show_model, window=window, echo=args.echo)
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from av_clpf.reporting.report import write_report
 
@@ -301,6 +327,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _human_args(t)
     t.set_defaults(func=cmd_train)
+
+    w = sub.add_parser(
+        "supervise", help="a person supervises the agent in a window (Algorithm 1 with a person)"
+    )
+    w.add_argument("--domain", choices=("box-pushing", "av"), default="box-pushing")
+    w.add_argument(
+        "--scenario", default=None, help="bundled name or file (default: the domain's training one)"
+    )
+    w.add_argument("--agent", default=None, help="learning agent (default U(1,4) box-pushing, tN(4,0.5) AV)")
+    w.add_argument("--epochs", type=int, default=None, help="training epochs (default 5)")
+    w.add_argument("--episodes", type=int, default=None, help="supervised episodes per epoch (default 10)")
+    w.add_argument("--participant", default="anonymous", help="participant id written into the log")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--show-model", action="store_true", help="show the learned C-hat (biases the person)")
+    w.add_argument(
+        "--step-seconds", type=float, default=None, help="seconds each decision is shown (default 1.5)"
+    )
+    w.add_argument("--echo", action="store_true", help="print one line per decision as it is shown")
+    w.add_argument("--out", required=True, help="run directory: feedback.jsonl, then the trained run")
+    _human_args(w)  # the reference human: box-pushing relocates for its horizon; scoring only
+    w.set_defaults(func=cmd_supervise)
 
     e = sub.add_parser("evaluate", help="deploy a trained run (lexicographic [-C-hat, R]) and score it")
     e.add_argument("run_dir")

@@ -153,8 +153,8 @@ class FeedbackSource:
         """Run the learning step (a window keeps drawing meanwhile)."""
         return learn()
 
-    def epoch_done(self, epoch: int, metrics: dict) -> None:
-        """Called with each epoch's metrics."""
+    def epoch_done(self, epoch: int, metrics: dict, ensemble: ConstraintEnsemble) -> None:
+        """Called with each epoch's metrics and the ensemble just fitted."""
 
 
 class SimulatedSource(FeedbackSource):
@@ -281,7 +281,7 @@ def train_agent(
         metrics, policy = source.run_learning(epoch, learn)
         metrics["seconds"] = time.perf_counter() - t0
         result.epochs.append(metrics)
-        source.epoch_done(epoch, metrics)
+        source.epoch_done(epoch, metrics, ensemble)
         bar.set_postfix(c_acc=f"{metrics['c_acc']:.3f}", i_rate=f"{metrics['intervention_rate']:.2f}")
         bar.update()
     bar.close()
