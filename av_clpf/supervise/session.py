@@ -201,8 +201,7 @@ class PersonSource(FeedbackSource):
         st, win = self.study, self.window
         if self.view.show_model:
             self.view.c_hat = predict_constraints(ensemble, self.env)
-        if win.echo:
-            print(f"epoch_done epoch={epoch} interventions={metrics['interventions']}", flush=True)
+        win.say(f"epoch_done epoch={epoch} interventions={metrics['interventions']}")
         lines = [
             f"Epoch {epoch} of {st.epochs} trained",
             f"{metrics['interventions']} interventions in {metrics['visits']} decisions this epoch "

@@ -34,7 +34,9 @@ import pygame  # noqa: E402
 
 T = TypeVar("T")
 TITLE = "av-clpf supervise"
-"""Window title prefix (tests find the window by it)."""
+"""Window title prefix."""
+MIN_WIDTH = 640
+"""The window is at least this wide, so the status bar fits; narrower views are centred [px]."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +121,7 @@ class SupervisionWindow:
         self.paused = False
         pygame.display.init()
         pygame.font.init()
-        self.width, self.view_height = int(size[0]), int(size[1])
+        self.width, self.view_height = max(int(size[0]), MIN_WIDTH), int(size[1])
         self.height = self.view_height + self.config.status_px
         self.screen = pygame.display.set_mode((self.width, self.height))
         pygame.display.set_caption(f"{TITLE} - {title}")
@@ -145,9 +147,10 @@ class SupervisionWindow:
         if self._frame is not None:
             h, w = self._frame.shape[:2]
             surf = pygame.image.frombuffer(np.ascontiguousarray(self._frame).tobytes(), (w, h), "RGB")
-            scr.blit(surf, (0, 0))
+            left = (self.width - w) // 2
+            scr.blit(surf, (left, 0))
             if self._alert:
-                pygame.draw.rect(scr, _ALERT, pygame.Rect(0, 0, w, h), 6)
+                pygame.draw.rect(scr, _ALERT, pygame.Rect(left, 0, w, h), 6)
         y = self.view_height + 4
         status = self.status + ("   [PAUSED]" if self.paused else "")
         scr.blit(self.font.render(status, True, _ALERT if self.paused else _FG), (8, y))
@@ -213,18 +216,25 @@ class SupervisionWindow:
         c = self.config
         if command == "pause":
             self.paused = not self.paused
+            self.say("paused" if self.paused else "resumed")
             return 1.0
         old = self.step_seconds
         scale = c.pace_factor if command == "slower" else 1 / c.pace_factor
         self.step_seconds = float(min(max(old * scale, c.min_step_seconds), c.max_step_seconds))
+        self.say(f"pace step_seconds={self.step_seconds:.3f}")
         return self.step_seconds / old
+
+    def say(self, line: str) -> None:
+        """Print a line on stdout with ``echo`` (decisions, pace, pause, epochs)."""
+        if self.echo:
+            print(line, flush=True)
 
     def decide(self, frame: np.ndarray, echo: str = "") -> Decision:
         """Show a decision for ``step_seconds`` (paused: until resumed) and return what the person did."""
         self.show(frame)
         shown = time.time()
-        if self.echo and echo:
-            print(f"decision {echo}", flush=True)
+        if echo:
+            self.say(f"decision {echo}")
         remaining = self.step_seconds
         last = time.perf_counter()
         while True:
