@@ -31,6 +31,11 @@ LINE_OFFSET = 0.2
 """The ego's front waits this far before the stop line in the stop-line bin [m]."""
 FRAMES_PER_STEP = 6
 """Frames of one step's animation [frames]."""
+SCALING = 3.0
+"""Zoom [px/m]: at 3 px/m a 680 px tall view shows 110 m ahead of the ego, so the junction is in
+view before the near zone is reached (``render``'s 4 px/m shows 75 m)."""
+SIZE = (720, 680)
+"""Frame size (width, height) [px]."""
 
 
 class RoadView:
@@ -41,7 +46,9 @@ class RoadView:
         size: (width, height) of the frame [px].
     """
 
-    def __init__(self, env: Environment, size: tuple[int, int] = (720, 600)) -> None:
+    def __init__(self, env: Environment, size: tuple[int, int] = SIZE) -> None:
+        from dataclasses import replace
+
         from av_clpf.envs.sumo_intersection import SumoIntersectionEnv
 
         self.env = env
@@ -50,7 +57,7 @@ class RoadView:
         self.net = self.hw.network
         self.graph = self.g.graph
         self.layout = self.g.layout
-        self.renderer = SceneRenderer(self.net, self.hw.cfg.highway, size)
+        self.renderer = SceneRenderer(self.net, replace(self.hw.cfg.highway, scaling=SCALING), size)
         self.road = SumoRoad(self.net, np_random=np.random.default_rng(0))
         self.ego = Vehicle(self.road, np.zeros(2), 0.0, 0.0)
         self.ego.color = EGO_COLOUR
