@@ -250,3 +250,56 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     a, b = (json.loads((d / "metrics.json").read_text())["epochs"] for d in (run, clean))
     strip = lambda es: [{k: v for k, v in e.items() if k != "seconds"} for e in es]  # noqa: E731
     assert strip(a) == strip(b)
+
+
+def test_window_keys_without_a_display():
+    """The key handling itself, with SDL's dummy driver and posted key events."""
+    import pygame
+
+    from av_clpf.supervise.window import Quit, SupervisionWindow, WindowConfig
+
+    win = SupervisionWindow("keys", (320, 200), WindowConfig(step_seconds=1.0))
+    frame = np.zeros((200, 320, 3), np.uint8)
+    try:
+        for key in (pygame.K_MINUS, pygame.K_SPACE):
+            pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=key))
+        d = win.decide(frame)
+        assert d.intervened and d.response is not None and win.step_seconds == pytest.approx(1.5)
+        pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_UP))
+        t0 = time.perf_counter()
+        d = win.decide(frame)  # no key: the agent acts after the (now 1.0 s) step time
+        assert not d.intervened and 0.9 < time.perf_counter() - t0 < 3.0
+        pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_q))
+        with pytest.raises(Quit):
+            win.decide(frame)
+    finally:
+        win.close()
+
+
+QUIT_DURING_TRAINING = """
+import os
+os.environ["SDL_VIDEODRIVER"] = "dummy"
+import torch
+from av_clpf.supervise.window import Quit, SupervisionWindow
+import pygame
+w = SupervisionWindow("t", (300, 200))
+pygame.event.post(pygame.event.Event(pygame.QUIT))
+def task():
+    x = torch.randn(600, 600)
+    for _ in range(100):
+        x = torch.tanh(x @ x / 600)
+    return 1
+try:
+    w.run(task, lambda s: ["training"])
+except Quit:
+    print("quit")
+w.close()
+"""
+
+
+def test_quit_during_training_exits_cleanly():
+    """Quitting while the models are fitted waits for the step: no abort at exit."""
+    r = subprocess.run(
+        [sys.executable, "-c", QUIT_DURING_TRAINING], capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "quit", r.stderr

@@ -119,11 +119,18 @@ class SupervisionWindow:
         self.echo = echo
         self.screenshots = screenshots
         self.paused = False
-        pygame.display.init()
-        pygame.font.init()
         self.width, self.view_height = max(int(size[0]), MIN_WIDTH), int(size[1])
         self.height = self.view_height + self.config.status_px
-        self.screen = pygame.display.set_mode((self.width, self.height))
+        try:
+            pygame.display.init()
+            self.screen = pygame.display.set_mode((self.width, self.height))
+        except pygame.error as err:
+            from av_clpf.errors import InputError
+
+            raise InputError(
+                f"no display for the supervision window ({err}): set DISPLAY, or run under Xvfb"
+            ) from None
+        pygame.font.init()
         pygame.display.set_caption(f"{TITLE} - {title}")
         self.font = pygame.font.Font(None, self.config.font_size)
         self.big = pygame.font.Font(None, int(self.config.font_size * 1.6))
@@ -280,7 +287,8 @@ class SupervisionWindow:
     def run(self, task: Callable[[], T], lines: Callable[[float], list[str]]) -> T:
         """Run ``task`` in a worker thread while drawing ``lines(elapsed seconds)``; its result.
 
-        Quitting raises :class:`Quit` at once (the worker is a daemon thread and is dropped).
+        Quitting during the task waits for it to finish (a thread inside torch cannot be
+        abandoned at exit), then raises :class:`Quit`.
         """
         result: dict[str, object] = {}
 
@@ -293,12 +301,22 @@ class SupervisionWindow:
         worker = threading.Thread(target=work, daemon=True, name="av-clpf-learning")
         start = time.perf_counter()
         worker.start()
+        quitting: BaseException | None = None
         while worker.is_alive():
-            for cmd in self._events():
-                if cmd != "intervene":
-                    self._pace(cmd)
-            self.screen_text(lines(time.perf_counter() - start))
-            worker.join(1 / self.config.fps)
+            try:
+                if quitting is None:
+                    for cmd in self._events():
+                        if cmd != "intervene":
+                            self._pace(cmd)
+                text = lines(time.perf_counter() - start)
+                if quitting is not None:
+                    text = [*text, "quitting once this training step is done ..."]
+                self.screen_text(text)
+                worker.join(1 / self.config.fps)
+            except (Quit, KeyboardInterrupt) as err:
+                quitting = err
+        if quitting is not None:
+            raise quitting
         if "error" in result:
             raise result["error"]  # type: ignore[misc]
         return result["value"]  # type: ignore[return-value]
