@@ -303,3 +303,27 @@ def test_quit_during_training_exits_cleanly():
         [sys.executable, "-c", QUIT_DURING_TRAINING], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 0 and r.stdout.strip() == "quit", r.stderr
+
+
+def test_rerun_with_other_settings_is_refused(tmp_path):
+    run = tmp_path / "s"
+    base = [sys.executable, "-m", "av_clpf", "supervise", "--epochs", "1", "--episodes", "1"]
+    args = [*base, "--step-seconds", "0.1", "--participant", "P01", "--out", str(run)]
+    r = subprocess.run(args, env=_env(None), capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(
+        [*args[:-4], "--participant", "P02", "--out", str(run)],
+        env=_env(None),
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "participant = 'P01', not 'P02'" in r.stderr
+    r = subprocess.run(args, env=_env(None), capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0 and "the session is complete" in r.stdout
+    r = subprocess.run(
+        [*base, "--agent", "ignorant", "--out", str(tmp_path / "x")],
+        env=_env(None),
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "needs a learning agent" in r.stderr
