@@ -236,10 +236,14 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     before = (run / "feedback.jsonl").read_bytes()
     log = read_log(run / "feedback.jsonl", env, "box-pushing", state_decoder(env))
     assert log.episodes(1) == [0]
+    with open(run / "feedback.jsonl", "ab") as fh:  # and a write the kill cut short
+        fh.write(b'{"schema": 1, "participant": "anonym')
     again = Supervisor(args, _env(None))
     first = again.wait_for("decision")
     assert again.lines[first].startswith("decision epoch=1 episode=1 step=0 ")  # episode 0 is not shown again
-    assert again.proc.wait(timeout=240) == 0, again.proc.stderr.read()
+    assert again.proc.wait(timeout=240) == 0
+    err = again.proc.stderr.read()
+    assert "truncated last line skipped" in err and "dropped 36 bytes" in err, err
     after = (run / "feedback.jsonl").read_bytes()
     assert after.startswith(before[: log.valid_bytes])
     full = read_log(run / "feedback.jsonl", env, "box-pushing", state_decoder(env))
