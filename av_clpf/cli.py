@@ -16,6 +16,7 @@ from av_clpf.errors import InputError
 
 COMMANDS = (
     "train",
+    "supervise",
     "evaluate",
     "reproduce",
     "report",

@@ -30,6 +30,7 @@ LAYERS = (
     ("av_clpf.worlds",),
     ("av_clpf.envs.box_pushing",),
     ("av_clpf.experiments",),
+    ("av_clpf.supervise",),
     ("av_clpf.commands",),
     ("av_clpf.cli", "av_clpf.__main__"),
 )
@@ -177,7 +178,7 @@ def test_import_av_clpf_registers_the_ids_and_imports_nothing_heavy():
     code = (
         "import sys, av_clpf, gymnasium\n"
         "heavy = ('torch', 'numba', 'scipy', 'highway_env', 'sumolib', 'libsumo', 'pygame', 'matplotlib',"
-        " 'gridworld', 'av_clpf.core')\n"
+        " 'gridworld', 'av_clpf.core', 'av_clpf.supervise')\n"
         "print(sorted(m for m in heavy if m in sys.modules))\n"
         "print(gymnasium.make('av_clpf/BoxPushing-v0', map='test1').reset(seed=1)[0])\n"
     )
