@@ -11,6 +11,7 @@ nav:
   - The AV domain: av.md
   - Continuous worlds and fidelity: worlds.md
   - Batch runs and reports: batch.md
+  - Running a study with people: study.md
   - Known limits: limits.md
 markdown_extensions:
   - toc:
