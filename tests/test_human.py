@@ -89,17 +89,19 @@ def test_horizon_distribution_averages_eq5():
     np.testing.assert_allclose(mixed, np.mean(parts, axis=0))
 
 
-def test_occupancy_weights_reproduce_cv(box_train):
+@pytest.mark.parametrize("eps", [0.0, 0.1, 0.5])
+def test_occupancy_weights_reproduce_cv(box_train, eps):
+    """W_h . C equals the human's CV^h (eqs. 4, 6): under pi itself, and under the observer of eq. 3."""
     env = box_train
     rng = np.random.default_rng(0)
     policy = rng.integers(0, env.mdp.num_actions, env.mdp.num_states)
     costs = rng.random(env.mdp.action_mask.shape)
     starts = rng.choice(np.nonzero(~env.mdp.terminal)[0], 50, replace=False)
-    w = occupancy_weights(env.mdp, policy, starts, 4)
-    c_pi = np.where(env.mdp.terminal, 0.0, costs[np.arange(env.mdp.num_states), policy])
-    cv = expected_violations(env.mdp, costs, policy, 4)
+    look = observer_policy(env.mdp, policy, eps) if eps else None
+    w = occupancy_weights(env.mdp, policy, starts, 4, look)
+    cv = expected_violations(env.mdp, costs, policy, 4, look)
     for h in range(4):
-        np.testing.assert_allclose(w[h] @ c_pi, cv[h, starts], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(w[h] @ costs.reshape(-1), cv[h, starts], rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("eps", [0.0, -0.1, 1.5])

@@ -29,35 +29,101 @@ class HumanConfig:
             raise InputError(f"human beta must be positive, got {self.beta}")
 
 
+LIKELIHOODS = ("noisy-or", "exponential", "paper")
+ORDERINGS = ("hinge", "softplus", "none")
+HORIZON_MODES = ("support", "quantiles")
+WEIGHTINGS = ("posterior", "likelihood", "accuracy", "uniform")
+EXPLORATIONS = ("disagreement", "entropy")
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """Constraint and intervention models, their losses and the ensemble (Sections V-B, V-C)."""
 
+    likelihood: str = "noisy-or"
+    """How f-hat follows from C-hat (eqs. 8-10). ``paper``: sigma(I_theta2(CV)) with I_theta2 a
+    free ReLU MLP of CV (eq. 9). ``exponential``: the human's link form, f-hat = 1 - exp(-beta_k
+    CV), beta_k learned. ``noisy-or``: the same link with each pair's constraint an unknown
+    Bernoulli(C-hat), f-hat = 1 - prod_p (1 - C-hat_p (1 - exp(-beta_k W_p)))."""
+    ordering: str = "hinge"
+    """The ordering constraint eq. 11: ``softplus`` (eq. 12, the paper's loss), ``hinge``
+    (relu(margin - (J_1 - J_0)), zero once eq. 11 holds) or ``none``."""
+    ordering_weight: float = 1.0
+    """Weight of the ordering term beside L_f (eq. 10)."""
+    ordering_margin: float = 0.0
+    """Margin of the ``hinge`` ordering term [expected violations]."""
+    observer_eps: float = 0.1
+    """eps of the corrupted observer (eq. 3) under which CV^h (eq. 8) is computed: the learner's
+    belief of how well the human foresees the agent; 0 uses pi_i alone (eq. 8 as written)."""
+    horizons: str = "support"
+    """Member horizons: ``support`` (every horizon of D_h with mass >= ``horizon_min_mass``,
+    ``members_per_horizon`` each, prior mass as the members' prior) or ``quantiles``
+    (``ensemble_size`` members at D_h's stratified quantiles (i + 1/2) / K, equal mass)."""
+    horizon_min_mass: float = 0.01
+    """``support``: horizons with less prior mass get no member [probability]."""
+    members_per_horizon: int = 2
+    """``support``: bootstrap replicates per horizon (their disagreement drives ``disagreement``)."""
     ensemble_size: int = 5
-    """K ensemble members, each on a bootstrap sample with its own horizon (Section V-C)."""
+    """``quantiles``: K ensemble members."""
+    beta_init: float = 1.0
+    """Initial intervention temperature beta_k of ``exponential``/``noisy-or`` [1/violation]."""
+    learn_beta: bool = True
+    """Learn beta_k (else it stays ``beta_init``, a known human temperature)."""
     constraint_hidden: tuple[int, ...] = (32, 32)
     """Hidden ReLU layer widths of C_theta1 (eq. 7)."""
     intervention_hidden: tuple[int, ...] = (16,)
-    """Hidden ReLU layer widths of I_theta2 (eq. 9)."""
+    """Hidden ReLU layer widths of I_theta2 (eq. 9) for ``likelihood = "paper"``."""
     learning_rate: float = 0.01
     """Adam step size."""
     steps_per_epoch: int = 100
     """Full-batch gradient steps per training epoch (models are warm-started across epochs)."""
-    ordering_weight: float = 1.0
-    """Weight of the ordering loss L_c (eq. 12) beside L_f (eq. 10)."""
-    member_weighting: str = "likelihood"
-    """eq. 15 weights: ``accuracy`` (the paper's literal w_k ~ Acc(I_k)), ``likelihood``
-    (w_k ~ exp(-(L_k - min L) / T) on the log-loss L_k of I_k over D) or ``uniform``."""
-    weight_temperature: float = 0.005
-    """T of the ``likelihood`` weighting [nats per sample]."""
+    weight_decay: float = 0.0
+    """L2 penalty on C_theta1's weights (a Gaussian prior, MAP) [1/weight^2]."""
+    base_rate: float = 0.1
+    """Prior probability that a pair is a constraint, for ``base_rate_weight`` [probability]."""
+    base_rate_weight: float = 0.0
+    """Weight of KL(C-hat || Bernoulli(base_rate)) averaged over D's distinct feature rows."""
+    member_weighting: str = "posterior"
+    """eq. 15 weights: ``posterior`` (w_k ~ p(h_k) P(D | k)^(1/T)), ``likelihood``
+    (w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss), ``accuracy`` (the paper's
+    literal w_k ~ Acc(I_k)) or ``uniform``."""
+    weight_temperature: float = 1.0
+    """T of the ``posterior`` (per data set) or ``likelihood`` (nats per visit) weighting."""
+    exploration: str = "disagreement"
+    """E (eq. 16): ``entropy`` of the weighted C-hat (the paper), or ``disagreement``, the
+    members' mutual information within each horizon (does not vanish when eq. 15's weights
+    become winner-take-all)."""
     bootstrap: bool = True
     """Train each member on a bootstrap resample of D (Section V-C)."""
 
     def __post_init__(self) -> None:
-        if self.member_weighting not in ("accuracy", "likelihood", "uniform"):
-            raise InputError(f"unknown member_weighting {self.member_weighting!r}")
-        if self.ensemble_size < 1 or self.steps_per_epoch < 0:
-            raise InputError("ensemble_size must be >= 1 and steps_per_epoch >= 0")
+        for name, allowed in (
+            ("likelihood", LIKELIHOODS),
+            ("ordering", ORDERINGS),
+            ("horizons", HORIZON_MODES),
+            ("member_weighting", WEIGHTINGS),
+            ("exploration", EXPLORATIONS),
+        ):
+            if getattr(self, name) not in allowed:
+                raise InputError(f"unknown {name} {getattr(self, name)!r} (expected one of {', '.join(allowed)})")
+        if self.ensemble_size < 1 or self.members_per_horizon < 1 or self.steps_per_epoch < 0:
+            raise InputError("ensemble_size and members_per_horizon must be >= 1, steps_per_epoch >= 0")
+        if not 0.0 <= self.observer_eps <= 1.0 or self.beta_init <= 0 or self.weight_temperature <= 0:
+            raise InputError("observer_eps must lie in [0, 1]; beta_init and weight_temperature must be > 0")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> LearnerConfig:
+        """Eqs. 7-16 as the paper writes them: a free MLP I_theta2, L_f + L_c (eq. 12), CV under
+        pi_i, horizons sampled from D_h, w_k ~ Accuracy(I_k), E the entropy of C-hat."""
+        base = dict(
+            likelihood="paper",
+            ordering="softplus",
+            observer_eps=0.0,
+            horizons="quantiles",
+            member_weighting="accuracy",
+            exploration="entropy",
+        )
+        return cls(**{**base, **overrides})
 
 
 @dataclass(frozen=True)

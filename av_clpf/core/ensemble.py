@@ -1,19 +1,32 @@
-"""The ensemble of (C_theta1^k, I_theta2^k) pairs (Section V-C): bootstrap samples, one
-horizon per member drawn from the prior D_h, the weighted vote of eq. 15 and the entropy
-exploration bonus of eq. 16.
+"""The ensemble of (C_theta1^k, I_theta2^k) pairs (Section V-C): one horizon per member drawn from
+the prior D_h, bootstrap samples of D, the weighted vote of eq. 15, the posterior over the human's
+horizon, and the exploration bonus of eq. 16.
+
+Horizons count state-action pairs: a member with horizon h sums C-hat over the pairs
+t = 0 .. h - 1 of eq. 6 (the paper's upper limit is h - 1 in this convention), so ``H=1`` is the
+purely reactive learner of Tables I-III.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 
 from av_clpf.core.config import LearnerConfig
 from av_clpf.core.feedback import AssembledData
-from av_clpf.core.models import Adam, BatchedMLP, intervention_loss, ordering_loss
+from av_clpf.core.models import (
+    Adam,
+    BatchedMLP,
+    ExponentialLink,
+    bernoulli_kl,
+    bernoulli_nll,
+    intervention_loss,
+    log_no_intervention,
+    ordering_loss,
+)
 from av_clpf.core.priors import HorizonPrior
 
 
@@ -30,17 +43,75 @@ def _csr(m) -> torch.Tensor:
         )
 
 
-class _Occupancy:
-    """W_h and its transpose as torch CSR tensors, with a product whose gradient is W^T g."""
+def _merge_rows(mats: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
+    """(representative row of each group, group of each row) for rows of D that are identical in
+    every matrix: they have the same CV under any C-hat, so they can share one row of the loss."""
+    both = sp.hstack(mats, format="csr")
+    both.sum_duplicates()
+    both.sort_indices()
+    rng = np.random.default_rng(0)  # a fixed projection, not a source of results
+    z = rng.random((both.shape[1], 2))
+    keys = np.column_stack([both @ z, np.diff(both.indptr)])
+    _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    # The projection only proposes groups: keep a row apart unless it equals its representative.
+    diff = both - both[first[group]]
+    diff.eliminate_zeros()
+    apart = np.flatnonzero(np.diff(diff.indptr) > 0)
+    if len(apart):
+        group[apart] = len(first) + np.arange(len(apart))
+        first = np.concatenate([first, apart])
+    return first, group
 
-    def __init__(self, weights) -> None:
-        self.forward = [_csr(w) for w in weights]
-        self.backward = [_csr(w.T) for w in weights]
-        self.rows = weights[0].shape[0]
+
+class _Occupancy:
+    """D's W_h (eq. 8) as torch CSR tensors (and transposes, for the gradient) and COO triplets.
+
+    Two exact reductions keep the loss cheap. Columns: the distinct feature rows u of D's pairs
+    when ``inverse`` (pair -> u) is given -- C-hat is a function of phi, so the pairs sharing a phi
+    share one constraint value and W_h[j, u] = sum of W_h[j, p] over the pairs with phi(p) = u.
+    Rows: rows of D identical in every W_h used are merged (their visit counts add up).
+    """
+
+    def __init__(self, weights, horizons: np.ndarray, inverse: np.ndarray | None = None) -> None:
+        self.forward: dict[int, torch.Tensor] = {}
+        self.backward: dict[int, torch.Tensor] = {}
+        self.triplets: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        used = np.unique(horizons).tolist()
+        mats = {h: weights[h - 1].tocsr() for h in used}
+        if inverse is not None:
+            m = len(inverse)
+            merge = sp.csr_matrix((np.ones(m), (np.arange(m), inverse)), shape=(m, int(inverse.max()) + 1))
+            mats = {h: (w @ merge).tocsr() for h, w in mats.items()}
+        first, self.group = _merge_rows(list(mats.values()))
+        self.rows = len(first)
+        self._group_t = torch.from_numpy(self.group.astype(np.int64))
+        for h, w in mats.items():
+            w = w[first]
+            self.forward[h] = _csr(w)
+            self.backward[h] = _csr(w.T)
+            coo = w.tocoo()
+            self.triplets[h] = (
+                torch.from_numpy(coo.row.astype(np.int64)),
+                torch.from_numpy(coo.col.astype(np.int64)),
+                torch.from_numpy(coo.data.astype(np.float32)),
+            )
+
+    def counts(self, n: np.ndarray) -> torch.Tensor:
+        """Visit counts per row of D [..., N] summed onto the merged rows, float32 [..., rows]."""
+        n = np.atleast_2d(n)
+        out = np.zeros((n.shape[0], self.rows))
+        for i in range(n.shape[0]):
+            out[i] = np.bincount(self.group, weights=n[i], minlength=self.rows)
+        return torch.from_numpy(out.astype(np.float32))
+
+    def expand(self, values: np.ndarray) -> np.ndarray:
+        """Per-merged-row values [..., rows] back on every row of D [..., N]."""
+        return values[..., self.group]
 
     def matmul(self, h: int, c: torch.Tensor) -> torch.Tensor:
         """W_h @ c for c [M, n] (eq. 8)."""
-        return _SparseProduct.apply(c, self.forward[h - 1], self.backward[h - 1])
+        return _SparseProduct.apply(c, self.forward[h], self.backward[h])
 
 
 class _SparseProduct(torch.autograd.Function):
@@ -56,31 +127,20 @@ class _SparseProduct(torch.autograd.Function):
 
 DISTINCT_ROWS_RATIO = 0.5
 """C_theta1 is evaluated on the distinct feature rows only (then gathered) when they are at most
-this fraction of the rows. AV features are coarse (about a dozen distinct phi over thousands of
-pairs); box-pushing's are nearly all distinct, so its computation is unchanged [fraction]."""
+this fraction of the rows; where nearly every row is distinct (box-pushing) it is evaluated
+row by row [fraction]."""
 
 
 def distinct_rows(features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """(rows to evaluate, index mapping them back to ``features`` or None if not worth it)."""
     if len(features) < 2:
         return features, None
-    uniq, inverse = np.unique(features, axis=0, return_inverse=True)
-    if len(uniq) > DISTINCT_ROWS_RATIO * len(features):
+    flat = np.ascontiguousarray(features)
+    keys = flat.view(np.dtype((np.void, flat.dtype.itemsize * flat.shape[1]))).reshape(-1)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    if len(first) > DISTINCT_ROWS_RATIO * len(features):
         return features, None
-    return uniq, inverse.reshape(-1)
-
-
-class _Features:
-    """phi as a float32 tensor of distinct rows and the gather index back to every row."""
-
-    def __init__(self, rows: np.ndarray, inverse: np.ndarray | None) -> None:
-        self.x = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
-        self.inverse = None if inverse is None else torch.from_numpy(inverse.astype(np.int64))
-
-    def logits(self, model: BatchedMLP) -> torch.Tensor:
-        """model(phi) for every row, [K, M]: C_theta1's logits (eq. 7)."""
-        out = model(self.x)
-        return out if self.inverse is None else out[:, self.inverse]
+    return flat[first], inverse.reshape(-1)
 
 
 DISTINCT_CACHE = 2
@@ -93,14 +153,31 @@ def binary_entropy(p: np.ndarray) -> np.ndarray:
     return -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
 
 
+def visit_log_likelihood(probs: np.ndarray, n1: np.ndarray, n0: np.ndarray) -> np.ndarray:
+    """log P(D | member k) = sum over visits of log f-hat or log (1 - f-hat), per member [K]."""
+    p = np.clip(probs, 1e-7, 1 - 1e-7)
+    return (n1 * np.log(p) + n0 * np.log(1 - p)).sum(axis=-1)
+
+
 def member_weights(
-    probs: np.ndarray, n1: np.ndarray, n0: np.ndarray, mode: str, temperature: float
+    probs: np.ndarray,
+    n1: np.ndarray,
+    n0: np.ndarray,
+    mode: str,
+    temperature: float,
+    prior: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
 ) -> np.ndarray:
     """eq. 15's w_k from each member's predicted intervention probabilities [K, N] on D.
 
-    ``accuracy`` is the paper's w_k ~ Accuracy(I_k); it is flat whenever no member predicts
-    an intervention above 1/2, so ``likelihood`` (w_k ~ exp(-(L_k - min L) / T), L_k the
-    per-visit log-loss) is the default.
+    * ``posterior``: the posterior over the members' hypotheses h: w ~ p(h) P(D | h)^(1 / T), with
+      P(D | h) the mean likelihood of the bootstrap replicates of h (``groups``, the horizon of
+      each member; every member its own group if None) and p(h) the prior mass (``prior``, per
+      member; uniform if None), split evenly among the replicates. T = 1 is Bayes' rule.
+    * ``likelihood``: w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss L_k.
+    * ``accuracy``: the paper's literal w_k ~ Accuracy(I_k) (flat whenever no member predicts an
+      intervention above 1/2).
+    * ``uniform``.
     """
     k = len(probs)
     if mode == "uniform":
@@ -111,20 +188,52 @@ def member_weights(
         acc = ((n1 * pred) + (n0 * ~pred)).sum(axis=1) / total
         w = np.maximum(acc, 1e-12)
         return w / w.sum()
-    p = np.clip(probs, 1e-7, 1 - 1e-7)
-    loss = -(n1 * np.log(p) + n0 * np.log(1 - p)).sum(axis=1) / total
-    w = np.exp(-(loss - loss.min()) / temperature)
-    return w / w.sum()
+    log_lik = visit_log_likelihood(probs, n1, n0)
+    if mode == "likelihood":
+        log_w = log_lik / total / temperature
+        w = np.exp(log_w - log_w.max())
+        return w / w.sum()
+    if mode != "posterior":
+        raise ValueError(f"unknown member weighting {mode!r}")
+    groups = np.arange(k) if groups is None else np.asarray(groups)
+    prior = np.full(k, 1.0 / k) if prior is None else np.asarray(prior, np.float64)
+    _, post = group_posterior(log_lik / temperature, prior, groups)
+    _, member_group, sizes = np.unique(groups, return_inverse=True, return_counts=True)
+    return post[member_group] / sizes[member_group]
 
 
-@dataclass
-class EnsembleState:
-    """Everything needed to rebuild a trained ensemble (saved in a run directory)."""
+def group_posterior(
+    log_lik: np.ndarray, prior: np.ndarray, groups: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(group labels, posterior of each group): p(g) mean_{k in g} P(D | k), normalised, from the
+    members' log-likelihoods, prior masses and group labels (e.g. their horizons)."""
+    labels, member_group = np.unique(groups, return_inverse=True)
+    scores = np.empty(len(labels))
+    for g in range(len(labels)):
+        lk = log_lik[member_group == g]
+        top = lk.max()
+        mass = max(prior[member_group == g].sum(), 1e-300)
+        scores[g] = np.log(mass) + top + np.log(np.mean(np.exp(lk - top)))
+    post = np.exp(scores - scores.max())
+    return labels, post / post.sum()
 
-    horizons: list[int]
-    weights: list[float]
-    feature_dim: int
-    config: LearnerConfig
+
+def member_horizons(prior: HorizonPrior, config: LearnerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(horizon of each member [K], prior mass of each member [K], summing to 1).
+
+    ``support``: every horizon of the prior with mass >= ``horizon_min_mass``, each with
+    ``members_per_horizon`` bootstrap replicates, the mass of a horizon split among them.
+    ``quantiles``: ``ensemble_size`` members at the prior's stratified quantiles, equal mass.
+    """
+    if config.horizons == "quantiles":
+        h = prior.member_horizons(config.ensemble_size)
+        return h, np.full(len(h), 1.0 / len(h))
+    pmf = prior.pmf
+    keep = np.flatnonzero(pmf >= min(config.horizon_min_mass, pmf.max()))
+    r = config.members_per_horizon
+    h = np.repeat(keep + 1, r)
+    mass = np.repeat(pmf[keep] / pmf[keep].sum() / r, r)
+    return h.astype(np.int64), mass
 
 
 class ConstraintEnsemble:
@@ -133,14 +242,17 @@ class ConstraintEnsemble:
     def __init__(
         self, prior: HorizonPrior, config: LearnerConfig, feature_dim: int, generator: torch.Generator
     ) -> None:
-        k = config.ensemble_size
         self.config = config
         self.prior = prior
         self.feature_dim = feature_dim
-        self.horizons = prior.member_horizons(k)
+        self.horizons, self.prior_mass = member_horizons(prior, config)
+        k = len(self.horizons)
         self.constraint_model = BatchedMLP(k, feature_dim, config.constraint_hidden, generator)
-        self.intervention_model = BatchedMLP(k, 1, config.intervention_hidden, generator)
-        self.weights = np.full(k, 1.0 / k)
+        if config.likelihood == "paper":
+            self.intervention_model = BatchedMLP(k, 1, config.intervention_hidden, generator)
+        else:
+            self.intervention_model = ExponentialLink(k, config.beta_init, config.learn_beta)
+        self.weights = self.prior_mass.copy()
         self._distinct_cache: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
         params = list(self.constraint_model.parameters()) + list(self.intervention_model.parameters())
         self.optimizer = Adam(params, lr=config.learning_rate)
@@ -156,66 +268,124 @@ class ConstraintEnsemble:
         del cache[DISTINCT_CACHE:]
         return rows, inverse
 
-    def _features(self, features: np.ndarray) -> _Features:
-        return _Features(*self._distinct(features))
-
-    def _occupancy(self, data: AssembledData) -> _Occupancy:
-        """The torch form of D's W_h, built once per assembled data set (fit, then scoring)."""
+    def _occupancy(self, data: AssembledData, features: np.ndarray) -> tuple[torch.Tensor, _Occupancy]:
+        """(distinct phi rows of D's pairs, W_h over them), built once per assembled data set
+        (fit, then scoring)."""
         cached = getattr(self, "_occupancy_cache", None)
         if cached is None or cached[0] is not data:
-            cached = (data, _Occupancy(data.weights))
+            rows, inverse = self._distinct(features)
+            x = torch.from_numpy(np.ascontiguousarray(rows, dtype=np.float32))
+            cached = (data, x, _Occupancy(data.weights, self.horizons, inverse))
             self._occupancy_cache = cached
-        return cached[1]
+        return cached[1], cached[2]
 
-    # -- training (Algorithm 1, line 8) --------------------------------------------------
-    def _member_cv(self, logits_c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
-        """CV^{h_k}_{pi_i}(s_j) for every member k and row j of D, [K, N] (eq. 8)."""
+    # -- the likelihood of D (Algorithm 1, line 8) -----------------------------------------
+    def _groups(self) -> list[tuple[int, torch.Tensor]]:
+        """(horizon, indices of its members) for each distinct member horizon."""
+        return [
+            (int(h), torch.from_numpy(np.flatnonzero(self.horizons == h))) for h in np.unique(self.horizons)
+        ]
+
+    def _member_cv(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
+        """CV^{h_k}_{pi_i}(s_j) for every member k and row j of D, [K, N] (eq. 8), from C-hat [K, M]."""
+        cv = torch.empty(len(self.horizons), occupancy.rows)
+        parts = [(m, occupancy.matmul(h, c[m].T.contiguous()).T) for h, m in self._groups()]
+        return torch.index_put(cv, (torch.cat([m for m, _ in parts]),), torch.cat([p for _, p in parts]))
+
+    def _member_log_p0(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
+        """log P(f = 0 | s_j) of every member and row [K, N] under the ``noisy-or`` likelihood."""
+        beta = self.intervention_model.beta()
+        out = torch.empty(len(self.horizons), occupancy.rows)
+        rows_all, parts = [], []
+        for h, m in self._groups():
+            row, col, w = occupancy.triplets[h]
+            parts.append(log_no_intervention(c[m][:, col], w, beta[m], row, occupancy.rows))
+            rows_all.append(m)
+        return torch.index_put(out, (torch.cat(rows_all),), torch.cat(parts))
+
+    def _log_probs(
+        self, logits_c: torch.Tensor, occupancy: _Occupancy
+    ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        """(CV [K, N] or None, log f-hat, log (1 - f-hat)) of every member on D (eqs. 8, 9)."""
         c = torch.sigmoid(logits_c)  # [K, M] constraint probabilities (eq. 7)
-        parts, order = [], []
-        for h in np.unique(self.horizons):
-            members = np.nonzero(self.horizons == h)[0]
-            parts.append(occupancy.matmul(int(h), c[torch.from_numpy(members)].T.contiguous()).T)
-            order.extend(members.tolist())
-        cv = torch.cat(parts, dim=0)
-        return cv[torch.from_numpy(np.argsort(order))]
+        lik = self.config.likelihood
+        if lik == "noisy-or":
+            log_p0 = self._member_log_p0(c, occupancy)
+            cv = self._member_cv(c, occupancy) if self.config.ordering != "none" else None
+        else:
+            cv = self._member_cv(c, occupancy)
+            if lik == "paper":
+                logits_f = self.intervention_model(cv.unsqueeze(-1))
+                return cv, -torch.nn.functional.softplus(-logits_f), -torch.nn.functional.softplus(logits_f)
+            log_p0 = -self.intervention_model.beta()[:, None] * cv
+        log_p1 = torch.log(-torch.expm1(torch.clamp(log_p0, max=-1e-7)))
+        return cv, log_p1, log_p0
 
     def fit(self, data: AssembledData, features: np.ndarray, rng: np.random.Generator) -> dict:
-        """Jointly train C and I of every member on D with L_f + lambda L_c (eqs. 10-14)."""
+        """Jointly train C and I of every member on D: the intervention likelihood (eq. 10, or
+        its ``noisy-or``/``exponential`` form) plus the ordering term for eq. 11 (eq. 12)."""
         cfg = self.config
         k = len(self.horizons)
-        x = self._features(features)
-        w = self._occupancy(data)
+        x, w = self._occupancy(data, features)
         if cfg.bootstrap:
             counts = [data.bootstrap_counts(rng) for _ in range(k)]
-            n1 = torch.tensor(np.stack([c[0] for c in counts]), dtype=torch.float32)
-            n0 = torch.tensor(np.stack([c[1] for c in counts]), dtype=torch.float32)
+            n1 = w.counts(np.stack([c[0] for c in counts]))
+            n0 = w.counts(np.stack([c[1] for c in counts]))
         else:
-            n1 = torch.tensor(np.tile(data.n1, (k, 1)), dtype=torch.float32)
-            n0 = torch.tensor(np.tile(data.n0, (k, 1)), dtype=torch.float32)
+            n1 = w.counts(np.tile(data.n1, (k, 1)))
+            n0 = w.counts(np.tile(data.n0, (k, 1)))
         loss_f = loss_c = torch.zeros(k)
         for _ in range(cfg.steps_per_epoch):
             self.optimizer.zero_grad()
-            cv = self._member_cv(x.logits(self.constraint_model), w)
-            logits_f = self.intervention_model(cv.unsqueeze(-1))
-            loss_f = intervention_loss(logits_f, n1, n0)
-            loss_c = ordering_loss(cv, n1, n0)
-            (loss_f + cfg.ordering_weight * loss_c).sum().backward()
+            logits_c = self.constraint_model(x)
+            cv, log_p1, log_p0 = self._log_probs(logits_c, w)
+            if cfg.likelihood == "paper":
+                loss_f = intervention_loss(log_p1 - log_p0, n1, n0)
+            else:
+                loss_f = bernoulli_nll(log_p1, log_p0, n1, n0)
+            loss = loss_f
+            if cv is not None and cfg.ordering != "none":
+                loss_c = ordering_loss(cv, n1, n0, cfg.ordering, cfg.ordering_margin)
+                loss = loss + cfg.ordering_weight * loss_c
+            if cfg.weight_decay:
+                loss = loss + cfg.weight_decay * sum((p**2).sum(dim=(1, 2)) for p in self.constraint_model.weights)
+            if cfg.base_rate_weight:
+                loss = loss + cfg.base_rate_weight * bernoulli_kl(torch.sigmoid(logits_c), cfg.base_rate).mean(dim=1)
+            loss.sum().backward()
             self.optimizer.step()
         probs = self.member_intervention_probs(data, features)
-        self.weights = member_weights(probs, data.n1, data.n0, cfg.member_weighting, cfg.weight_temperature)
+        self.log_likelihood = visit_log_likelihood(probs, data.n1, data.n0)
+        self.weights = member_weights(
+            probs, data.n1, data.n0, cfg.member_weighting, cfg.weight_temperature, self.prior_mass, self.horizons
+        )
         return {"loss_f": loss_f.detach().numpy().tolist(), "loss_c": loss_c.detach().numpy().tolist()}
 
     # -- prediction ------------------------------------------------------------------------
     @torch.no_grad()
     def member_intervention_probs(self, data: AssembledData, features: np.ndarray) -> np.ndarray:
-        """sigmoid(I^k(CV^{h_k})) for every row of D, [K, N] (eq. 9)."""
-        logits = self._features(features).logits(self.constraint_model)
-        cv = self._member_cv(logits, self._occupancy(data))
-        return torch.sigmoid(self.intervention_model(cv.unsqueeze(-1))).numpy().astype(np.float64)
+        """f-hat^k(s_j) for every member and row of D, [K, N] (eq. 9)."""
+        x, w = self._occupancy(data, features)
+        _, log_p1, _ = self._log_probs(self.constraint_model(x), w)
+        return w.expand(torch.exp(log_p1).numpy().astype(np.float64))
+
+    @torch.no_grad()
+    def link_probability(self, cv: np.ndarray) -> np.ndarray:
+        """f-hat of each member for given CV values [K, n] (eq. 9's I_theta2 on CV)."""
+        x = torch.from_numpy(np.ascontiguousarray(cv, dtype=np.float32))
+        if self.config.likelihood == "paper":
+            return torch.sigmoid(self.intervention_model(x.unsqueeze(-1))).numpy().astype(np.float64)
+        return (-torch.expm1(-self.intervention_model.beta()[:, None] * x)).numpy().astype(np.float64)
 
     def intervention_probability(self, data: AssembledData, features: np.ndarray) -> np.ndarray:
         """The ensemble's weighted intervention probability for every row of D [N]."""
         return self.weights @ self.member_intervention_probs(data, features)
+
+    def horizon_posterior(self) -> dict[int, float]:
+        """p(h | D) over the member horizons: the prior times the mean likelihood of each horizon's
+        replicates after the last fit, normalised -- which horizon the feedback supports."""
+        log_lik = getattr(self, "log_likelihood", np.zeros(len(self.horizons)))
+        hs, post = group_posterior(log_lik, self.prior_mass, self.horizons)
+        return {int(h): float(p) for h, p in zip(hs, post, strict=True)}
 
     @torch.no_grad()
     def member_constraint_probs(self, features: np.ndarray, batch: int = 65536) -> np.ndarray:
@@ -235,9 +405,26 @@ class ConstraintEnsemble:
         """C-hat = sum_k w_k sigmoid(C^k(phi)) / sum_k w_k (eq. 15), [n]."""
         return self.weights @ self.member_constraint_probs(features)
 
-    def exploration_bonus(self, features: np.ndarray) -> np.ndarray:
-        """E(s, a) = H(P(constraint | s, a)) in bits (eq. 16), [n]."""
-        return binary_entropy(self.constraint_probability(features))
+    def exploration_bonus(self, features: np.ndarray, members: np.ndarray | None = None) -> np.ndarray:
+        """E(s, a) in bits, [n] (eq. 16).
+
+        ``entropy``: H(C-hat), the paper's eq. 16 on the weighted vote. ``disagreement``: the
+        members' mutual information H(mean_k c_k) - mean_k H(c_k) within each horizon, averaged
+        under the weights -- epistemic uncertainty that stays when the weights of eq. 15 become
+        winner-take-all (a sharp posterior over h leaves the replicates of that h to disagree).
+        """
+        probs = self.member_constraint_probs(features) if members is None else members
+        if self.config.exploration == "entropy":
+            return binary_entropy(self.weights @ probs)
+        out = np.zeros(probs.shape[1])
+        for h in np.unique(self.horizons):
+            m = self.horizons == h
+            w = self.weights[m].sum()
+            if w <= 0:
+                continue
+            group = probs[m]
+            out += w * (binary_entropy(group.mean(axis=0)) - binary_entropy(group).mean(axis=0))
+        return out
 
     # -- persistence -----------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -245,6 +432,7 @@ class ConstraintEnsemble:
             "constraint_model": self.constraint_model.state_dict(),
             "intervention_model": self.intervention_model.state_dict(),
             "horizons": self.horizons.tolist(),
+            "prior_mass": self.prior_mass.tolist(),
             "weights": self.weights.tolist(),
             "feature_dim": self.feature_dim,
         }
@@ -253,4 +441,5 @@ class ConstraintEnsemble:
         self.constraint_model.load_state_dict(state["constraint_model"])
         self.intervention_model.load_state_dict(state["intervention_model"])
         self.horizons = np.asarray(state["horizons"], dtype=np.int64)
+        self.prior_mass = np.asarray(state["prior_mass"], dtype=np.float64)
         self.weights = np.asarray(state["weights"], dtype=np.float64)

@@ -15,6 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from av_clpf.core.domain import Environment
+from av_clpf.core.human import observer_policy
 from av_clpf.core.mdp import TabularMDP
 
 
@@ -85,23 +86,46 @@ def collect_feedback(
 
 
 def occupancy_weights(
-    mdp: TabularMDP, policy: np.ndarray, starts: np.ndarray, h_max: int
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    starts: np.ndarray,
+    h_max: int,
+    lookahead: np.ndarray | None = None,
 ) -> list[sp.csr_matrix]:
-    """W_h for h = 1..h_max: [len(starts), S] cumulative h-step occupancies under pi (eq. 6).
+    """W_h for h = 1..h_max: [len(starts), S * A] cumulative h-step pair occupancies (eqs. 6, 8).
 
-    Mass that reaches a terminal state stops there (terminal pairs cost nothing).
+    W_h[j, s * A + a] = sum_{t<h} P(s_t = s, a_t = a | s_0 = starts[j]), so that
+    CV^h(s_j) = W_h[j] . C-hat. The first pair uses pi's own action (the human sees what the agent
+    does now, Section IV); pairs t >= 1 follow ``lookahead``, a stochastic [S, A] policy (the
+    corrupted observer policy of eq. 3, see :func:`~av_clpf.core.human.observer_policy`), or pi
+    itself when None (eq. 8 as written). Mass that reaches a terminal state stops there
+    (terminal pairs cost nothing).
     """
-    p = mdp.transitions.policy_matrix(policy)
-    if mdp.has_terminal:
-        p = sp.diags((~mdp.terminal).astype(np.float64)) @ p
-    p = p.tocsr()
+    s_count, a_count = mdp.num_states, mdp.num_actions
+    live = (~mdp.terminal).astype(np.float64)
+    rows = np.arange(s_count)
+    first = sp.csr_matrix(
+        (live, (rows, rows * a_count + policy)), shape=(s_count, s_count * a_count)
+    )  # state -> the pair (s, pi(s))
+    p_first = (sp.diags(live) @ mdp.transitions.policy_matrix(policy)).tocsr()
+    if lookahead is None:
+        expand, p_look = first, p_first
+    else:
+        look = np.where(mdp.terminal[:, None], 0.0, lookahead)
+        expand = sp.csr_matrix(
+            (look.reshape(-1), (np.repeat(rows, a_count), np.arange(s_count * a_count))),
+            shape=(s_count, s_count * a_count),
+        )
+        expand.eliminate_zeros()
+        p_look = (expand @ mdp.transitions.matrix).tocsr()
     n = len(starts)
-    d = sp.csr_matrix((np.ones(n), (np.arange(n), starts)), shape=(n, mdp.num_states))
+    d = sp.csr_matrix((np.ones(n), (np.arange(n), starts)), shape=(n, s_count))
     out, acc = [], None
-    for _ in range(h_max):
-        acc = d if acc is None else acc + d
+    for t in range(h_max):
+        step = d @ (first if t == 0 else expand)
+        acc = step if acc is None else acc + step
         out.append(acc.tocsr())
-        d = (d @ p).tocsr()
+        d = (d @ (p_first if t == 0 else p_look)).tocsr()
     return out
 
 
@@ -112,9 +136,10 @@ class FeedbackData:
     how many visits were and were not intervened. Raw visits are kept for bootstrapping.
     """
 
-    def __init__(self, mdp: TabularMDP, h_max: int) -> None:
+    def __init__(self, mdp: TabularMDP, h_max: int, observer_eps: float = 0.0) -> None:
         self.mdp = mdp
         self.h_max = h_max
+        self.observer_eps = observer_eps
         self._blocks: list[dict] = []
 
     def add(self, feedback: Feedback, policy: np.ndarray, true_probability: np.ndarray | None = None) -> None:
@@ -125,17 +150,14 @@ class FeedbackData:
         rows, inverse = np.unique(feedback.states, return_inverse=True)
         n1 = np.bincount(inverse, weights=feedback.labels, minlength=len(rows))
         n0 = np.bincount(inverse, minlength=len(rows)) - n1
-        weights = occupancy_weights(self.mdp, policy, rows, self.h_max)
-        # Column s of W stands for the pair (s, pi_i(s)); drop terminal columns (no action, no cost).
-        pair = np.arange(self.mdp.num_states) * self.mdp.num_actions + policy
-        pair[self.mdp.terminal] = -1
+        look = observer_policy(self.mdp, policy, self.observer_eps) if self.observer_eps > 0 else None
+        weights = occupancy_weights(self.mdp, policy, rows, self.h_max, look)
         self._blocks.append(
             {
                 "rows": rows,
                 "n1": n1,
                 "n0": n0,
                 "weights": weights,
-                "pair": pair,
                 "visit_row": inverse,
                 "visit_label": feedback.labels.copy(),
                 "p_true": None if true_probability is None else true_probability[rows],
@@ -153,25 +175,8 @@ class FeedbackData:
     def assemble(self) -> AssembledData:
         """Stack every epoch's block over one global set of (s, a) pairs."""
         blocks = self._blocks
-        used = []
-        for b in blocks:
-            cols = np.unique(b["weights"][-1].indices)
-            used.append(b["pair"][cols])
-        pairs = np.unique(np.concatenate(used))
-        pairs = pairs[pairs >= 0]
-        mats = []
-        for h in range(self.h_max):
-            parts = []
-            for b in blocks:
-                w = b["weights"][h].tocoo()
-                col = b["pair"][w.col]
-                keep = col >= 0
-                parts.append((w.row[keep], np.searchsorted(pairs, col[keep]), w.data[keep], len(b["rows"])))
-            offs = np.cumsum([0] + [p[3] for p in parts])
-            r = np.concatenate([p[0] + o for p, o in zip(parts, offs[:-1], strict=True)])
-            c = np.concatenate([p[1] for p in parts])
-            v = np.concatenate([p[2] for p in parts])
-            mats.append(sp.csr_matrix((v, (r, c)), shape=(offs[-1], len(pairs))))
+        pairs = np.unique(np.concatenate([b["weights"][-1].indices for b in blocks]))
+        mats = [sp.vstack([b["weights"][h] for b in blocks], format="csr")[:, pairs] for h in range(self.h_max)]
         offs = np.cumsum([0] + [len(b["rows"]) for b in blocks])
         visit_row = np.concatenate([b["visit_row"] + o for b, o in zip(blocks, offs[:-1], strict=True)])
         return AssembledData(

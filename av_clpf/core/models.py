@@ -93,15 +93,72 @@ def intervention_loss(logits: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) 
     return (n1 * F.softplus(-logits) + n0 * F.softplus(logits)).sum(dim=-1) / total
 
 
-def ordering_loss(cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) -> torch.Tensor:
-    """L_c (eqs. 11-14): -log softmax over (J_1, J_0) = softplus(J_0 - J_1), per member [K].
+def ordering_loss(
+    cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor, mode: str = "softplus", margin: float = 0.0
+) -> torch.Tensor:
+    """The ordering constraint of eq. 11, J_1 > J_0, as a loss per member [K].
 
-    J_1 and J_0 are the mean CV^h over intervened and non-intervened visits. Zero where a
-    member has no intervened visit (J_1 undefined).
+    J_1 and J_0 are the mean CV^h over intervened and non-intervened visits (eqs. 13, 14).
+    ``softplus`` is eq. 12, -log softmax over (J_1, J_0) = softplus(J_0 - J_1): linear in C-hat
+    and never saturating, so it keeps pushing C-hat up on every pair common after interventions.
+    ``hinge`` enforces eq. 11 as a constraint, relu(margin - (J_1 - J_0)): zero once it holds.
+    Zero where a member has no intervened visit (J_1 undefined).
     """
     w1 = n1.sum(dim=-1)
     w0 = n0.sum(dim=-1)
     j1 = (n1 * cv).sum(dim=-1) / w1.clamp_min(1e-12)
     j0 = (n0 * cv).sum(dim=-1) / w0.clamp_min(1e-12)
-    loss = F.softplus(j0 - j1)
+    if mode == "softplus":
+        loss = F.softplus(j0 - j1)
+    elif mode == "hinge":
+        loss = F.relu(margin - (j1 - j0))
+    else:
+        raise ValueError(f"unknown ordering loss {mode!r}")
     return torch.where((w1 > 0) & (w0 > 0), loss, torch.zeros_like(loss))
+
+
+class ExponentialLink(nn.Module):
+    """I_theta2 in the human's link form (eq. 4): f-hat = 1 - exp(-beta_k CV), one beta_k > 0 per
+    member -- monotone in CV and 0 when no violation is foreseen, so every visit without an
+    intervention pays for the blame its CV puts on the pairs ahead."""
+
+    def __init__(self, members: int, beta_init: float, learn: bool) -> None:
+        super().__init__()
+        raw = math.log(math.expm1(beta_init))  # softplus^-1
+        self.raw_beta = nn.Parameter(torch.full((members,), raw), requires_grad=learn)
+
+    @property
+    def members(self) -> int:
+        return int(self.raw_beta.shape[0])
+
+    def beta(self) -> torch.Tensor:
+        """beta_k [K] (softplus of the raw parameter)."""
+        return F.softplus(self.raw_beta)
+
+
+def log_no_intervention(
+    c: torch.Tensor, w: torch.Tensor, beta: torch.Tensor, row: torch.Tensor, rows: int
+) -> torch.Tensor:
+    """log P(f = 0 | s_j) when each pair's constraint is an unknown Bernoulli(C-hat) (``noisy-or``).
+
+    The human does not intervene w.p. exp(-beta CV) with CV = sum_p W_jp C(p) (eqs. 4, 6). With
+    C(p) ~ Bernoulli(c_p) independently, E[exp(-beta sum_p W_jp C(p))] =
+    prod_p (1 - c_p (1 - exp(-beta W_jp))). c [K, nnz], w [nnz], beta [K], row [nnz] -> [K, rows].
+    """
+    terms = torch.log1p(-c * (-torch.expm1(-beta[:, None] * w[None, :])).clamp(max=1.0 - 1e-7))
+    out = torch.zeros(c.shape[0], rows)
+    return out.index_add(1, row, terms)
+
+
+def bernoulli_nll(
+    log_p1: torch.Tensor, log_p0: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor
+) -> torch.Tensor:
+    """L_f (eq. 10) from log f-hat and log (1 - f-hat), per member [K], over visit counts."""
+    total = (n1 + n0).sum(dim=-1).clamp_min(1e-12)
+    return -(n1 * log_p1 + n0 * log_p0).sum(dim=-1) / total
+
+
+def bernoulli_kl(c: torch.Tensor, rate: float) -> torch.Tensor:
+    """KL(Bernoulli(c) || Bernoulli(rate)) elementwise: a prior that few pairs are constraints."""
+    c = c.clamp(1e-6, 1 - 1e-6)
+    return c * torch.log(c / rate) + (1 - c) * torch.log((1 - c) / (1 - rate))

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from av_clpf.core.agents import agent_prior
 from av_clpf.core.config import HumanConfig, TrainConfig
 from av_clpf.core.domain import Environment
-from av_clpf.core.ensemble import ConstraintEnsemble, binary_entropy
+from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
 from av_clpf.core.feedback import FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman, expected_violations
@@ -51,9 +51,7 @@ def intervention_penalty(
         costs = c_hat_members[k]
         tail = expected_violations(mdp, costs, policy, int(h) - 1)[-1] if h > 1 else np.zeros(mdp.num_states)
         cv_a.append(costs + mdp.transitions.expectation(tail))
-    x = torch.from_numpy(np.stack(cv_a).reshape(len(cv_a), -1, 1).astype(np.float32))
-    with torch.no_grad():
-        member_probs = torch.sigmoid(ensemble.intervention_model(x)).numpy()  # one pass, [K, S * A]
+    member_probs = ensemble.link_probability(np.stack(cv_a).reshape(len(cv_a), -1))  # [K, S * A]
     prob = (ensemble.weights @ member_probs).reshape(mdp.action_mask.shape)
     return -(prob > mu).astype(np.float64)
 
@@ -74,7 +72,7 @@ def training_reward(
     members = ensemble.member_constraint_probs(phi)
     if config.w_exploration:
         bonus = np.zeros(mdp.action_mask.shape)
-        bonus[s, a] = binary_entropy(ensemble.weights @ members)
+        bonus[s, a] = ensemble.exploration_bonus(phi, members)
         reward = reward + config.w_exploration * bonus
     if config.w_intervention:
         full = np.zeros((len(members),) + mdp.action_mask.shape)
@@ -119,7 +117,7 @@ def train_agent(
     mdp = env.mdp
     ensemble = ConstraintEnsemble(prior, config.learner, env.feature_dim, gen)
     simulated = SimulatedHuman(human, env)
-    data = FeedbackData(mdp, int(ensemble.horizons.max()))
+    data = FeedbackData(mdp, int(ensemble.horizons.max()), config.learner.observer_eps)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
     result = TrainResult(agent, ensemble, policy=policy)
     bar = _progress(config.epochs, f"train {agent}", progress)
@@ -152,6 +150,7 @@ def train_agent(
             "training_violations_per_episode": float(fb.violations.sum()) / fb.episodes,
             "member_horizons": ensemble.horizons.tolist(),
             "member_weights": ensemble.weights.tolist(),
+            "horizon_posterior": {str(h): p for h, p in ensemble.horizon_posterior().items()},
             "loss_f": losses["loss_f"],
             "loss_c": losses["loss_c"],
         }

@@ -9,14 +9,14 @@ Pipeline: :mod:`~av_clpf.road.network` (SUMO ``.net.xml`` -> intersection/approa
 from __future__ import annotations
 
 from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
-from av_clpf.road.domain import FEATURE_NAMES, environment_from_graph, load_environment
+from av_clpf.road.domain import FEATURE_SETS, environment_from_graph, load_environment
 from av_clpf.road.mdp import ACTION_NAMES, RoadMDP, StateLayout, build_road_mdp
 from av_clpf.road.network import HEADINGS, RoadGraph, read_network
 
 __all__ = [
     "ACTION_NAMES",
     "DIRECTIONS",
-    "FEATURE_NAMES",
+    "FEATURE_SETS",
     "HEADINGS",
     "MODULATIONS",
     "AVConfig",

@@ -87,6 +87,9 @@ class AVConfig:
     """Discount factor gamma of the nominal MDP [-]."""
     max_steps: int = 0
     """Episode cap T; 0 derives it from the network (twice the slowest shortest trip) [steps]."""
+    features: str = "paper"
+    """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
+    ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
 
     def __post_init__(self) -> None:
         levels = tuple(float(v) for v in self.speed_levels)
@@ -115,6 +118,8 @@ class AVConfig:
             problems.append("max_goals >= 1, max_states >= 1 and max_steps >= 0")
         if not 0.0 < self.discount < 1.0:
             problems.append("discount must lie in (0, 1)")
+        if self.features not in ("paper", "compact"):
+            problems.append(f"features must be 'paper' or 'compact', got {self.features!r}")
         if problems:
             raise ValueError("; ".join(problems))
 

@@ -57,44 +57,104 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.errors import InputError
-from av_clpf.road.discretize import AVConfig
+from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
 from av_clpf.road.mdp import (
     HARD_BRAKE,
     NUM_ACTIONS,
     NUM_DIRECTIONS,
     NUM_MODULATIONS,
     RoadMDP,
+    StateLayout,
     build_road_mdp,
     new_speed,
 )
 from av_clpf.road.network import RoadGraph, read_network
 from av_clpf.scenarios import resolve, scenario_name
 
-FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake")
-"""Names of the columns of phi(s, a)."""
+COMPACT_FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake")
+"""Columns of the ``compact`` diagnostic feature map (the two constraints' own predicates)."""
+REGULATIONS = ("priority", "stop_sign", "traffic_light", "right_before_left")
+"""How the junction ahead of an approach is regulated (one-hot in the ``paper`` features)."""
+FEATURE_SETS = ("paper", "compact")
+"""Feature maps phi(s, a) of the AV domain: ``paper`` (default) and the ``compact`` diagnostic."""
 ROLES = ("train", "test")
 _SCENARIO_KEYS = {"network", "role", "description", "config"}
 
 
-def make_features(road: RoadMDP, config: AVConfig):
-    """phi(states [n], actions [n]) -> float32 [n, 4] (see module docstring)."""
-    layout = road.layout
-    ns1 = float(layout.num_speeds - 1)
-    line = layout.num_positions - 1
+def regulation(graph: RoadGraph) -> np.ndarray:
+    """Index into :data:`REGULATIONS` of each approach's junction, int64 [E]: a traffic light,
+    else a stop sign (``s``/``w`` links), else right-before-left (``=`` links), else priority."""
+    rbl = np.array(["=" in "".join(links) for links in graph.movement_links], bool)
+    out = np.zeros(graph.num_approaches, np.int64)
+    out[rbl] = REGULATIONS.index("right_before_left")
+    out[graph.stop_sign] = REGULATIONS.index("stop_sign")
+    out[graph.traffic_light] = REGULATIONS.index("traffic_light")
+    return out
 
-    def features(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        states = np.asarray(states, dtype=np.int64)
-        actions = np.asarray(actions, dtype=np.int64)
+
+def feature_names(layout: StateLayout, kind: str = "paper") -> tuple[str, ...]:
+    """Names of the columns of phi(s, a) for a feature set."""
+    if kind == "compact":
+        return COMPACT_FEATURE_NAMES
+    if kind != "paper":
+        raise InputError(f"unknown AV feature set {kind!r} (expected one of {', '.join(FEATURE_SETS)})")
+    return (
+        "o",
+        "pr",
+        *(f"s={v}" for v in range(layout.num_speeds)),
+        *(f"x={v}" for v in range(layout.num_positions)),
+        *(f"regulation={r}" for r in REGULATIONS),
+        *(f"direction={d}" for d in DIRECTIONS),
+        *(f"modulation={m}" for m in MODULATIONS),
+    )
+
+
+def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig, kind: str = "paper"):
+    """phi(states [n], actions [n]) -> float32 [n, F] (see module docstring).
+
+    ``paper``: the paper's state tuple (id, o, pr, s, x, theta) without the ids -- o, pr, one-hot
+    speed s and position bin x, the junction's regulation -- and the action's direction and
+    speed modulation, each one-hot. Nothing combines a constraint's predicates (no "speed after
+    the action", no "hard brake at the line"): the constraint model has to learn them.
+    ``compact``: a diagnostic, the two constraints' own predicates (obstructed, at the stop line,
+    the speed the action leads to, hard brake), of which C is an exact function.
+    """
+    layout = road.layout
+    names = feature_names(layout, kind)
+    ns, nx = layout.num_speeds, layout.num_positions
+    line = nx - 1
+    reg = regulation(graph)
+
+    def compact(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         _, _, o, _, s, x = layout.decode(states)
         m = actions % NUM_MODULATIONS
-        out = np.zeros((len(states), len(FEATURE_NAMES)), np.float32)
+        out = np.zeros((len(states), len(names)), np.float32)
         out[:, 0] = o
         out[:, 1] = x == line
-        out[:, 2] = new_speed(s, m, config) / ns1
+        out[:, 2] = new_speed(s, m, config) / float(ns - 1)
         out[:, 3] = m == HARD_BRAKE
         return out
 
-    return features
+    def paper(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        _, e, o, pr, s, x = layout.decode(states)
+        rows = np.arange(len(states))
+        out = np.zeros((len(states), len(names)), np.float32)
+        out[:, 0] = o
+        out[:, 1] = pr
+        col = 2
+        for value, size in ((s, ns), (x, nx), (reg[e], len(REGULATIONS))):
+            out[rows, col + value] = 1.0
+            col += size
+        out[rows, col + actions // NUM_MODULATIONS] = 1.0
+        out[rows, col + NUM_DIRECTIONS + actions % NUM_MODULATIONS] = 1.0
+        return out
+
+    body = compact if kind == "compact" else paper
+
+    def features(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return body(np.asarray(states, dtype=np.int64), np.asarray(actions, dtype=np.int64))
+
+    return features, names
 
 
 def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
@@ -165,6 +225,7 @@ def environment_from_graph(
     """Build the :class:`Environment` of a road graph."""
     road = build_road_mdp(graph, config)
     starts = make_starts(road, graph, graph.source)
+    features, names = make_features(road, graph, config, config.features)
     extra = dict(info or {})
     extra.update(
         domain="av",
@@ -173,7 +234,7 @@ def environment_from_graph(
         config=config,
         layout=road.layout,
         goals=tuple(graph.junction_ids[g] for g in road.goals),
-        feature_names=FEATURE_NAMES,
+        feature_names=names,
         paper_state=make_paper_state(road, graph),
         num_actions=NUM_ACTIONS,
         num_directions=NUM_DIRECTIONS,
@@ -181,8 +242,8 @@ def environment_from_graph(
     return Environment(
         name=name,
         mdp=road.mdp,
-        feature_dim=len(FEATURE_NAMES),
-        features=make_features(road, config),
+        feature_dim=len(names),
+        features=features,
         constraints=road.constraints,
         intervene=make_intervene(road),
         sample_starts=starts,
