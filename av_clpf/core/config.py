@@ -55,6 +55,9 @@ class LearnerConfig:
     observer_eps: float = 0.1
     """eps of the corrupted observer (eq. 3) under which CV^h (eq. 8) is computed: the learner's
     belief of how well the human foresees the agent; 0 uses pi_i alone (eq. 8 as written)."""
+    occupancy_floor: float = 1e-4
+    """Pair occupancies of W_h (eq. 8) below this are dropped; each changes a CV by at most its
+    own weight [expected visits]."""
     horizons: str = "support"
     """Member horizons: ``support`` (every horizon of D_h with mass >= ``horizon_min_mass``,
     ``members_per_horizon`` each, prior mass as the members' prior) or ``quantiles``

@@ -91,6 +91,7 @@ def occupancy_weights(
     starts: np.ndarray,
     h_max: int,
     lookahead: np.ndarray | None = None,
+    floor: float = 0.0,
 ) -> list[sp.csr_matrix]:
     """W_h for h = 1..h_max: [len(starts), S * A] cumulative h-step pair occupancies (eqs. 6, 8).
 
@@ -99,7 +100,8 @@ def occupancy_weights(
     does now, Section IV); pairs t >= 1 follow ``lookahead``, a stochastic [S, A] policy (the
     corrupted observer policy of eq. 3, see :func:`~av_clpf.core.human.observer_policy`), or pi
     itself when None (eq. 8 as written). Mass that reaches a terminal state stops there
-    (terminal pairs cost nothing).
+    (terminal pairs cost nothing). Entries below ``floor`` are dropped (each changes a CV by at
+    most its own weight).
     """
     s_count, a_count = mdp.num_states, mdp.num_actions
     live = (~mdp.terminal).astype(np.float64)
@@ -124,7 +126,11 @@ def occupancy_weights(
     for t in range(h_max):
         step = d @ (first if t == 0 else expand)
         acc = step if acc is None else acc + step
-        out.append(acc.tocsr())
+        w = acc.tocsr()
+        if floor > 0:
+            w.data[w.data < floor] = 0.0
+            w.eliminate_zeros()
+        out.append(w)
         d = (d @ (p_first if t == 0 else p_look)).tocsr()
     return out
 
@@ -136,10 +142,11 @@ class FeedbackData:
     how many visits were and were not intervened. Raw visits are kept for bootstrapping.
     """
 
-    def __init__(self, mdp: TabularMDP, h_max: int, observer_eps: float = 0.0) -> None:
+    def __init__(self, mdp: TabularMDP, h_max: int, observer_eps: float = 0.0, floor: float = 0.0) -> None:
         self.mdp = mdp
         self.h_max = h_max
         self.observer_eps = observer_eps
+        self.floor = floor
         self._blocks: list[dict] = []
 
     def add(self, feedback: Feedback, policy: np.ndarray, true_probability: np.ndarray | None = None) -> None:
@@ -151,7 +158,7 @@ class FeedbackData:
         n1 = np.bincount(inverse, weights=feedback.labels, minlength=len(rows))
         n0 = np.bincount(inverse, minlength=len(rows)) - n1
         look = observer_policy(self.mdp, policy, self.observer_eps) if self.observer_eps > 0 else None
-        weights = occupancy_weights(self.mdp, policy, rows, self.h_max, look)
+        weights = occupancy_weights(self.mdp, policy, rows, self.h_max, look, self.floor)
         self._blocks.append(
             {
                 "rows": rows,

@@ -117,7 +117,8 @@ def train_agent(
     mdp = env.mdp
     ensemble = ConstraintEnsemble(prior, config.learner, env.feature_dim, gen)
     simulated = SimulatedHuman(human, env)
-    data = FeedbackData(mdp, int(ensemble.horizons.max()), config.learner.observer_eps)
+    lc = config.learner
+    data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
     result = TrainResult(agent, ensemble, policy=policy)
     bar = _progress(config.epochs, f"train {agent}", progress)
