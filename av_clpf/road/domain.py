@@ -113,9 +113,10 @@ def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig, kind: str =
     """phi(states [n], actions [n]) -> float32 [n, F] (see module docstring).
 
     ``paper``: the paper's state tuple (id, o, pr, s, x, theta) without the ids -- o, pr, one-hot
-    speed s and position bin x, the junction's regulation -- and the action's direction and
-    speed modulation, each one-hot. Nothing combines a constraint's predicates (no "speed after
-    the action", no "hard brake at the line"): the constraint model has to learn them.
+    speed s and position bin x, the junction's regulation -- and the action's direction of
+    travel (the movement into the junction, all zeros while the car follows its lane) and speed
+    modulation, each one-hot. Nothing combines a constraint's predicates (no "speed after the
+    action", no "hard brake at the line"): the constraint model has to learn them.
     ``compact``: a diagnostic, the two constraints' own predicates (obstructed, at the stop line,
     the speed the action leads to, hard brake), of which C is an exact function.
     """
@@ -145,8 +146,13 @@ def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig, kind: str =
         for value, size in ((s, ns), (x, nx), (reg[e], len(REGULATIONS))):
             out[rows, col + value] = 1.0
             col += size
-        out[rows, col + actions // NUM_MODULATIONS] = 1.0
-        out[rows, col + NUM_DIRECTIONS + actions % NUM_MODULATIONS] = 1.0
+        d, m = actions // NUM_MODULATIONS, actions % NUM_MODULATIONS
+        # The direction of travel is the junction movement when the action takes the car into
+        # the junction; before it (or waiting at the line) the car follows its lane, and the
+        # MDP's placeholder direction for those actions says nothing about the action.
+        crosses = (x == line) & (new_speed(s, m, config) > 0)
+        out[rows[crosses], col + d[crosses]] = 1.0
+        out[rows, col + NUM_DIRECTIONS + m] = 1.0
         return out
 
     body = compact if kind == "compact" else paper
