@@ -32,7 +32,7 @@ import torch
 from av_clpf.core.agents import agent_prior
 from av_clpf.core.config import HumanConfig, TrainConfig
 from av_clpf.core.domain import Environment
-from av_clpf.core.ensemble import ConstraintEnsemble, binary_entropy
+from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
 from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman, expected_violations
@@ -62,9 +62,7 @@ def intervention_penalty(
         costs = c_hat_members[k]
         tail = expected_violations(mdp, costs, policy, int(h) - 1)[-1] if h > 1 else np.zeros(mdp.num_states)
         cv_a.append(costs + mdp.transitions.expectation(tail))
-    x = torch.from_numpy(np.stack(cv_a).reshape(len(cv_a), -1, 1).astype(np.float32))
-    with torch.no_grad():
-        member_probs = torch.sigmoid(ensemble.intervention_model(x)).numpy()  # one pass, [K, S * A]
+    member_probs = ensemble.link_probability(np.stack(cv_a).reshape(len(cv_a), -1))  # [K, S * A]
     prob = (ensemble.weights @ member_probs).reshape(mdp.action_mask.shape)
     return -(prob > mu).astype(np.float64)
 
@@ -85,7 +83,7 @@ def training_reward(
     members = ensemble.member_constraint_probs(phi)
     if config.w_exploration:
         bonus = np.zeros(mdp.action_mask.shape)
-        bonus[s, a] = binary_entropy(ensemble.weights @ members)
+        bonus[s, a] = ensemble.exploration_bonus(phi, members)
         reward = reward + config.w_exploration * bonus
     if config.w_intervention:
         full = np.zeros((len(members),) + mdp.action_mask.shape)
@@ -230,6 +228,7 @@ def learn_epoch(
         "training_violations_per_episode": violations / episodes,
         "member_horizons": ensemble.horizons.tolist(),
         "member_weights": ensemble.weights.tolist(),
+        "horizon_posterior": {str(h): p for h, p in ensemble.horizon_posterior().items()},
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }
@@ -261,7 +260,8 @@ def train_agent(
     if source is None:
         source = SimulatedSource(env, human, config.episodes_per_epoch, collection_rng(seed))
     rng = learning_rng(seed)
-    data = FeedbackData(mdp, int(ensemble.horizons.max()))
+    lc = config.learner
+    data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
     result = TrainResult(agent, ensemble, policy=policy)
     with Progress(config.epochs, f"train {agent}", show=progress, leave=False) as bar:

@@ -32,6 +32,8 @@ class AVMeta:
     """SUMO junction ids of the goal set."""
     paper_state: Callable[[np.ndarray], dict[str, np.ndarray]]
     """states [n] -> the paper's tuple (id, o, pr, s, x, theta) plus goal and approach."""
+    feature_names: tuple[str, ...] = ()
+    """Names of the columns of phi(s, a) (``AVConfig.features``)."""
     network_file: Path | None = None
     """The ``.net.xml``/``.net.xml.gz`` file (None for a graph built in memory)."""
     role: str | None = None
