@@ -60,7 +60,7 @@ class LearnerConfig:
     observer_eps: float = 0.1
     """eps of the corrupted observer (eq. 3) under which CV^h (eq. 8) is computed: the learner's
     belief of how well the human foresees the agent; 0 uses pi_i alone (eq. 8 as written)."""
-    occupancy_floor: float = 1e-4
+    occupancy_floor: float = 1e-3
     """Pair occupancies of W_h (eq. 8) below this are dropped; each changes a CV by at most its
     own weight [expected visits]."""
     horizons: str = "support"
@@ -83,14 +83,8 @@ class LearnerConfig:
     """Hidden ReLU layer widths of I_theta2 (eq. 9) for ``likelihood = "paper"``."""
     learning_rate: float = 0.01
     """Adam step size."""
-    steps_per_epoch: int = 100
+    steps_per_epoch: int = 50
     """Full-batch gradient steps per training epoch (models are warm-started across epochs)."""
-    weight_decay: float = 0.0
-    """L2 penalty on C_theta1's weights (a Gaussian prior, MAP) [1/weight^2]."""
-    base_rate: float = 0.1
-    """Prior probability that a pair is a constraint, for ``base_rate_weight`` [probability]."""
-    base_rate_weight: float = 0.0
-    """Weight of KL(C-hat || Bernoulli(base_rate)) averaged over D's distinct feature rows."""
     member_weighting: str = "posterior"
     """eq. 15 weights: ``posterior`` (w_k ~ p(h_k) P(D | k)^(1/T)), ``likelihood``
     (w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss), ``accuracy`` (the paper's
@@ -113,7 +107,8 @@ class LearnerConfig:
             ("exploration", EXPLORATIONS),
         ):
             if getattr(self, name) not in allowed:
-                raise InputError(f"unknown {name} {getattr(self, name)!r} (expected one of {', '.join(allowed)})")
+                value = getattr(self, name)
+                raise InputError(f"unknown {name} {value!r} (expected one of {', '.join(allowed)})")
         if self.ensemble_size < 1 or self.members_per_horizon < 1 or self.steps_per_epoch < 0:
             raise InputError("ensemble_size and members_per_horizon must be >= 1, steps_per_epoch >= 0")
         if not 0.0 <= self.observer_eps <= 1.0 or self.beta_init <= 0 or self.weight_temperature <= 0:

@@ -21,7 +21,6 @@ from av_clpf.core.models import (
     Adam,
     BatchedMLP,
     ExponentialLink,
-    bernoulli_kl,
     bernoulli_nll,
     intervention_loss,
     log_no_intervention,
@@ -337,8 +336,7 @@ class ConstraintEnsemble:
         loss_f = loss_c = torch.zeros(k)
         for _ in range(cfg.steps_per_epoch):
             self.optimizer.zero_grad()
-            logits_c = self.constraint_model(x)
-            cv, log_p1, log_p0 = self._log_probs(logits_c, w)
+            cv, log_p1, log_p0 = self._log_probs(self.constraint_model(x), w)
             if cfg.likelihood == "paper":
                 loss_f = intervention_loss(log_p1 - log_p0, n1, n0)
             else:
@@ -347,16 +345,18 @@ class ConstraintEnsemble:
             if cv is not None and cfg.ordering != "none":
                 loss_c = ordering_loss(cv, n1, n0, cfg.ordering, cfg.ordering_margin)
                 loss = loss + cfg.ordering_weight * loss_c
-            if cfg.weight_decay:
-                loss = loss + cfg.weight_decay * sum((p**2).sum(dim=(1, 2)) for p in self.constraint_model.weights)
-            if cfg.base_rate_weight:
-                loss = loss + cfg.base_rate_weight * bernoulli_kl(torch.sigmoid(logits_c), cfg.base_rate).mean(dim=1)
             loss.sum().backward()
             self.optimizer.step()
         probs = self.member_intervention_probs(data, features)
         self.log_likelihood = visit_log_likelihood(probs, data.n1, data.n0)
         self.weights = member_weights(
-            probs, data.n1, data.n0, cfg.member_weighting, cfg.weight_temperature, self.prior_mass, self.horizons
+            probs,
+            data.n1,
+            data.n0,
+            cfg.member_weighting,
+            cfg.weight_temperature,
+            self.prior_mass,
+            self.horizons,
         )
         return {"loss_f": loss_f.detach().numpy().tolist(), "loss_c": loss_c.detach().numpy().tolist()}
 

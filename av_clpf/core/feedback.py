@@ -235,7 +235,9 @@ class FeedbackData:
         """Stack every epoch's block over one global set of (s, a) pairs."""
         blocks = self._blocks
         pairs = np.unique(np.concatenate([b["weights"][-1].indices for b in blocks]))
-        mats = [sp.vstack([b["weights"][h] for b in blocks], format="csr")[:, pairs] for h in range(self.h_max)]
+        mats = [
+            sp.vstack([b["weights"][h] for b in blocks], format="csr")[:, pairs] for h in range(self.h_max)
+        ]
         offs = np.cumsum([0] + [len(b["rows"]) for b in blocks])
         visit_row = np.concatenate([b["visit_row"] + o for b, o in zip(blocks, offs[:-1], strict=True)])
         return AssembledData(

@@ -156,9 +156,3 @@ def bernoulli_nll(
     """L_f (eq. 10) from log f-hat and log (1 - f-hat), per member [K], over visit counts."""
     total = (n1 + n0).sum(dim=-1).clamp_min(1e-12)
     return -(n1 * log_p1 + n0 * log_p0).sum(dim=-1) / total
-
-
-def bernoulli_kl(c: torch.Tensor, rate: float) -> torch.Tensor:
-    """KL(Bernoulli(c) || Bernoulli(rate)) elementwise: a prior that few pairs are constraints."""
-    c = c.clamp(1e-6, 1 - 1e-6)
-    return c * torch.log(c / rate) + (1 - c) * torch.log((1 - c) / (1 - rate))

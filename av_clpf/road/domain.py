@@ -60,6 +60,7 @@ from av_clpf.errors import InputError
 from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
 from av_clpf.road.mdp import (
     HARD_BRAKE,
+    NUM_DIRECTIONS,
     NUM_MODULATIONS,
     RoadMDP,
     StateLayout,
