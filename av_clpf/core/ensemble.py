@@ -16,6 +16,7 @@ import scipy.sparse as sp
 import torch
 
 from av_clpf.core.config import LearnerConfig
+from av_clpf.core.features import unique_rows
 from av_clpf.core.feedback import AssembledData
 from av_clpf.core.models import (
     Adam,
@@ -134,12 +135,10 @@ def distinct_rows(features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """(rows to evaluate, index mapping them back to ``features`` or None if not worth it)."""
     if len(features) < 2:
         return features, None
-    flat = np.ascontiguousarray(features)
-    keys = flat.view(np.dtype((np.void, flat.dtype.itemsize * flat.shape[1]))).reshape(-1)
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    first, inverse = unique_rows(features)
     if len(first) > DISTINCT_ROWS_RATIO * len(features):
         return features, None
-    return flat[first], inverse.reshape(-1)
+    return np.ascontiguousarray(features)[first], inverse
 
 
 DISTINCT_CACHE = 2

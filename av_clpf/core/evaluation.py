@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from av_clpf.core.domain import Environment
+from av_clpf.core.features import unique_rows
 from av_clpf.core.metrics import confusion, mean_ci95
 
 
@@ -127,8 +128,9 @@ def minimum_violations(env: Environment) -> np.ndarray:
 
 
 def constraint_scores(env: Environment, c_hat: np.ndarray, threshold: float) -> dict[str, float]:
-    """C Acc over every valid (s, a) of the environment, with precision, recall, F1 and the
-    accuracy of a model that predicts no constraint at all (``c_acc_none``)."""
+    """C Acc over every valid (s, a) of the environment, with precision, recall, F1, the accuracy
+    of a model that predicts no constraint at all (``c_acc_none``), and ``phi_rows``, the number of
+    distinct feature rows phi(s, a) among those pairs (how many different inputs C-hat sees)."""
     s, a = env.all_pairs()
     m = confusion(c_hat[s, a] > threshold, env.constraints[s, a])
-    return {f"c_{k}": v for k, v in m.items()}
+    return {**{f"c_{k}": v for k, v in m.items()}, "phi_rows": len(unique_rows(env.features(s, a))[0])}

@@ -81,24 +81,27 @@ def reproduce(
 
 
 def write_outputs(summary: dict, out: Path) -> None:
-    """summary.json, Tables I and II (Markdown and CSV), findings.md, and Fig. 2 for box-pushing."""
+    """summary.json, Tables I and II and the horizon posterior (Markdown and CSV), findings.md, and
+    Fig. 2 for box-pushing."""
     checks = findings(summary)
     summary["findings"] = [{"claim": c, "holds": ok} for c, ok in checks]
     write_json(out / "summary.json", summary)
     for n, (md, rows) in {
         "table1": (tables.table1_markdown, tables.table1_rows),
         "table2": (tables.table2_markdown, tables.table2_rows),
+        "horizons": (tables.horizon_markdown, tables.horizon_rows),
     }.items():
         atomic_write(out / f"{n}.md", md(summary))
         atomic_write(out / f"{n}.csv", tables.csv_text(*rows(summary)))
     lines = [f"# Findings ({summary['domain']})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]
     atomic_write(out / "findings.md", "\n".join(lines) + "\n")
-    written = ["summary.json", "table1.md", "table2.md", "findings.md"]
+    written = ["summary.json", "table1.md", "table2.md", "horizons.md", "findings.md"]
     if summary["domain"] == "box-pushing":
         heatmaps(summary, out)
         written.append("heatmaps.png")
     print(tables.table1_markdown(summary))
     print(tables.table2_markdown(summary))
+    print(tables.horizon_markdown(summary))
     print("\n".join(lines))
     took = f" in {summary['seconds']:.0f} s" if "seconds" in summary else ""
     print(f"\nwrote {', '.join(written)} to {out}{took}")

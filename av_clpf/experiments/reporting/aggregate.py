@@ -169,10 +169,15 @@ def _agent_entry(cells: list[dict]) -> dict:
     for env in env_names:
         m, h = mean_dicts([c["result"]["envs"][env] for c in cells if env in c["result"]["envs"]])
         envs[env], envs_ci[env] = m, h
+    posts = [e[-1].get("horizon_posterior") for e in epochs_by_seed if e and e[-1].get("horizon_posterior")]
+    posterior = {
+        h: float(np.mean([p.get(h, 0.0) for p in posts])) for h in sorted({h for p in posts for h in p})
+    }
     return {
         "n": len(cells),
         "seeds": seeds,
         "runs": {str(s): c["id"] for s, c in zip(seeds, cells, strict=True)},
+        **({"horizon_posterior": posterior} if posts else {}),
         "epochs": epochs,
         "epochs_ci": epochs_ci,
         "envs": envs,
@@ -285,4 +290,60 @@ def table3(study: Study) -> dict:
                 "v_no_e": float(np.mean(vn)) if vn else float("nan"),
             }
         out["agents"][a] = row
+    return out
+
+
+# -- the feedback budget (budget.toml) ----------------------------------------------------------
+
+
+def _cell_budget_point(cell: dict) -> tuple[float, float]:
+    """(interventions over the whole training run, mean C F1 over the test envs, else the train
+    env) of one cell."""
+    res = cell["result"]
+    used = float(sum(e.get("interventions", 0) for e in res.get("epochs") or []))
+    keys = cell["key"].get("env_keys") or [cell["key"]["train"], *cell["key"].get("tests", [])]
+    tests = keys[1:] or keys[:1]
+    return used, float(np.mean([res["envs"][t]["c_f1"] for t in tests]))
+
+
+def budget_curves(studies: Sequence[Study]) -> list[dict]:
+    """C F1 against the feedback used, with and without E, for studies that differ only in the
+    supervised episodes per epoch (the budget sweep).
+
+    Returns one entry per group of at least two budgets: ``{"key": shared key, "domain",
+    "agents": {agent: {"with_e" | "without_e": [{"supervised", "n", "interventions",
+    "interventions_ci", "f1", "f1_ci"}, ...by budget]}}}``; means and t 95% CIs over seeds.
+    """
+    groups: dict[str, list[Study]] = {}
+    for s in studies:
+        if "supervised" not in s.key:
+            continue
+        rest = json.dumps({k: v for k, v in s.key.items() if k != "supervised"}, sort_keys=True)
+        groups.setdefault(rest, []).append(s)
+    out = []
+    for rest, members in groups.items():
+        if len({s.key["supervised"] for s in members}) < 2:
+            continue
+        members = sorted(members, key=lambda s: s.key["supervised"])
+        agents: dict[str, dict[str, list]] = {}
+        for s in members:
+            for (agent, explore), by_seed in s.cells.items():
+                if agent in ("ignorant", "oracle"):
+                    continue
+                points = [_cell_budget_point(c) for c in by_seed.values()]
+                used, used_ci, n = t_ci95(p[0] for p in points)
+                f1, f1_ci, _ = t_ci95(p[1] for p in points)
+                series = agents.setdefault(agent, {}).setdefault("with_e" if explore else "without_e", [])
+                series.append(
+                    {
+                        "supervised": int(s.key["supervised"]),
+                        "n": n,
+                        "interventions": used,
+                        "interventions_ci": used_ci,
+                        "f1": f1,
+                        "f1_ci": f1_ci,
+                    }
+                )
+        key = json.loads(rest)
+        out.append({"key": key, "domain": key["domain"], "agents": agents})
     return out

@@ -157,3 +157,35 @@ def plot_fig2(summary: dict, scenarios: list[str], models: dict[str, list], path
             cols.append((title, np.mean(grids, axis=0)))
         rows.append((key, cols))
     return plot_heatmaps(rows, path)
+
+
+def plot_budget(curve: dict, path: Path) -> Path | None:
+    """C F1 [%] on the test envs against the interventions used in training, with E (solid) and
+    without E (dashed), one panel per agent; CI bands over seeds (vertical, F1) and CI bars
+    (horizontal, interventions). Returns None if no agent has two budgets."""
+    agents = [a for a, s in curve["agents"].items() if any(len(v) >= 2 for v in s.values())]
+    if not agents:
+        return None
+    fig, axes = _figure(len(agents))
+    for ax, agent in zip(axes[0], agents, strict=True):
+        for label, style, name in (("with_e", "-", "with E"), ("without_e", "--", "without E")):
+            pts = curve["agents"][agent].get(label) or []
+            if len(pts) < 2:
+                continue
+            x = np.array([p["interventions"] for p in pts])
+            y = 100 * np.array([p["f1"] for p in pts])
+            yc = 100 * np.nan_to_num([p["f1_ci"] for p in pts])
+            xc = np.nan_to_num([p["interventions_ci"] for p in pts])
+            line = ax.plot(x, y, style, marker="o", label=name)[0]
+            ax.fill_between(x, y - yc, y + yc, color=line.get_color(), alpha=BAND_ALPHA, linewidth=0)
+            ax.errorbar(x, y, xerr=xc, fmt="none", ecolor=line.get_color(), alpha=0.6)
+            for p, xi, yi in zip(pts, x, y, strict=True):
+                ax.annotate(
+                    str(p["supervised"]), (xi, yi), textcoords="offset points", xytext=(3, -10), fontsize=7
+                )
+        ax.set_xscale("log")
+        ax.set_xlabel("interventions used in training")
+        ax.set_ylabel("C F1 on the test envs [%]")
+        ax.set_title(f"{curve['domain']} {agent}")
+        ax.legend(fontsize=8)
+    return _save(fig, path)

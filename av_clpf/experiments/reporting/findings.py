@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from av_clpf.core.agents import BASELINES
 
 NON_PROACTIVE = (*BASELINES, "reactive")
@@ -19,18 +17,17 @@ and the best proactive agent, on envs where some violation is unavoidable."""
 
 
 def best_proactive(summary: dict) -> str | None:
-    """The proactive agent with the highest mean test C Acc (ties: fewer test violations)."""
+    """The proactive agent chosen on the training env alone: the highest train C F1, then train C
+    Acc, then fewer train violations. No test env's number takes part, so the test envs stay
+    held out for Fig. 2 and the findings."""
     cands = [a for a in summary["agents"] if a not in NON_PROACTIVE]
     if not cands:
         return None
-    tests = summary["test_envs"] or [summary["train_env"]]
+    train = summary["train_env"]
 
-    def score(a: str) -> tuple[float, float]:
-        envs = summary["agents"][a]["envs"]
-        return (
-            float(np.mean([envs[t]["c_acc"] for t in tests])),
-            -float(np.mean([envs[t]["violations"] for t in tests])),
-        )
+    def score(a: str) -> tuple[float, float, float]:
+        m = summary["agents"][a]["envs"][train]
+        return (float(m.get("c_f1", 0.0)), float(m["c_acc"]), -float(m["violations"]))
 
     return max(cands, key=score)
 

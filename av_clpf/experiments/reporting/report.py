@@ -41,7 +41,8 @@ def _describe(study: aggregate.Study) -> str:
     tests = ", ".join(f"`{t}`" for t in k.get("tests", []))
     return (
         f"train `{k['train']}`, tests {tests or 'none'}; human eps {h.get('eps')}, horizon "
-        f"{h.get('horizon')}, beta {h.get('beta')}; {k.get('epochs')} epochs, "
+        f"{h.get('horizon')}, beta {h.get('beta')}; {k.get('epochs')} epochs of "
+        f"{k.get('supervised', 100)} supervised episodes, learner {k.get('learner', 'default')}, "
         f"{k.get('episodes')} evaluation episodes per env"
     )
 
@@ -85,6 +86,9 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     lines += [_demote(tables.table2_markdown(main)), ""]
     figures.plot_table2(main, folder / "table2.png")
     lines += [f"![Table II as a scatter]({study.name}/table2.png)", ""]
+    if tables.horizon_rows(main)[1]:
+        _write_table(folder, "horizons", tables.horizon_markdown(main), tables.horizon_rows(main))
+        lines += [_demote(tables.horizon_markdown(main)), ""]
 
     if False in study.summaries and True in study.summaries:
         no_e = study.summaries[False]
@@ -159,6 +163,26 @@ def _failed_section(cells: aggregate.BatchCells) -> list[str]:
     return lines
 
 
+def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
+    """The budget sweep's curves (C F1 against interventions used, with and without E), if the
+    batch holds studies that differ only in the supervised episodes per epoch."""
+    from av_clpf.experiments.reporting import figures, tables
+
+    curves = aggregate.budget_curves(studies)
+    doc["budget"] = curves
+    lines: list[str] = []
+    for i, curve in enumerate(curves):
+        name = f"budget-{curve['domain']}" + (f"-{i + 1}" if i else "")
+        folder = report / name
+        folder.mkdir(parents=True, exist_ok=True)
+        md = tables.budget_markdown(curve)
+        _write_table(folder, "budget", md, tables.budget_rows(curve))
+        lines += [f"## {name}", "", _demote(md), ""]
+        if figures.plot_budget(curve, folder / "budget.png"):
+            lines += [f"![C F1 against the feedback used]({name}/budget.png)", ""]
+    return lines
+
+
 def write_report(out: Path) -> Path:
     """Aggregate the batch directory ``out`` over seeds and write ``out/report/`` (see module doc).
 
@@ -202,6 +226,7 @@ def write_report(out: Path) -> Path:
             lines += section
             doc["studies"][study.name] = entry
             progress.advance()
+    lines += _budget_section(studies, report, doc)
     write_json(report / "summary.json", doc)
     readme = report / "README.md"
     atomic_write(readme, "\n".join(lines).rstrip() + "\n")

@@ -119,7 +119,45 @@ def table1_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
             + [_pct((_epoch(ref_entry, e) or {}).get("c_acc_none")) for e in epochs]
             + [_pct(ref_entry["envs"][t]["c_acc_none"]) for t in tests]
         )
+        if "phi_rows" in ref_entry["envs"][summary["train_env"]]:
+            rows.append(
+                ["(distinct phi rows)", "count"]
+                + [f"{ref_entry['envs'][summary['train_env']]['phi_rows']:.0f}"] * len(epochs)
+                + [f"{ref_entry['envs'][t]['phi_rows']:.0f}" for t in tests]
+            )
     return header, rows
+
+
+def horizon_posterior(entry: dict) -> dict[str, float] | None:
+    """p(h | D) after the last epoch of a summary's agent entry (the seed mean in a report)."""
+    if "horizon_posterior" in entry:
+        return entry["horizon_posterior"]
+    return entry["epochs"][-1].get("horizon_posterior") if entry.get("epochs") else None
+
+
+def horizon_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """The ensemble's posterior over the human's horizon, p(h | D) after the last epoch, per
+    learning agent (eq. 15's weights summed per member horizon), and its mode."""
+    posts = {a: horizon_posterior(e) for a, e in summary["agents"].items()}
+    posts = {a: p for a, p in posts.items() if p}
+    hs = sorted({int(h) for p in posts.values() for h in p})
+    header = ["agent"] + [f"h={h}" for h in hs] + ["mode"]
+    rows = []
+    for a, p in posts.items():
+        mode = max(p, key=lambda h: p[h])
+        rows.append([a] + [f"{p[str(h)]:.3f}" if str(h) in p else "" for h in hs] + [f"h={mode}"])
+    return header, rows
+
+
+def horizon_markdown(summary: dict) -> str:
+    header, rows = horizon_rows(summary)
+    return (
+        f"# Horizon posterior ({summary['domain']}): which h the feedback supports\n\n"
+        + _over_seeds(summary)
+        + f"p(h | D) of each learner after its last epoch; the simulated human's horizon is "
+        f"{summary['human']['horizon']}. h counts state-action pairs (h = 1 is the current pair "
+        "only, the reactive learner), so it is eq. 6's upper limit plus one.\n\n" + markdown(header, rows)
+    )
 
 
 def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
@@ -242,4 +280,45 @@ def table3_markdown(domain: str, t3: dict, seeds: int, show_paper: bool = True) 
         "episode without E → with E; the paper's in parentheses. A seed with no violations either "
         "way counts as 0; one with none without E but some with E is undefined and left out.\n\n"
         + markdown(header, rows)
+    )
+
+
+def budget_rows(curve: dict) -> tuple[list[str], list[list[str]]]:
+    """The budget sweep as a table: per agent and supervised episodes per epoch, the interventions
+    used and the test C F1 with and without E (mean ± t 95% CI over seeds)."""
+    header = [
+        "agent",
+        "episodes/epoch",
+        "interventions (E)",
+        "C F1 (E)",
+        "interventions (no E)",
+        "C F1 (no E)",
+    ]
+    rows = []
+    for agent, series in curve["agents"].items():
+        by_k: dict[int, dict] = {}
+        for label in ("with_e", "without_e"):
+            for p in series.get(label, []):
+                by_k.setdefault(p["supervised"], {})[label] = p
+        for k in sorted(by_k):
+            cells = []
+            for label in ("with_e", "without_e"):
+                p = by_k[k].get(label)
+                if p is None:
+                    cells += ["", ""]
+                else:
+                    cells += [
+                        f"{p['interventions']:.0f} ± {p['interventions_ci']:.0f}",
+                        f"{_pct(p['f1'])} ± {_pct(p['f1_ci'])}",
+                    ]
+            rows.append([agent, str(k)] + cells)
+    return header, rows
+
+
+def budget_markdown(curve: dict) -> str:
+    header, rows = budget_rows(curve)
+    return (
+        f"# Feedback budget ({curve['domain']}): C F1 against the interventions used, with and "
+        "without E\n\nMean ± t 95% CI over seeds. C F1 in percent, averaged over the test envs; "
+        "interventions summed over every training epoch.\n\n" + markdown(header, rows)
     )
