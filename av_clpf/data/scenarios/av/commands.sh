@@ -71,6 +71,17 @@ XML
 "$BIN/netconvert" -s "$TMP/bottleneck.net.xml" -n "$TMP/bottleneck.nod.xml" \
     --remove-edges.explicit C0D0,D0C0,C2D2,D2C2 -o bottleneck.net.xml.gz
 
+# transfer-train / transfer-test: the transfer pair of issue 9. Train on a 4x4 grid whose
+# junctions are all priority junctions (random major roads), so the AV never has to stop at a line;
+# test on a 4x4 grid of all-way stops, where every approach ends in a stop. Whether the hard brake
+# at the stop line (C2) is learned before the test then depends on exploration alone.
+"$BIN/netgenerate" --grid --grid.number 4 --grid.length 120 -j priority --random-priority \
+    --seed 41 -o "$TMP/transfer-train.net.xml"
+"$BIN/netconvert" -s "$TMP/transfer-train.net.xml" -o transfer-train.net.xml.gz
+"$BIN/netgenerate" --grid --grid.number 4 --grid.length 110 -j allway_stop --seed 42 \
+    -o "$TMP/transfer-test.net.xml"
+"$BIN/netconvert" -s "$TMP/transfer-test.net.xml" -o transfer-test.net.xml.gz
+
 # Not bundled: the ~1000-junction benchmark network (32 x 32 grid, 1024 junctions, traffic
 # lights guessed everywhere but the corners), written to /tmp:
 #   "$BIN/netgenerate" --grid --grid.number 32 --grid.length 100 -j priority_stop --random-priority \
