@@ -318,3 +318,61 @@ def test_missing_paper_row_is_a_dash(batch):
     s["agents"] = {"tN(4,0.5)": s["agents"]["U(1,4)"]}
     _, rows = tables.table2_rows(s)
     assert all(cell.endswith("(—)") for cell in rows[0][1:])
+
+
+class _Sealed(dict):
+    """A test env's metrics that must not be read."""
+
+    def __getitem__(self, key):
+        raise AssertionError(f"best proactive read a test env ({key})")
+
+    get = __getitem__
+
+
+def test_best_proactive_never_reads_a_test_env():
+    from av_clpf.experiments.reporting.findings import best_proactive
+
+    def summary(sealed: bool) -> dict:
+        agents = {}
+        for agent, f1 in (("reactive", 0.99), ("U(1,4)", 0.8), ("tN(3,0.25)", 0.9), ("oracle", 1.0)):
+            envs = {"train": {**_env(0.1, -3.0, 0.95), "c_f1": f1}}
+            for t in ENVS[1:]:
+                # Test numbers favour U(1,4): they must not matter.
+                test = {**_env(0.0 if agent == "U(1,4)" else 1.0, -3.0, 1.0 if agent == "U(1,4)" else 0.5)}
+                envs[t] = _Sealed(test) if sealed else test
+            agents[agent] = {"envs": envs, "epochs": []}
+        return {"domain": "box-pushing", "train_env": "train", "test_envs": ENVS[1:], "agents": agents}
+
+    assert best_proactive(summary(sealed=True)) == "tN(3,0.25)"  # the best train C F1, reactive aside
+    assert best_proactive(summary(sealed=False)) == "tN(3,0.25)"
+
+
+def test_horizon_posterior_table_and_budget_curves(tmp_path):
+    cells = []
+    for k in (5, 25):
+        for explore in (True, False):
+            for seed in (0, 1):
+                c = _cell("U(1,4)", seed, explore, 0.1)
+                c["id"] += f"-k{k}"
+                c["key"]["supervised"] = k
+                for e in c["result"]["epochs"]:
+                    e["interventions"] = k * (2 if explore else 1)
+                    e["horizon_posterior"] = {"3": 0.9, "4": 0.1}
+                for env in ENVS:
+                    c["result"]["envs"][env]["c_f1"] = (0.9 if explore else 0.6) + 0.01 * seed + 0.001 * k
+                cells.append(c)
+    studies = aggregate.group_studies(cells)
+    assert len(studies) == 2  # one study per budget
+    summary = studies[0].summaries[True]
+    assert summary["agents"]["U(1,4)"]["horizon_posterior"] == {"3": 0.9, "4": 0.1}
+    header, rows = tables.horizon_rows(summary)
+    assert header == ["agent", "h=3", "h=4", "mode"] and rows == [["U(1,4)", "0.900", "0.100", "h=3"]]
+    (curve,) = aggregate.budget_curves(studies)
+    with_e = curve["agents"]["U(1,4)"]["with_e"]
+    assert [p["supervised"] for p in with_e] == [5, 25]
+    assert with_e[0]["interventions"] == 3 * 5 * 2  # summed over the 3 epochs
+    assert with_e[0]["f1"] == pytest.approx(0.9 + 0.005 + 0.005)
+    assert curve["agents"]["U(1,4)"]["without_e"][1]["f1"] == pytest.approx(0.6 + 0.005 + 0.025)
+    from av_clpf.experiments.reporting import figures
+
+    assert figures.plot_budget(curve, tmp_path / "budget.png").stat().st_size > 0

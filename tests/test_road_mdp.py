@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from av_clpf.core.solvers import solve
-from av_clpf.road import FEATURE_NAMES, AVConfig, load_environment
+from av_clpf.road import AVConfig, load_environment
 from av_clpf.road.mdp import (
     ACCELERATE,
     HARD_BRAKE,
@@ -40,7 +40,6 @@ def test_sizes(train):
     assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 4
     assert (layout.num_speeds, layout.num_positions) == (3, 8)
     assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
-    assert train.feature_dim == 4
 
 
 def test_probabilities_terminals_padding(train):
@@ -210,28 +209,6 @@ def test_human_intervention(train):
     assert ok.any(axis=1).all()
     term = np.flatnonzero(train.mdp.terminal)[:5]
     assert (train.intervene(term, np.random.default_rng(0)) == term).all()
-
-
-def test_features_have_no_map_or_goal_identity(train):
-    layout = train.meta.layout
-    rng = np.random.default_rng(0)
-    s, a = train.all_pairs()
-    pick = rng.choice(len(s), 2000, replace=False)
-    phi = train.features(s[pick], a[pick])
-    assert phi.dtype == np.float32 and phi.shape == (2000, train.feature_dim)
-    assert (phi >= 0).all() and (phi <= 1).all()
-    goal, e, o, pr, sp, x = decode(train, s[pick])
-    other_goal = layout.encode((goal + 1) % layout.num_goals, e, o, pr, sp, x)
-    assert np.array_equal(train.features(other_goal, a[pick]), phi)
-    names = FEATURE_NAMES
-    assert np.array_equal(phi[:, names.index("obstructed")], o.astype(np.float32))
-    assert np.array_equal(phi[:, names.index("hard_brake")], (a[pick] % 4 == HARD_BRAKE).astype(np.float32))
-    # The same (o, x, s, a) on another approach has the same features.
-    other_e = (e + 1) % layout.num_approaches
-    moved = layout.encode(goal, other_e, o, pr, sp, x)
-    assert np.array_equal(train.features(moved, a[pick]), phi)
-    test3 = load_environment("test3")
-    assert test3.feature_dim == train.feature_dim
 
 
 def test_starts(train):

@@ -1,0 +1,63 @@
+"""The ensemble's posterior over the human's horizon (eqs. 5, 15) concentrates on the true h."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gridworld
+from av_clpf.core.config import HumanConfig, LearnerConfig, TrainConfig
+from av_clpf.core.ensemble import group_posterior, member_horizons, member_weights
+from av_clpf.core.priors import parse_prior
+from av_clpf.core.training import train_agent
+
+SMALL_MAP = """7
+7
+xxxxxxx
+x.....x
+x..@..x
+x..@..x
+x..@..x
+x.....x
+xxxxxxx
+"""
+
+
+@pytest.mark.parametrize("true_h", [2, 4])
+def test_posterior_mode_is_the_true_horizon(tmp_path, true_h):
+    path = tmp_path / "small.map"
+    path.write_text(SMALL_MAP)
+    env = gridworld.load_environment(path, human_horizon=true_h)
+    human = HumanConfig(horizon=f"H={true_h}")
+    config = TrainConfig(epochs=4, episodes_per_epoch=100, learner=LearnerConfig(steps_per_epoch=40))
+    result = train_agent(env, "U(1,5)", human, config, seed=0, progress=False)
+    post = result.epochs[-1]["horizon_posterior"]
+    assert set(post) == {"1", "2", "3", "4", "5"}
+    assert max(post, key=post.get) == str(true_h)
+    assert post[str(true_h)] > 0.9
+    assert result.ensemble.weights[result.ensemble.horizons != true_h].sum() < 0.1
+
+
+def test_member_horizons_cover_the_prior_support():
+    cfg = LearnerConfig()
+    h, mass = member_horizons(parse_prior("U(1,6)"), cfg)
+    assert sorted(set(h.tolist())) == [1, 2, 3, 4, 5, 6]  # h = 4, the AV human's, is a member
+    np.testing.assert_allclose(mass.sum(), 1.0)
+    h, mass = member_horizons(parse_prior("tN(4,0.5)"), cfg)
+    assert sorted(set(h.tolist())) == [3, 4, 5]  # h = 2 and 6 hold under 1% of the prior
+    assert mass[h == 4].sum() > mass[h == 3].sum()
+    h, _ = member_horizons(parse_prior("U(1,6)"), LearnerConfig(horizons="quantiles"))
+    assert sorted(set(h.tolist())) == [1, 2, 3, 5, 6]  # the paper's sampling can miss 4
+
+
+def test_posterior_is_bayes_rule_over_horizon_groups():
+    # Two horizons, two replicates each; replicates of h = 2 explain the data better.
+    log_lik = np.array([-10.0, -12.0, -5.0, -5.0])
+    prior = np.array([0.4, 0.4, 0.1, 0.1])
+    labels, post = group_posterior(log_lik, prior, np.array([1, 1, 2, 2]))
+    lik1 = 0.8 * np.mean(np.exp([-10.0, -12.0]))
+    lik2 = 0.2 * np.exp(-5.0)
+    np.testing.assert_allclose(post, [lik1, lik2] / (lik1 + lik2))
+    probs = np.full((4, 1), 0.5)
+    w = member_weights(probs, np.ones(1), np.zeros(1), "posterior", 1.0, prior, np.array([1, 1, 2, 2]))
+    np.testing.assert_allclose(w, [0.4, 0.4, 0.1, 0.1])  # equal likelihoods: the prior, per replicate
