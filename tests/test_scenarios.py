@@ -25,8 +25,8 @@ def test_bundled_scenarios_are_package_data():
     root = scenarios_root()
     assert root.parent.name == "data" and root.parent.parent.name == "av_clpf"
     assert bundled("box-pushing") == ["test1", "test2", "test3", "train", "unavoidable"]
-    assert bundled("av") == ["bottleneck", "test1", "test2", "test3", "train"]
-    assert {"smoke", "paper", "beyond"} <= set(bundled("sweeps"))
+    assert bundled("av") == ["bottleneck", "test1", "test2", "test3", "train", "transfer-test", "transfer-train"]
+    assert {"smoke", "paper", "beyond", "budget"} <= set(bundled("sweeps"))
     assert resolve_sweep("smoke") == root / "sweeps" / "smoke.toml"
     with pytest.raises(InputError, match="unknown sweep 'nope'"):
         resolve_sweep("nope")
