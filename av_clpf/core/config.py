@@ -57,9 +57,10 @@ class LearnerConfig:
     """Weight of the ordering term beside L_f (eq. 10)."""
     ordering_margin: float = 0.0
     """Margin of the ``hinge`` ordering term [expected violations]."""
-    observer_eps: float = 0.1
-    """eps of the corrupted observer (eq. 3) under which CV^h (eq. 8) is computed: the learner's
-    belief of how well the human foresees the agent; 0 uses pi_i alone (eq. 8 as written)."""
+    observer_eps: float = 0.0
+    """eps of a corrupted observer (eq. 3) under which CV^h (eq. 8) is computed, the learner's
+    belief of how well the human foresees the agent; 0 follows pi_i alone (eq. 8 as written).
+    The human's own 0.1 gave no better C (docs/learning.md) at 3-5x the cost [probability]."""
     occupancy_floor: float = 1e-3
     """Pair occupancies of W_h (eq. 8) below this are dropped; each changes a CV by at most its
     own weight [expected visits]."""
