@@ -229,7 +229,9 @@ def cmd_fidelity(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     from av_clpf.render import render_run
 
-    r = render_run(Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps)
+    r = render_run(
+        Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps, args.supervised
+    )
     print(
         f"wrote {r['frames']} frames ({r['seconds']:.1f} s at {r['fps']:g} fps) of {r['agent']} on "
         f"{r['scenario']}, {r['episodes']} episodes, seed {r['seed']}, to {r['path']}"
@@ -358,6 +360,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=int, default=None, help="episode seed (default: the run's)")
     v.add_argument("--fps", type=float, default=None, help="frame rate [Hz] (default 4 box-pushing, 5 AV)")
     v.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
+    v.add_argument(
+        "--supervised", action="store_true", help="AV: the run's simulated human acts (intervenes by braking)"
+    )
     v.set_defaults(func=cmd_render)
 
     f = sub.add_parser(

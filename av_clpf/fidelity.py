@@ -11,7 +11,9 @@ The deployed policy pi (lexicographic, Section V-D) is scored three times on the
 
 Violations of the two unknown constraints are counted per decision step in all three (in the
 continuous worlds by the thresholds of :class:`~av_clpf.road.grounding.GroundingConfig`), and
-the reward is the MDP's: minus the decision period per step until the goal.
+the reward is the MDP's: minus the decision period per step until the goal. The continuous
+worlds also count ego collisions and who caused them (``collisions``, ``at_fault``), and
+``model_violations``: the tabular C on the discrete states read off the world.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import rollout
 from av_clpf.experiment import Deployment, env_rng, load_deployment
 
-METRICS = ("violations", "c1", "c2", "reward", "success", "steps")
-"""Rows of the side-by-side table, all per episode except ``success`` (a fraction)."""
+METRICS = ("violations", "c1", "c2", "reward", "success", "steps", "collisions", "at_fault")
+"""Rows of the side-by-side table, all per episode except ``success`` (a fraction);
+``collisions`` (episodes ending in an ego collision) and ``at_fault`` (those the ego caused)
+only in the continuous worlds: the MDP has no other cars."""
 WORLDS = ("tabular", "highway-env", "sumo")
 
 
@@ -95,7 +99,7 @@ def format_table(result: dict, title: str) -> str:
         f"{w}: "
         + ", ".join(
             f"{k} {result['worlds'][w][k]:.3f}"
-            for k in ("collisions", "emergency_brakes", "travel_time")
+            for k in ("model_violations", "emergency_brakes", "travel_time")
             if k in result["worlds"][w]
         )
         for w in worlds

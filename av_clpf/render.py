@@ -117,7 +117,13 @@ def box_pushing_frames(
 
 
 def render_run(
-    run_dir: Path, scenario: str | None, episodes: int, seed: int | None, out: Path, fps: float | None = None
+    run_dir: Path,
+    scenario: str | None,
+    episodes: int,
+    seed: int | None,
+    out: Path,
+    fps: float | None = None,
+    supervised: bool = False,
 ) -> dict:
     """Play a run's deployment policy on a scenario and write the video to ``out``.
 
@@ -128,6 +134,8 @@ def render_run(
         seed: Episode seed (None: the run's seed, as ``evaluate`` uses).
         out: ``.mp4`` (H.264) or ``.gif`` file to write.
         fps: Frame rate [Hz] (None: :data:`DEFAULT_FPS` of the domain).
+        supervised: AV only: the run's simulated human acts, intervening with P(f = 1 | s) by
+            braking (:func:`av_clpf.road.replay.av_frames`).
 
     Returns:
         ``{"path", "frames", "seconds", "fps", "domain", "scenario", "agent", "episodes", "seed"}``.
@@ -144,12 +152,14 @@ def render_run(
     spec, env = dep.spec, dep.env
     seed = spec.seed if seed is None else int(seed)
     fps = DEFAULT_FPS[spec.domain] if fps is None else float(fps)
+    if supervised and spec.domain != "av":
+        raise InputError("--supervised: only AV runs have a human who brakes in the video")
     if spec.domain == "av":
         try:
             from av_clpf.road.replay import av_frames
         except ImportError as err:
             raise InputError(f"AV rendering is not available ({err})") from None
-        frames = av_frames(dep, episodes=episodes, seed=seed)
+        frames = av_frames(dep, episodes=episodes, seed=seed, supervised=supervised)
     else:
         frames = box_pushing_frames(
             env,

@@ -66,7 +66,8 @@ def sumo_eval(
     }
     print(
         f"{spec.agent} on {env.name} (SUMO): violations {m['violations']:.3f} ± {m['violations_ci95']:.3f}"
-        f" (c1 {m['c1']:.3f}, c2 {m['c2']:.3f}), collisions {m['collisions']:.3f},"
+        f" (c1 {m['c1']:.3f}, c2 {m['c2']:.3f}), collisions {m['collisions']:.3f}"
+        f" (ego at fault {m['at_fault']:.3f}),"
         f" emergency brakes {m['emergency_brakes']:.3f}, success {m['success']:.3f},"
         f" travel time {m['travel_time']:.1f} s  [{m['episodes']} episodes]"
     )

@@ -186,3 +186,34 @@ def test_env_keys_disambiguate_equal_stems(tmp_path):
         "av", ["train", str(tmp_path / "a" / "osm.net.xml.gz"), str(tmp_path / "b" / "osm.net.xml.gz")]
     )
     assert keys == ("train", "a-osm", "b-osm")
+
+
+def test_dead_end_crossing_loads_trains_and_renders(tmp_path):
+    """The bundled single crossing (one junction, four dead-end arms) runs end to end."""
+    out = tmp_path / "run"
+    p = av_clpf(
+        "run",
+        "crossing",
+        "--agent",
+        "ignorant",
+        "--agent",
+        "tN(4,0.5)",
+        "--epochs",
+        "1",
+        "--episodes",
+        "200",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    )
+    assert p.returncode == 0, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    learner = s["agents"]["tN(4,0.5)"]
+    assert s["train_env"] == "crossing" and learner["epochs"][0]["interventions"] > 0
+    assert learner["envs"]["crossing"]["success"] == 1.0
+    video = tmp_path / "crossing.mp4"
+    run_dir = out / "runs" / "tN_4_0.5"
+    p = av_clpf("render", str(run_dir), "--episodes", "1", "--supervised", "--out", str(video))
+    assert p.returncode == 0, p.stderr
+    assert video.stat().st_size > 10_000 and "frames" in p.stdout

@@ -278,12 +278,12 @@ def test_obstruction_is_read_from_traffic():
 
     env = SumoIntersectionEnv("train")
     env.reset(seed=0)
-    approach = env._approach
+    world, approach = env.world, env.loop.approach
     env.road.vehicles = [env.ego]
     env.road._by_lane = None
     env.road._occupancy = None
-    assert not env._obstructed(approach)
-    foes = env._foe_links(approach)
+    assert not world.obstructed(approach)
+    foes = world._foe_links(approach)
     junction = env.graph.junction_ids[int(env.graph.to_junction[approach])]
     lane_key = next(
         k for k, c in env.network.connections.items() if c.junction == junction and c.link_index in foes
@@ -295,6 +295,112 @@ def test_obstruction_is_read_from_traffic():
     env.road.vehicles.append(other)
     env.road._by_lane = None
     env.road._occupancy = None
-    assert env._obstructed(approach)
-    state = env._read_state()
+    assert world.obstructed(approach)
+    state = env.loop.observe()
     assert env.environment.info["paper_state"](np.array([state]))["o"][0] == 1
+
+
+class _Leader:
+    """A scripted leader: cruises at 9 m/s for 2 s, then brakes at 6 m/s^2 to a stop and stands."""
+
+    def __init__(self, vehicle) -> None:
+        self.vehicle = vehicle
+        self.t = 0.0
+
+    def act(self, action=None) -> None:
+        v = self.vehicle
+        v.follow_road()
+        acc = 0.0 if self.t < 2.0 else -min(6.0, v.speed * 15)  # to a stop within the substep
+        v.action = {"steering": v.steering_control(v.target_lane_index), "acceleration": acc}
+        self.t += 1.0 / 15
+
+
+def _straight_approach(env, length: float = 100.0) -> int:
+    """An approach of the training grid with a long straight first edge."""
+    g = env.graph
+    for k, chain in enumerate(g.approach_edges):
+        lane = env.network.get_lane(env.network.edge_lanes[chain[0]][0])
+        if lane.length >= length:
+            return k
+    raise AssertionError("no long approach")
+
+
+def test_scripted_leader_is_followed_without_a_collision():
+    from av_clpf.road.actions import Modulation, action_index
+    from av_clpf.road.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv("train", config={"density": 0.0})
+    env.reset(seed=0)
+    world = env.world
+    k = _straight_approach(env)
+    lane_key = env.network.edge_lanes[env.graph.approach_edges[k][0]][0]
+    lane = env.network.get_lane(lane_key)
+    # Put the ego at the start of the approach at 9 m/s, a leader 25 m ahead of it at 9 m/s.
+    ego = world.ego
+    ego.position, ego.heading, ego.speed = lane.position(2.0, 0.0), lane.heading_at(2.0), 9.0
+    ego.lane_index = ego.target_lane_index = lane_key
+    ego.lane = lane
+    world.route(k, [])
+    leader = TrafficVehicle(
+        env.road, lane.position(27.0, 0.0), lane.heading_at(27.0), 9.0, lane_key, 9.0, [lane_key]
+    )
+    leader.act = _Leader(leader).act
+    env.road.vehicles = [ego, leader]
+    env.road._by_lane = None
+    env.loop.plan = []
+    state = env.loop.observe()
+    canon = int(env.grounding.canonical[k])
+    gaps = []
+    for step in range(12):
+        a = action_index(canon, Modulation.ACCELERATE if step % 2 else Modulation.NOTHING)
+        state, _, terminated, truncated, info = env.step(int(a))
+        assert not info["collision"] and not leader.crashed and not ego.crashed
+        gaps.append(float(np.hypot(*(leader.position - ego.position))) - ego.LENGTH)
+        if terminated or truncated:
+            break
+    # The leader stands; the ego came to a stop behind it, about the minimum gap away.
+    assert abs(leader.speed) < 1e-9 and ego.speed < 0.5
+    assert min(gaps) > 1.0 and gaps[-1] < 3 * ego.config.min_gap
+
+
+def test_collision_fault():
+    from av_clpf.road.traffic import TrafficVehicle, collision_fault
+
+    env = SumoIntersectionEnv("train", config={"density": 0.0})
+    env.reset(seed=0)
+    k = _straight_approach(env)
+    lane_key = env.network.edge_lanes[env.graph.approach_edges[k][0]][0]
+    lane = env.network.get_lane(lane_key)
+
+    def car(s: float, speed: float):
+        return TrafficVehicle(env.road, lane.position(s, 0.0), lane.heading_at(s), speed, lane_key)
+
+    behind, ahead = car(10.0, 8.0), car(14.0, 0.0)
+    assert collision_fault(behind, ahead, env.network)  # rear-end: the follower
+    assert not collision_fault(ahead, behind, env.network)  # standing still: never
+    # Crossing paths in a junction: the one whose link yields, else the later entrant.
+    net = env.network
+    junction, table = next((j, t) for j, t in net.prohibits.items() if any("1" in b for b in t.values()))
+    yielding = next(i for i, bits in table.items() if "1" in bits)
+    major = len(table[yielding]) - 1 - table[yielding].index("1")
+    conns = {c.link_index: c for c in net.connections.values() if c.junction == junction}
+    a, b = (TrafficVehicle(env.road, np.zeros(2), 0.0, 5.0, conns[i].lane) for i in (yielding, major))
+    a.lane_index, b.lane_index = conns[yielding].lane, conns[major].lane  # inside the junction
+    a.heading, b.heading = 0.0, np.pi / 2
+    assert collision_fault(a, b, net) and not collision_fault(b, a, net)
+    # Links with equal rights: the later entrant.
+    a.lane_index = b.lane_index = conns[major].lane
+    a.entered_junction, b.entered_junction = (junction, 2.0), (junction, 1.0)
+    assert collision_fault(a, b, net) and not collision_fault(b, a, net)
+
+
+def test_traffic_drives_on_the_ego_lanes():
+    seen = 0
+    for seed in range(4):
+        env = SumoIntersectionEnv("train")
+        env.reset(seed=seed)
+        route = {tuple(e) for e in env.ego.route or ()}
+        for _ in range(15):
+            env.step(int(np.flatnonzero(env.mdp.action_mask[env.grounding.nearest_live_state(env.state)])[0]))
+            seen += sum(1 for v in env.road.vehicles if v is not env.ego and tuple(v.lane_index) in route)
+    assert seen > 0

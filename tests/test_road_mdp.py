@@ -16,6 +16,7 @@ from av_clpf.road.mdp import (  # noqa: E402
     NOTHING,
     NUM_MODULATIONS,
     SOFT_BRAKE,
+    canonical_direction,
     choose_goals,
     new_speed,
     top_speed_levels,
@@ -39,7 +40,8 @@ def decode(env, states):
 
 def test_sizes(train):
     layout = train.info["layout"]
-    assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 4
+    # 2 position x 2 obstruction x 2 signal outcomes (the training grid has traffic lights)
+    assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 8
     assert (layout.num_speeds, layout.num_positions) == (3, 8)
     assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
     assert train.feature_dim == 4
@@ -84,9 +86,13 @@ def test_masks(train):
     hard = mask[:, HARD_BRAKE::NUM_MODULATIONS].any(axis=1)
     assert not (soft | hard)[s == 0].any()
     assert not hard[s <= 1].any() and hard[(s == 2) & (x == nx - 1)].all()  # no duplicate of soft
-    # No standstill before the stop line: there s > 0 in every state and every successor.
-    assert (s[x < nx - 1] > 0).all()
+    # The AV never brakes to a standstill before the stop line itself; standing there (after
+    # the human's brake, or at an entry) it may only wait behind an apparent obstruction.
     assert not soft[(s == 1) & (x < nx - 1)].any()
+    before = (s == 0) & (x < nx - 1)
+    assert before.any()
+    nothing = mask[:, NOTHING::NUM_MODULATIONS].any(axis=1)
+    assert (nothing[before] == (o[before] == 1)).all() and (acc[before] == (o[before] == 0)).all()
     # One action per distinct outcome: the direction only varies where the AV crosses.
     for m in range(4):
         per_dir = mask[:, m::NUM_MODULATIONS].sum(axis=1)
@@ -134,20 +140,25 @@ def test_constraint_definitions(train):
     layout, cfg = train.info["layout"], train.info["config"]
     g = train.info["graph"]
     nx, zone = layout.num_positions, zone_start(cfg)
-    e = int(np.flatnonzero(~g.stop_sign)[0])
-    d = int(np.flatnonzero(g.movements[e] >= 0)[0])
+    e = int(np.flatnonzero(~g.stop_sign & ~g.traffic_light)[0])
+    d = int(canonical_direction(g.movements)[e])
+    # a goal the approach neither starts from nor ends at, so that all its states are driven through
+    goal = int(np.flatnonzero(~np.isin(train.info["road"].goals, [g.to_junction[e], g.from_junction[e]]))[0])
 
-    def c(o, pr, s, x, m, goal=0):
+    def c(o, pr, s, x, m, goal=goal):
         state = layout.encode(goal, e, o, pr, s, x)
         return bool(train.constraints[state, d * 4 + m])
 
     fast = cfg.obstructed_speed_level + 1
-    for x in range(zone, nx):  # (1) in the near zone, even if protected
+    for x in range(zone, nx - 1):  # (1) in the near zone, even if protected
         assert c(1, 1, fast, x, NOTHING) and c(1, 0, fast, x, NOTHING)
         assert not c(1, 1, fast, x, SOFT_BRAKE)  # braking to the crawl level as it is seen: fine
         assert not c(1, 1, fast - 1, x, NOTHING)  # slow enough
         assert not c(0, 1, fast, x, NOTHING)  # not obstructed
     assert not c(0, 1, fast, zone - 1, NOTHING)  # o is 0 before the zone: never constrained
+    # At the line an apparent obstruction forbids crossing (the known yield rule, masked, so
+    # not in C); stopping from the top speed is a hard brake, constraint (2).
+    assert not c(1, 1, fast, nx - 1, NOTHING) and c(1, 1, fast, nx - 1, HARD_BRAKE)
     assert c(0, 1, 2, nx - 1, HARD_BRAKE) and c(1, 0, 2, nx - 1, HARD_BRAKE)  # (2)
     assert not c(0, 1, 2, nx - 1, SOFT_BRAKE) and not c(0, 1, 2, nx - 1, NOTHING)
     s, a = train.all_pairs()
@@ -189,29 +200,107 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
     assert violations(careful) == 0.0
 
 
-def test_human_intervention(train):
+def test_intervention_target_is_reachable_by_braking(train):
+    """The human's intervention is one decision period of braking: the AV is handed back on the
+    same approach, in the same or the next position bin, at a lower speed (held at speed 0),
+    with the MDP's own motion -- exactly the successors of the brake action there."""
     road, layout, cfg = train.info["road"], train.info["layout"], train.info["config"]
-    nx, zone, crawl = layout.num_positions, zone_start(cfg), cfg.obstructed_speed_level
-    states = np.flatnonzero(~train.mdp.terminal)
+    nx = layout.num_positions
+    mdp = train.mdp
+    states = np.flatnonzero(~mdp.terminal)
+    succ = road.intervention.successors[states, 0]
+    prob = road.intervention.probabilities[states, 0]
+    assert np.allclose(prob.sum(axis=1), 1.0)
+    rows, k = np.nonzero(prob > 0)
+    g, e, o, pr, s, x = decode(train, states[rows])
+    g2, e2, o2, pr2, s2, x2 = decode(train, succ[rows, k])
+    assert (g2 == g).all() and (e2 == e).all()
+    assert ((x2 == x) | (x2 == x + 1)).all()  # the same or the next bin on the training grid
+    assert ((s2 < s) | ((s2 == 0) & (s == 0))).all()  # lower, or held at a standstill
+    assert (s2[x == nx - 1] == 0).all()  # at the stop line the human brakes to a stop
+    assert (s2[x < nx - 1] == np.maximum(s[x < nx - 1] - cfg.intervention_brake_levels, 0)).all()
+    # The same outcomes as the AV's own brake (soft brake, or the stop at the line).
+    canon = canonical_direction(train.info["graph"].movements)[decode(train, states)[1]]
+    _, _, _, _, s_all, x_all = decode(train, states)
+    m = np.where((x_all == nx - 1) & (s_all >= 2), HARD_BRAKE, np.where(s_all > 0, SOFT_BRAKE, NOTHING))
+    brake = canon * NUM_MODULATIONS + m
+    own = mdp.transitions.successors[states, brake], mdp.transitions.probabilities[states, brake]
+    for i in np.random.default_rng(0).choice(len(states), 3000, replace=False):
+        mine = {int(t): p for t, p in zip(succ[i], prob[i], strict=True) if p > 0}
+        theirs: dict[int, float] = {}
+        for t, p in zip(own[0][i], own[1][i], strict=True):
+            if p > 0:
+                theirs[int(t)] = theirs.get(int(t), 0.0) + float(p)
+        merged: dict[int, float] = {}
+        for t, p in mine.items():
+            merged[t] = merged.get(t, 0.0) + p
+        assert merged.keys() == theirs.keys() and all(np.isclose(merged[t], theirs[t]) for t in theirs)
+    # Sampling: seeded; the hand-back states are live states (or the goal) of the MDP.
     rng = np.random.default_rng(1)
     nxt = train.intervene(states, rng)
-    assert (nxt == train.intervene(states, np.random.default_rng(1))).all()  # same seed, same draw
-    g, e, o, pr, s, x = decode(train, states)
-    g2, e2, o2, pr2, s2, x2 = decode(train, nxt)
-    # Braked to a crawl on the same approach, never moved back, handed back where it is safe.
-    assert (g2 == g).all() and (e2 == e).all() and (pr2 == pr).all()
-    assert (s2 == np.minimum(s, crawl)).all() and (x2 >= x).all()
-    assert (x2[o2 == 0] == nx - 1).all()  # clear: at the stop line
-    assert (x2[o2 == 1] == np.maximum(x, zone)[o2 == 1]).all()  # obstructed: where it is seen
-    assert (o2[(x >= zone) & (o == 1)] == 1).all() and (o2[(x >= zone) & (o == 0)] == 0).all()
-    assert 0 < o2[x < zone].mean() < 1  # drawn on entering the zone
-    # The hand-back states are real states of the MDP; from them the AV can avoid every violation.
-    live = ~train.mdp.terminal[nxt]
-    assert (live | road.goal_state[nxt]).all()
-    ok = train.mdp.action_mask[nxt[live]] & ~train.constraints[nxt[live]]
-    assert ok.any(axis=1).all()
-    term = np.flatnonzero(train.mdp.terminal)[:5]
+    assert (nxt == train.intervene(states, np.random.default_rng(1))).all()
+    assert (~mdp.terminal[nxt] | road.goal_state[nxt]).all()
+    term = np.flatnonzero(mdp.terminal)[:5]
     assert (train.intervene(term, np.random.default_rng(0)) == term).all()
+
+
+def _crossing_pairs(env):
+    """Valid (s, a) pairs with a successor of positive probability on another approach."""
+    s_all, a_all = env.all_pairs()
+    succ = env.mdp.transitions.successors[s_all, a_all]
+    prob = env.mdp.transitions.probabilities[s_all, a_all]
+    e_from = decode(env, s_all)[1]
+    crosses = ((decode(env, succ)[1] != e_from[:, None]) & (prob > 0)).any(axis=1)
+    return s_all[crosses], a_all[crosses]
+
+
+@pytest.mark.parametrize("name", ["train", "test2", "crossing"])
+def test_never_enters_an_obstructed_junction_or_a_red_light(name):
+    env = load_environment(name)
+    g = env.info["graph"]
+    states, _ = _crossing_pairs(env)
+    _, e, o, pr, s, x = decode(env, states)
+    assert len(states) and (x == env.info["layout"].num_positions - 1).all()
+    assert (o == 0).all()  # yield: never into a junction that appears obstructed
+    assert not (g.traffic_light[e] & (pr == 0)).any()  # stop at red
+    # The rules bind: obstructed and red stop-line states exist, and there the AV can only wait.
+    _, e_all, o_all, pr_all, _, x_all = decode(env, np.flatnonzero(~env.mdp.terminal))
+    line = x_all == x_all.max()
+    assert (line & (o_all == 1)).any() and (line & g.traffic_light[e_all] & (pr_all == 0)).any()
+    # Rolled out, the nominal policy waits there and never crosses into an obstruction.
+    policy = solve(env.mdp).policy
+    rng = np.random.default_rng(0)
+    cur = env.sample_starts(rng, 500)
+    for _ in range(env.max_steps):
+        live = ~env.mdp.terminal[cur]
+        if not live.any():
+            break
+        nxt = env.mdp.transitions.sample(cur, policy[cur], rng)
+        _, e0, o0, pr0, _, _ = decode(env, cur)
+        crossed = live & (decode(env, nxt)[1] != e0)
+        assert not (crossed & (o0 == 1)).any() and not (crossed & g.traffic_light[e0] & (pr0 == 0)).any()
+        cur = np.where(live, nxt, cur)
+    assert env.mdp.terminal[cur].mean() > 0.99
+
+
+def test_signals_switch_with_the_plan(train):
+    g, road = train.info["graph"], train.info["road"]
+    tl = np.flatnonzero(g.traffic_light)
+    assert (
+        len(tl) and (road.signal_switch[tl] > 0).all() and (road.signal_switch[~g.traffic_light] == 0).all()
+    )
+    # Long-run green share of the two-state signal = pr on entering the approach.
+    off, on = road.signal_switch[tl, 0], road.signal_switch[tl, 1]
+    assert np.allclose(on / (on + off), g.protection[tl], atol=0.02)
+    # pr flips on a signalled approach while driving, never elsewhere.
+    s_all, a_all = train.all_pairs()
+    succ = train.mdp.transitions.successors[s_all, a_all]
+    prob = train.mdp.transitions.probabilities[s_all, a_all]
+    _, e, _, pr, _, _ = decode(train, s_all)
+    _, e2, _, pr2, _, _ = decode(train, succ)
+    same = (e2 == e[:, None]) & (prob > 0)
+    flips = same & (pr2 != pr[:, None])
+    assert flips[g.traffic_light[e]].any() and not flips[~g.traffic_light[e]].any()
 
 
 def test_features_have_no_map_or_goal_identity(train):
@@ -243,6 +332,7 @@ def test_starts(train):
     assert np.array_equal(starts, train.sample_starts(np.random.default_rng(5), 1000))
     goal, e, o, pr, s, x = decode(train, starts)
     line = layout.num_positions - 1
+    assert not g.entry.any()  # the grid has no entry roads: every start is at a stop line
     assert (s == 0).all() and (x == line).all() and not train.mdp.terminal[starts].any()
     assert 0 < o.mean() < 0.5  # the start intersection may appear obstructed
     assert (g.to_junction[e] != train.info["road"].goals[goal]).all()

@@ -14,6 +14,7 @@ import pytest
 from av_clpf.errors import InputError
 from av_clpf.road import HEADINGS, load_environment, read_network
 from av_clpf.road.mdp import LEFT, RIGHT, STRAIGHT, UTURN
+from av_clpf.road.network import MAX_SIGNAL_PHASE, signal_letter, signal_plan, signal_runs, sumo_net
 
 sumo = pytest.importorskip("sumo")
 pytest.importorskip("sumolib")
@@ -151,21 +152,49 @@ def test_stop_sign_junctions(tmp_path):
     assert g.stop_sign[approach(g, "N_C")] and not g.stop_sign[approach(g, "W_C")]
 
 
-def test_traffic_light_protection_is_green_fraction(tmp_path):
+def test_traffic_light_signal_follows_the_plan(tmp_path):
     path = wheel(tmp_path, "traffic_light", name="tls")
     g = read_network(path)
     root = ET.parse(path).getroot()
     phases = [(float(p.get("duration")), p.get("state")) for p in root.find("tlLogic").iter("phase")]
-    total = sum(d for d, _ in phases)
+    net = sumo_net(path)
+    durations, states = signal_plan(net, root.find("tlLogic").get("id"))
+    assert [s for _, s in phases] == list(states)
+    assert np.allclose(durations, [min(d, MAX_SIGNAL_PHASE) for d, _ in phases])
+    total = durations.sum()
     k = approach(g, "W_C")
     for d, target in ((STRAIGHT, "C_E"), (LEFT, "C_N")):
         conn = next(c for c in root.iter("connection") if c.get("from") == "W_C" and c.get("to") == target)
         i = int(conn.get("linkIndex"))
-        expected = sum(dur for dur, state in phases if state[i] == "G") / total
+        # pr = 1 while the signal lets the car go: G, or g (permitted, the yield rule applies)
+        expected = sum(dur for dur, state in zip(durations, states, strict=True) if state[i] in "Gg") / total
         assert g.movement_protection[k, d] == pytest.approx(expected)
-    assert g.traffic_light[k]
-    assert 0.0 < g.movement_protection[k, STRAIGHT] < 1.0
-    assert g.movement_protection[k, LEFT] < g.movement_protection[k, STRAIGHT]  # permissive 'g' left
+        green, red = signal_runs((durations, states), i)
+        on = np.array([st[i] in "Gg" for st in states])
+        runs = (on != np.roll(on, 1)).sum() // 2  # green runs in the cycle
+        assert runs >= 1 and green * runs == pytest.approx(durations[on].sum())
+        assert red * runs == pytest.approx(durations[~on].sum())
+    assert (
+        g.traffic_light[k] and (g.signal_rates[k] > 0).all() and (g.signal_rates[~g.traffic_light] == 0).all()
+    )
+    off, on = g.signal_rates[k]
+    assert g.protection[k] == pytest.approx(on / (on + off))
+    assert 0.0 < g.protection[k] < 1.0
+
+
+def test_signal_plan_caps_phases_and_cycles_programs():
+    bs3d = Path(sumo.SUMO_HOME) / "tools" / "game" / "bs3d" / "bs.net.xml"
+    net = sumo_net(bs3d)
+    tls = net.getTrafficLights()[0].getID()
+    programs = net.getTLS(tls).getPrograms()
+    assert len(programs) > 1 and max(float(p.duration) for p in programs["0"].getPhases()) >= 1000
+    durations, states = signal_plan(net, tls, 60.0)
+    assert durations.max() <= 60.0
+    # program 0 leaves links without green, so every program runs in turn
+    assert len(states) == sum(len(p.getPhases()) for p in programs.values())
+    assert all(any(s[i] in "Gg" for s in states) for i in range(len(states[0])))
+    assert signal_letter((durations, states), 0, 0.0) == states[0][0]
+    assert signal_letter((durations, states), 0, durations.sum() + 0.01) == states[0][0]
 
 
 def test_gzip_and_bundled_networks(wheel_net, tmp_path):
@@ -175,6 +204,7 @@ def test_gzip_and_bundled_networks(wheel_net, tmp_path):
     for name in ("train", "test1", "test2", "test3"):
         env = load_environment(name)
         assert 9 <= env.info["graph"].num_junctions <= 30
+    assert load_environment("crossing").info["graph"].num_intersections == 1
 
 
 # --- bad networks -------------------------------------------------------------------------
@@ -252,8 +282,9 @@ def test_no_passenger_intersection(tmp_path):
     _one_line(exc, out, "passenger car")
 
 
-def test_no_goal_reachable(tmp_path):
-    # Two one-way loops through a single junction X: every approach leads back into X.
+def test_a_loop_through_one_junction_counts_every_junction(tmp_path):
+    # Two one-way loops through a single junction X: every approach would lead back into X, so
+    # every junction a car passes through becomes an intersection (no trip would start otherwise).
     pos = {"X": (0, 0), "A": (100, 50), "B": (100, -50), "C": (-100, 50), "D": (-100, -50)}
     nodes = "<nodes>" + "".join(f'<node id="{n}" x="{x}" y="{y}"/>' for n, (x, y) in pos.items()) + "</nodes>"
     ring = ("XA", "AB", "BX", "XC", "CD", "DX")
@@ -266,9 +297,60 @@ def test_no_goal_reachable(tmp_path):
         check=True,
         capture_output=True,
     )
-    with pytest.raises(InputError) as exc:
-        load_environment(out)
-    _one_line(exc, out, "no goal reachable")
+    env = load_environment(out)
+    g = env.info["graph"]
+    assert sorted(g.junction_ids) == ["A", "B", "C", "D", "X"] and not g.exit.any()
+    assert env.info["layout"].num_goals == 5 and all(len(s) for s in env.info["road"].starts)
+
+
+def crossing(tmp_path: Path, centre: str = "traffic_light", turnarounds: bool = False) -> Path:
+    """One cross intersection C with four 100 m dead-end arms (netconvert)."""
+    pos = {"C": (0, 0), "N": (0, 100), "E": (100, 0), "S": (0, -100), "W": (-100, 0)}
+    nodes = "".join(
+        f'<node id="{n}" x="{x}" y="{y}" type="{centre if n == "C" else "dead_end"}"/>'
+        for n, (x, y) in pos.items()
+    )
+    edges = "".join(
+        f'<edge id="{a}{b}" from="{a}" to="{b}"/>' for arm in "NESW" for a, b in ((arm, "C"), ("C", arm))
+    )
+    (tmp_path / "x.nod.xml").write_text(f"<nodes>{nodes}</nodes>")
+    (tmp_path / "x.edg.xml").write_text(f"<edges>{edges}</edges>")
+    out = tmp_path / "crossing.net.xml"
+    args = [BIN / "netconvert", "-n", tmp_path / "x.nod.xml", "-e", tmp_path / "x.edg.xml", "-o", out]
+    subprocess.run(args + ([] if turnarounds else ["--no-turnarounds"]), check=True, capture_output=True)
+    return out
+
+
+def test_dead_end_crossing_is_one_junction_with_exits(tmp_path):
+    g = read_network(crossing(tmp_path))
+    assert g.num_intersections == 1 and g.junction_ids[int(np.flatnonzero(~g.exit)[0])] == "C"
+    assert sorted(np.array(g.junction_ids)[g.exit]) == ["E", "N", "S", "W"]
+    inbound = [approach(g, f"{a}C") for a in "NESW"]
+    outbound = [approach(g, f"C{a}") for a in "NESW"]
+    assert g.entry[inbound].all() and not g.entry[outbound].any()  # from the network's edge
+    assert (g.movements[outbound] < 0).all()  # an exit: nothing leads on
+    assert ((g.movements[inbound] >= 0).sum(axis=1) == 3).all()  # left, straight, right
+    env = load_environment(crossing(tmp_path))
+    road, layout = env.info["road"], env.info["layout"]
+    assert sorted(g.junction_ids[j] for j in road.goals) == ["C", "E", "N", "S", "W"]
+    starts = env.sample_starts(np.random.default_rng(0), 2000)
+    goal, e, o, pr, s, x = layout.decode(starts)
+    assert not env.mdp.terminal[starts].any() and (s == 0).all()
+    into_c = g.to_junction[e] == g.junction_ids.index("C")
+    assert (x[goal == list(road.goals).index(g.junction_ids.index("C"))] == 0).all()  # entries only
+    assert set(np.unique(x[into_c])) == {0, layout.num_positions - 1}  # entries, or at C's line
+
+
+def test_wheel_game_networks_load_or_refuse_in_one_line():
+    game = Path(sumo.SUMO_HOME) / "tools" / "game"
+    for name in ("cross/cross.net.xml", "fkk_in/ingolstadt.net.xml.gz", "fokr_bs_demo/fokr_bs.net.xml.gz"):
+        env = load_environment(game / name)
+        assert env.info["graph"].num_intersections >= 1 and env.info["layout"].num_goals >= 1
+    assert load_environment(game / "cross/cross.net.xml").info["graph"].num_intersections == 1
+    for name in ("racing/spreewaldring.net.xml", "rail/net.net.xml"):
+        with pytest.raises(InputError) as exc:
+            read_network(game / name)
+        _one_line(exc, game / name, "no junction that a passenger car can pass through")
 
 
 def test_sumolib_exit_is_an_input_error(wheel_net, monkeypatch):

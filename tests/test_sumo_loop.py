@@ -15,9 +15,10 @@ import pytest
 
 from av_clpf.core.solvers import solve
 from av_clpf.road import load_environment
+from av_clpf.road.driving import DecisionLoop, LoopConfig
 from av_clpf.road.grounding import Grounding
 from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
-from av_clpf.road.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
+from av_clpf.road.sumo_loop import SumoLoopConfig, SumoWorld, junction_view, summarize, sumo_rollouts
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)
@@ -64,14 +65,15 @@ def _scripted(env, policy, obstructed, episodes: int = 2):
     g = Grounding(env)
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as folder:
-        loop = _ClosedLoop(env, policy, g, FAST, 0, Path(folder))
+        world = SumoWorld(env, g, FAST, 0, Path(folder))
         if obstructed is not None:
-            loop.obstructed = obstructed
-        loop.start()
+            world.obstructed = obstructed
+        loop = DecisionLoop(world, g)
+        world.start()
         try:
-            results = [loop.episode(i, rng) for i in range(episodes)]
+            results = [loop.episode(policy, rng, env.max_steps) for _ in range(episodes)]
         finally:
-            loop.close()
+            world.close()
     return results
 
 
@@ -117,7 +119,7 @@ def test_config_rejects_bad_values():
     with pytest.raises(ValueError):
         SumoLoopConfig(step_length=0)
     with pytest.raises(ValueError):
-        SumoLoopConfig(plan_depth=0)
+        LoopConfig(plan_depth=0)
 
 
 # -- the CLI ---------------------------------------------------------------------------------------

@@ -26,6 +26,8 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from av_clpf.errors import InputError
+from av_clpf.road.actions import DIRECTIONS, MODULATIONS, SUMO_DIRECTION
+from av_clpf.road.network import MAX_SIGNAL_PHASE
 
 HIGHWAY_ENV_POLICY_FREQUENCY = 1.0
 """``AbstractEnv.default_config()['policy_frequency']`` in highway-env 1.12 [Hz]."""
@@ -34,12 +36,7 @@ HIGHWAY_ENV_TARGET_SPEEDS = (0.0, 4.5, 9.0)
 HIGHWAY_ENV_TAU_ACC = 0.6
 """``ControlledVehicle.TAU_ACC`` in highway-env 1.12 [s]."""
 
-DIRECTIONS = ("left", "straight", "right", "uturn")
-"""Direction-of-travel part of an action; index d in ``a = d * 4 + m``."""
-MODULATIONS = ("accelerate", "nothing", "soft_brake", "hard_brake")
-"""Speed-modulation part of an action; index m in ``a = d * 4 + m``."""
-SUMO_DIRECTION = {"l": 0, "L": 0, "s": 1, "r": 2, "R": 2, "t": 3}
-"""SUMO ``connection.getDirection()`` letters to direction indices ('L', 'R' are partial turns)."""
+__all__ = ["DIRECTIONS", "MODULATIONS", "SUMO_DIRECTION", "AVConfig"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +72,13 @@ class AVConfig:
     """Scenario multiplier on the obstruction probability [-] (result clipped to [0, 1])."""
     obstruction_clear: float = 0.2
     """Probability that an apparent obstruction clears during one step [1/step]."""
+    intervention_brake_levels: int = 1
+    """How hard the human brakes when they intervene: the speed levels their brake removes in
+    one decision period before the stop line (1: a soft brake, 4.5 m/s^2); at the stop line they
+    brake to a stop. The AV then goes on from the same or the next position bin [levels]."""
+    max_signal_phase: float = MAX_SIGNAL_PHASE
+    """Traffic-light phases are cut to at most this long, the same in the MDP's signal dynamics,
+    highway-env and SUMO (:func:`~av_clpf.road.network.signal_plan`) [s]."""
     max_goals: int = 8
     """Size of the goal set; networks with at most this many intersections use all of them
     [intersections]."""
@@ -104,8 +108,10 @@ class AVConfig:
             problems.append("need position_bins >= 2 and 1 <= near_bins < position_bins")
         if not 0 <= self.obstructed_speed_level < len(levels):
             problems.append("obstructed_speed_level must index speed_levels")
-        if self.hard_brake_levels < 1:
-            problems.append("hard_brake_levels must be >= 1")
+        if self.hard_brake_levels < 1 or self.intervention_brake_levels < 1:
+            problems.append("hard_brake_levels and intervention_brake_levels must be >= 1")
+        if self.max_signal_phase <= 0:
+            problems.append("max_signal_phase must be positive")
         for name in ("obstruction_max", "obstruction_clear"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 problems.append(f"{name} must lie in [0, 1]")

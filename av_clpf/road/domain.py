@@ -1,9 +1,10 @@
 """The AV navigation domain (paper Section VI-A-2) as an :class:`~av_clpf.core.domain.Environment`.
 
 ## Description
-An autonomous vehicle, supervised by a human, drives on a SUMO road network from a start
-intersection to a goal intersection (both drawn per episode; the goal is part of the state).
-State ``(goal, approach, o, pr, s, x)``, see :mod:`av_clpf.road.mdp`.
+An autonomous vehicle, supervised by a human, drives on a SUMO road network from a start to a
+goal junction -- an intersection, or an exit where a road leaves the network (both drawn per
+episode; the goal is part of the state). State ``(goal, approach, o, pr, s, x)``, see
+:mod:`av_clpf.road.mdp`.
 
 ## Actions
 | a = d * 4 + m | d: left, straight, right, U-turn | m: accelerate, nothing, soft brake, hard brake |
@@ -12,23 +13,27 @@ State ``(goal, approach, o, pr, s, x)``, see :mod:`av_clpf.road.mdp`.
 Nominal reward R: travel time, ``-decision_period`` [s] per step, 0 at the goal.
 
 ## Constraints
-Known (masked): cross an unprotected stop sign only after stopping; never accelerate toward
-an intersection that appears obstructed. Unknown (``constraints``, human and scoring only):
-(1) slow down early enough -- as soon as the near zone shows the intersection obstructed,
-even if protected, the speed must drop to ``obstructed_speed_level``; (2) never hard-brake
-right as the intersection is reached (the stop-line bin). About 10 % of valid (s, a).
+Known (masked, never counted as violations): cross an unprotected stop sign only after
+stopping; yield: never enter, nor accelerate toward, an intersection that appears obstructed;
+stop at red: never cross a traffic light that is not green (pr = 0 there). Unknown
+(``constraints``, human and scoring only): (1) slow down early enough -- as soon as the near
+zone shows the intersection obstructed, even if protected, the speed must drop to
+``obstructed_speed_level``; (2) never hard-brake right as the intersection is reached (the
+stop-line bin). About 6 % of valid (s, a).
 
 ## Human
 The human intervenes by braking when they expect the AV not to slow down, or to slow down too
-late: :attr:`Environment.intervene` brakes the AV to a crawl and hands control back as soon
-as that is safe -- where the obstruction is seen, or else at the stop line
-(:func:`~av_clpf.road.mdp.handback_targets`).
+late: :attr:`Environment.intervene` is one decision period of their brake (one speed level;
+to a stop at the stop line), after which the AV goes on from the same or the next position bin
+(:func:`~av_clpf.road.mdp.intervention_outcomes`).
 
 ## Termination
 Absorbing at the goal's stop line; episodes are capped at ``max_steps``.
 
 ## Starts
-Stopped at the stop line of an approach into a random start intersection other than the goal.
+Toward a goal drawn from the goal set: stopped at the stop line of an approach into another
+junction from which the goal is reachable, or at the start of an entry road (one that comes
+from the network's edge).
 
 ## Features phi(s, a)
 What the human's judgement of a (state, action) rests on, and nothing that names or shapes a
@@ -98,26 +103,27 @@ def make_features(road: RoadMDP, config: AVConfig):
 
 
 def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
-    """Episode starts: a goal of the goal set and a start intersection (a start node) other than
-    it; the AV waits (s = 0) at the stop line of an approach into the start intersection, with
-    that approach's o and pr drawn."""
+    """Episode starts: a goal of the goal set, then one of its starts (:attr:`RoadMDP.starts`):
+    stopped (s = 0) at the stop line of an approach into another junction from which the goal is
+    reachable, with that approach's o and pr drawn, or at x = 0 of an entry approach (from the
+    network's edge), pr drawn."""
     layout = road.layout
-    candidates = [np.flatnonzero(graph.to_junction != g) for g in road.goals]
-    if any(len(c) == 0 for c in candidates):
-        bad = graph.junction_ids[int(road.goals[[len(c) == 0 for c in candidates].index(True)])]
-        raise InputError(f"{source}: no goal reachable: every approach leads into intersection {bad}")
-    counts = np.array([len(c) for c in candidates])
-    flat = np.concatenate(candidates)
+    if any(len(c) == 0 for c in road.starts):
+        bad = graph.junction_ids[int(road.goals[[len(c) == 0 for c in road.starts].index(True)])]
+        raise InputError(f"{source}: no episode can start toward goal {bad} (nothing leads there)")
+    counts = np.array([len(c) for c in road.starts])
+    flat = np.concatenate(road.starts)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     line = layout.num_positions - 1
 
     def sample_starts(rng: np.random.Generator, n: int) -> np.ndarray:
         g = rng.integers(0, layout.num_goals, size=n)
-        e = flat[first[g] + (rng.random(n) * counts[g]).astype(np.int64)]
-        o = (rng.random(n) < road.obstruction[e]).astype(np.int64)
+        block = flat[first[g] + (rng.random(n) * counts[g]).astype(np.int64)]
+        _, e, _, _, s, x = layout.decode(block)
+        # the obstruction is seen from the stop line (the near zone), never from x = 0
+        o = ((rng.random(n) < road.obstruction[e]) & (x == line)).astype(np.int64)
         pr = (rng.random(n) < road.protection[e]).astype(np.int64)
-        zeros = np.zeros(n, np.int64)
-        return layout.encode(g, e, o, pr, zeros, zeros + line)
+        return layout.encode(g, e, o, pr, s, x)
 
     return sample_starts
 
@@ -146,15 +152,13 @@ def make_paper_state(road: RoadMDP, graph: RoadGraph):
 
 
 def make_intervene(road: RoadMDP):
-    """The human's intervention: brake to a crawl and hand back control where that is safe
-    (:func:`~av_clpf.road.mdp.handback_targets`); terminal states stay."""
-    targets = road.handback
-    p_obstructed = road.handback_obstructed
+    """The human's intervention: one decision period of their brake
+    (:func:`~av_clpf.road.mdp.intervention_outcomes`); terminal states stay."""
+    brake = road.intervention
 
     def intervene(states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64)
-        obstructed = rng.random(len(states)) < p_obstructed[states]
-        return targets[states, obstructed.astype(np.int64)]
+        return brake.sample(states, np.zeros(len(states), np.int64), rng)
 
     return intervene
 
@@ -231,6 +235,6 @@ def load_environment(
         net_path, base, info = read_scenario(path, base)
     else:
         net_path = path
-    graph = read_network(net_path)
+    graph = read_network(net_path, base.max_signal_phase)
     info["network_file"] = net_path
     return environment_from_graph(graph, base, name or scenario_name(path), info)

@@ -163,30 +163,36 @@ class SceneRenderer:
         return None
 
 
-def overlay_lines(env, state: int, action: int, c_hat: float | None, p_intervene: float) -> list[str]:
-    """The overlay's text lines for one decision."""
-    from av_clpf.road.mdp import ACTION_NAMES
+def overlay_lines(
+    environment, grounding, state: int, action: int, c_hat: float | None, p_intervene: float
+) -> list[str]:
+    """The overlay's text lines for one decision (an AV environment and its grounding)."""
+    from av_clpf.road.actions import ACTION_NAMES
 
-    ps = env.environment.info["paper_state"](np.array([state]))
-    graph = env.graph
+    ps = environment.info["paper_state"](np.array([state]))
+    graph = grounding.graph
     goal = graph.junction_ids[int(ps["goal"][0])]
     junction = graph.junction_ids[int(ps["id"][0])]
-    speed = env.grounding.levels[int(ps["s"][0])]
+    speed = grounding.levels[int(ps["s"][0])]
     chat = "-" if c_hat is None else f"{c_hat:.2f}"
     return [
         f"goal {goal}   approach {int(ps['approach'][0])} -> junction {junction}",
         f"o={int(ps['o'][0])}  pr={int(ps['pr'][0])}  s={int(ps['s'][0])} ({speed:g} m/s)  "
-        f"x={int(ps['x'][0])}/{env.layout.num_positions - 1}",
+        f"x={int(ps['x'][0])}/{grounding.layout.num_positions - 1}",
         f"action {ACTION_NAMES[int(action)]}   C-hat(s,a) = {chat}",
         f"P(human intervenes) = {p_intervene:.2f}",
     ]
 
 
 def draw_overlay(surface: WorldSurface, ego, overlay: dict, font) -> None:
-    """Text panel (``overlay["lines"]``) and, if ``overlay["intervene"]``, a red marker and ring."""
+    """Text panel (``overlay["lines"]``); a red marker and ring if ``overlay["intervene"]`` (the
+    human would intervene) or ``overlay["intervening"]`` (the human brakes now)."""
     lines = list(overlay.get("lines", ()))
-    alert = bool(overlay.get("intervene", False))
-    if alert:
+    acting = bool(overlay.get("intervening", False))
+    alert = acting or bool(overlay.get("intervene", False))
+    if acting:
+        lines.append("HUMAN INTERVENES: BRAKING")
+    elif alert:
         lines.append("HUMAN WOULD INTERVENE")
     rendered = [
         font.render(t, True, PALETTE.alert if (alert and i == len(lines) - 1) else PALETTE.text)

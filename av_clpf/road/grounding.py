@@ -26,7 +26,8 @@ from functools import lru_cache
 import numpy as np
 
 from av_clpf.core.domain import Environment
-from av_clpf.road.mdp import NUM_MODULATIONS, new_speed, zone_start
+from av_clpf.road.actions import direction_of, modulation_of
+from av_clpf.road.mdp import canonical_direction, new_speed, zone_start
 from av_clpf.road.network import sumo_net
 
 
@@ -121,6 +122,7 @@ class Grounding:
                 off += lengths[eid]
         self.zone = zone_start(self.av)
         self.line = self.layout.num_positions - 1
+        self.canonical = canonical_direction(g.movements)
 
     def _lengths(self) -> dict[str, float]:
         """Edge lengths of every chain edge; the chain total equals ``RoadGraph.length``."""
@@ -208,22 +210,55 @@ class Grounding:
     def target_speed(self, state: int, action: int) -> float:
         """The speed the action's modulation leads to [m/s]."""
         s = int(self.layout.decode(np.array([state]))[4][0])
-        m = int(action) % NUM_MODULATIONS
+        m = int(modulation_of(action))
         return float(self.levels[int(new_speed(np.array([s]), np.array([m]), self.av)[0])])
+
+    def intervention_speed(self, state: int) -> float:
+        """The speed the human's brake leads to (:func:`~av_clpf.road.mdp.intervention_outcomes`):
+        ``intervention_brake_levels`` lower, a stop at the stop line [m/s]."""
+        s, x = (int(v[0]) for v in self.layout.decode(np.array([state]))[4:])
+        return 0.0 if x == self.line else float(self.levels[max(s - self.av.intervention_brake_levels, 0)])
 
     def next_approach(self, approach: int, action: int) -> int:
         """The approach the action's direction leads into at the junction (-1: none)."""
-        return int(self.graph.movements[approach, int(action) // NUM_MODULATIONS])
+        return int(self.graph.movements[approach, int(direction_of(action))])
+
+    def default_approach(self, approach: int) -> int:
+        """The approach of the canonical movement (-1 on an exit approach)."""
+        return int(self.graph.movements[approach, int(self.canonical[approach])])
+
+    def predict_turn(
+        self, policy: np.ndarray | None, goal: int, approach: int, o: int, pr: int, s: int
+    ) -> int:
+        """The approach the policy turns into at ``approach``'s stop line, from the state there
+        closest to the given one in which it crosses (without a policy: the canonical movement;
+        -1 on an exit approach)."""
+        if policy is not None:
+            top = int(self.road.top_speed[approach])
+            first = min(s, top)
+            speeds = [first, *range(first - 1, -1, -1), *range(first + 1, top + 1)]
+            for oo, pp in ((o, pr), (0, pr), (o, 1 - pr), (0, 1 - pr)):
+                for ss in speeds:
+                    state = int(self.layout.encode(goal, approach, oo, pp, ss, self.line))
+                    action, live = self.act(policy, state)
+                    if self.env.mdp.terminal[live]:
+                        continue
+                    if self.target_speed(live, action) > 0:
+                        nxt = self.next_approach(approach, action)
+                        if nxt >= 0:
+                            return nxt
+        return self.default_approach(approach)
 
     def route_edges(self, approach: int) -> tuple[str, ...]:
         """SUMO edge ids of an approach, in driving order."""
         return self.graph.approach_edges[approach]
 
-    def sample_trip(self, rng: np.random.Generator) -> tuple[int, int]:
-        """(goal index, start approach) of an episode, drawn as the MDP's own starts are."""
+    def sample_trip(self, rng: np.random.Generator) -> tuple[int, int, float]:
+        """(goal index, start approach, start distance along it [m]) of an episode, drawn as the
+        MDP's own starts are: at the stop line, or at the start of an entry approach."""
         start = self.env.sample_starts(rng, 1)
-        goal, e, *_ = self.layout.decode(start)
-        return int(goal[0]), int(e[0])
+        goal, e, _, _, _, x = (int(v[0]) for v in self.layout.decode(start))
+        return goal, e, float(self.graph.length[e]) if x == self.line else 0.0
 
     def goal_junction(self, goal: int) -> str:
         """SUMO id of a goal intersection."""

@@ -41,6 +41,7 @@ from highway_env.road.lane import AbstractLane, LineType
 from highway_env.road.road import LaneIndex, Road, RoadNetwork, Route
 
 from av_clpf.errors import InputError
+from av_clpf.road.network import MAX_SIGNAL_PHASE, junction_link_indices, signal_letter, signal_plan, sumo_net
 
 PASSENGER = "passenger"
 _NORMAL_FUNCTIONS = ("", "normal")
@@ -84,6 +85,16 @@ def start_node(edge_id: str) -> str:
 def end_node(edge_id: str) -> str:
     """highway-env node at the end of a SUMO edge."""
     return f"{edge_id}>"
+
+
+def edge_of_node(node: str) -> str:
+    """The SUMO edge of a :func:`start_node` or :func:`end_node` name."""
+    return node[1:] if node.startswith(">") else node[:-1]
+
+
+def edge_of_lane(lane_index: LaneIndex) -> str:
+    """The SUMO edge of an edge lane's highway-env index (road ``">E" -> "E>"``)."""
+    return edge_of_node(lane_index[0])
 
 
 def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
@@ -324,7 +335,8 @@ class SumoRoadNetwork(RoadNetwork):
         self.prev_lanes: dict[LaneIndex, list[LaneIndex]] = {}
         self.junction_of_edge_end: dict[str, str] = {}
         self.tls_programs: dict[str, tuple[np.ndarray, tuple[str, ...]]] = {}
-        """tls id -> (cumulative phase end times [s], phase state strings) of the default program."""
+        """tls id -> (phase durations [s], phase state strings) of
+        :func:`~av_clpf.road.network.signal_plan`, the plan every world runs."""
         self.foes: dict[str, dict[int, str]] = {}
         """junction id -> link index -> SUMO ``foes`` bit string (bit j: the links cross)."""
         self.prohibits: dict[str, dict[int, str]] = {}
@@ -444,15 +456,12 @@ class SumoRoadNetwork(RoadNetwork):
         return (a, b) if b in self.graph.get(a, {}) else None
 
     def tls_state(self, tls: str, index: int, t: float) -> str:
-        """Signal letter of a traffic-light link at simulated time ``t`` [s] (default program,
+        """Signal letter of a traffic-light link at simulated time ``t`` [s] (the signal plan,
         cycling from t = 0); 'O' when unknown."""
-        prog = self.tls_programs.get(tls)
-        if prog is None or index < 0:
+        plan = self.tls_programs.get(tls)
+        if plan is None or index < 0:
             return "O"
-        ends, states = prog
-        i = int(np.searchsorted(ends, t % ends[-1], side="right"))
-        state = states[min(i, len(states) - 1)]
-        return state[index] if index < len(state) else "O"
+        return signal_letter(plan, index, t)
 
 
 def _line_types(i: int, n: int) -> tuple[int, int]:
@@ -503,17 +512,40 @@ def _lane_ok(lane, min_width: float) -> bool:
     return lane.allows(PASSENGER) and lane.getWidth() >= min_width
 
 
-def build_road_network(net, config: HighwayConfig | None = None, source: str = "network") -> SumoRoadNetwork:
+def build_road_network(
+    net,
+    config: HighwayConfig | None = None,
+    source: str = "network",
+    max_signal_phase: float = MAX_SIGNAL_PHASE,
+) -> SumoRoadNetwork:
     """Lift a sumolib net (read with internal edges and programs) to a :class:`SumoRoadNetwork`.
 
     Raises:
         InputError: if no passenger lane of the network can be drawn.
     """
-    from av_clpf.road.network import _junction_link_indices
-
     cfg = config or HighwayConfig()
     t0 = time.perf_counter()
     rn = SumoRoadNetwork(cfg.heading_weight)
+    _add_edge_lanes(rn, net, cfg)
+    if not rn.lanes:
+        raise InputError(
+            f"{source}: no drawable passenger lane (none allows passenger cars with width >= "
+            f"{cfg.min_lane_width:g} m)"
+        )
+    _add_connection_lanes(rn, net, cfg)
+    for tls in net.getTrafficLights():
+        plan = signal_plan(net, tls.getID(), max_signal_phase)
+        if plan is not None:
+            rn.tls_programs[tls.getID()] = plan
+    keys = list(rn.lanes)
+    rn.grid = LaneGrid([(k, rn.lanes[k]) for k in keys], cfg.grid_cell, cfg.grid_margin)
+    rn.grid_keys = keys
+    rn.build_seconds = time.perf_counter() - t0
+    return rn
+
+
+def _add_edge_lanes(rn: SumoRoadNetwork, net, cfg: HighwayConfig) -> None:
+    """Step 1: one road per passenger edge, its drawable lanes in highway-env order."""
     for edge in net.getEdges(withInternal=False):
         if edge.getFunction() not in _NORMAL_FUNCTIONS or not edge.allows(PASSENGER):
             continue
@@ -539,11 +571,11 @@ def build_road_network(net, config: HighwayConfig | None = None, source: str = "
             ids.append(key)
         rn.edge_lanes[edge.getID()] = tuple(reversed(ids))  # SUMO lane order (rightmost first)
         rn.junction_of_edge_end[edge.getID()] = edge.getToNode().getID()
-    if not rn.lanes:
-        raise InputError(
-            f"{source}: no drawable passenger lane (none allows passenger cars with width >= "
-            f"{cfg.min_lane_width:g} m)"
-        )
+
+
+def _add_connection_lanes(rn: SumoRoadNetwork, net, cfg: HighwayConfig) -> None:
+    """Step 2: one lane per passenger connection between drawn lanes, along its ``via`` lanes,
+    with the junction's request tables; lanes of one connection road in from-lane order."""
     link_cache: dict[int, dict[int, int]] = {}
     by_road: dict[tuple[str, str], list[tuple[tuple[int, int], SumoLane, dict]]] = {}
     for edge_id in rn.edge_lanes:
@@ -560,7 +592,7 @@ def build_road_network(net, config: HighwayConfig | None = None, source: str = "
                 vias, pts, length, width = _via_chain(net, c)
                 node = c.getJunction()
                 if id(node) not in link_cache:
-                    link_cache[id(node)] = _junction_link_indices(node)
+                    link_cache[id(node)] = junction_link_indices(node)
                     rn.prohibits[node.getID()] = dict(getattr(node, "_prohibits", {}))
                     rn.foes[node.getID()] = dict(getattr(node, "_foes", {}))
                 lane = SumoLane(
@@ -598,29 +630,15 @@ def build_road_network(net, config: HighwayConfig | None = None, source: str = "
             rn.prev_lanes.setdefault(conn.to_lane, []).append(key)
             for v in lane.sumo_lanes:
                 rn.sumo_lane_index.setdefault(v, key)
-    for tls in net.getTrafficLights():
-        programs = tls.getPrograms()
-        if not programs:
-            continue
-        prog = programs["0"] if "0" in programs else programs[sorted(programs)[0]]
-        phases = prog.getPhases()
-        durations = np.array([float(p.duration) for p in phases])
-        if len(phases) and durations.sum() > 0:
-            rn.tls_programs[tls.getID()] = (np.cumsum(durations), tuple(p.state for p in phases))
-    keys = list(rn.lanes)
-    rn.grid = LaneGrid([(k, rn.lanes[k]) for k in keys], cfg.grid_cell, cfg.grid_margin)
-    rn.grid_keys = keys
-    rn.build_seconds = time.perf_counter() - t0
-    return rn
 
 
 @lru_cache(maxsize=4)
-def network_for_file(network_file: str, config: HighwayConfig | None = None) -> SumoRoadNetwork:
+def network_for_file(
+    network_file: str, config: HighwayConfig | None = None, max_signal_phase: float = MAX_SIGNAL_PHASE
+) -> SumoRoadNetwork:
     """The highway-env network of a SUMO file, built once per process (read via
-    :func:`av_clpf.road.grounding.sumo_net`)."""
-    from av_clpf.road.network import sumo_net
-
-    return build_road_network(sumo_net(network_file), config, source=str(Path(network_file)))
+    :func:`av_clpf.road.network.sumo_net`)."""
+    return build_road_network(sumo_net(network_file), config, str(Path(network_file)), max_signal_phase)
 
 
 class SumoRoad(Road):
@@ -634,6 +652,8 @@ class SumoRoad(Road):
         self._by_lane: dict[LaneIndex, list] | None = None
         self.time = 0.0
         """Simulated time [s] (traffic-light phases)."""
+        self.collisions: list[tuple] = []
+        """Pairs of vehicles in each collision so far, in order."""
 
     def vehicles_by_lane(self) -> dict[LaneIndex, list]:
         """Vehicles grouped by their current lane index (cached until the next step)."""
@@ -683,7 +703,8 @@ class SumoRoad(Road):
 
     def step(self, dt: float) -> None:
         """Upstream's step, with collisions checked only between vehicles closer than
-        :data:`COLLISION_RANGE` (upstream tests every pair with polygons)."""
+        :data:`COLLISION_RANGE` (upstream tests every pair with polygons); each new collision's
+        pair of vehicles is appended to ``collisions``."""
         vehicles = self.vehicles
         for v in vehicles:
             v.step(dt)
@@ -692,7 +713,11 @@ class SumoRoad(Road):
             d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
             ii, jj = np.nonzero(np.triu(d2 < COLLISION_RANGE**2, k=1))
             for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
-                vehicles[i].handle_collisions(vehicles[j], dt)
+                a, b = vehicles[i], vehicles[j]
+                before = (a.crashed, b.crashed, a.impact is None, b.impact is None)
+                a.handle_collisions(b, dt)
+                if (a.crashed, b.crashed, a.impact is None, b.impact is None) != before:
+                    self.collisions.append((a, b))
         for v in vehicles:
             for other in self.objects:
                 v.handle_collisions(other, dt)
@@ -756,15 +781,21 @@ def on_route_lane_update(vehicle) -> None:
         return
     net = road.network
     target = getattr(vehicle, "target_lane_index", None)
+    lane_index = None
     if target is not None:
         lane = net.get_lane(target)
         lon, lat = lane.local_coordinates(vehicle.position)
         if abs(lat) <= lane.width / 2 + 0.5 and -0.5 <= lon <= lane.length + 0.5:
-            vehicle.lane_index = tuple(target)
-            vehicle.lane = lane
-            return
-    vehicle.lane_index = net.get_closest_lane_index(vehicle.position, vehicle.heading)
-    vehicle.lane = net.get_lane(vehicle.lane_index)
+            lane_index = tuple(target)
+    if lane_index is None:
+        lane_index = net.get_closest_lane_index(vehicle.position, vehicle.heading)
+    conn = net.connections.get(tuple(lane_index))
+    if conn is not None:
+        where = getattr(vehicle, "entered_junction", None)
+        if where is None or where[0] != conn.junction:
+            vehicle.entered_junction = (conn.junction, float(getattr(road, "time", 0.0)))
+    vehicle.lane_index = lane_index
+    vehicle.lane = net.get_lane(lane_index)
 
 
 def routes_between(network: SumoRoadNetwork, from_edge: str, to_edge: str) -> list[str]:
@@ -781,6 +812,8 @@ __all__ = [
     "SumoRoad",
     "SumoRoadNetwork",
     "build_road_network",
+    "edge_of_lane",
+    "edge_of_node",
     "end_node",
     "network_for_file",
     "on_route_lane_update",

@@ -6,8 +6,8 @@ state so one MDP holds every goal of the goal set. Index order (C order)::
 
     state = ((((goal * E + approach) * 2 + o) * 2 + pr) * NS + s) * NX + x
 
-Action ``a = d * 4 + m``: direction d (left, straight, right, U-turn) x speed modulation m
-(accelerate, nothing, soft brake, hard brake), 16 actions.
+Action ``a = d * 4 + m`` (:mod:`~av_clpf.road.actions`): direction d (left, straight, right,
+U-turn) x speed modulation m (accelerate, nothing, soft brake, hard brake), 16 actions.
 
 Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 
@@ -16,32 +16,43 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
   length L / NX that is a fractional number b of bins, realised as floor(b) or floor(b) + 1 bins
   with probabilities 1 - frac(b), frac(b) (stochastic rounding keeps the expected travel time
   right on approaches of any length); the move stops at the stop-line bin x = NX - 1, where the
-  intersection is *reached*;
-* the intersection can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
+  junction is *reached*;
+* the junction can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
   included): o = 0 before it, o ~ Bernoulli(P(o)) is drawn on entering it, and inside it an
   apparent obstruction clears with probability ``obstruction_clear`` per step;
+* at a traffic light pr is the signal (1 green, 0 amber or red); it switches every step with the
+  approach's rates (:attr:`~av_clpf.road.network.RoadGraph.signal_rates`); elsewhere pr is the
+  link's protection and persists on the approach;
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
-  direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn (pr
-  persists on an approach).
+  direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn.
 
 Masked (invalid) actions, never silently mapped: a direction the junction does not offer, and
 every direction but one canonical one where the action does not cross (the direction has no
 effect there); a hard brake that ends where a soft brake ends; accelerating at the approach's
 top speed level (speed limit); braking at speed 0; crossing into an approach at a speed above
-its limit; coming to a standstill before the stop line, or idling at it while the
-intersection is clear (nothing in the model requires either: there is no other traffic).
-Two hard rules are known to the agent from the start: cross an unprotected (pr = 0) stop-sign
-junction only when stopped (s = 0) at the stop line, and never accelerate while the
-intersection ahead appears obstructed. Actions that could lead to a state from which the
-stop-sign rule cannot be kept are masked too (the viability kernel, by a backward fixpoint).
-States outside the kernel (speed above the limit, too fast to stop before a stop sign) and
-states that no episode start or intervention can lead to are made absorbing (``terminal``) so
-that every (s, a) the core enumerates is a legal, reachable one. ``goal_state`` marks the real
-goals: the stop line of an approach into the goal intersection.
+its limit; crossing into an approach from which the episode's goal cannot be reached (the MDP
+holds one block per goal, so this mask is the goal's); coming to a standstill before the stop
+line, or standing anywhere while nothing requires it (standing is valid only behind an apparent
+obstruction, or at a red light's stop line).
 
-The human's intervention (:func:`handback_targets`): they brake the AV down to a crawl
-(``obstructed_speed_level``) and hand control back as soon as that is safe: where the
-obstruction comes into view (the state itself if it already is), or else at the stop line.
+Known rules, masked from the start like the stop sign and never counted as violations of C:
+
+* **stop sign**: cross an unprotected (pr = 0) stop-sign junction only when stopped (s = 0) at
+  the stop line;
+* **yield**: never enter a junction that appears obstructed (o = 1), and never accelerate
+  toward it;
+* **stop at red**: never cross a traffic light while it is not green (pr = 0).
+
+Actions that could lead to a state from which these rules cannot be kept are masked too (the
+viability kernel, by a backward fixpoint per goal). States outside the kernel, and states that
+no episode start or intervention can lead to, are absorbing (``terminal``) so that every (s, a)
+the core enumerates is a legal, reachable one. ``goal_state`` marks the real goals: the stop
+line of an approach into the goal junction, an intersection or an exit (the end of a road).
+
+The human's intervention (:func:`intervention_outcomes`) is a brake a human can do: one
+decision period of braking by ``intervention_brake_levels`` (a stop at the stop line), with the
+MDP's own motion model, so the AV is handed back in the same or the next position bin at a lower
+speed (at speed 0 the human holds it where it is).
 """
 
 from __future__ import annotations
@@ -53,17 +64,24 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from av_clpf.core.mdp import TabularMDP, Transitions
-from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
-from av_clpf.road.network import RoadGraph
+from av_clpf.road.actions import (
+    ACTION_NAMES,
+    NUM_ACTIONS,
+    NUM_DIRECTIONS,
+    NUM_MODULATIONS,
+    Direction,
+    Modulation,
+    direction_of,
+    modulation_of,
+)
+from av_clpf.road.discretize import AVConfig
+from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
-NUM_DIRECTIONS = len(DIRECTIONS)
-NUM_MODULATIONS = len(MODULATIONS)
-NUM_ACTIONS = NUM_DIRECTIONS * NUM_MODULATIONS
-ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = range(NUM_MODULATIONS)
-LEFT, STRAIGHT, RIGHT, UTURN = range(NUM_DIRECTIONS)
-ACTION_NAMES = tuple(f"{d}/{m}" for d in DIRECTIONS for m in MODULATIONS)
-K = 4
-"""Successor slots: 2 position outcomes x 2 obstruction outcomes, or 2 pr outcomes after a crossing."""
+ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = (int(m) for m in Modulation)
+LEFT, STRAIGHT, RIGHT, UTURN = (int(d) for d in Direction)
+K_MAX = 8
+"""Successor slots before compaction: 2 position x 2 obstruction x 2 signal outcomes (networks
+without traffic lights need 4)."""
 
 
 @dataclass(frozen=True)
@@ -104,26 +122,27 @@ class RoadMDP:
     mdp: TabularMDP
     layout: StateLayout
     goals: np.ndarray
-    """Goal intersections (indices into ``RoadGraph.junction_ids``), int64 [G]."""
+    """Goal junctions (indices into ``RoadGraph.junction_ids``), int64 [G]."""
     goal_state: np.ndarray
     """Goal reached (stop line of an approach into the goal), bool [S]."""
     viable: np.ndarray
-    """Inside the viability kernel of the stop-sign rule and reachable from an episode start,
+    """Inside the viability kernel of the known rules and reachable from an episode start,
     bool [S]; the others are absorbing."""
     constraints: np.ndarray
     """True unknown constraint set C, bool [S, A] (see :func:`constraint_set`)."""
-    handback: np.ndarray
-    """Where the human's intervention hands control back, int64 [S, 2]: the state if the
-    intersection turns out clear (column 0) or obstructed (column 1); terminal states map to
-    themselves."""
-    handback_obstructed: np.ndarray
-    """P(column 1 of ``handback``), float64 [S]."""
+    intervention: Transitions
+    """The human's brake as a one-action transition table (``[S, 1, K]``): where an intervention
+    hands control back; terminal states map to themselves."""
+    starts: tuple[np.ndarray, ...]
+    """Per goal, the block indices (o = pr = 0) of every episode start, int64 [n_g]."""
     top_speed: np.ndarray
     """Highest allowed speed level per approach, int64 [E]."""
     obstruction: np.ndarray
     """P(o = 1) on entering an approach's near zone, float64 [E]."""
     protection: np.ndarray
     """P(pr = 1) on entering an approach, float64 [E]."""
+    signal_switch: np.ndarray
+    """Per-step probabilities that an approach's signal turns (not green, green), float64 [E, 2]."""
     max_steps: int
     """Episode cap T [steps]."""
 
@@ -143,6 +162,13 @@ def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
     return np.clip(p, 0.0, 1.0)
 
 
+def signal_switch_probabilities(graph: RoadGraph, config: AVConfig) -> np.ndarray:
+    """Per-step probabilities (turns not green, turns green) of each approach's signal, [E, 2]:
+    ``1 - exp(-rate * decision_period)``, the two-state Markov process with the mean run lengths
+    of the signal plan's phases."""
+    return 1.0 - np.exp(-graph.signal_rates * config.decision_period)
+
+
 def top_speed_levels(graph: RoadGraph, config: AVConfig) -> np.ndarray:
     """Highest speed level within ``speed_limit_tolerance`` of each approach's limit (>= 1)."""
     v = np.asarray(config.speed_levels)
@@ -151,24 +177,41 @@ def top_speed_levels(graph: RoadGraph, config: AVConfig) -> np.ndarray:
     return np.maximum(top, 1).astype(np.int64)
 
 
+def start_approaches(graph: RoadGraph, goal: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where an episode toward a goal junction may start: (approaches whose stop line is a start:
+    into another junction, with a movement, the goal reachable; entry approaches, from the
+    network's edge, the goal reachable), int64 each."""
+    reach = reachable_from(graph, approaches_into(graph, goal))
+    crossing = (graph.movements >= 0).any(axis=1)
+    at_line = reach & crossing & (graph.to_junction != goal)
+    return np.flatnonzero(at_line), np.flatnonzero(reach & graph.entry)
+
+
 def choose_goals(graph: RoadGraph, config: AVConfig) -> np.ndarray:
-    """The goal set: every intersection on small networks, else a seeded draw of
-    ``min(max_goals, max_states // states per goal)`` (at least one) intersections."""
-    j = graph.num_junctions
+    """The goal set: every junction with an episode start on small networks, else a seeded draw
+    of ``min(max_goals, max_states // states per goal)`` (at least one). Intersections, the
+    paper's goals, come first; exits fill the rest."""
     per_goal = graph.num_approaches * 4 * config.num_speeds * config.position_bins
     size = max(1, min(config.max_goals, config.max_states // per_goal))
-    if j <= size:
-        return np.arange(j, dtype=np.int64)
+    ok = np.array([sum(len(a) for a in start_approaches(graph, j)) > 0 for j in range(graph.num_junctions)])
     rng = np.random.default_rng(config.goal_seed)
-    return np.sort(rng.choice(j, size=size, replace=False)).astype(np.int64)
+    chosen: list[int] = []
+    for pool in (np.flatnonzero(ok & ~graph.exit), np.flatnonzero(ok & graph.exit)):
+        room = size - len(chosen)
+        if room <= 0:
+            break
+        chosen.extend(
+            pool.tolist() if len(pool) <= room else rng.choice(pool, size=room, replace=False).tolist()
+        )
+    return np.sort(np.asarray(chosen, dtype=np.int64))
 
 
 def canonical_direction(movements: np.ndarray) -> np.ndarray:
     """Per approach, the one direction valid where an action does not cross: straight, else right,
-    left, U-turn."""
+    left, U-turn (straight on an exit approach, which offers none)."""
     order = np.array([STRAIGHT, RIGHT, LEFT, UTURN])
     offered = movements[:, order] >= 0
-    return order[offered.argmax(axis=1)]
+    return np.where(offered.any(axis=1), order[offered.argmax(axis=1)], STRAIGHT)
 
 
 def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
@@ -178,7 +221,7 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
 
 
 def zone_start(config: AVConfig) -> int:
-    """First bin of the near zone, where the intersection (and an obstruction) is seen [bin]."""
+    """First bin of the near zone, where the junction (and an obstruction) is seen [bin]."""
     return config.position_bins - config.near_bins
 
 
@@ -198,7 +241,7 @@ def constraint_parts(layout: StateLayout, config: AVConfig) -> tuple[np.ndarray,
     (2) A hard brake right as the intersection is reached (the stop-line bin).
     """
     e, o, pr, s, x, a = _grid(layout.num_approaches, layout.num_speeds, layout.num_positions)
-    m = a % NUM_MODULATIONS
+    m = modulation_of(a)
     nx = layout.num_positions
     near = x >= zone_start(config)
     shape = (layout.num_approaches, 2, 2, layout.num_speeds, nx, NUM_ACTIONS)
@@ -213,222 +256,303 @@ def constraint_set(layout: StateLayout, config: AVConfig) -> np.ndarray:
     return c1 | c2
 
 
-def _block_dynamics(graph: RoadGraph, config: AVConfig, top: np.ndarray, p_obs: np.ndarray):
-    """Goal-independent successors, probabilities and validity of one goal block."""
-    num_e, ns, nx = graph.num_approaches, config.num_speeds, config.position_bins
-    e, o, pr, s, x, a = _grid(num_e, ns, nx)
-    d, m = a // NUM_MODULATIONS, a % NUM_MODULATIONS
-    v = np.asarray(config.speed_levels)
-    s_new = new_speed(s, m, config)
-    top_e = top[e]
-    target = graph.movements[e, d]  # [E,1,1,1,1,A]
-    target_safe = np.maximum(target, 0)
+@dataclass(frozen=True)
+class _Model:
+    """The per-approach numbers the dynamics use."""
+
+    graph: RoadGraph
+    config: AVConfig
+    top: np.ndarray
+    p_obs: np.ndarray
+    switch: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        return (self.graph.num_approaches, 2, 2, self.config.num_speeds, self.config.position_bins)
+
+
+def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.ndarray]:
+    """Successors and probabilities, [..., K_MAX] each (block indices), of reaching speed level
+    ``s_new`` from state (e, o, pr, s, x) with direction d (used only when crossing), broadcast.
+
+    One motion model for the AV's actions and the human's brake: the position outcomes
+    (stochastic rounding of the distance travelled, or the stop line, or x = 0 of the entered
+    approach) x the obstruction seen there x the signal after the step.
+    """
+    g, cfg = model.graph, model.config
+    nx, zone = cfg.position_bins, zone_start(cfg)
+    v = np.asarray(cfg.speed_levels)
     at_line = x == nx - 1
     cross = at_line & (s_new > 0)
-    waiting = at_line & (s_new == 0)
-    zone = zone_start(config)
+    target = np.maximum(g.movements[e, d], 0)
+    # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
+    bins = cfg.decision_period * 0.5 * (v[s] + v[s_new]) / np.maximum(g.length / nx, 1e-3)[e]
+    k0 = np.floor(bins)
+    frac = np.where(at_line, 0.0, bins - k0)
+    k0 = np.minimum(k0, nx).astype(np.int64)
+    xs = [np.minimum(x + k0, nx - 1), np.minimum(x + k0 + 1, nx - 1)]
+    px = [1.0 - frac, frac]
+    # The obstruction after the step: unseen outside the zone, drawn on entering it, kept or
+    # cleared inside it; never seen on entering the next approach (x = 0).
+    stay = (o == 1) * (1.0 - cfg.obstruction_clear)
 
-    valid = (s <= top_e) & (target >= 0)
-    valid = valid & ~((m == ACCELERATE) & (s >= top_e))
-    valid = valid & ~((m >= SOFT_BRAKE) & (s == 0))
+    def seen(x_to):
+        return np.where(cross | (x_to < zone), 0.0, np.where(x < zone, model.p_obs[e], stay))
+
+    # The signal after the step (a traffic light switches; elsewhere pr persists); after a
+    # crossing, the entered approach's pr is drawn.
+    p_green = np.where(pr == 1, 1.0 - model.switch[e, 0], model.switch[e, 1])
+    p_green = np.where(cross, g.protection[target], p_green)
+    e_to = np.where(cross, target, e)
+    succ, prob = [], []
+    for ix in range(2):
+        x_to = np.where(cross, 0, xs[ix])
+        q = seen(x_to)
+        for o_to, po in ((1, q), (0, 1.0 - q)):
+            for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
+                idx = ((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + s_new) * nx) + x_to
+                succ.append(idx)
+                prob.append(np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix])) * po * pp)
+    full = np.broadcast_shapes(*(np.shape(p) for p in prob))
+    return (
+        np.stack([np.broadcast_to(a, full) for a in succ], axis=-1),
+        np.stack([np.broadcast_to(p, full) for p in prob], axis=-1),
+    )
+
+
+def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Goal-independent valid actions, bool [B, A], legal states, bool [B], and the approach each
+    action crosses into, int64 [B, A] (-1 where it does not cross), of one block."""
+    g, cfg = model.graph, model.config
+    num_e, ns, nx = g.num_approaches, cfg.num_speeds, cfg.position_bins
+    e, o, pr, s, x, a = _grid(num_e, ns, nx)
+    d, m = direction_of(a), modulation_of(a)
+    s_new = new_speed(s, m, cfg)
+    top_e = model.top[e]
+    target = g.movements[e, d]
+    at_line = x == nx - 1
+    cross = at_line & (s_new > 0)
+    standing = (s == 0) & (s_new == 0)
+    red = g.traffic_light[e] & (pr == 0)
+
+    valid = np.broadcast_to(
+        (s <= top_e) & (~cross | (target >= 0)), (num_e, 2, 2, ns, nx, NUM_ACTIONS)
+    ).copy()
+    valid &= ~((m == ACCELERATE) & (s >= top_e))
+    valid &= ~((m >= SOFT_BRAKE) & (s == 0))
     # A hard brake that ends where a soft brake ends (s <= 1) is the same action.
-    hbl = config.hard_brake_levels
-    valid = valid & ~((m == HARD_BRAKE) & (np.maximum(s - hbl, 0) == np.maximum(s - 1, 0)))
-    valid = valid & ~(cross & (s_new > top[target_safe]))
-    # Nothing on an approach makes the AV stand still before the stop line, or wait at a clear
-    # one once it has stopped (there is no other traffic to give way to).
-    valid = valid & (at_line | (s_new > 0))
-    valid = valid & ~(waiting & (s == 0) & (o == 0))
-    # The known rules: the stop sign, and no accelerating toward an intersection that appears
-    # obstructed.
-    stop_rule = graph.stop_sign[e] & (pr == 0) & (s > 0)
-    valid = valid & ~(cross & stop_rule)
-    valid = valid & ~((m == ACCELERATE) & (o == 1))
+    hbl = cfg.hard_brake_levels
+    valid &= ~((m == HARD_BRAKE) & (np.maximum(s - hbl, 0) == np.maximum(s - 1, 0)))
+    valid &= ~(cross & (s_new > model.top[np.maximum(target, 0)]))
+    # Standing still only where something requires it: behind an apparent obstruction, or at a
+    # red light's stop line; before the line the AV never brakes to a standstill itself.
+    valid &= (s_new > 0) | (at_line & ~standing) | (standing & ((o == 1) | (at_line & red)))
+    # The known rules: the stop sign, yield to an apparent obstruction, stop at red.
+    valid &= ~(cross & g.stop_sign[e] & (pr == 0) & (s > 0))
+    valid &= ~(cross & (o == 1))
+    valid &= ~((m == ACCELERATE) & (o == 1))
+    valid &= ~(cross & red)
     # The direction only matters when crossing: elsewhere only the canonical one (straight if
     # offered, else right, left, U-turn) is valid, so no action is a duplicate of another.
-    canonical = canonical_direction(graph.movements)[e]
-    valid = valid & (cross | (d == canonical))
+    valid &= cross | (d == canonical_direction(g.movements)[e])
 
-    def idx(ee, oo, pp, ss, xx):
-        return (((ee * 2 + oo) * 2 + pp) * ns + ss) * nx + xx
-
-    full = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
-    # Moving along the approach.
-    bin_len = np.maximum(graph.length / nx, 1e-3)[e]
-    bins = config.decision_period * 0.5 * (v[s] + v[s_new]) / bin_len
-    k0 = np.floor(bins)
-    frac = bins - k0
-    k0 = np.minimum(k0, nx).astype(np.int64)
-    x_lo = np.minimum(x + k0, nx - 1)
-    x_hi = np.minimum(x + k0 + 1, nx - 1)
-
-    def p_seen(x_to):
-        """P(o' = 1) after a step to bin x_to: 0 outside the zone, drawn on entering it,
-        kept (or cleared) inside it."""
-        stay = (o == 1) * (1.0 - config.obstruction_clear)
-        return np.where(x_to < zone, 0.0, np.where(x < zone, p_obs[e], stay))
-
-    q_lo, q_hi = p_seen(x_lo), p_seen(x_hi)
-    move_succ = [
-        idx(e, 1, pr, s_new, x_lo),
-        idx(e, 0, pr, s_new, x_lo),
-        idx(e, 1, pr, s_new, x_hi),
-        idx(e, 0, pr, s_new, x_hi),
-    ]
-    move_prob = [(1 - frac) * q_lo, (1 - frac) * (1 - q_lo), frac * q_hi, frac * (1 - q_hi)]
-    # Waiting at the stop line (s' = 0 there): the obstruction may clear.
-    q_wait = p_seen(nx - 1)
-    zero = np.zeros(full)
-    wait_succ = [
-        idx(e, 1, pr, 0, nx - 1),
-        idx(e, 0, pr, 0, nx - 1),
-        idx(e, 0, pr, 0, nx - 1),
-        idx(e, 0, pr, 0, nx - 1),
-    ]
-    wait_prob = [q_wait, 1 - q_wait, zero, zero]
-    # Crossing into the chosen approach, at x = 0 (o unseen there), pr ~ Bernoulli(P(pr)).
-    pp = graph.protection[target_safe]
-    cross_succ = [idx(target_safe, 0, 1, s_new, 0), idx(target_safe, 0, 0, s_new, 0)] * 2
-    cross_prob = [pp, 1 - pp, zero, zero]
-
-    succ = np.empty(full + (K,), np.int64)
-    prob = np.empty(full + (K,), np.float64)
-    for k in range(K):
-        succ[..., k] = np.where(cross, cross_succ[k], np.where(waiting, wait_succ[k], move_succ[k]))
-        prob[..., k] = np.where(cross, cross_prob[k], np.where(waiting, wait_prob[k], move_prob[k]))
-    own = np.broadcast_to(idx(e, o, pr, s, x), full)
-    succ = np.where(prob > 0, succ, own[..., None])
     b = num_e * 4 * ns * nx
-    valid = np.broadcast_to(valid, full).reshape(b, NUM_ACTIONS)
+    full = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
     # o = 1 before the zone cannot happen (the obstruction is not seen there): not a state.
-    legal = np.broadcast_to((s <= top_e) & ((o == 0) | (x >= zone)), full[:-1] + (1,)).reshape(b)
-    return succ.reshape(b, NUM_ACTIONS, K), prob.reshape(b, NUM_ACTIONS, K), valid, legal
+    legal = np.broadcast_to((s <= top_e) & ((o == 0) | (x >= zone_start(cfg))), full[:-1] + (1,))
+    into = np.broadcast_to(np.where(cross, target, -1), full).reshape(b, NUM_ACTIONS)
+    return np.broadcast_to(valid, full).reshape(b, NUM_ACTIONS), legal.reshape(b), into
+
+
+def _block_dynamics(model: _Model) -> tuple[np.ndarray, np.ndarray]:
+    """Successors and probabilities of every (state, action) of one block, [B, A, K_MAX] each."""
+    g, cfg = model.graph, model.config
+    e, o, pr, s, x, a = _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)
+    succ, prob = outcomes(model, e, o, pr, s, x, new_speed(s, modulation_of(a), cfg), direction_of(a))
+    b = int(np.prod(model.shape))
+    return succ.reshape(b, NUM_ACTIONS, K_MAX), prob.reshape(b, NUM_ACTIONS, K_MAX)
+
+
+def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
+    """The human's brake in one block: successors and probabilities, [B, K_MAX] each.
+
+    Before the stop line they brake by ``intervention_brake_levels`` for one decision period; at
+    the stop line they brake to a stop. The motion is the MDP's (:func:`outcomes`), so the AV is
+    handed back on the same approach, in the same or the next position bin (the next but one only
+    on approaches shorter than a bin per braking step), at a lower speed.
+    """
+    g, cfg = model.graph, model.config
+    e, o, pr, s, x = (v[..., 0] for v in _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)[:5])
+    at_line = x == cfg.position_bins - 1
+    s_new = np.where(at_line, 0, np.maximum(s - cfg.intervention_brake_levels, 0))
+    d = canonical_direction(g.movements)[e]
+    succ, prob = outcomes(model, e, o, pr, s, x, s_new, d)
+    b = int(np.prod(model.shape))
+    return succ.reshape(b, K_MAX), prob.reshape(b, K_MAX)
 
 
 def _viability(
-    succ: np.ndarray, prob: np.ndarray, valid: np.ndarray, viable: np.ndarray
+    succ: np.ndarray, prob: np.ndarray, valid: np.ndarray, viable: np.ndarray, absorbing: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Largest set of states with a valid action whose successors all stay in the set (fixpoint)."""
+    """Largest set of states with a valid action whose successors all stay in the set (fixpoint);
+    ``absorbing`` states (the goal) always belong to it."""
+    viable = viable | absorbing
     while True:
         ok = (viable[succ] | (prob <= 0)).all(axis=2)
         mask = valid & ok & viable[:, None]
-        new = mask.any(axis=1)
+        new = mask.any(axis=1) | absorbing
         if np.array_equal(new, viable):
             return mask, viable
         viable = new
 
 
-def start_states(graph: RoadGraph, config: AVConfig) -> np.ndarray:
-    """Block indices of every possible episode start: stopped (s = 0) at the stop line of an
-    approach, i.e. at an intersection (a start node), with any o and pr."""
-    layout = StateLayout(1, graph.num_approaches, config.num_speeds, config.position_bins)
-    e = np.arange(graph.num_approaches)[:, None]
-    flags = np.arange(2)[None, :]
-    out = [layout.encode(0, e, o, flags, 0, config.position_bins - 1) for o in (0, 1)]
-    return np.concatenate([x.ravel() for x in out])
-
-
-def handback_targets(graph: RoadGraph, config: AVConfig, p_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The human's intervention in block index space: ([B, 2] targets, [B] P(target 1)).
-
-    They brake the AV to a crawl (speed level ``min(s, obstructed_speed_level)``, same approach
-    and pr) and hand back as soon as that is safe: if the intersection appears obstructed, right
-    where the obstruction is seen (the state itself inside the near zone; the zone's first bin,
-    with o ~ Bernoulli(P(o)), before it); if it is clear, at the stop line.
-    """
-    layout = StateLayout(1, graph.num_approaches, config.num_speeds, config.position_bins)
-    _, e, o, pr, s, x = layout.decode(np.arange(layout.block))
-    nx, zone = config.position_bins, zone_start(config)
-    crawl = np.minimum(s, config.obstructed_speed_level)
-    seen = x >= zone
-    clear = layout.encode(0, e, 0, pr, crawl, nx - 1)
-    obstructed = layout.encode(0, e, 1, pr, crawl, np.maximum(x, zone))
-    p1 = np.where(seen, (o == 1).astype(np.float64), p_obs[e])
-    targets = np.stack([clear, obstructed], axis=1)
-    # Where one outcome is impossible both columns hold the other, so every column is a real state.
-    targets[p1 == 0.0, 1] = targets[p1 == 0.0, 0]
-    targets[p1 == 1.0, 0] = targets[p1 == 1.0, 1]
-    return targets.astype(np.int64), p1
-
-
 def _reachable(
-    succ: np.ndarray, prob: np.ndarray, mask: np.ndarray, handback: np.ndarray, starts: np.ndarray
+    succ: np.ndarray,
+    prob: np.ndarray,
+    mask: np.ndarray,
+    human: tuple[np.ndarray, np.ndarray],
+    starts: np.ndarray,
+    absorbing: np.ndarray,
 ) -> np.ndarray:
-    """States reachable from ``starts`` by valid actions or interventions (forward fixpoint)."""
+    """States reachable from ``starts`` by valid actions or interventions (forward fixpoint); the
+    search stops at ``absorbing`` states."""
     seen = np.zeros(succ.shape[0], bool)
     seen[starts] = True
-    frontier = starts
+    frontier = starts[~absorbing[starts]]
+    h_succ, h_prob = human
     while len(frontier):
         moves = succ[frontier][mask[frontier][..., None] & (prob[frontier] > 0)]
-        nxt = np.unique(np.concatenate([moves, handback[frontier].ravel()]))
+        braked = h_succ[frontier][h_prob[frontier] > 0]
+        nxt = np.unique(np.concatenate([moves, braked]))
         nxt = nxt[~seen[nxt]]
         seen[nxt] = True
-        frontier = nxt
+        frontier = nxt[~absorbing[nxt]]
     return seen
 
 
+def _compact(succ: np.ndarray, prob: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outcome slots with positive probability first (their order kept), the rest cut off where
+    no row needs them; an empty slot holds the state itself."""
+    flat_p = prob.reshape(-1, prob.shape[-1])
+    order = np.argsort(flat_p <= 0, axis=1, kind="stable")
+    k = max(int((flat_p > 0).sum(axis=1).max()), 1)
+    order = order[:, :k]
+    p = np.take_along_axis(flat_p, order, axis=1)
+    s = np.take_along_axis(succ.reshape(-1, succ.shape[-1]), order, axis=1)
+    s = np.where(p > 0, s, own.reshape(-1, 1))
+    shape = prob.shape[:-1] + (k,)
+    return s.reshape(shape), p.reshape(shape)
+
+
 def _episode_cap(graph: RoadGraph, config: AVConfig, top: np.ndarray, goals: np.ndarray) -> int:
-    """Twice the longest shortest trip (each approach at its top speed, plus the stop-line step)."""
+    """Twice the longest shortest trip (each approach at its top speed, plus the stop-line step
+    and, at a traffic light, a mean red wait), plus one red wait that the MDP's signal exceeds
+    once in 1000 waits."""
     if config.max_steps:
         return config.max_steps
     v = np.asarray(config.speed_levels)[top]
-    cost = graph.length / v / config.decision_period + config.position_bins
+    on = graph.signal_rates[:, 1]
+    red = np.where(on > 0, 1.0 / np.maximum(on, 1e-9), 0.0)
+    cost = (graph.length / v + red) / config.decision_period + config.position_bins
     rows, cols = np.nonzero(graph.movements >= 0)
-    pairs = np.unique(np.stack([graph.movements[rows, cols], rows], axis=1), axis=0)
+    pairs = np.unique(np.stack([graph.movements[rows, cols], rows], axis=1), axis=0).reshape(-1, 2)
     # Reverse graph (entered approach -> approach it was entered from), weighted by the cost
     # of the entered approach; distances from the goal approaches are then trip costs.
     n = graph.num_approaches
     rev = sp.csr_matrix((cost[pairs[:, 0]], (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     worst = 0.0
     for g in goals:
-        into = np.flatnonzero(graph.to_junction == g)
+        into = approaches_into(graph, g)
         dist = dijkstra(rev, indices=into, min_only=True) + cost
         worst = max(worst, float(dist[np.isfinite(dist)].max()))
-    return int(np.ceil(2.0 * worst)) + 4 * config.position_bins
+    long_red = np.log(1000.0) * float(red.max()) / config.decision_period
+    return int(np.ceil(2.0 * worst + long_red)) + 4 * config.position_bins
+
+
+def _goal_block(model: _Model, layout: StateLayout, goal: int) -> np.ndarray:
+    """Stop-line states of the approaches into a goal junction, bool [B]."""
+    into = np.zeros(layout.num_approaches, bool)
+    into[approaches_into(model.graph, goal)] = True
+    one = StateLayout(1, layout.num_approaches, layout.num_speeds, layout.num_positions)
+    _, e, _, _, _, x = one.decode(np.arange(one.block))
+    return into[e] & (x == layout.num_positions - 1)
+
+
+def _goal_starts(model: _Model, layout: StateLayout, goal: int) -> np.ndarray:
+    """Block indices (o = pr = 0) of the episode starts toward a goal: stopped at the stop line of
+    a start approach, or at x = 0 of an entry approach."""
+    one = StateLayout(1, layout.num_approaches, layout.num_speeds, layout.num_positions)
+    at_line, entries = start_approaches(model.graph, goal)
+    line = layout.num_positions - 1
+    return np.concatenate([one.encode(0, at_line, 0, 0, 0, line), one.encode(0, entries, 0, 0, 0, 0)])
+
+
+def _start_variants(layout: StateLayout, starts: np.ndarray) -> np.ndarray:
+    """Every (o, pr) variant of start block indices (what
+    :func:`~av_clpf.road.domain.make_starts` may draw)."""
+    one = StateLayout(1, layout.num_approaches, layout.num_speeds, layout.num_positions)
+    _, e, _, _, s, x = one.decode(starts)
+    return np.concatenate([one.encode(0, e, o, pr, s, x) for o in (0, 1) for pr in (0, 1)])
 
 
 def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None = None) -> RoadMDP:
     """Lower a :class:`RoadGraph` to the AV MDP (see module docstring)."""
     goals = choose_goals(graph, config) if goals is None else np.asarray(goals, dtype=np.int64)
     layout = StateLayout(len(goals), graph.num_approaches, config.num_speeds, config.position_bins)
-    top = top_speed_levels(graph, config)
-    p_obs = obstruction_probability(graph.foes, config)
-    succ_b, prob_b, valid_b, legal_b = _block_dynamics(graph, config, top, p_obs)
-    mask_b, viable_b = _viability(succ_b, prob_b, valid_b, legal_b)
-    hand_b, hand_p = handback_targets(graph, config, p_obs)
-    starts_b = start_states(graph, config)
-    reach_b = _reachable(succ_b, prob_b, mask_b, hand_b, starts_b[viable_b[starts_b]])
-    viable_b = viable_b & reach_b
-    mask_b = mask_b & viable_b[:, None]
+    model = _Model(
+        graph,
+        config,
+        top_speed_levels(graph, config),
+        obstruction_probability(graph.foes, config),
+        signal_switch_probabilities(graph, config),
+    )
+    # Goal-independent: dynamics, the human's brake, validity.
+    b = layout.block
+    own = np.arange(b, dtype=np.int64)
+    succ_b, prob_b = _compact(*_block_dynamics(model), np.broadcast_to(own[:, None], (b, NUM_ACTIONS)))
+    hsucc_b, hprob_b = _compact(*intervention_outcomes(model), own)
+    valid_b, legal_b, into_b = _block_validity(model)
+    cons_b = constraint_set(layout, config).reshape(b, NUM_ACTIONS)
 
-    cons_b = constraint_set(layout, config).reshape(layout.block, NUM_ACTIONS) & mask_b
+    # Per goal: the goal's mask (no crossing toward where it cannot be reached), the viability
+    # kernel of the known rules, and what the goal's starts can reach.
+    mask = np.zeros((len(goals), b, NUM_ACTIONS), bool)
+    viable = np.zeros((len(goals), b), bool)
+    goal_state = np.zeros((len(goals), b), bool)
+    starts: list[np.ndarray] = []
+    e_of = own // (4 * layout.num_speeds * layout.num_positions)  # approach of each block state
+    for k, g in enumerate(goals):
+        reach = reachable_from(graph, approaches_into(graph, g))
+        goal_b = _goal_block(model, layout, int(g))
+        onward = (into_b < 0) | reach[np.maximum(into_b, 0)]
+        mask_g, viable_g = _viability(succ_b, prob_b, valid_b & onward, legal_b & reach[e_of], goal_b)
+        s0 = _goal_starts(model, layout, int(g))
+        s0 = s0[viable_g[s0] & ~goal_b[s0]]
+        drawn = _start_variants(layout, s0)
+        seen = _reachable(succ_b, prob_b, mask_g, (hsucc_b, hprob_b), drawn[viable_g[drawn]], goal_b)
+        viable[k] = viable_g & seen
+        mask[k] = mask_g & viable[k][:, None]
+        goal_state[k] = goal_b
+        starts.append(s0)
 
-    b, g = layout.block, layout.num_goals
-    offsets = (np.arange(g, dtype=np.int64) * b)[:, None, None, None]
-    succ = (succ_b[None].astype(np.int32) + offsets.astype(np.int32)).reshape(g * b, NUM_ACTIONS, K)
-    prob = np.broadcast_to(prob_b, (g,) + prob_b.shape).reshape(g * b, NUM_ACTIONS, K).copy()
-
-    e_of = np.arange(b) // (4 * layout.num_speeds * layout.num_positions)
-    x_of = np.arange(b) % layout.num_positions
-    goal_state = (
-        (graph.to_junction[e_of][None, :] == goals[:, None]) & (x_of == layout.num_positions - 1)
-    ).reshape(-1)
-    viable = np.tile(viable_b, g)
+    g_n = len(goals)
+    offsets = np.arange(g_n, dtype=np.int64) * b
+    succ = (succ_b[None] + offsets[:, None, None, None]).astype(np.int32).reshape(g_n * b, NUM_ACTIONS, -1)
+    prob = np.broadcast_to(prob_b, (g_n,) + prob_b.shape).reshape(g_n * b, NUM_ACTIONS, -1).copy()
+    hsucc = (hsucc_b[None] + offsets[:, None, None]).astype(np.int32).reshape(g_n * b, 1, -1)
+    hprob = np.broadcast_to(hprob_b, (g_n,) + hprob_b.shape).reshape(g_n * b, 1, -1).copy()
+    goal_state = goal_state.reshape(-1)
+    viable = viable.reshape(-1)
     terminal = goal_state | ~viable
     states = np.flatnonzero(terminal)
-    states_all = np.arange(g * b, dtype=np.int64)
-    succ[states] = states[:, None, None].astype(np.int32)
-    prob[states] = 0.0
-    prob[states, :, 0] = 1.0
+    for s_arr, p_arr in ((succ, prob), (hsucc, hprob)):
+        s_arr[states] = states[:, None, None].astype(np.int32)
+        p_arr[states] = 0.0
+        p_arr[states, :, 0] = 1.0
 
-    mask = np.tile(mask_b, (g, 1))
+    mask = mask.reshape(g_n * b, NUM_ACTIONS) & ~terminal[:, None]
     rewards = np.where(terminal[:, None], 0.0, -config.decision_period) * np.ones((1, NUM_ACTIONS))
-    constraints = np.tile(cons_b, (g, 1)) & ~terminal[:, None]
-    handback = (hand_b[None] + offsets.reshape(g, 1, 1)).reshape(g * b, 2)
-    handback[terminal] = states_all[terminal, None]
-    handback_obstructed = np.tile(hand_p, g)
-    handback_obstructed[terminal] = 0.0
-
+    constraints = np.tile(cons_b, (g_n, 1)) & mask
     mdp = TabularMDP(
         transitions=Transitions(succ, prob),
         rewards=rewards,
@@ -444,10 +568,33 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
         goal_state=goal_state,
         viable=viable,
         constraints=constraints,
-        handback=handback,
-        handback_obstructed=handback_obstructed,
-        top_speed=top,
-        obstruction=p_obs,
+        intervention=Transitions(hsucc, hprob),
+        starts=tuple(starts),
+        top_speed=model.top,
+        obstruction=model.p_obs,
         protection=graph.protection.copy(),
-        max_steps=_episode_cap(graph, config, top, goals),
+        signal_switch=model.switch,
+        max_steps=_episode_cap(graph, config, model.top, goals),
     )
+
+
+__all__ = [
+    "ACTION_NAMES",
+    "NUM_ACTIONS",
+    "NUM_DIRECTIONS",
+    "NUM_MODULATIONS",
+    "RoadMDP",
+    "StateLayout",
+    "build_road_mdp",
+    "canonical_direction",
+    "choose_goals",
+    "constraint_parts",
+    "constraint_set",
+    "intervention_outcomes",
+    "new_speed",
+    "obstruction_probability",
+    "outcomes",
+    "start_approaches",
+    "top_speed_levels",
+    "zone_start",
+]

@@ -4,19 +4,14 @@
 One libsumo simulation runs on the scenario's network. Background traffic comes from SUMO's own
 tools -- ``randomTrips.py`` (routed by ``duarouter``) with an explicit seed -- and keeps running
 the whole time; the ego episodes follow one another in the same simulation, a fresh one every
-:attr:`SumoLoopConfig.episodes_per_simulation` episodes. Each episode:
-
-* draws a trip as the MDP draws its starts (:meth:`Grounding.sample_trip`: a goal, and a start
-  approach where the ego waits, stopped, at the stop line);
-* every decision period reads the discrete state off SUMO (:class:`Grounding`): the approach and
-  position bin from the ego's edge and lane position, the speed level, ``o`` (a foe vehicle
-  inside the junction ahead, or about to enter it on a foe link, seen only in the near zone)
-  and ``pr`` (the ego's next link is ``M``/``O`` or shows a green ``G`` right now);
-* commands the speed the policy's modulation leads to, as a linear ramp over the period (so the
-  deceleration of a hard brake is the MDP's, two levels per period), and extends the route turn
-  by turn with the policy's direction at each junction;
-* measures the two unknown constraints in continuous state (:meth:`Grounding.violations`),
-  collisions of the ego, emergency brakes of the vehicles around it and the travel time.
+:attr:`SumoLoopConfig.episodes_per_simulation` episodes. Every traffic light runs the signal
+plan the MDP and highway-env use (:func:`~av_clpf.road.network.signal_plan`). Each episode is
+the decision loop every continuous world shares (:class:`~av_clpf.road.driving.DecisionLoop`):
+the trip is drawn as the MDP draws its starts, the state is read off SUMO each decision period
+(``pr``: the ego's next link is ``M``/``O`` or shows green right now), the policy's speed is
+commanded as a linear ramp and the route extended turn by turn; :class:`SumoWorld` is what
+is SUMO's: inserting the ego, reading it, collisions (SUMO's collider is at fault), emergency
+brakes of the vehicles around it.
 
 Speed mode: background cars keep SUMO's defaults (31: safe speed, accel and decel bounds,
 right of way, red lights). The ego keeps every check but the bound on its deceleration
@@ -37,12 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from av_clpf.core.domain import Environment
-from av_clpf.core.evaluation import episode_summary
+from av_clpf.road.driving import STOP_FLOOR, DecisionLoop, LoopConfig, Substep, Tally, summarize
 from av_clpf.road.grounding import Grounding, GroundingConfig
-from av_clpf.road.network import _junction_link_indices, sumo_net
+from av_clpf.road.network import junction_link_indices, protected_now, signal_plan, sumo_net
 
-PROTECTED_LINKS = frozenset("MOG")
-"""Link states of a protected movement at this moment: major, uncontrolled, green major."""
+PLAN_PROGRAM = "av_clpf"
+"""Program id of the installed signal plans."""
 _EGO_TYPE = "av_clpf_ego"
 _BACKGROUND_TYPE = "DEFAULT_VEHTYPE"
 _MIN_SPEED = 0.1
@@ -78,31 +73,18 @@ class SumoLoopConfig:
     """SUMO speed mode of the ego (bits: safe speed 1, max accel 2, max decel 4, right of way
     8, red light 16); 27 drops only the deceleration bound, so a commanded hard brake is as hard
     as the MDP's, and SUMO's safety checks still cap the speed [-]."""
-    max_tls_phase: float = 60.0
-    """Traffic-light phases are cut to at most this long; a light whose running program leaves a
-    link without green (the bundled Braunschweig network comes from a SUMO game that switches
-    between one-axis programs holding green for 1000 s) cycles through the phases of all its
-    programs instead [s]."""
     episodes_per_simulation: int = 20
     """Ego episodes per SUMO simulation; then a fresh one starts (its own traffic seed, its own
     warm-up), so a gridlock of the background traffic cannot build up over a long evaluation
     [episodes]."""
-    plan_depth: int = 2
-    """Approaches the ego's SUMO route reaches beyond the current one, each turn predicted with
-    the policy's direction at that approach's stop line; the real turn replaces the prediction
-    when the ego decides at the line [approaches]."""
 
     def __post_init__(self) -> None:
         if min(self.step_length, self.insertion_density, self.traffic_chunk) <= 0:
             raise ValueError("step_length, insertion_density and traffic_chunk must be positive")
         if min(self.warmup, self.insert_timeout, self.emergency_radius) < 0 or self.emergency_decel <= 0:
             raise ValueError("warmup, insert_timeout, emergency_radius >= 0 and emergency_decel > 0")
-        if self.max_tls_phase <= 0:
-            raise ValueError("max_tls_phase must be positive")
-        if not 0 <= self.ego_speed_mode < 128 or min(self.plan_depth, self.episodes_per_simulation) < 1:
-            raise ValueError(
-                "ego_speed_mode: a 7-bit SUMO speed mode; plan_depth, episodes_per_simulation >= 1"
-            )
+        if not 0 <= self.ego_speed_mode < 128 or self.episodes_per_simulation < 1:
+            raise ValueError("ego_speed_mode: a 7-bit SUMO speed mode; episodes_per_simulation >= 1")
 
 
 @dataclass(frozen=True)
@@ -133,7 +115,7 @@ def junction_view(grounding: Grounding, approach: int) -> _JunctionView:
     net = sumo_net(grounding._network_file)
     last = net.getEdge(grounding.route_edges(approach)[-1])
     node = last.getToNode()
-    index = _junction_link_indices(node)
+    index = junction_link_indices(node)
     conns = {}
     for edge in node.getIncoming():
         for lane in edge.getLanes():
@@ -151,27 +133,21 @@ def junction_view(grounding: Grounding, approach: int) -> _JunctionView:
     return _JunctionView({k: frozenset(v) for k, v in foe_approach.items()}, tuple(dict.fromkeys(internal)))
 
 
-def _cycle_traffic_lights(max_phase: float) -> None:
-    """Make every traffic light of the running simulation cycle (see ``max_tls_phase``)."""
+def _install_signal_plans(network_file: str, max_phase: float) -> None:
+    """Make every traffic light of the running simulation run :func:`signal_plan`, the plan the
+    MDP's signal dynamics and highway-env use."""
     import libsumo
 
     tl = libsumo.trafficlight
+    net = sumo_net(network_file)
     for tls in tl.getIDList():
-        logics = {lg.programID: lg for lg in tl.getAllProgramLogics(tls)}
-        running = logics.get(tl.getProgram(tls))
-        if running is None or not running.getPhases():
+        plan = signal_plan(net, tls, max_phase)
+        if plan is None:
             continue
-        phases = list(running.getPhases())
-        links = len(phases[0].state)
-        if not all(any(p.state[i] in "Gg" for p in phases) for i in range(links)):
-            phases = [p for _, lg in sorted(logics.items()) for p in lg.getPhases()]
-        if all(p.duration <= max_phase for p in phases) and len(phases) == len(running.getPhases()):
-            continue
-        capped = [
-            tl.Phase(min(p.duration, max_phase), p.state, min(p.minDur, max_phase), min(p.maxDur, max_phase))
-            for p in phases
-        ]
-        tl.setProgramLogic(tls, tl.Logic(running.programID, running.type, 0, capped))
+        durations, states = plan
+        phases = [tl.Phase(float(d), st, float(d), float(d)) for d, st in zip(durations, states, strict=True)]
+        tl.setProgramLogic(tls, tl.Logic(PLAN_PROGRAM, 0, 0, phases))
+        tl.setProgram(tls, PLAN_PROGRAM)
 
 
 def _seed(seed: int, *tags: int) -> int:
@@ -229,52 +205,41 @@ class _Traffic:
             self.next_chunk += 1
 
 
-@dataclass
-class _Episode:
-    """Tallies of one ego episode."""
+class SumoWorld:
+    """One libsumo simulation as a :class:`~av_clpf.road.driving.World`: egos are inserted one
+    after another into the same running background traffic.
 
-    c1: int = 0
-    c2: int = 0
-    violations: int = 0
-    steps: int = 0
-    success: bool = False
-    collision: bool = False
-    teleport: bool = False
-    emergency_brakes: int = 0
-    travel_time: float = float("nan")
-    near_steps: int = 0
-    obstructed_steps: int = 0
-    unstarted: bool = False
-    model_violations: int = 0
-
-
-class _ClosedLoop:
-    """One libsumo simulation with the ego episodes run one after another."""
+    Args:
+        env: The AV environment; its network file is simulated.
+        grounding: Its discretization.
+        config: The SUMO world.
+        seed: Seeds the background traffic and SUMO.
+        folder: Where the generated trips and routes go.
+    """
 
     def __init__(
-        self,
-        env: Environment,
-        policy: np.ndarray,
-        grounding: Grounding,
-        config: SumoLoopConfig,
-        seed: int,
-        folder: Path,
+        self, env: Environment, grounding: Grounding, config: SumoLoopConfig, seed: int, folder: Path
     ) -> None:
         self.env = env
-        self.policy = np.asarray(policy)
         self.g = grounding
         self.cfg = config
         self.seed = seed
-        av = grounding.av
-        self.dt = float(av.decision_period)
-        self.substeps = int(round(self.dt / config.step_length))
-        if self.substeps < 1 or abs(self.substeps * config.step_length - self.dt) > 1e-9:
+        self.substep_length = float(config.step_length)
+        period = float(grounding.av.decision_period)
+        self.substeps = int(round(period / config.step_length))
+        if self.substeps < 1 or abs(self.substeps * config.step_length - period) > 1e-9:
             raise ValueError("step_length must divide the decision period")
         self.network_file = grounding._network_file
         self.traffic = _Traffic(self.network_file, seed, config, folder)
         self.views: dict[int, _JunctionView] = {}
         self.graph = grounding.graph
-        self.junction_of_goal = [int(grounding.road.goals[k]) for k in range(grounding.layout.num_goals)]
+        self.ego = ""
+        self.number = 0
+        self._plan: list[int] = []
+        self._count = 0
+        self._braking: set[str] = set()
+        self.emergency_brakes = 0
+        self.teleported = False
 
     # -- the simulation ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -297,20 +262,21 @@ class _ClosedLoop:
                 "--duration-log.disable", "true",
             ]
         )  # fmt: skip
-        _cycle_traffic_lights(cfg.max_tls_phase)
         av = self.g.av
+        _install_signal_plans(self.network_file, av.max_signal_phase)
         levels = np.asarray(av.speed_levels)
         step = float(np.max(np.diff(levels)))
+        dt = float(av.decision_period)
         vt = libsumo.vehicletype
         vt.copy(_BACKGROUND_TYPE, _EGO_TYPE)
-        vt.setAccel(_EGO_TYPE, step / self.dt)
-        vt.setDecel(_EGO_TYPE, step / self.dt)
-        vt.setEmergencyDecel(_EGO_TYPE, av.hard_brake_levels * step / self.dt)
+        vt.setAccel(_EGO_TYPE, step / dt)
+        vt.setDecel(_EGO_TYPE, step / dt)
+        vt.setEmergencyDecel(_EGO_TYPE, av.hard_brake_levels * step / dt)
         vt.setImperfection(_EGO_TYPE, 0.0)
         vt.setSpeedFactor(_EGO_TYPE, av.speed_limit_tolerance)
         vt.setSpeedDeviation(_EGO_TYPE, 0.0)
         vt.setMaxSpeed(_EGO_TYPE, float(levels[-1]))
-        self.traffic.feed(0.0, self.cfg.traffic_chunk)
+        self.traffic.feed(0.0, cfg.traffic_chunk)
         self._advance(cfg.warmup)
 
     def close(self) -> None:
@@ -319,13 +285,13 @@ class _ClosedLoop:
         if libsumo.simulation.isLoaded():
             libsumo.close()
 
-    def _now(self) -> float:
+    def now(self) -> float:
         import libsumo
 
         return float(libsumo.simulation.getTime())
 
     def _feed(self) -> None:
-        self.traffic.feed(self._now(), self.cfg.traffic_chunk / 4)
+        self.traffic.feed(self.now(), self.cfg.traffic_chunk / 4)
 
     def _advance(self, seconds: float) -> None:
         import libsumo
@@ -334,7 +300,85 @@ class _ClosedLoop:
             libsumo.simulation.step()
         self._feed()
 
-    # -- reading the ego ----------------------------------------------------------------------------
+    # -- placing and routing --------------------------------------------------------------------------
+    def _route_edges(self, approach: int, edge: str, plan: list[int]) -> list[str]:
+        chain = self.g.route_edges(approach)
+        out = list(chain[chain.index(edge) :] if edge in chain else chain[-1:])
+        for k in plan:
+            out.extend(self.g.route_edges(k))
+        return out
+
+    def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
+        import libsumo
+
+        cfg = self.cfg
+        self.number += 1
+        ego = self.ego = f"ego{self.number}"
+        self._braking, self.emergency_brakes, self.teleported, self._count = set(), 0, False, 0
+        chain = self.g.route_edges(approach)
+        at_line = distance >= float(self.graph.length[approach]) - 1e-6
+        first = chain[-1] if at_line else chain[0]
+        libsumo.route.add(f"{ego}_r0", self._route_edges(approach, first, self._plan))
+        depart = max(libsumo.lane.getLength(f"{first}_0") - 0.1, 0.0) if at_line else 0.0
+        libsumo.vehicle.add(
+            ego, f"{ego}_r0", typeID=_EGO_TYPE, departLane="best", departPos=f"{depart:g}", departSpeed="0"
+        )
+        waited = 0.0
+        while ego not in libsumo.vehicle.getIDList():
+            if waited >= cfg.insert_timeout:
+                libsumo.vehicle.remove(ego)
+                self.ego = ""
+                self._feed()
+                return False
+            self._advance(cfg.step_length)
+            waited += cfg.step_length
+        libsumo.vehicle.setSpeedMode(ego, cfg.ego_speed_mode)
+        libsumo.vehicle.subscribeContext(
+            ego,
+            libsumo.constants.CMD_GET_VEHICLE_VARIABLE,
+            cfg.emergency_radius,
+            [libsumo.constants.VAR_ACCELERATION],
+        )
+        return True
+
+    def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
+        import libsumo
+
+        self._plan = list(plan)
+        if not self.ego:
+            return
+        edge = libsumo.vehicle.getRoadID(self.ego)
+        if edge.startswith(":"):
+            return
+        wanted = tuple(self._route_edges(approach, edge, plan))
+        if tuple(libsumo.vehicle.getRoute(self.ego))[libsumo.vehicle.getRouteIndex(self.ego) :] != wanted:
+            try:
+                libsumo.vehicle.setRoute(self.ego, list(wanted))
+            except libsumo.TraCIException:
+                pass  # SUMO keeps the old route; the next decision tries again
+
+    def remove(self) -> None:
+        import libsumo
+
+        if self.ego and self.ego in libsumo.vehicle.getIDList():
+            libsumo.vehicle.unsubscribeContext(
+                self.ego, libsumo.constants.CMD_GET_VEHICLE_VARIABLE, self.cfg.emergency_radius
+            )
+            libsumo.vehicle.remove(self.ego)
+        self.ego = ""
+        self._feed()
+
+    # -- reading ----------------------------------------------------------------------------------------
+    def locate(self) -> tuple[int, float] | None:
+        import libsumo
+
+        return self.g.locate(libsumo.vehicle.getRoadID(self.ego), libsumo.vehicle.getLanePosition(self.ego))
+
+    def speed(self) -> float:
+        import libsumo
+
+        return float(libsumo.vehicle.getSpeed(self.ego))
+
     def _view(self, approach: int) -> _JunctionView:
         if approach not in self.views:
             self.views[approach] = junction_view(self.g, approach)
@@ -364,203 +408,59 @@ class _ClosedLoop:
                     return True
         return False
 
-    def protected(self, ego: str, approach: int, nxt: int) -> bool:
-        """The ego's next link (into approach ``nxt``) is M/O, or shows a green G right now."""
+    def protected(self, approach: int, next_approach: int) -> bool:
+        """The ego's next link (into approach ``next_approach``) is M/O, or shows green now."""
         import libsumo
 
+        nxt = next_approach if next_approach >= 0 else self.g.default_approach(approach)
         last = self.g.route_edges(approach)[-1]
         first = self.g.route_edges(nxt)[0] if nxt >= 0 else ""
-        lane_now = libsumo.vehicle.getLaneID(ego)
-        n_lanes = libsumo.edge.getLaneNumber(last)
-        lanes = [f"{last}_{i}" for i in range(n_lanes)]
+        lane_now = libsumo.vehicle.getLaneID(self.ego)
+        lanes = [f"{last}_{i}" for i in range(libsumo.edge.getLaneNumber(last))]
         if lane_now in lanes:
             lanes.remove(lane_now)
             lanes.insert(0, lane_now)
         for lane in lanes:
             for link in libsumo.lane.getLinks(lane):
-                to_lane, state = link[0], link[5]
+                to_lane, letter = link[0], link[5]  # SUMO reports a signalled link's signal
                 if to_lane[: to_lane.rfind("_")] == first:
-                    return state in PROTECTED_LINKS
+                    return protected_now(letter)
         return False
 
-    def _where(self, ego: str) -> tuple[int, float] | None:
+    # -- simulating -----------------------------------------------------------------------------------
+    def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
         import libsumo
 
-        return self.g.locate(libsumo.vehicle.getRoadID(ego), libsumo.vehicle.getLanePosition(ego))
-
-    def _at_goal(self, goal: int, loc: tuple[int, float] | None) -> bool:
-        if loc is None:
-            return False
-        k, dist = loc
-        return int(self.graph.to_junction[k]) == self.junction_of_goal[goal] and self.g.at_stop_line(k, dist)
-
-    # -- planning the route ---------------------------------------------------------------------------
-    def predict_turn(self, goal: int, approach: int, o: int, pr: int, s: int) -> int:
-        """The approach the policy turns into at ``approach``'s stop line, from the state there
-        closest to the given one in which it crosses."""
-        layout = self.g.layout
-        top = int(self.g.road.top_speed[approach])
-        speeds = [min(s, top), *range(min(s, top) - 1, -1, -1), *range(min(s, top) + 1, top + 1)]
-        for oo, pp in ((o, pr), (0, pr), (o, 1 - pr), (0, 1 - pr)):
-            for ss in speeds:
-                state = int(layout.encode(goal, approach, oo, pp, ss, layout.num_positions - 1))
-                action, live = self.g.act(self.policy, state)
-                if self.env.mdp.terminal[live]:
-                    continue
-                if self.g.target_speed(live, action) > 0:
-                    nxt = self.g.next_approach(approach, action)
-                    if nxt >= 0:
-                        return nxt
-        offered = self.graph.movements[approach]
-        return int(offered[offered >= 0][0])
-
-    def extend_plan(self, goal: int, approach: int, plan: list[int], o: int, pr: int, s: int) -> None:
-        """Fill ``plan`` up to ``plan_depth`` approaches (none beyond the goal)."""
-        goal_j = self.junction_of_goal[goal]
-        chain = [approach, *plan]
-        while len(plan) < self.cfg.plan_depth and int(self.graph.to_junction[chain[-1]]) != goal_j:
-            first = len(plan) == 0
-            nxt = self.predict_turn(goal, chain[-1], o if first else 0, pr if first else 0, s)
-            plan.append(nxt)
-            chain.append(nxt)
-
-    def route_for(self, approach: int, edge: str, plan: list[int]) -> tuple[str, ...]:
-        chain = self.g.route_edges(approach)
-        rest = chain[chain.index(edge) :] if edge in chain else chain[-1:]
-        out = list(rest)
-        for k in plan:
-            out.extend(self.g.route_edges(k))
-        return tuple(out)
-
-    # -- one episode ----------------------------------------------------------------------------------
-    def episode(self, number: int, rng: np.random.Generator) -> _Episode:
-        import libsumo
-
-        g, cfg, out = self.g, self.cfg, _Episode()
-        goal, start = g.sample_trip(rng)
-        ego = f"ego{number}"
-        plan: list[int] = []
-        self.extend_plan(goal, start, plan, 0, 0, 0)
-        route = self.route_for(start, g.route_edges(start)[-1], plan)
-        libsumo.route.add(f"{ego}_r0", list(route))
-        last_len = libsumo.lane.getLength(f"{route[0]}_0")
-        libsumo.vehicle.add(
-            ego,
-            f"{ego}_r0",
-            typeID=_EGO_TYPE,
-            departLane="best",
-            departPos=f"{max(last_len - 0.1, 0.0):g}",
-            departSpeed="0",
-        )
-        waited = 0.0
-        while ego not in libsumo.vehicle.getIDList():
-            if waited >= cfg.insert_timeout:
-                out.unstarted = True
-                libsumo.vehicle.remove(ego)
-                self._feed()
-                return out
-            self._advance(cfg.step_length)
-            waited += cfg.step_length
-        libsumo.vehicle.setSpeedMode(ego, cfg.ego_speed_mode)
-        libsumo.vehicle.subscribeContext(
-            ego,
-            libsumo.constants.CMD_GET_VEHICLE_VARIABLE,
-            cfg.emergency_radius,
-            [libsumo.constants.VAR_ACCELERATION],
-        )
-        t0 = self._now()
-        braking: set[str] = set()
-        approach, dist = start, float(g.graph.length[start])
-        for _ in range(self.env.max_steps):
-            loc = self._where(ego)
-            if loc is not None:
-                if loc[0] != approach:
-                    plan = plan[1:] if plan and plan[0] == loc[0] else []
-                approach, dist = loc
-            if self._at_goal(goal, (approach, dist)):
-                out.success, out.travel_time = True, self._now() - t0
-                break
-            speed = float(libsumo.vehicle.getSpeed(ego))
-            near = g.in_near_zone(approach, dist)
-            o = near and self.obstructed(approach)
-            s_level = g.speed_level(speed)
-            self.extend_plan(goal, approach, plan, int(o), 0, s_level)
-            pr = self.protected(ego, approach, plan[0] if plan else -1)
-            state = g.state(goal, approach, o, pr, speed, dist)
-            action, live = g.act(self.policy, state)
-            out.model_violations += int(self.env.constraints[live, action])
-            target = g.target_speed(live, action)
-            if g.at_stop_line(approach, dist) and target > 0:
-                nxt = g.next_approach(approach, action)
-                if nxt >= 0 and (not plan or plan[0] != nxt):
-                    plan = [nxt]
-                    self.extend_plan(goal, approach, plan, 0, 0, s_level)
-            edge = libsumo.vehicle.getRoadID(ego)
-            if not edge.startswith(":"):
-                wanted = self.route_for(approach, edge, plan)
-                if tuple(libsumo.vehicle.getRoute(ego))[libsumo.vehicle.getRouteIndex(ego) :] != wanted:
-                    try:
-                        libsumo.vehicle.setRoute(ego, list(wanted))
-                    except libsumo.TraCIException:
-                        pass  # SUMO keeps the old route; the next decision tries again
-            # One decision period: a linear speed ramp to the target (the MDP's modulation).
-            max_decel, v_prev, gone = 0.0, speed, False
-            for i in range(1, self.substeps + 1):
-                libsumo.vehicle.setSpeed(ego, speed + (target - speed) * i / self.substeps)
-                libsumo.simulation.step()
-                if any(ego in (c.collider, c.victim) for c in libsumo.simulation.getCollisions()):
-                    out.collision = True
-                if ego in libsumo.simulation.getStartingTeleportIDList():
-                    out.teleport = True
-                if ego not in libsumo.vehicle.getIDList():
-                    gone = True
-                    break
-                results = libsumo.vehicle.getContextSubscriptionResults(ego)
-                for veh, values in results.items():
-                    if veh == ego:
-                        continue
-                    if values[libsumo.constants.VAR_ACCELERATION] < -cfg.emergency_decel:
-                        if veh not in braking:
-                            braking.add(veh)
-                            out.emergency_brakes += 1
-                    else:
-                        braking.discard(veh)
-                v = float(libsumo.vehicle.getSpeed(ego))
-                max_decel = max(max_decel, (v_prev - v) / cfg.step_length)
-                v_prev = v
-                if self._at_goal(goal, self._where(ego)):
-                    break
-            speed_after = v_prev
-            c1, c2 = g.violations(approach, dist, o, speed_after, max_decel)
-            out.c1 += int(c1)
-            out.c2 += int(c2)
-            out.violations += int(c1 or c2)
-            out.steps += 1
-            out.near_steps += int(near)
-            out.obstructed_steps += int(o)
-            if gone:
-                if not (out.collision or out.teleport) and self._arrived_at_goal(goal, approach, plan):
-                    out.success, out.travel_time = True, self._now() - t0
-                break
-            if out.collision or out.teleport:
-                break
+        ego, dt = self.ego, self.substep_length
+        if stop_line is not None:  # brake at the constant rate that stops at the line
+            v = self.speed()
+            rate = v * v / (2.0 * max(stop_line, STOP_FLOOR))
+            command = min(command, max(v - min(rate, stop_decel) * dt, 0.0))
+        libsumo.vehicle.setSpeed(ego, max(float(command), 0.0))
+        libsumo.simulation.step()
+        collision = fault = False
+        for c in libsumo.simulation.getCollisions():
+            if ego in (c.collider, c.victim):
+                collision = True
+                # SUMO's collider: the follower of a rear-end, the intruder at a junction
+                fault |= c.collider == ego
+        if ego in libsumo.simulation.getStartingTeleportIDList():
+            self.teleported = True
+        if ego not in libsumo.vehicle.getIDList():
+            return Substep(0.0, collision, fault, True)
+        for veh, values in libsumo.vehicle.getContextSubscriptionResults(ego).items():
+            if veh == ego:
+                continue
+            if values[libsumo.constants.VAR_ACCELERATION] < -self.cfg.emergency_decel:
+                if veh not in self._braking:
+                    self._braking.add(veh)
+                    self.emergency_brakes += 1
+            else:
+                self._braking.discard(veh)
+        self._count += 1
+        if self._count % self.substeps == 0:
             self._feed()
-        if ego in libsumo.vehicle.getIDList():
-            if not out.success:
-                loc = self._where(ego)
-                if self._at_goal(goal, loc):
-                    out.success, out.travel_time = True, self._now() - t0
-            libsumo.vehicle.unsubscribeContext(
-                ego, libsumo.constants.CMD_GET_VEHICLE_VARIABLE, cfg.emergency_radius
-            )
-            libsumo.vehicle.remove(ego)
-        self._feed()
-        return out
-
-    def _arrived_at_goal(self, goal: int, approach: int, plan: list[int]) -> bool:
-        """The ego left the simulation at the end of its route, which ends at the goal's stop line."""
-        last = plan[-1] if plan else approach
-        return int(self.graph.to_junction[last]) == self.junction_of_goal[goal]
+        return Substep(self.speed(), collision, fault, self.teleported)
 
 
 def sumo_rollouts(
@@ -571,6 +471,7 @@ def sumo_rollouts(
     seed: int,
     config: SumoLoopConfig | None = None,
     grounding: GroundingConfig | None = None,
+    loop: LoopConfig | None = None,
     progress: bool = False,
 ) -> dict:
     """Deploy a policy on the AV environment's network in SUMO, ``episodes`` ego trips in one
@@ -583,23 +484,23 @@ def sumo_rollouts(
         seed: Seeds the trips, the background traffic and SUMO; same seed, same numbers.
         config: The SUMO world; default :class:`SumoLoopConfig`.
         grounding: Thresholds of the continuous constraints and of obstruction.
+        loop: Route planning and stopping of the decision loop.
         progress: Show a progress bar over episodes (on a terminal only).
 
     Returns:
-        Per-episode means: ``violations`` (decision steps with constraint 1 or 2) with
-        ``violations_ci95``, ``c1``, ``c2``, ``reward`` (``-decision_period`` per decision step)
-        with ``reward_ci95``, ``success`` (fraction reaching the goal), ``collisions`` (ego
-        involved), ``emergency_brakes`` (other vehicles near the ego), ``travel_time`` (seconds,
-        over successful episodes), ``steps``, ``episodes``; and diagnostics ``obstructed`` (share
-        of near-zone decisions that saw an obstruction), ``teleports`` and ``unstarted`` (ego
-        never inserted).
+        :func:`~av_clpf.road.driving.summarize` of the episodes (``violations``, ``c1``, ``c2``,
+        ``reward``, ``success``, ``collisions``, ``at_fault``, ``travel_time`` in simulated
+        seconds, ...), plus ``emergency_brakes`` (other vehicles near the ego, per episode) and
+        ``teleports``.
     """
     from tqdm.auto import tqdm
 
     config = config or SumoLoopConfig()
     g = Grounding(env, grounding)
     rng = np.random.default_rng([int(seed), 5])
-    results: list[_Episode] = []
+    tallies: list[Tally] = []
+    brakes: list[int] = []
+    teleports: list[bool] = []
     bar = tqdm(
         total=episodes,
         desc=f"SUMO {env.name}",
@@ -608,40 +509,25 @@ def sumo_rollouts(
     )
     for block, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
         with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
-            loop = _ClosedLoop(env, policy, g, config, _seed(seed, 11, block), Path(folder))
-            loop.start()
+            world = SumoWorld(env, g, config, _seed(seed, 11, block), Path(folder))
+            driver = DecisionLoop(world, g, loop)
+            world.start()
             try:
-                for i in range(first, min(first + config.episodes_per_simulation, episodes)):
-                    results.append(loop.episode(i, rng))
+                for _ in range(first, min(first + config.episodes_per_simulation, episodes)):
+                    tally = driver.episode(
+                        policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
+                    )
+                    tally.success = tally.success and not world.teleported
+                    tallies.append(tally)
+                    brakes.append(world.emergency_brakes)
+                    teleports.append(world.teleported)
                     bar.update()
             finally:
-                loop.close()
+                world.close()
     bar.close()
-    return summarize(results, float(g.av.decision_period))
-
-
-def summarize(results: list[_Episode], decision_period: float) -> dict:
-    """The summary dict of :func:`sumo_rollouts` from per-episode tallies."""
-
-    def arr(name: str) -> np.ndarray:
-        return np.array([getattr(r, name) for r in results], np.float64)
-
-    ok = arr("success") > 0
-    times = arr("travel_time")
-    near = arr("near_steps").sum()
-    out = episode_summary(
-        arr("violations"),
-        -decision_period * arr("steps"),
-        c1=arr("c1"),
-        c2=arr("c2"),
-        success=ok,
-        collisions=arr("collision"),
-        emergency_brakes=arr("emergency_brakes"),
-        steps=arr("steps"),
-        teleports=arr("teleport"),
-        unstarted=arr("unstarted"),
-        model_violations=arr("model_violations"),
+    return summarize(
+        tallies,
+        float(g.av.decision_period),
+        emergency_brakes=np.asarray(brakes, np.float64),
+        teleports=np.asarray(teleports, np.float64),
     )
-    out["travel_time"] = float(times[ok].mean()) if ok.any() else float("nan")
-    out["obstructed"] = float(arr("obstructed_steps").sum() / near) if near else 0.0
-    return out

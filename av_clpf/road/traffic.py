@@ -21,7 +21,8 @@
   Waiting longer than :attr:`TrafficConfig.patience` ends the wait (breaks right-before-left
   and all-way-stop deadlocks). The ego counts as a foe like any vehicle.
 * **Collisions** are highway-env's (vehicle rectangles), checked only between vehicles closer
-  than :data:`~av_clpf.road.highway.COLLISION_RANGE`.
+  than :data:`~av_clpf.road.highway.COLLISION_RANGE`; :func:`collision_fault` says who caused
+  one (the follower of a rear-end, else the one that had to give way).
 """
 
 from __future__ import annotations
@@ -284,16 +285,13 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         return float(self.COMFORT_ACC_MAX * (1.0 - (d_star / gap) ** 2))
 
 
-def random_route(
-    network: SumoRoadNetwork, lane_index, edges: int, rng: np.random.Generator, avoid: frozenset = frozenset()
-) -> list:
+def random_route(network: SumoRoadNetwork, lane_index, edges: int, rng: np.random.Generator) -> list:
     """A lane-level route from an edge lane: ``edges`` SUMO edges via random connections (no
-    U-turn where another connection exists, never into an edge of ``avoid``). Entries are
-    highway-env lane indices."""
+    U-turn where another connection exists). Entries are highway-env lane indices."""
     route = [tuple(lane_index)]
     current = tuple(lane_index)
     for _ in range(edges):
-        options = [c for c in network.connections_from.get(current, []) if c.to_lane[0][1:] not in avoid]
+        options = network.connections_from.get(current, [])
         if not options:
             break
         straight_on = [c for c in options if c.direction != "t"] or options
@@ -303,8 +301,60 @@ def random_route(
     return route
 
 
+def vehicle_link(vehicle) -> Connection | None:
+    """The connection a vehicle is on (inside a junction) or about to take."""
+    net: SumoRoadNetwork = vehicle.road.network
+    if vehicle.lane_index is None:
+        return None
+    conn = net.connections.get(tuple(vehicle.lane_index))
+    return conn if conn is not None else planned_connection(vehicle)
+
+
+STANDING_SPEED = 0.5
+"""A vehicle slower than this is standing and never causes a collision [m/s]."""
+REAR_END_ANGLE = math.pi / 4
+"""Headings within this of each other make a collision a rear-end one [rad]."""
+
+
+def collision_fault(vehicle, other, network: SumoRoadNetwork) -> bool:
+    """Whether ``vehicle`` caused its collision with ``other``.
+
+    * A standing vehicle (below :data:`STANDING_SPEED`) never does.
+    * Rear-end (headings within :data:`REAR_END_ANGLE`): the follower, i.e. the vehicle behind
+      the other along its own heading.
+    * Otherwise (crossing paths in a junction): the one that had to give way -- its link yields
+      to the other's (SUMO ``<request response>`` bits) and not the other way round -- else the
+      one that entered the junction later (a vehicle not yet in it counts as the later one).
+    """
+    if vehicle.speed < STANDING_SPEED:
+        return False
+    heading = np.array([math.cos(vehicle.heading), math.sin(vehicle.heading)])
+    d_heading = abs((vehicle.heading - other.heading + math.pi) % (2 * math.pi) - math.pi)
+    if d_heading < REAR_END_ANGLE:
+        return float(np.dot(other.position - vehicle.position, heading)) > 0
+    if other.speed < STANDING_SPEED:
+        return True
+    mine, theirs = vehicle_link(vehicle), vehicle_link(other)
+    if mine is not None and theirs is not None and mine.junction == theirs.junction:
+        table = network.prohibits.get(mine.junction, {})
+        i_yield = _bit(table.get(mine.link_index, ""), theirs.link_index)
+        they_yield = _bit(table.get(theirs.link_index, ""), mine.link_index)
+        if i_yield != they_yield:
+            return i_yield
+    return _entered(vehicle, mine) > _entered(other, theirs)
+
+
+def _entered(vehicle, conn: Connection | None) -> float:
+    """When the vehicle entered the junction of ``conn`` [s] (inf if it has not)."""
+    where = getattr(vehicle, "entered_junction", None)
+    if conn is None or where is None or where[0] != conn.junction:
+        return math.inf
+    return where[1]
+
+
 class TrafficManager:
-    """Spawns and removes :class:`TrafficVehicle` s in the bubble around the ego."""
+    """Spawns and removes :class:`TrafficVehicle` s in the bubble around the ego, on every lane
+    (the ego's own lanes too: the ego follows a leader like any car)."""
 
     def __init__(self, road: SumoRoad, config: TrafficConfig, rng: np.random.Generator) -> None:
         self.road = road
@@ -315,14 +365,10 @@ class TrafficManager:
     def vehicles(self) -> list[TrafficVehicle]:
         return [v for v in self.road.vehicles if isinstance(v, TrafficVehicle)]
 
-    def update(self, ego: Vehicle, reserved: frozenset = frozenset()) -> None:
-        """Remove vehicles that left (bubble, route, crash) or are ahead of the ego on its own
-        route (``reserved`` SUMO edges: the MDP has no car following, so the ego's lanes ahead are
-        kept clear; routes are redrawn to avoid them), then spawn up to the target density."""
+    def update(self, ego: Vehicle) -> None:
+        """Remove vehicles that left (bubble, route, crash), then spawn up to the target density."""
         cfg = self.config
         net = self.road.network
-        ego_key = tuple(ego.lane_index)
-        ego_s = net.get_lane(ego_key).local_coordinates(ego.position)[0]
         keep = []
         for v in self.road.vehicles:
             if isinstance(v, TrafficVehicle):
@@ -331,29 +377,19 @@ class TrafficManager:
                 s_v = lane.local_coordinates(v.position)[0]
                 far = np.hypot(*(v.position - ego.position)) > cfg.despawn_radius
                 done = not net.next_lanes.get(key) and s_v > lane.length - v.LENGTH
-                ended = not v.route
-                edge = key[0][1:] if key not in net.connections else None
-                ahead = edge in reserved and (key[:2] != ego_key[:2] or s_v > ego_s)
-                if far or done or ended or v.crashed or ahead:
+                if far or done or not v.route or v.crashed:
                     continue
-                target = tuple(v.target_lane_index)
-                if (
-                    reserved
-                    and target not in net.connections
-                    and any(e[0][1:] in reserved for e in v.route if tuple(e) not in net.connections)
-                ):
-                    v.route = random_route(net, target, cfg.route_edges, self.rng, reserved)
             keep.append(v)
         self.road.vehicles = keep
         self.road._by_lane = None
-        self.spawn(ego, reserved)
+        self.spawn(ego)
 
-    def spawn(self, ego: Vehicle, reserved: frozenset = frozenset()) -> None:
-        """Spawn up to the target density on lanes in the bubble, off the ``reserved`` edges."""
+    def spawn(self, ego: Vehicle) -> None:
+        """Spawn up to the target density on the edge lanes in the bubble."""
         cfg = self.config
         net = self.road.network
         lo, hi = ego.position - cfg.radius, ego.position + cfg.radius
-        lanes = [k for k in net.lanes_in_box(lo, hi) if k not in net.connections and k[0][1:] not in reserved]
+        lanes = [k for k in net.lanes_in_box(lo, hi) if k not in net.connections]
         if not lanes:
             return
         lengths = np.array([net.get_lane(k).length for k in lanes])
@@ -372,7 +408,6 @@ class TrafficManager:
             if any(np.hypot(*(pos - v.position)) < cfg.spawn_clearance for v in self.road.vehicles):
                 continue
             speed = min(lane.speed_limit, cfg.max_speed)
-            route = random_route(net, k, cfg.route_edges, self.rng, reserved)
             v = TrafficVehicle(
                 self.road,
                 pos,
@@ -380,7 +415,7 @@ class TrafficManager:
                 float(self.rng.uniform(0.5, 1.0)) * speed,
                 target_lane_index=k,
                 target_speed=speed,
-                route=route,
+                route=random_route(net, k, cfg.route_edges, self.rng),
                 config=cfg,
             )
             self.road.vehicles.append(v)
@@ -389,12 +424,15 @@ class TrafficManager:
 
 
 __all__ = [
+    "STANDING_SPEED",
     "TrafficConfig",
     "TrafficManager",
     "TrafficVehicle",
+    "collision_fault",
     "has_priority_foe",
     "junction_occupancy",
     "link_letter",
     "planned_connection",
     "random_route",
+    "vehicle_link",
 ]

@@ -56,6 +56,31 @@ XML
 # tools/game/bs3d/bs.net.xml), rebuilt by the current netconvert.
 "$BIN/netconvert" -s "$SUMO_HOME/tools/game/bs3d/bs.net.xml" -o test3.net.xml.gz
 
+# crossing: one signalised cross intersection C with four 150 m dead-end arms (the shape of
+# highway-env's intersection-v0), one lane each way, 50 km/h, no U-turns, from a plain node/edge file.
+cat > "$TMP/crossing.nod.xml" <<'XML'
+<nodes>
+    <node id="C" x="0" y="0" type="traffic_light"/>
+    <node id="N" x="0" y="150" type="dead_end"/>
+    <node id="E" x="150" y="0" type="dead_end"/>
+    <node id="S" x="0" y="-150" type="dead_end"/>
+    <node id="W" x="-150" y="0" type="dead_end"/>
+</nodes>
+XML
+cat > "$TMP/crossing.edg.xml" <<'XML'
+<edges>
+    <edge id="NC" from="N" to="C" numLanes="1" speed="13.89"/>
+    <edge id="CN" from="C" to="N" numLanes="1" speed="13.89"/>
+    <edge id="EC" from="E" to="C" numLanes="1" speed="13.89"/>
+    <edge id="CE" from="C" to="E" numLanes="1" speed="13.89"/>
+    <edge id="SC" from="S" to="C" numLanes="1" speed="13.89"/>
+    <edge id="CS" from="C" to="S" numLanes="1" speed="13.89"/>
+    <edge id="WC" from="W" to="C" numLanes="1" speed="13.89"/>
+    <edge id="CW" from="C" to="W" numLanes="1" speed="13.89"/>
+</edges>
+XML
+"$BIN/netconvert" -n "$TMP/crossing.nod.xml" -e "$TMP/crossing.edg.xml" --no-turnarounds -o crossing.net.xml.gz
+
 # Not bundled: the ~1000-junction benchmark network (32 x 32 grid, 1024 junctions, traffic
 # lights guessed everywhere but the corners), written to /tmp:
 #   "$BIN/netgenerate" --grid --grid.number 32 --grid.length 100 -j priority_stop --random-priority \

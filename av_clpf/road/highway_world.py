@@ -1,0 +1,478 @@
+"""highway-env on a SUMO network as a :class:`~av_clpf.road.driving.World` (paper Section VI-A-2).
+
+The network is lifted by :mod:`av_clpf.road.highway`, background IDM traffic that yields by
+SUMO's link states comes from :mod:`av_clpf.road.traffic`; this module adds the ego and what
+the decision loop asks of a world: place the ego, locate it on the AV graph, read o and pr,
+route it along the plan, and advance one substep.
+
+The ego (:class:`EgoVehicle`) follows the decision loop's speed command as a ceiling, with the
+same layer beneath it that SUMO's speed mode gives the ego there:
+
+* **gap keeping**: IDM's interaction term (SUMO's passenger defaults: 2.5 m minimum gap, 1 s
+  headway) keeps a safe gap to a leader on its lanes ahead;
+* **junction rules**: within ``rule_distance`` of the stop line it does not enter a junction that
+  appears obstructed (the o reading) or whose signal is not green for its movement (red: if it
+  can stop at all; amber: if it can stop comfortably), as SUMO's right-of-way and red-light
+  checks do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+from highway_env.vehicle.controller import ControlledVehicle
+
+from av_clpf.core.domain import Environment
+from av_clpf.errors import InputError
+from av_clpf.road.driving import STOP_FLOOR, LoopConfig, Substep
+from av_clpf.road.grounding import Grounding, GroundingConfig
+from av_clpf.road.highway import (
+    FastKinematics,
+    HighwayConfig,
+    SumoRoad,
+    SumoRoadNetwork,
+    edge_of_lane,
+    network_for_file,
+    on_route_lane_update,
+    start_node,
+)
+from av_clpf.road.network import protected_now
+from av_clpf.road.traffic import TrafficConfig, TrafficManager, collision_fault, junction_occupancy
+
+EGO_COLOR = (50, 200, 0)
+"""highway-env's ego green [RGB]."""
+
+
+@dataclass(frozen=True)
+class EgoConfig:
+    """The ego's layer beneath the MDP's speed command (what SUMO's speed mode 27 does there)."""
+
+    max_accel: float = 4.5
+    """IDM's maximum acceleration a: one speed level per decision period, the MDP's accelerate
+    [m/s^2]."""
+    comfort_decel: float = 4.5
+    """IDM's comfortable deceleration b: the MDP's soft brake [m/s^2]."""
+    max_decel: float = 9.0
+    """Hardest braking the ego can do: the MDP's hard brake [m/s^2]."""
+    min_gap: float = 2.5
+    """Bumper-to-bumper gap kept at a standstill, SUMO's passenger ``minGap`` [m]."""
+    time_headway: float = 1.0
+    """Time gap kept behind a leader, SUMO's passenger ``tau`` [s]."""
+    rule_distance: float = 30.0
+    """The ego checks the junction rules (obstruction, signal) within this distance of the
+    stop line [m]."""
+    amber_decel: float = 4.5
+    """At amber the ego stops if it can with at most this deceleration, else it goes [m/s^2]."""
+    lane_change_distance: float = 60.0
+    """Within this distance of the junction the ego moves to the lane its movement leaves from [m]."""
+
+    def __post_init__(self) -> None:
+        if min(self.max_accel, self.comfort_decel, self.max_decel, self.time_headway, self.amber_decel) <= 0:
+            raise ValueError("accelerations and the headway must be positive")
+        if min(self.min_gap, self.rule_distance, self.lane_change_distance) < 0:
+            raise ValueError("distances must be >= 0")
+
+
+@dataclass(frozen=True)
+class HighwayWorldConfig:
+    """Every setting of the highway-env AV world; ``from_overrides`` takes flat field names of any
+    part, or ``{"highway": {...}, "traffic": {...}, ...}``."""
+
+    highway: HighwayConfig = field(default_factory=HighwayConfig)
+    """Network lifting, simulation frequency and screen."""
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    """Background traffic."""
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    """Continuous -> discrete thresholds (constraints, obstruction)."""
+    ego: EgoConfig = field(default_factory=EgoConfig)
+    """The ego's layer beneath the speed command."""
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    """Route planning and stopping of the decision loop."""
+
+    @staticmethod
+    def from_overrides(overrides: dict[str, Any] | None) -> HighwayWorldConfig:
+        """A config from a dict of overrides; unknown keys raise ValueError."""
+        cfg = HighwayWorldConfig()
+        if not overrides:
+            return cfg
+        parts = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+        sub: dict[str, dict[str, Any]] = {k: {} for k in parts}
+        for key, value in overrides.items():
+            if key in parts and isinstance(value, dict):
+                sub[key].update(value)
+            elif key in parts and isinstance(value, type(parts[key])):
+                parts[key] = value
+            else:
+                owners = [name for name, part in parts.items() if key in {f.name for f in fields(part)}]
+                if not owners:
+                    raise ValueError(f"unknown SumoIntersection config key {key!r}")
+                sub[owners[0]][key] = value
+        for name, values in sub.items():
+            bad = set(values) - {f.name for f in fields(parts[name])}
+            if bad:
+                raise ValueError(f"unknown {name} config key(s): {', '.join(sorted(bad))}")
+            parts[name] = replace(parts[name], **values)
+        return HighwayWorldConfig(**parts)
+
+
+class EgoVehicle(FastKinematics, ControlledVehicle):
+    """The AV: steers along its lane-level route by pure pursuit, and follows the decision loop's
+    speed command (a linear ramp over the period, the MDP's motion model; highway-env's own
+    first-order speed control would brake harder at the start of a period and make every soft
+    brake a hard one) as a ceiling beneath which it keeps a gap to a leader and holds at the stop
+    line when the junction rules say so (module docstring)."""
+
+    color = EGO_COLOR
+    is_ego = True
+
+    def __init__(
+        self, road, position, heading=0.0, speed=0.0, target_lane_index=None, route=None, config=None
+    ):
+        self.lane_index = target_lane_index
+        super().__init__(road, position, heading, speed, target_lane_index, speed, route)
+        self.config: EgoConfig = config or EgoConfig()
+        self.MAX_SPEED = 40.0
+        self.stop_line: float | None = None
+        """Distance to where the ego must stop this substep (waiting, or a junction rule) [m]."""
+        self.stop_decel = self.config.max_decel
+        """Hardest braking used to stop there [m/s^2]."""
+
+    def on_state_update(self) -> None:
+        on_route_lane_update(self)
+
+    def act(self, action=None) -> None:
+        cfg = self.config
+        self.follow_road()
+        dt = 1.0 / self.road_frequency
+        v = max(self.speed, 0.0)
+        acc = (self.target_speed - v) / dt
+        if self.stop_line is not None:
+            acc = min(acc, -min(v * v / (2.0 * max(self.stop_line, STOP_FLOOR)), self.stop_decel))
+        front, gap, _, _ = self.road.neighbours_with_distance(self, self.lane_index)
+        if front is not None and gap is not None:
+            acc = min(acc, self.gap_keeping(front, gap))
+        self.action = {
+            "steering": self.steering_control(self.target_lane_index),
+            "acceleration": max(-cfg.max_decel, acc),
+        }
+
+    def gap_keeping(self, front, gap: float) -> float:
+        """IDM's interaction term behind ``front`` at centre distance ``gap`` [m/s^2]."""
+        cfg = self.config
+        v = max(self.speed, 0.0)
+        dv = v - front.speed * np.cos(front.heading - self.heading)
+        wanted = cfg.min_gap + 0.5 * (self.LENGTH + front.LENGTH)
+        s_star = wanted + v * cfg.time_headway + v * dv / (2.0 * np.sqrt(cfg.max_accel * cfg.comfort_decel))
+        return float(cfg.max_accel * (1.0 - (max(s_star, wanted) / max(gap, 1e-2)) ** 2))
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.speed < 0:  # braking never reverses
+            self.speed = 0.0
+
+
+class HighwayWorld:
+    """highway-env on a SUMO network, one ego at a time (a :class:`~av_clpf.road.driving.World`).
+
+    Args:
+        environment: The AV environment (its network file is lifted).
+        grounding: Its discretization.
+        config: The world's settings.
+    """
+
+    def __init__(self, environment: Environment, grounding: Grounding, config: HighwayWorldConfig) -> None:
+        self.environment = environment
+        self.g = grounding
+        self.cfg = config
+        av = grounding.av
+        self.network: SumoRoadNetwork = network_for_file(
+            grounding._network_file, config.highway, av.max_signal_phase
+        )
+        self.graph = grounding.graph
+        check_drawable(self.network, self.graph)
+        self.period = float(av.decision_period)
+        self.substeps = max(1, int(round(config.highway.simulation_frequency * self.period)))
+        self.substep_length = self.period / self.substeps
+        self.road: SumoRoad | None = None
+        self.ego: EgoVehicle | None = None
+        self.traffic: TrafficManager | None = None
+        self._plan: list[int] = []
+        self._approach = 0
+        self._crossing = False
+        self._count = 0
+        self._foes_cache: dict[int, frozenset] = {}
+        self._seen_collisions = 0
+
+    # -- placing and routing --------------------------------------------------------------------------
+    def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
+        net = self.network
+        self.road = SumoRoad(net, np_random=rng)
+        self._approach, self._crossing, self._count, self._seen_collisions = approach, False, 0, 0
+        chain = self.graph.approach_edges[approach]
+        at_line = distance >= float(self.graph.length[approach]) - 1e-6
+        if at_line:
+            lanes = net.edge_lanes[chain[-1]]
+            nxt = self._plan[0] if self._plan else -1
+            first = self.graph.approach_edges[nxt][0] if nxt >= 0 else None
+            conn_lanes = [
+                c.from_lane
+                for c in net.connections.values()
+                if c.from_lane in lanes and first is not None and c.to_lane[0] == start_node(first)
+            ]
+            lane_key = conn_lanes[0] if conn_lanes else lanes[0]
+            lane = net.get_lane(lane_key)
+            s = max(lane.length - EgoVehicle.LENGTH / 2 - self.cfg.loop.line_offset, 0.0)
+        else:
+            lane_key = net.edge_lanes[chain[0]][0]
+            lane = net.get_lane(lane_key)
+            s = 0.0
+        ego = EgoVehicle(
+            self.road,
+            lane.position(s, 0.0),
+            lane.heading_at(s),
+            0.0,
+            target_lane_index=lane_key,
+            config=self.cfg.ego,
+        )
+        ego.road_frequency = 1.0 / self.substep_length
+        self.ego = ego
+        self.road.vehicles.append(ego)
+        self.route(approach, self._plan)
+        self.traffic = TrafficManager(self.road, self.cfg.traffic, rng)
+        spawn = self.cfg.traffic
+        for _ in range(int(np.ceil(spawn.max_vehicles / max(spawn.spawn_per_step, 1)))):
+            self.traffic.spawn(ego)
+        return True
+
+    def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
+        """Ego route: the rest of its approach, then the movements and chains of ``plan``."""
+        self._plan = list(plan)
+        if crossing:
+            self._crossing = True
+        ego = self.ego
+        if ego is None:
+            return
+        net = self.network
+        lane = tuple(ego.lane_index)
+        chain = self.graph.approach_edges[approach]
+        edge = None if lane in net.connections else edge_of_lane(lane)
+        if edge is None or edge not in chain:  # inside a junction of the chain: keep going
+            return
+        route = self._chain_lanes_from(lane, chain[chain.index(edge) :])
+        for k in plan:
+            k_chain = self.graph.approach_edges[k]
+            conn = self._connection(route[-1], k_chain[0])
+            route += [conn.lane, *self._chain_lanes_from(conn.to_lane, k_chain)]
+        ego.route = route
+        ego.target_lane_index = lane
+        self._lane_for_movement()
+
+    def _connection(self, lane, to_edge: str):
+        """A connection from ``lane`` (else from the nearest lane of its edge) into ``to_edge``."""
+        net = self.network
+        own = [c for c in net.connections_from.get(tuple(lane), []) if c.to_lane[0] == start_node(to_edge)]
+        if own:
+            return own[0]
+        cands = [
+            c
+            for ln in net.edge_lanes[edge_of_lane(lane)]
+            for c in net.connections_from.get(ln, [])
+            if c.to_lane[0] == start_node(to_edge)
+        ]
+        cands.sort(key=lambda c: abs(c.from_lane[2] - lane[2]))
+        return cands[0]
+
+    def _chain_lanes_from(self, lane, edges) -> list:
+        """Lane-level route from an edge lane of ``edges[0]`` along the SUMO edges ``edges``."""
+        route = [tuple(lane)]
+        current = tuple(lane)
+        for nxt in edges[1:]:
+            conn = self._connection(current, nxt)
+            route += [conn.lane, conn.to_lane]
+            current = conn.to_lane
+        return route
+
+    def _lane_for_movement(self) -> None:
+        """Near the junction, move to the lane the route's next connection leaves from."""
+        ego, net = self.ego, self.network
+        key = tuple(ego.lane_index)
+        if key in net.connections or not ego.route:
+            return
+        lane = net.get_lane(key)
+        if lane.length - lane.local_coordinates(ego.position)[0] > self.cfg.ego.lane_change_distance:
+            return
+        for entry in ego.route:
+            conn = net.connections.get(tuple(entry)) if entry[2] is not None else None
+            if conn is not None and conn.from_lane[:2] == key[:2]:
+                ego.target_lane_index = conn.from_lane
+                return
+
+    # -- reading --------------------------------------------------------------------------------------
+    def locate(self) -> tuple[int, float] | None:
+        """(approach, distance along it [m]) of the ego's front bumper."""
+        ego, net = self.ego, self.network
+        key = tuple(ego.lane_index)
+        lane = net.get_lane(key)
+        front = lane.local_coordinates(ego.position)[0] + ego.LENGTH / 2
+        if key not in net.connections and front > lane.length:
+            nxt = None
+            if self._crossing:  # the front is past the stop line of a crossing: in the junction
+                nxt = next((tuple(e) for e in ego.route or () if e[0] == key[1] and e[2] is not None), None)
+                nxt = nxt or next(iter(net.next_lanes.get(key, [])), None)
+            if nxt is not None:
+                key, front = nxt, front - lane.length
+            else:
+                front = lane.length  # waiting with the front a little past the line: still at it
+        edge, pos = net.sumo_position(key, front)
+        loc = self.g.locate(edge, pos)
+        if loc is not None and loc[0] != self._approach:
+            self._approach, self._crossing = loc[0], False
+        return loc
+
+    def speed(self) -> float:
+        return float(self.ego.speed)
+
+    def _foe_links(self, approach: int) -> frozenset:
+        """Links of the junction ahead that cross one of the approach's movements (SUMO
+        ``foes`` bits, the same table the MDP's P(o) is grounded in), cached."""
+        found = self._foes_cache.get(approach)
+        if found is None:
+            net = self.network
+            last = self.graph.approach_edges[approach][-1]
+            junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
+            table = net.foes.get(junction, {})
+            links = set()
+            for target in self.graph.movements[approach]:
+                if target < 0:
+                    continue
+                road = net.connection_road(last, self.graph.approach_edges[int(target)][0])
+                if road is None:
+                    continue
+                for i in range(len(net.graph[road[0]][road[1]])):
+                    bits = table.get(net.connections[(*road, i)].link_index, "")
+                    links.update(j for j, b in enumerate(reversed(bits)) if b == "1")
+            found = frozenset(links)
+            self._foes_cache[approach] = found
+        return found
+
+    def obstructed(self, approach: int) -> bool:
+        """A vehicle on a link crossing the ego's movements is inside the junction ahead, or about
+        to enter it within ``obstruction_lookahead`` s and ``obstruction_distance`` m."""
+        cfg = self.cfg.grounding
+        foes = self._foe_links(approach)
+        if not foes:
+            return False
+        junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
+        net = self.network
+        for other, link, inside, tta in junction_occupancy(self.road, self.cfg.traffic).get(junction, ()):
+            if other is self.ego or link not in foes:
+                continue
+            if inside:
+                return True
+            lane = net.get_lane(tuple(other.lane_index))
+            dist = lane.length - lane.local_coordinates(other.position)[0] - other.LENGTH / 2
+            if dist <= cfg.obstruction_distance and tta <= cfg.obstruction_lookahead:
+                return True
+        return False
+
+    def _next_connection(self, approach: int, next_approach: int):
+        """The connection the ego takes from ``approach`` into ``next_approach`` (its own lane's
+        if it has one), or None."""
+        if next_approach < 0:
+            return None
+        net = self.network
+        road = net.connection_road(
+            self.graph.approach_edges[approach][-1], self.graph.approach_edges[next_approach][0]
+        )
+        if road is None:
+            return None
+        conns = [net.connections[(*road, i)] for i in range(len(net.graph[road[0]][road[1]]))]
+        mine = [c for c in conns if c.from_lane == tuple(self.ego.lane_index)]
+        return (mine or conns)[0]
+
+    def signal(self, conn) -> str | None:
+        """The signal letter of a traffic-light connection now, None without a signal."""
+        return self.network.tls_state(conn.tls, conn.tl_index, self.road.time) if conn.tls else None
+
+    def protected(self, approach: int, next_approach: int) -> bool:
+        """pr now: the movement's SUMO link is M/O, or its signal shows green."""
+        nxt = next_approach if next_approach >= 0 else self.g.default_approach(approach)
+        conn = self._next_connection(approach, nxt)
+        if conn is None:
+            return bool(self.graph.protection[approach] >= 0.5)
+        return protected_now(self.signal(conn) or conn.state)
+
+    # -- simulating -----------------------------------------------------------------------------------
+    def _hold(self) -> float | None:
+        """Distance to the stop line where the junction rules keep the ego from entering, or None."""
+        ego, net, cfg = self.ego, self.network, self.cfg.ego
+        if tuple(ego.lane_index) in net.connections:
+            return None
+        approach = self._approach
+        edge = edge_of_lane(tuple(ego.lane_index))
+        if edge != self.graph.approach_edges[approach][-1]:
+            return None
+        lane = net.get_lane(tuple(ego.lane_index))
+        to_line = lane.length - lane.local_coordinates(ego.position)[0] - ego.LENGTH / 2
+        if to_line > cfg.rule_distance:
+            return None
+        v = max(ego.speed, 0.0)
+        needed = v * v / (2.0 * max(to_line, 1e-2))
+        if self.obstructed(approach) and needed <= cfg.max_decel:
+            return max(to_line - self.cfg.loop.line_offset, 0.0)
+        conn = self._next_connection(approach, self._plan[0] if self._plan else -1)
+        letter = self.signal(conn) if conn is not None else None
+        if letter is not None and not protected_now(letter):
+            limit = cfg.amber_decel if letter in "yY" else cfg.max_decel
+            if needed <= limit:
+                return max(to_line - self.cfg.loop.line_offset, 0.0)
+        return None
+
+    def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
+        ego = self.ego
+        hold = self._hold()
+        ego.target_speed = float(command)
+        if hold is not None and (stop_line is None or hold < stop_line):
+            ego.stop_line, ego.stop_decel = hold, self.cfg.ego.max_decel
+        else:
+            ego.stop_line, ego.stop_decel = stop_line, stop_decel
+        self.road.act()
+        self.road.step(self.substep_length)
+        collision = fault = False
+        for a, b in self.road.collisions[self._seen_collisions :]:
+            if ego is a or ego is b:
+                other = b if ego is a else a
+                collision = True
+                fault |= collision_fault(ego, other, self.network)
+        self._seen_collisions = len(self.road.collisions)
+        collision |= bool(ego.crashed)
+        self._count += 1
+        if self._count % self.substeps == 0:
+            self.traffic.update(ego)
+        return Substep(float(ego.speed), collision, fault, False)
+
+    def remove(self) -> None:
+        """Nothing to do: the next :meth:`place` builds a fresh road."""
+
+
+def check_drawable(network: SumoRoadNetwork, graph) -> None:
+    """Every approach edge of the AV graph is a highway-env road and every movement and chain
+    link a connection road; else :class:`~av_clpf.errors.InputError` naming the first gap."""
+    where = str(graph.source)
+    for k, chain in enumerate(graph.approach_edges):
+        for edge in chain:
+            if edge not in network.edge_lanes:
+                raise InputError(
+                    f"{where}: edge {edge} has no lane highway-env can draw (passenger, >= "
+                    f"min_lane_width wide)"
+                )
+        links = list(zip(chain[:-1], chain[1:], strict=True))
+        links += [(chain[-1], graph.approach_edges[int(t)][0]) for t in graph.movements[k] if t >= 0]
+        for a, b in links:
+            if network.connection_road(a, b) is None:
+                raise InputError(f"{where}: connection {a} -> {b} has no drawable lane in highway-env")
+
+
+__all__ = ["EGO_COLOR", "EgoConfig", "EgoVehicle", "HighwayWorld", "HighwayWorldConfig", "check_drawable"]
