@@ -126,28 +126,18 @@ def test_malformed_map_names_file_line_column(tmp_path):
     assert f"{bad}:4:2" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-def test_run_on_sumo_networks(tmp_path):
-    out = tmp_path / "run"
-    p = av_clpf(
-        "run",
-        "train",
-        "--test",
-        "test3",
-        "--agent",
-        "ignorant",
-        "--agent",
-        "tN(4,0.5)",
-        "--epochs",
-        "1",
-        "--episodes",
-        "100",
-        "--workers",
-        "1",
-        "--out",
-        str(out),
-    )
+def run_ignorant_and_tn(out: Path, *networks: str, episodes: int) -> dict:
+    """``av-clpf run`` of ignorant and tN(4,0.5) for one epoch; the summary."""
+    tests = [arg for n in networks[1:] for arg in ("--test", n)]
+    agents = ["--agent", "ignorant", "--agent", "tN(4,0.5)"]
+    budget = ["--epochs", "1", "--episodes", str(episodes), "--workers", "1"]
+    p = av_clpf("run", networks[0], *tests, *agents, *budget, "--out", str(out))
     assert p.returncode == 0, p.stderr
-    s = json.loads((out / "summary.json").read_text())
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_run_on_sumo_networks(tmp_path):
+    s = run_ignorant_and_tn(tmp_path / "run", "train", "test3", episodes=100)
     assert s["domain"] == "av" and s["train_env"] == "train" and s["test_envs"] == ["test3"]
     assert set(s["agents"]) == {"ignorant", "tN(4,0.5)"}
     assert s["agents"]["tN(4,0.5)"]["envs"]["test3"]["episodes"] == 100
@@ -191,24 +181,7 @@ def test_env_keys_disambiguate_equal_stems(tmp_path):
 def test_dead_end_crossing_loads_trains_and_renders(tmp_path):
     """The bundled single crossing (one junction, four dead-end arms) runs end to end."""
     out = tmp_path / "run"
-    p = av_clpf(
-        "run",
-        "crossing",
-        "--agent",
-        "ignorant",
-        "--agent",
-        "tN(4,0.5)",
-        "--epochs",
-        "1",
-        "--episodes",
-        "200",
-        "--workers",
-        "1",
-        "--out",
-        str(out),
-    )
-    assert p.returncode == 0, p.stderr
-    s = json.loads((out / "summary.json").read_text())
+    s = run_ignorant_and_tn(out, "crossing", episodes=200)
     learner = s["agents"]["tN(4,0.5)"]
     assert s["train_env"] == "crossing" and learner["epochs"][0]["interventions"] > 0
     assert learner["envs"]["crossing"]["success"] == 1.0

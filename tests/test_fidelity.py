@@ -27,14 +27,14 @@ def _baseline_run(path, domain: str, agent: str = "ignorant"):
 
 def test_constraint_parts_split_c(av_test1):
     from av_clpf.fidelity import tabular_parts
-    from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS
+    from av_clpf.road.actions import Modulation, modulation_of
 
     c1, c2 = tabular_parts(av_test1)
     assert np.array_equal(c1 | c2, av_test1.constraints)
     assert c1.sum() > 0 and c2.sum() > 0
     s, a = np.nonzero(c2)
     x = av_test1.info["layout"].decode(s)[5]
-    assert (a % NUM_MODULATIONS == HARD_BRAKE).all() and (
+    assert (modulation_of(a) == Modulation.HARD_BRAKE).all() and (
         x == av_test1.info["layout"].num_positions - 1
     ).all()
     s, a = np.nonzero(c1)

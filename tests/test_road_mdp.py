@@ -10,6 +10,7 @@ pytest.importorskip("sumolib")
 
 from av_clpf.core.solvers import solve  # noqa: E402
 from av_clpf.road import AVConfig, load_environment  # noqa: E402
+from av_clpf.road.actions import action_index, direction_of  # noqa: E402
 from av_clpf.road.mdp import (  # noqa: E402
     ACCELERATE,
     HARD_BRAKE,
@@ -77,7 +78,7 @@ def test_masks(train):
     mask = mdp.action_mask[states]
     for d in range(4):
         offered = g.movements[e, d] >= 0
-        assert not mask[~offered][:, d * 4 : d * 4 + 4].any()
+        assert not mask[~offered][:, direction_of(np.arange(16)) == d].any()
     acc = mask[:, ACCELERATE::NUM_MODULATIONS].any(axis=1)
     assert not acc[s >= road.top_speed[e]].any()
     assert not acc[o == 1].any()  # the known rule: no accelerating toward an apparent obstruction
@@ -86,13 +87,10 @@ def test_masks(train):
     hard = mask[:, HARD_BRAKE::NUM_MODULATIONS].any(axis=1)
     assert not (soft | hard)[s == 0].any()
     assert not hard[s <= 1].any() and hard[(s == 2) & (x == nx - 1)].all()  # no duplicate of soft
-    # The AV never brakes to a standstill before the stop line itself; standing there (after
-    # the human's brake, or at an entry) it may only wait behind an apparent obstruction.
+    # No standstill before the stop line (the grid has no entry roads, and neither the AV nor the
+    # human's brake stops the car short of the line): s > 0 in every such state.
+    assert (s[x < nx - 1] > 0).all()
     assert not soft[(s == 1) & (x < nx - 1)].any()
-    before = (s == 0) & (x < nx - 1)
-    assert before.any()
-    nothing = mask[:, NOTHING::NUM_MODULATIONS].any(axis=1)
-    assert (nothing[before] == (o[before] == 1)).all() and (acc[before] == (o[before] == 0)).all()
     # One action per distinct outcome: the direction only varies where the AV crosses.
     for m in range(4):
         per_dir = mask[:, m::NUM_MODULATIONS].sum(axis=1)
@@ -147,7 +145,7 @@ def test_constraint_definitions(train):
 
     def c(o, pr, s, x, m, goal=goal):
         state = layout.encode(goal, e, o, pr, s, x)
-        return bool(train.constraints[state, d * 4 + m])
+        return bool(train.constraints[state, action_index(d, m)])
 
     fast = cfg.obstructed_speed_level + 1
     for x in range(zone, nx - 1):  # (1) in the near zone, even if protected
@@ -202,8 +200,9 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
 
 def test_intervention_target_is_reachable_by_braking(train):
     """The human's intervention is one decision period of braking: the AV is handed back on the
-    same approach, in the same or the next position bin, at a lower speed (held at speed 0),
-    with the MDP's own motion -- exactly the successors of the brake action there."""
+    same approach, in the same or the next position bin, at a lower speed (held at or below the
+    crawl before the stop line), with the MDP's own motion -- exactly the successors of the brake
+    action there."""
     road, layout, cfg = train.info["road"], train.info["layout"], train.info["config"]
     nx = layout.num_positions
     mdp = train.mdp
@@ -216,14 +215,19 @@ def test_intervention_target_is_reachable_by_braking(train):
     g2, e2, o2, pr2, s2, x2 = decode(train, succ[rows, k])
     assert (g2 == g).all() and (e2 == e).all()
     assert ((x2 == x) | (x2 == x + 1)).all()  # the same or the next bin on the training grid
-    assert ((s2 < s) | ((s2 == 0) & (s == 0))).all()  # lower, or held at a standstill
+    crawl = cfg.obstructed_speed_level
+    assert ((s2 < s) | ((s2 == s) & (s <= crawl))).all()  # lower, or held at the crawl or below
     assert (s2[x == nx - 1] == 0).all()  # at the stop line the human brakes to a stop
-    assert (s2[x < nx - 1] == np.maximum(s[x < nx - 1] - cfg.intervention_brake_levels, 0)).all()
-    # The same outcomes as the AV's own brake (soft brake, or the stop at the line).
+    before = x < nx - 1
+    assert (s2[before] == np.maximum(s[before] - 1, np.minimum(s[before], crawl))).all()
+    assert (s2[before & (s > crawl)] < s[before & (s > crawl)]).all()
+    # The same outcomes as the AV's own brake (soft brake, the stop at the line, or holding).
     canon = canonical_direction(train.info["graph"].movements)[decode(train, states)[1]]
     _, _, _, _, s_all, x_all = decode(train, states)
-    m = np.where((x_all == nx - 1) & (s_all >= 2), HARD_BRAKE, np.where(s_all > 0, SOFT_BRAKE, NOTHING))
-    brake = canon * NUM_MODULATIONS + m
+    line = x_all == nx - 1
+    m = np.where(line & (s_all >= 2), HARD_BRAKE, np.where(line & (s_all > 0), SOFT_BRAKE, NOTHING))
+    m = np.where(~line & (s_all > crawl), SOFT_BRAKE, m)
+    brake = action_index(canon, m)
     own = mdp.transitions.successors[states, brake], mdp.transitions.probabilities[states, brake]
     for i in np.random.default_rng(0).choice(len(states), 3000, replace=False):
         mine = {int(t): p for t, p in zip(succ[i], prob[i], strict=True) if p > 0}
@@ -324,6 +328,19 @@ def test_features_have_no_map_or_goal_identity(train):
     test3 = load_environment("test3")
     assert test3.feature_dim == train.feature_dim
     assert test3.info["feature_names"] == train.info["feature_names"]
+
+
+def test_entry_starts_only_accelerate():
+    env = load_environment("crossing")
+    layout = env.info["layout"]
+    starts = env.sample_starts(np.random.default_rng(0), 500)
+    _, e, o, pr, s, x = decode(env, starts)
+    entry = x == 0
+    assert entry.any() and (s[entry] == 0).all() and (o[entry] == 0).all()
+    mask = env.mdp.action_mask[starts[entry]]
+    assert (mask.sum(axis=1) == 1).all()
+    assert (mask[:, ACCELERATE::NUM_MODULATIONS].any(axis=1)).all()
+    assert layout.num_goals == 5
 
 
 def test_starts(train):

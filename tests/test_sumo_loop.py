@@ -15,9 +15,10 @@ import pytest
 
 from av_clpf.core.solvers import solve
 from av_clpf.road import load_environment
+from av_clpf.road.actions import Modulation, action_index
 from av_clpf.road.driving import DecisionLoop, LoopConfig
 from av_clpf.road.grounding import Grounding
-from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
+from av_clpf.road.mdp import canonical_direction
 from av_clpf.road.sumo_loop import SumoLoopConfig, SumoWorld, junction_view, summarize, sumo_rollouts
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,7 +93,7 @@ def test_hard_brake_at_stop_line_counts_c2(train_env, nominal):
     layout = env.info["layout"]
     goal, e, o, pr, s, x = layout.decode(np.arange(env.mdp.num_states))
     canon = canonical_direction(env.info["graph"].movements)[e]
-    hard = canon * NUM_MODULATIONS + HARD_BRAKE
+    hard = action_index(canon, Modulation.HARD_BRAKE)
     where = (x == layout.num_positions - 1) & (s == layout.num_speeds - 1) & ~env.mdp.terminal
     where &= env.mdp.action_mask[np.arange(len(hard)), hard]
     assert where.any()

@@ -74,8 +74,9 @@ class AVConfig:
     """Probability that an apparent obstruction clears during one step [1/step]."""
     intervention_brake_levels: int = 1
     """How hard the human brakes when they intervene: the speed levels their brake removes in
-    one decision period before the stop line (1: a soft brake, 4.5 m/s^2); at the stop line they
-    brake to a stop. The AV then goes on from the same or the next position bin [levels]."""
+    one decision period before the stop line (1: a soft brake, 4.5 m/s^2), never below
+    ``obstructed_speed_level``; at the stop line they brake to a stop. The AV then goes on from
+    the same or the next position bin [levels]."""
     max_signal_phase: float = MAX_SIGNAL_PHASE
     """Traffic-light phases are cut to at most this long, the same in the MDP's signal dynamics,
     highway-env and SUMO (:func:`~av_clpf.road.network.signal_plan`) [s]."""

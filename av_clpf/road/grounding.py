@@ -27,7 +27,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.road.actions import direction_of, modulation_of
-from av_clpf.road.mdp import canonical_direction, new_speed, zone_start
+from av_clpf.road.mdp import canonical_direction, human_brake_level, new_speed, zone_start
 from av_clpf.road.network import sumo_net
 
 
@@ -215,9 +215,9 @@ class Grounding:
 
     def intervention_speed(self, state: int) -> float:
         """The speed the human's brake leads to (:func:`~av_clpf.road.mdp.intervention_outcomes`):
-        ``intervention_brake_levels`` lower, a stop at the stop line [m/s]."""
+        toward the crawl before the stop line, a stop at it [m/s]."""
         s, x = (int(v[0]) for v in self.layout.decode(np.array([state]))[4:])
-        return 0.0 if x == self.line else float(self.levels[max(s - self.av.intervention_brake_levels, 0)])
+        return 0.0 if x == self.line else float(self.levels[int(human_brake_level(s, self.av))])
 
     def next_approach(self, approach: int, action: int) -> int:
         """The approach the action's direction leads into at the junction (-1: none)."""

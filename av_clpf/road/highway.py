@@ -654,6 +654,7 @@ class SumoRoad(Road):
         """Simulated time [s] (traffic-light phases)."""
         self.collisions: list[tuple] = []
         """Pairs of vehicles in each collision so far, in order."""
+        self._lon: dict[int, float] = {}
 
     def vehicles_by_lane(self) -> dict[LaneIndex, list]:
         """Vehicles grouped by their current lane index (cached until the next step)."""
@@ -664,6 +665,16 @@ class SumoRoad(Road):
                     groups.setdefault(tuple(v.lane_index), []).append(v)
             self._by_lane = groups
         return self._by_lane
+
+    def _longitudinal(self, vehicle, key: LaneIndex, lane) -> float:
+        """A vehicle's longitudinal coordinate on a lane, cached per step for its own lane (every
+        neighbour search of the step asks for the same ones)."""
+        if key != vehicle.lane_index:
+            return lane.local_coordinates(vehicle.position)[0]
+        cached = self._lon.get(id(vehicle))
+        if cached is None:
+            cached = self._lon[id(vehicle)] = lane.local_coordinates(vehicle.position)[0]
+        return cached
 
     def neighbour_vehicles(self, vehicle, lane_index: LaneIndex | None = None):
         front, _, rear, _ = self.neighbours_with_distance(vehicle, lane_index)
@@ -676,7 +687,7 @@ class SumoRoad(Road):
             return None, None, None, None
         lane_index = tuple(lane_index)
         net = self.network
-        s = net.get_lane(lane_index).local_coordinates(vehicle.position)[0]
+        s = self._longitudinal(vehicle, lane_index, net.get_lane(lane_index))
         groups = self.vehicles_by_lane()
         s_front = s_rear = None
         v_front = v_rear = None
@@ -689,7 +700,7 @@ class SumoRoad(Road):
                 if v is vehicle or id(v) in seen:
                     continue
                 seen.add(id(v))
-                s_v = lane.local_coordinates(v.position)[0] + offset
+                s_v = self._longitudinal(v, key, lane) + offset
                 if s <= s_v and (s_front is None or s_v <= s_front):
                     s_front, v_front = s_v, v
                 if s_v < s and (s_rear is None or s_v > s_rear):
@@ -723,6 +734,7 @@ class SumoRoad(Road):
                 v.handle_collisions(other, dt)
         self.time += dt
         self._by_lane = None
+        self._lon = {}
 
 
 COLLISION_RANGE = 12.0

@@ -50,9 +50,9 @@ the core enumerates is a legal, reachable one. ``goal_state`` marks the real goa
 line of an approach into the goal junction, an intersection or an exit (the end of a road).
 
 The human's intervention (:func:`intervention_outcomes`) is a brake a human can do: one
-decision period of braking by ``intervention_brake_levels`` (a stop at the stop line), with the
-MDP's own motion model, so the AV is handed back in the same or the next position bin at a lower
-speed (at speed 0 the human holds it where it is).
+decision period of braking toward the crawl speed (a stop at the stop line), with the MDP's own
+motion model, so the AV is handed back in the same or the next position bin at a lower speed
+(at or below the crawl the human holds the speed).
 """
 
 from __future__ import annotations
@@ -373,18 +373,27 @@ def _block_dynamics(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     return succ.reshape(b, NUM_ACTIONS, K_MAX), prob.reshape(b, NUM_ACTIONS, K_MAX)
 
 
+def human_brake_level(s, config: AVConfig):
+    """Speed level after one period of the human's brake before the stop line: down by
+    ``intervention_brake_levels``, but not below the crawl (``obstructed_speed_level``); at or
+    below the crawl they hold the speed (a human does not stop a car short of the junction)."""
+    s = np.asarray(s)
+    return np.maximum(s - config.intervention_brake_levels, np.minimum(s, config.obstructed_speed_level))
+
+
 def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     """The human's brake in one block: successors and probabilities, [B, K_MAX] each.
 
-    Before the stop line they brake by ``intervention_brake_levels`` for one decision period; at
-    the stop line they brake to a stop. The motion is the MDP's (:func:`outcomes`), so the AV is
-    handed back on the same approach, in the same or the next position bin (the next but one only
-    on approaches shorter than a bin per braking step), at a lower speed.
+    Before the stop line they brake for one decision period (:func:`human_brake_level`: toward
+    the crawl, never to a stop); at the stop line they brake to a stop. The motion is the MDP's
+    (:func:`outcomes`), so the AV is handed back on the same approach, in the same or the next
+    position bin (the next but one only on approaches shorter than a bin per braking step), at a
+    lower speed (at or below the crawl: the same).
     """
     g, cfg = model.graph, model.config
     e, o, pr, s, x = (v[..., 0] for v in _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)[:5])
     at_line = x == cfg.position_bins - 1
-    s_new = np.where(at_line, 0, np.maximum(s - cfg.intervention_brake_levels, 0))
+    s_new = np.where(at_line, 0, human_brake_level(s, cfg))
     d = canonical_direction(g.movements)[e]
     succ, prob = outcomes(model, e, o, pr, s, x, s_new, d)
     b = int(np.prod(model.shape))
@@ -590,6 +599,7 @@ __all__ = [
     "choose_goals",
     "constraint_parts",
     "constraint_set",
+    "human_brake_level",
     "intervention_outcomes",
     "new_speed",
     "obstruction_probability",
