@@ -476,12 +476,14 @@ def _flip(shape) -> np.ndarray:
     return pts
 
 
-def _via_chain(net, conn) -> tuple[list[str], np.ndarray, float, float]:
-    """(via lane ids, concatenated flipped shape, SUMO length, width) of a connection."""
+def _via_chain(net, conn) -> tuple[list[str], np.ndarray, float, float, float]:
+    """(via lane ids, concatenated flipped shape, SUMO length, width, speed limit [m/s]) of a
+    connection; the limit is the lowest of its internal lanes' (SUMO's turning speed)."""
     ids: list[str] = []
     pts: list[np.ndarray] = []
     length = 0.0
     width = conn.getFromLane().getWidth()
+    speed = float(conn.getToLane().getSpeed())
     via = conn.getViaLaneID()
     seen = set()
     while via and via not in seen:
@@ -494,6 +496,7 @@ def _via_chain(net, conn) -> tuple[list[str], np.ndarray, float, float]:
         pts.append(_flip(lane.getShape()))
         length += lane.getLength()
         width = lane.getWidth()
+        speed = min(speed, float(lane.getSpeed()))
         nxt = [c.getViaLaneID() or "" for c in lane.getOutgoing()]
         nxt_internal = [
             c.getToLane().getID() for c in lane.getOutgoing() if c.getToLane().getID().startswith(":")
@@ -505,7 +508,7 @@ def _via_chain(net, conn) -> tuple[list[str], np.ndarray, float, float]:
         pts = [np.vstack([a, b])]
         length = 0.0  # read as the start of the next lane (sumo_position scales to 0)
         ids = [conn.getToLane().getID()]
-    return ids, np.vstack(pts), length, width
+    return ids, np.vstack(pts), length, width, speed
 
 
 def _lane_ok(lane, min_width: float) -> bool:
@@ -589,7 +592,7 @@ def _add_connection_lanes(rn: SumoRoadNetwork, net, cfg: HighwayConfig) -> None:
                     continue
                 if not c.allows(PASSENGER):
                     continue
-                vias, pts, length, width = _via_chain(net, c)
+                vias, pts, length, width, speed = _via_chain(net, c)
                 node = c.getJunction()
                 if id(node) not in link_cache:
                     link_cache[id(node)] = junction_link_indices(node)
@@ -598,7 +601,7 @@ def _add_connection_lanes(rn: SumoRoadNetwork, net, cfg: HighwayConfig) -> None:
                 lane = SumoLane(
                     pts,
                     max(width, cfg.min_lane_width),
-                    tl.getSpeed(),
+                    speed,
                     (LineType.NONE, LineType.NONE),
                     tuple(vias),
                     length,
@@ -753,12 +756,15 @@ class FastKinematics:
     cascaded lateral controller (0.1 s lookahead) lags in SUMO's tight junction curves at urban
     speeds and swings into the oncoming lane."""
 
+    pursuit_time = PURSUIT_TIME
+    pursuit_min = PURSUIT_MIN
+
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
         :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
         lane = self.road.network.get_lane(target_lane_index)
         lon, _ = lane.local_coordinates(self.position)
-        lookahead = max(PURSUIT_MIN, self.speed * PURSUIT_TIME)
+        lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
         tx, ty = lane.position(lon + lookahead, 0.0)
         dx, dy = tx - self.position[0], ty - self.position[1]
         dist = max(math.hypot(dx, dy), 1e-6)
@@ -781,7 +787,8 @@ class FastKinematics:
             self.crashed = True
             self.impact = None
         self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
-        self.speed += acc * dt
+        # braking never reverses (upstream lets a car brake past 0 into reverse, MIN_SPEED = -40)
+        self.speed = max(self.speed + acc * dt, 0.0)
         self.on_state_update()
 
 

@@ -10,6 +10,8 @@ same layer beneath it that SUMO's speed mode gives the ego there:
 
 * **gap keeping**: IDM's interaction term (SUMO's passenger defaults: 2.5 m minimum gap, 1 s
   headway) keeps a safe gap to a leader on its lanes ahead;
+* **speed limits**: it keeps the lane limits on its route ahead (a turn's internal lanes carry
+  SUMO's turning speed), braking comfortably toward a lower one, as SUMO's vehicles do;
 * **junction rules**: within ``rule_distance`` of the stop line it does not enter a junction that
   appears obstructed (the o reading) or whose signal is not green for its movement (red: if it
   can stop at all; amber: if it can stop comfortably), as SUMO's right-of-way and red-light
@@ -138,6 +140,8 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         """Distance to where the ego must stop this substep (waiting, or a junction rule) [m]."""
         self.stop_decel = self.config.max_decel
         """Hardest braking used to stop there [m/s^2]."""
+        self.limit_factor = 1.0
+        """Lane speed limits are kept times this (the AV's ``speed_limit_tolerance``) [-]."""
 
     def on_state_update(self) -> None:
         on_route_lane_update(self)
@@ -150,6 +154,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         acc = (self.target_speed - v) / dt
         if self.stop_line is not None:
             acc = min(acc, -min(v * v / (2.0 * max(self.stop_line, STOP_FLOOR)), self.stop_decel))
+        acc = min(acc, (self.speed_ceiling() - v) / dt)
         front, gap, _, _ = self.road.neighbours_with_distance(self, self.lane_index)
         if front is not None and gap is not None:
             acc = min(acc, self.gap_keeping(front, gap))
@@ -157,6 +162,27 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             "steering": self.steering_control(self.target_lane_index),
             "acceleration": max(-cfg.max_decel, acc),
         }
+
+    def speed_ceiling(self) -> float:
+        """The highest speed that keeps every lane limit on the route ahead (this lane and the
+        next two, braking at ``comfort_decel`` toward a lower one; a turn's internal lanes carry
+        SUMO's turning speed), times ``limit_factor``, as SUMO's vehicles keep them [m/s]."""
+        cfg = self.config
+        net = self.road.network
+        key = tuple(self.lane_index)
+        lane = net.get_lane(key)
+        ceiling = lane.speed_limit * self.limit_factor
+        route = self.route or []
+        at = next((i for i, e in enumerate(route) if tuple(e[:2]) == key[:2]), None)
+        if at is None:
+            return ceiling
+        dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
+        for entry in route[at + 1 : at + 3]:
+            nxt = net.get_lane(tuple(entry))
+            limit = nxt.speed_limit * self.limit_factor
+            ceiling = min(ceiling, float(np.sqrt(limit * limit + 2.0 * cfg.comfort_decel * max(dist, 0.0))))
+            dist += nxt.length
+        return ceiling
 
     def gap_keeping(self, front, gap: float) -> float:
         """IDM's interaction term behind ``front`` at centre distance ``gap`` [m/s^2]."""
@@ -166,11 +192,6 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         wanted = cfg.min_gap + 0.5 * (self.LENGTH + front.LENGTH)
         s_star = wanted + v * cfg.time_headway + v * dv / (2.0 * np.sqrt(cfg.max_accel * cfg.comfort_decel))
         return float(cfg.max_accel * (1.0 - (max(s_star, wanted) / max(gap, 1e-2)) ** 2))
-
-    def step(self, dt: float) -> None:
-        super().step(dt)
-        if self.speed < 0:  # braking never reverses
-            self.speed = 0.0
 
 
 class HighwayWorld:
@@ -237,6 +258,7 @@ class HighwayWorld:
             config=self.cfg.ego,
         )
         ego.road_frequency = 1.0 / self.substep_length
+        ego.limit_factor = float(self.g.av.speed_limit_tolerance)
         self.ego = ego
         self.road.vehicles.append(ego)
         self.route(approach, self._plan)

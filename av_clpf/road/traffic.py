@@ -320,14 +320,20 @@ def collision_fault(vehicle, other, network: SumoRoadNetwork) -> bool:
     """Whether ``vehicle`` caused its collision with ``other``.
 
     * A standing vehicle (below :data:`STANDING_SPEED`) never does.
+    * A vehicle out of its lane (its side over the lane edge by more than
+      :data:`LANE_TOLERANCE`) does, if the other is in its own.
     * Rear-end (headings within :data:`REAR_END_ANGLE`): the follower, i.e. the vehicle behind
       the other along its own heading.
-    * Otherwise (crossing paths in a junction): the one that had to give way -- its link yields
-      to the other's (SUMO ``<request response>`` bits) and not the other way round -- else the
-      one that entered the junction later (a vehicle not yet in it counts as the later one).
+    * Crossing paths at one junction (both inside it or at its stop line): the one that had to
+      give way -- its link yields to the other's (SUMO ``<request response>`` bits) and not the
+      other way round -- else the one that entered the junction later.
+    * Otherwise (head-on or sideswipe on the road): the one reaching further over its lane edge.
     """
     if vehicle.speed < STANDING_SPEED:
         return False
+    mine_over, theirs_over = _over_edge(vehicle), _over_edge(other)
+    if (mine_over > LANE_TOLERANCE) != (theirs_over > LANE_TOLERANCE):
+        return mine_over > LANE_TOLERANCE
     heading = np.array([math.cos(vehicle.heading), math.sin(vehicle.heading)])
     d_heading = abs((vehicle.heading - other.heading + math.pi) % (2 * math.pi) - math.pi)
     if d_heading < REAR_END_ANGLE:
@@ -335,13 +341,41 @@ def collision_fault(vehicle, other, network: SumoRoadNetwork) -> bool:
     if other.speed < STANDING_SPEED:
         return True
     mine, theirs = vehicle_link(vehicle), vehicle_link(other)
-    if mine is not None and theirs is not None and mine.junction == theirs.junction:
+    at = [_at_junction(v, network) for v in (vehicle, other)]
+    if mine is not None and theirs is not None and mine.junction == theirs.junction and all(at):
         table = network.prohibits.get(mine.junction, {})
         i_yield = _bit(table.get(mine.link_index, ""), theirs.link_index)
         they_yield = _bit(table.get(theirs.link_index, ""), mine.link_index)
         if i_yield != they_yield:
             return i_yield
-    return _entered(vehicle, mine) > _entered(other, theirs)
+        return _entered(vehicle, mine) > _entered(other, theirs)
+    return mine_over > theirs_over
+
+
+LANE_TOLERANCE = 0.5
+"""A vehicle whose side is more than this beyond its lane's edge is out of its lane [m]."""
+
+
+def _over_edge(vehicle) -> float:
+    """How far the vehicle's side reaches over its lane's edge [m] (negative: inside it)."""
+    lane = getattr(vehicle, "lane", None)
+    if lane is None:
+        return -math.inf
+    lateral = abs(lane.local_coordinates(vehicle.position)[1])
+    return lateral + vehicle.WIDTH / 2 - lane.width_at(0.0) / 2
+
+
+JUNCTION_REACH = 2.0
+"""A vehicle whose front is within this of its stop line is at the junction [m]."""
+
+
+def _at_junction(vehicle, network: SumoRoadNetwork) -> bool:
+    """Inside a junction, or at its stop line (front within :data:`JUNCTION_REACH`)."""
+    key = tuple(vehicle.lane_index)
+    if key in network.connections:
+        return True
+    lane = network.get_lane(key)
+    return lane.length - lane.local_coordinates(vehicle.position)[0] - vehicle.LENGTH / 2 <= JUNCTION_REACH
 
 
 def _entered(vehicle, conn: Connection | None) -> float:
