@@ -679,6 +679,39 @@ class SumoRoad(Road):
             cached = self._lon[id(vehicle)] = lane.local_coordinates(vehicle.position)[0]
         return cached
 
+    def leader(self, vehicle) -> tuple[object | None, float | None]:
+        """(nearest vehicle ahead, its centre distance along the lanes [m]) on the vehicle's own
+        lane and the next two lanes of its route: the car it follows. Unlike
+        :meth:`neighbours_with_distance`, lanes it will not take (a U-turn into the opposite
+        edge, another connection) are not searched."""
+        if vehicle.lane_index is None:
+            return None, None
+        net = self.network
+        key = tuple(vehicle.lane_index)
+        lane = net.get_lane(key)
+        s = self._longitudinal(vehicle, key, lane)
+        path = [(key, lane, 0.0)]
+        route = [tuple(e) for e in vehicle.route or ()]
+        at = route.index(key) if key in route else None
+        if at is not None:
+            offset = lane.length
+            for entry in route[at + 1 : at + 3]:
+                nxt = net.get_lane(entry)
+                path.append((entry, nxt, offset))
+                offset += nxt.length
+        groups = self.vehicles_by_lane()
+        for k, ln, off in path:
+            best, best_s = None, None
+            for v in groups.get(k, ()):
+                if v is vehicle:
+                    continue
+                s_v = self._longitudinal(v, k, ln) + off
+                if s_v >= s and (best_s is None or s_v < best_s):
+                    best, best_s = v, s_v
+            if best is not None:
+                return best, best_s - s
+        return None, None
+
     def neighbour_vehicles(self, vehicle, lane_index: LaneIndex | None = None):
         front, _, rear, _ = self.neighbours_with_distance(vehicle, lane_index)
         return front, rear

@@ -155,7 +155,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         if self.stop_line is not None:
             acc = min(acc, -min(v * v / (2.0 * max(self.stop_line, STOP_FLOOR)), self.stop_decel))
         acc = min(acc, (self.speed_ceiling() - v) / dt)
-        front, gap, _, _ = self.road.neighbours_with_distance(self, self.lane_index)
+        front, gap = self.road.leader(self)
         if front is not None and gap is not None:
             acc = min(acc, self.gap_keeping(front, gap))
         self.action = {

@@ -221,7 +221,7 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
             return
         self.follow_road()
         steering = self.steering_control(self.target_lane_index)
-        front, gap, _, _ = self.road.neighbours_with_distance(self, self.lane_index)
+        front, gap = self.road.leader(self)
         acc = self.idm(front, gap)
         stop = self._yield_acceleration()
         if stop is not None:
@@ -320,7 +320,7 @@ def collision_fault(vehicle, other, network: SumoRoadNetwork) -> bool:
     """Whether ``vehicle`` caused its collision with ``other``.
 
     * A standing vehicle (below :data:`STANDING_SPEED`) never does.
-    * A vehicle out of its lane (its side over the lane edge by more than
+    * A vehicle out of its lane (a corner over the lane edge by more than
       :data:`LANE_TOLERANCE`) does, if the other is in its own.
     * Rear-end (headings within :data:`REAR_END_ANGLE`): the follower, i.e. the vehicle behind
       the other along its own heading.
@@ -328,6 +328,8 @@ def collision_fault(vehicle, other, network: SumoRoadNetwork) -> bool:
       give way -- its link yields to the other's (SUMO ``<request response>`` bits) and not the
       other way round -- else the one that entered the junction later.
     * Otherwise (head-on or sideswipe on the road): the one reaching further over its lane edge.
+
+    Heading, lane and route are the vehicles' at the collision.
     """
     if vehicle.speed < STANDING_SPEED:
         return False
@@ -357,12 +359,15 @@ LANE_TOLERANCE = 0.5
 
 
 def _over_edge(vehicle) -> float:
-    """How far the vehicle's side reaches over its lane's edge [m] (negative: inside it)."""
+    """How far the vehicle's body (its farthest corner, at its angle to the lane) reaches over
+    its lane's edge [m] (negative: inside it)."""
     lane = getattr(vehicle, "lane", None)
     if lane is None:
         return -math.inf
-    lateral = abs(lane.local_coordinates(vehicle.position)[1])
-    return lateral + vehicle.WIDTH / 2 - lane.width_at(0.0) / 2
+    lon, lateral = lane.local_coordinates(vehicle.position)
+    angle = vehicle.heading - lane.heading_at(lon)
+    half = 0.5 * (vehicle.LENGTH * abs(math.sin(angle)) + vehicle.WIDTH * abs(math.cos(angle)))
+    return abs(lateral) + half - lane.width_at(0.0) / 2
 
 
 JUNCTION_REACH = 2.0
