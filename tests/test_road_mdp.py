@@ -287,20 +287,6 @@ def test_never_enters_an_obstructed_junction_or_a_red_light(name):
     assert env.mdp.terminal[cur].mean() > 0.99
 
 
-def test_turns_are_taken_no_faster_than_their_turning_speed(train):
-    from av_clpf.road.actions import direction_of, modulation_of
-    from av_clpf.road.mdp import allowed_levels
-
-    g, cfg = train.info["graph"], train.info["config"]
-    states, actions = _crossing_pairs(train)
-    _, e, _, _, s, _ = decode(train, states)
-    limit = allowed_levels(g.movement_speed, cfg)[e, direction_of(actions)]
-    after = new_speed(s, modulation_of(actions), cfg)
-    assert (np.maximum(s, after) <= limit).all() and (limit < cfg.num_speeds - 1).any()  # turns bind
-    offered = g.movements >= 0
-    assert (np.isnan(g.movement_speed) == ~offered).all() and (g.movement_speed[offered] > 0).all()
-
-
 def test_signals_switch_with_the_plan(train):
     g, road = train.info["graph"], train.info["road"]
     tl = np.flatnonzero(g.traffic_light)

@@ -30,12 +30,10 @@ Masked (invalid) actions, never silently mapped: a direction the junction does n
 every direction but one canonical one where the action does not cross (the direction has no
 effect there); a hard brake that ends where a soft brake ends; accelerating at the approach's
 top speed level (speed limit); braking at speed 0; crossing into an approach at a speed above
-its limit, or into a turn faster than its turning speed (SUMO's internal-lane limit, from the
-turning radius: the AV is at most that fast at the line); crossing into an approach from which
-the episode's goal cannot be reached (the MDP holds one block per goal, so this mask is the
-goal's); coming to a standstill before the stop line, or standing anywhere while nothing
-requires it (standing is valid only behind an apparent obstruction, or at a red light's stop
-line).
+its limit; crossing into an approach from which the episode's goal cannot be reached (the MDP
+holds one block per goal, so this mask is the goal's); coming to a standstill before the stop
+line, or standing anywhere while nothing requires it (standing is valid only behind an apparent
+obstruction, or at a red light's stop line).
 
 Known rules, masked from the start like the stop sign and never counted as violations of C:
 
@@ -171,18 +169,12 @@ def signal_switch_probabilities(graph: RoadGraph, config: AVConfig) -> np.ndarra
     return 1.0 - np.exp(-graph.signal_rates * config.decision_period)
 
 
-def allowed_levels(limit: np.ndarray, config: AVConfig) -> np.ndarray:
-    """Highest speed level within ``speed_limit_tolerance`` of a speed limit (at least 1, the
-    crawl, so every road and turn can be driven), int64 of ``limit``'s shape."""
-    v = np.asarray(config.speed_levels)
-    limit = np.nan_to_num(np.asarray(limit, dtype=np.float64), nan=np.inf)
-    top = (v <= config.speed_limit_tolerance * limit[..., None] + 1e-9).sum(axis=-1) - 1
-    return np.maximum(top, 1).astype(np.int64)
-
-
 def top_speed_levels(graph: RoadGraph, config: AVConfig) -> np.ndarray:
     """Highest speed level within ``speed_limit_tolerance`` of each approach's limit (>= 1)."""
-    return allowed_levels(graph.speed_limit, config)
+    v = np.asarray(config.speed_levels)
+    allowed = v[None, :] <= config.speed_limit_tolerance * graph.speed_limit[:, None] + 1e-9
+    top = allowed.sum(axis=1) - 1
+    return np.maximum(top, 1).astype(np.int64)
 
 
 def start_approaches(graph: RoadGraph, goal: int) -> tuple[np.ndarray, np.ndarray]:
@@ -352,9 +344,6 @@ def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     hbl = cfg.hard_brake_levels
     valid &= ~((m == HARD_BRAKE) & (np.maximum(s - hbl, 0) == np.maximum(s - 1, 0)))
     valid &= ~(cross & (s_new > model.top[np.maximum(target, 0)]))
-    # A turn is taken no faster than SUMO's turning speed: at most that fast at the line, and
-    # through the junction.
-    valid &= ~(cross & (np.maximum(s, s_new) > allowed_levels(g.movement_speed, cfg)[e, d]))
     # Standing still only where something requires it: behind an apparent obstruction, or at a
     # red light's stop line; before the line the AV never brakes to a standstill itself.
     valid &= (s_new > 0) | (at_line & ~standing) | (standing & ((o == 1) | (at_line & red)))
@@ -616,7 +605,6 @@ __all__ = [
     "obstruction_probability",
     "outcomes",
     "start_approaches",
-    "allowed_levels",
     "top_speed_levels",
     "zone_start",
 ]

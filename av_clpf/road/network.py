@@ -112,9 +112,6 @@ class RoadGraph:
     """SUMO link-state letters of each approach's kept movements (for inspection), [E]."""
     movement_protection: np.ndarray
     """P(protected) per movement, float64 [E, 4] (NaN if no movement)."""
-    movement_speed: np.ndarray
-    """Speed limit through the junction per movement: the lowest turning speed of its SUMO
-    connections, float64 [E, 4] [m/s] (NaN if no movement)."""
     protection: np.ndarray
     """P(pr = 1) of an approach on entering it: mean of its movements' protection; at a traffic
     light the signal's long-run green share, float64 [E]."""
@@ -310,8 +307,6 @@ class _Link:
     foes: int
     signal: bool
     rates: tuple[float, float]
-    speed: float
-    """Lowest speed limit of its internal lanes (SUMO's turning speed), else the lane's [m/s]."""
 
 
 class _LinkTable:
@@ -337,33 +332,13 @@ class _LinkTable:
         # the count of '1' bits is what we need, so read the parsed strings directly.
         index = self._indices[id(node)].get(id(conn), -1)
         foes = getattr(node, "_foes", {}).get(index, "").count("1") if index >= 0 else 0
-        speed = _turning_speed(self.net, conn)
         tls = conn.getTLSID()
         plan = self.plan(tls) if tls else None
         if plan is None:
-            return _Link(state, float(state in PROTECTED_STATES), foes, False, (0.0, 0.0), speed)
+            return _Link(state, float(state in PROTECTED_STATES), foes, False, (0.0, 0.0))
         green, red = signal_runs(plan, conn.getTLLinkIndex())
         rates = (_rate(green), _rate(red))
-        return _Link(state, _share(rates), foes, True, rates, speed)
-
-
-def _turning_speed(net, conn) -> float:
-    """A connection's speed limit through the junction: the lowest of its internal (via)
-    lanes' limits, which SUMO derives from the turning radius; else the lane it enters [m/s]."""
-    speed = float(conn.getToLane().getSpeed())
-    via = conn.getViaLaneID()
-    seen = set()
-    while via and via not in seen:
-        seen.add(via)
-        try:
-            lane = net.getLane(via)
-        except KeyError:
-            break
-        speed = min(speed, float(lane.getSpeed()))
-        via = next(
-            (c.getViaLaneID() for c in lane.getOutgoing() if (c.getViaLaneID() or "").startswith(":")), ""
-        )
-    return speed
+        return _Link(state, _share(rates), foes, True, rates)
 
 
 def _rate(run: float) -> float:
@@ -493,7 +468,6 @@ class _Movements:
     tls: np.ndarray
     rates: np.ndarray
     foes: np.ndarray
-    speed: np.ndarray
 
 
 def _movements(pg: _PassengerGraph, chains: list[list[int]], links: _LinkTable) -> _Movements:
@@ -508,7 +482,6 @@ def _movements(pg: _PassengerGraph, chains: list[list[int]], links: _LinkTable) 
         tls=np.zeros(num, bool),
         rates=np.zeros((num, 2)),
         foes=np.zeros(num),
-        speed=np.full((num, NUM_DIRECTIONS), np.nan),
     )
     for k, chain in enumerate(chains):
         last = chain[-1]
@@ -529,7 +502,6 @@ def _movements(pg: _PassengerGraph, chains: list[list[int]], links: _LinkTable) 
             infos = [links.link(c) for c in pg.pairs[(last, chains[target][0])]]
             out.movements[k, d] = target
             out.protection[k, d] = sum(i.protection for i in infos) / len(infos)
-            out.speed[k, d] = min(i.speed for i in infos)
             letters.extend(i.state for i in infos)
             foe_counts.extend(i.foes for i in infos)
             out.stop[k] |= any(i.state in STOP_STATES for i in infos)
@@ -617,7 +589,6 @@ def _assemble(path: Path, pg: _PassengerGraph, chains: list[list[int]], moves: _
         movements=moves.movements,
         movement_links=tuple(moves.letters),
         movement_protection=moves.protection,
-        movement_speed=moves.speed,
         protection=protection,
         stop_sign=moves.stop,
         traffic_light=moves.tls,
