@@ -15,10 +15,12 @@ import pytest
 
 from av_clpf.core.solvers import solve
 from av_clpf.road import load_environment
-from av_clpf.road.mdp import HARD_BRAKE, NUM_MODULATIONS, canonical_direction
+from av_clpf.road.actions import Modulation, action_index
+from av_clpf.road.mdp import canonical_direction
 from av_clpf.scenarios import scenarios_root
+from av_clpf.worlds.driving import DecisionLoop, LoopConfig
 from av_clpf.worlds.grounding import Grounding
-from av_clpf.worlds.sumo_loop import SumoLoopConfig, _ClosedLoop, junction_view, summarize, sumo_rollouts
+from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld, junction_view, summarize, sumo_rollouts
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)
@@ -65,14 +67,15 @@ def _scripted(env, policy, obstructed, episodes: int = 2):
     g = Grounding(env)
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as folder:
-        loop = _ClosedLoop(env, policy, g, FAST, 0, Path(folder))
+        world = SumoWorld(env, g, FAST, 0, Path(folder))
         if obstructed is not None:
-            loop.obstructed = obstructed
-        loop.start()
+            world.obstructed = obstructed
+        loop = DecisionLoop(world, g)
+        world.start()
         try:
-            results = [loop.episode(i, rng) for i in range(episodes)]
+            results = [loop.episode(policy, rng, env.max_steps) for _ in range(episodes)]
         finally:
-            loop.close()
+            world.close()
     return results
 
 
@@ -91,7 +94,7 @@ def test_hard_brake_at_stop_line_counts_c2(train_env, nominal):
     layout = env.meta.layout
     goal, e, o, pr, s, x = layout.decode(np.arange(env.mdp.num_states))
     canon = canonical_direction(env.meta.graph.movements)[e]
-    hard = canon * NUM_MODULATIONS + HARD_BRAKE
+    hard = action_index(canon, Modulation.HARD_BRAKE)
     where = (x == layout.num_positions - 1) & (s == layout.num_speeds - 1) & ~env.mdp.terminal
     where &= env.mdp.action_mask[np.arange(len(hard)), hard]
     assert where.any()
@@ -118,7 +121,7 @@ def test_config_rejects_bad_values():
     with pytest.raises(ValueError):
         SumoLoopConfig(step_length=0)
     with pytest.raises(ValueError):
-        SumoLoopConfig(plan_depth=0)
+        LoopConfig(plan_depth=0)
 
 
 # -- the CLI ---------------------------------------------------------------------------------------

@@ -216,9 +216,10 @@ def test_av_window_pause_and_quit(display, tmp_path):
     fb = log.epochs[1].feedback
     hits = {(1, int(e), int(s)) for e, s in zip(fb.episode[fb.labels], fb.step[fb.labels], strict=True)}
     assert hits == set(pressed)
-    handback = env.meta.road.handback
+    brake = env.meta.road.intervention
     for s, n in zip(fb.states[fb.labels], fb.next_states[fb.labels], strict=True):
-        assert n in handback[s]  # the car braked to where the domain hands control back
+        reachable = brake.successors[s, 0][brake.probabilities[s, 0] > 0]
+        assert n in reachable  # the car is where one period of the human's brake can take it
     _check_episodes(log, env, run, seed=0)
     assert not (run / "metrics.json").exists()
 

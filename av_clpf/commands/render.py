@@ -29,10 +29,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     fps = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_FPS.items())
     p.add_argument("--fps", type=float, default=None, help=f"frame rate [Hz] (default {fps})")
     p.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
+    p.add_argument(
+        "--supervised", action="store_true", help="AV: the run's simulated human acts (intervenes by braking)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    r = render_run(Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps)
+    r = render_run(
+        Path(args.run_dir), args.scenario, args.episodes, args.seed, Path(args.out), args.fps, args.supervised
+    )
     print(
         f"wrote {r['frames']} frames ({r['seconds']:.1f} s at {r['fps']:g} fps) of {r['agent']} on "
         f"{r['scenario']}, {r['episodes']} episodes, seed {r['seed']}, to {r['path']}"
@@ -41,7 +46,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def render_run(
-    run_dir: Path, scenario: str | None, episodes: int, seed: int | None, out: Path, fps: float | None = None
+    run_dir: Path,
+    scenario: str | None,
+    episodes: int,
+    seed: int | None,
+    out: Path,
+    fps: float | None = None,
+    supervised: bool = False,
 ) -> dict:
     """Play a run's deployment policy on a scenario and write the video to ``out``.
 
@@ -52,6 +63,8 @@ def render_run(
         seed: Episode seed (None: the run's seed, as ``evaluate`` uses).
         out: ``.mp4`` (H.264) or ``.gif`` file to write.
         fps: Frame rate [Hz] (None: :data:`DEFAULT_FPS` of the domain).
+        supervised: AV only: the run's simulated human acts, intervening with P(f = 1 | s) by
+            braking (:func:`av_clpf.worlds.replay.av_frames`).
 
     Returns:
         ``{"path", "frames", "seconds", "fps", "domain", "scenario", "agent", "episodes", "seed"}``.
@@ -68,12 +81,14 @@ def render_run(
     spec, env = dep.spec, dep.env
     seed = spec.seed if seed is None else int(seed)
     fps = DEFAULT_FPS[spec.domain] if fps is None else float(fps)
+    if supervised and spec.domain != "av":
+        raise InputError("--supervised: only AV runs have a human who brakes in the video")
     if spec.domain == "av":
         try:
             from av_clpf.worlds.replay import av_frames
         except ImportError as err:
             raise InputError(f"AV rendering is not available ({err})") from None
-        frames = av_frames(dep, episodes=episodes, seed=seed)
+        frames = av_frames(dep, episodes=episodes, seed=seed, supervised=supervised)
     else:
         from av_clpf.experiments.study import env_rng
         from gridworld.replay import deployment_frames

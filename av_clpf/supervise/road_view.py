@@ -73,7 +73,7 @@ class RoadView:
 
     # -- geometry --------------------------------------------------------------------------------
     def _movement(self, approach: int) -> int:
-        d = int(self.hw._canonical[approach])
+        d = int(self.g.canonical[approach])
         return int(self.graph.movements[approach, d])
 
     def _segments_of(self, approach: int, nxt: int) -> list[tuple[tuple, float, float | None]]:
@@ -94,7 +94,7 @@ class RoadView:
             conn = None
             if to_edge is not None:
                 try:
-                    conn = self.hw._connection(cur, to_edge)
+                    conn = self.hw.world.connection(cur, to_edge)
                 except IndexError:  # not drawable: stop the path at this edge
                     conn = None
             if conn is not None:
@@ -155,7 +155,7 @@ class RoadView:
 
     def _obstacle_pose(self, approach: int) -> tuple[np.ndarray, float] | None:
         """Middle of a connection of the junction ahead that crosses the ego's movements."""
-        foes = self.hw._foe_links(approach)
+        foes = self.hw.world.foe_links(approach)
         junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
         cands = sorted(
             (c for c in self.net.connections.values() if c.junction == junction and c.link_index in foes),
