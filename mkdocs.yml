@@ -7,6 +7,7 @@ theme:
 nav:
   - Overview: index.md
   - Design choices: design.md
+  - Learning: learning.md
   - Deployment: deployment.md
   - The AV domain: av.md
   - Continuous worlds and fidelity: worlds.md
