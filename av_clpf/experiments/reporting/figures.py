@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from av_clpf.experiments.reporting import paper
 
@@ -177,13 +178,15 @@ def plot_budget(curve: dict, path: Path) -> Path | None:
             yc = 100 * np.nan_to_num([p["f1_ci"] for p in pts])
             xc = np.nan_to_num([p["interventions_ci"] for p in pts])
             line = ax.plot(x, y, style, marker="o", label=name)[0]
-            ax.fill_between(x, y - yc, y + yc, color=line.get_color(), alpha=BAND_ALPHA, linewidth=0)
+            band = np.clip(y - yc, 0, 100), np.clip(y + yc, 0, 100)  # F1 lies in [0, 100] %
+            ax.fill_between(x, *band, color=line.get_color(), alpha=BAND_ALPHA, linewidth=0)
             ax.errorbar(x, y, xerr=xc, fmt="none", ecolor=line.get_color(), alpha=0.6)
             for p, xi, yi in zip(pts, x, y, strict=True):
                 ax.annotate(
                     str(p["supervised"]), (xi, yi), textcoords="offset points", xytext=(3, -10), fontsize=7
                 )
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels of a short log axis overlap
         ax.set_xlabel("interventions used in training")
         ax.set_ylabel("C F1 on the test envs [%]")
         ax.set_title(f"{curve['domain']} {agent}")
