@@ -30,10 +30,10 @@ def test_posterior_mode_is_the_true_horizon(tmp_path, true_h):
     env = gridworld.load_environment(path, human_horizon=true_h)
     human = HumanConfig(horizon=f"H={true_h}")
     # The learner's observer is the human's (eps 0.1): a well-specified model. With the default
-    # pi-only occupancy (observer_eps 0) the mode is still the true h, but at h = 4 the
-    # posterior on this 7x7 map splits 0.56 / 0.44 between h = 4 and 5.
+    # pi-only occupancy (observer_eps 0) the posterior is biased toward shorter horizons: on
+    # this map at true h = 2 its mode is h = 1 (docs/limits.md).
     learner = LearnerConfig(steps_per_epoch=40, observer_eps=0.1)
-    config = TrainConfig(epochs=4, episodes_per_epoch=100, learner=learner)
+    config = TrainConfig(epochs=6, episodes_per_epoch=100, learner=learner)
     result = train_agent(env, "U(1,5)", human, config, seed=0, progress=False)
     post = result.epochs[-1]["horizon_posterior"]
     assert set(post) == {"1", "2", "3", "4", "5"}
