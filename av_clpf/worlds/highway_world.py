@@ -174,10 +174,18 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         ceiling = lane.speed_limit * self.limit_factor
         route = self.route or []
         at = next((i for i, e in enumerate(route) if tuple(e[:2]) == key[:2]), None)
-        if at is None:
+        if at is not None:
+            ahead = route[at + 1 : at + 3]
+        elif route and tuple(route[0][:2]) == tuple(self.target_lane_index)[:2] != key[:2]:
+            # highway-env's follow_road pops the lane off the route once the front reaches its
+            # end, while the ego's own lane is kept until its centre leaves it (hysteresis,
+            # on_route_lane_update): the lanes ahead are then the route's first ones. Without
+            # this the ceiling let go for those few metres and the ego sped into a turn.
+            ahead = route[:2]
+        else:
             return ceiling
         dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
-        for entry in route[at + 1 : at + 3]:
+        for entry in ahead:
             nxt = net.get_lane(tuple(entry))
             limit = nxt.speed_limit * self.limit_factor
             ceiling = min(ceiling, float(np.sqrt(limit * limit + 2.0 * cfg.comfort_decel * max(dist, 0.0))))
