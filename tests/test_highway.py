@@ -361,23 +361,25 @@ def test_scripted_leader_is_followed_without_a_collision():
     assert min(gaps) > 1.0 and gaps[-1] < 3 * ego.config.min_gap
 
 
-def test_ego_slows_for_a_turn_before_the_line_not_in_it():
+def test_ego_takes_a_slow_turn_slowing_before_the_line_and_within_its_lane():
     """The lane limits ahead are kept across the stop line: highway-env pops the lane off the
     route when the front reaches its end while the ego's own lane is kept until its centre
     leaves it, and the speed ceiling used to let go there, so the ego sped into a slow turn and
     braked at 9 m/s^2 inside it (c2 in the stop-line bin)."""
+    from av_clpf.road.actions import Direction
+    from av_clpf.worlds.traffic import LANE_TOLERANCE, _over_edge
+
     env = SumoIntersectionEnv("train", config={"density": 0.0})
     env.reset(seed=0)
     world, g, net = env.world, env.graph, env.network
     tolerance = world.ego.limit_factor
+    # a right turn (SUMO's turning speed 6.08 m/s on the training grid, a ~5 m radius)
     k, target, conn = next(
         (k, int(t), c)
         for k in range(g.num_approaches)
-        if not g.traffic_light[k]
-        for t in g.movements[k]
-        if t >= 0
+        if not g.traffic_light[k] and (t := g.movements[k, Direction.RIGHT]) >= 0
         for c in [world.connection(net.edge_lanes[g.approach_edges[k][-1]][0], g.approach_edges[int(t)][0])]
-        if net.get_lane(c.lane).speed_limit * tolerance < 6.0 and net.get_lane(c.from_lane).length > 40
+        if net.get_lane(c.lane).speed_limit * tolerance < 8.0 and net.get_lane(c.from_lane).length > 40
     )
     lane = net.get_lane(conn.from_lane)
     ego = world.ego
@@ -390,16 +392,19 @@ def test_ego_slows_for_a_turn_before_the_line_not_in_it():
     world._approach = k
     world.route(k, [target], crossing=True)
     turn_limit = net.get_lane(conn.lane).speed_limit * tolerance
-    decels, in_turn = [], []
+    decels, in_turn, over = [], [], []
     for _ in range(60):
         v = ego.speed
         world.substep(9.0, None, 6.0)
         decels.append((v - ego.speed) / world.substep_length)
+        over.append(_over_edge(ego))
         if tuple(ego.lane_index) == tuple(conn.lane):
             in_turn.append(ego.speed)
     assert in_turn, "the ego never reached the turn"
     assert max(decels) < world.g.config.hard_brake_decel
     assert max(in_turn) <= turn_limit + 0.5
+    # ... and takes it within its lane (a 5 m wheelbase swept 1.8 m over the edge here)
+    assert max(over) <= LANE_TOLERANCE
 
 
 def test_collision_fault():

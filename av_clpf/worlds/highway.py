@@ -781,6 +781,12 @@ PURSUIT_TIME = 0.5
 """Lookahead time of the pure-pursuit lateral controller along the lane [s]."""
 PURSUIT_MIN = 3.0
 """Shortest lookahead distance of the lateral controller [m]."""
+WHEELBASE = 2.7
+"""Axle distance of the kinematic bicycle model, a mid-size passenger car's [m]. Upstream uses
+the body length (5 m): in SUMO's tight junction corners (radius ~5 m) such a car's body turns
+30 degrees off the path and its corner sweeps over the lane edge into the oncoming lane, where
+it struck cars waiting at their stop line (5 of 100 highway-env episodes of the best agent on
+test1 ended in an ego-at-fault collision with 5 m, none with 2.7 m)."""
 
 
 class FastKinematics:
@@ -791,6 +797,7 @@ class FastKinematics:
 
     pursuit_time = PURSUIT_TIME
     pursuit_min = PURSUIT_MIN
+    wheelbase = WHEELBASE
 
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
@@ -802,7 +809,7 @@ class FastKinematics:
         dx, dy = tx - self.position[0], ty - self.position[1]
         dist = max(math.hypot(dx, dy), 1e-6)
         alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
-        beta = math.asin(max(-1.0, min(1.0, self.LENGTH * math.sin(alpha) / dist)))
+        beta = math.asin(max(-1.0, min(1.0, self.wheelbase * math.sin(alpha) / dist)))
         steer = math.atan(2 * math.tan(beta))
         return max(-self.MAX_STEERING_ANGLE, min(self.MAX_STEERING_ANGLE, steer))
 
@@ -819,7 +826,7 @@ class FastKinematics:
             self.position = self.position + self.impact
             self.crashed = True
             self.impact = None
-        self.heading += self.speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.heading += self.speed * math.sin(beta) / (self.wheelbase / 2) * dt
         # braking never reverses (upstream lets a car brake past 0 into reverse, MIN_SPEED = -40)
         self.speed = max(self.speed + acc * dt, 0.0)
         self.on_state_update()
@@ -860,6 +867,7 @@ __all__ = [
     "HighwayConfig",
     "LaneGrid",
     "FastKinematics",
+    "WHEELBASE",
     "SumoLane",
     "SumoRoad",
     "SumoRoadNetwork",
