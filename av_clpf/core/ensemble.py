@@ -284,22 +284,26 @@ class ConstraintEnsemble:
             (int(h), torch.from_numpy(np.flatnonzero(self.horizons == h))) for h in np.unique(self.horizons)
         ]
 
+    def _by_horizon(self, part, rows: int) -> torch.Tensor:
+        """[K, rows] in member order from ``part(h, members)`` [len(members), rows] per horizon."""
+        groups = self._groups()
+        out = torch.empty(len(self.horizons), rows)
+        index = torch.cat([m for _, m in groups])
+        return torch.index_put(out, (index,), torch.cat([part(h, m) for h, m in groups]))
+
     def _member_cv(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
         """CV^{h_k}_{pi_i}(s_j) for every member k and row j of D, [K, N] (eq. 8), from C-hat [K, M]."""
-        cv = torch.empty(len(self.horizons), occupancy.rows)
-        parts = [(m, occupancy.matmul(h, c[m].T.contiguous()).T) for h, m in self._groups()]
-        return torch.index_put(cv, (torch.cat([m for m, _ in parts]),), torch.cat([p for _, p in parts]))
+        return self._by_horizon(lambda h, m: occupancy.matmul(h, c[m].T.contiguous()).T, occupancy.rows)
 
     def _member_log_p0(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
         """log P(f = 0 | s_j) of every member and row [K, N] under the ``noisy-or`` likelihood."""
         beta = self.intervention_model.beta()
-        out = torch.empty(len(self.horizons), occupancy.rows)
-        rows_all, parts = [], []
-        for h, m in self._groups():
+
+        def part(h: int, m: torch.Tensor) -> torch.Tensor:
             row, col, w = occupancy.triplets[h]
-            parts.append(log_no_intervention(c[m][:, col], w, beta[m], row, occupancy.rows))
-            rows_all.append(m)
-        return torch.index_put(out, (torch.cat(rows_all),), torch.cat(parts))
+            return log_no_intervention(c[m][:, col], w, beta[m], row, occupancy.rows)
+
+        return self._by_horizon(part, occupancy.rows)
 
     def _log_probs(
         self, logits_c: torch.Tensor, occupancy: _Occupancy

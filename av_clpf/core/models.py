@@ -127,10 +127,6 @@ class ExponentialLink(nn.Module):
         raw = math.log(math.expm1(beta_init))  # softplus^-1
         self.raw_beta = nn.Parameter(torch.full((members,), raw), requires_grad=learn)
 
-    @property
-    def members(self) -> int:
-        return int(self.raw_beta.shape[0])
-
     def beta(self) -> torch.Tensor:
         """beta_k [K] (softplus of the raw parameter)."""
         return F.softplus(self.raw_beta)
