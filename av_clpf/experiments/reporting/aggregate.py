@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.special import stdtrit
 
+from av_clpf.core.agents import BASELINES
 from av_clpf.errors import InputError
 from av_clpf.experiments.domains import DOMAINS
 
@@ -328,7 +329,7 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
         agents: dict[str, dict[str, list]] = {}
         for s in members:
             for (agent, explore), by_seed in s.cells.items():
-                if agent in ("ignorant", "oracle"):
+                if agent in BASELINES:  # nothing learned, no curve
                     continue
                 points = [_cell_budget_point(c) for c in by_seed.values()]
                 used, used_ci, n = t_ci95(p[0] for p in points)
