@@ -131,7 +131,7 @@ def load_policy(directory: Path, pid: str, num_states: int) -> np.ndarray | None
 
 # -- writing -------------------------------------------------------------------------------------
 class FeedbackLogWriter:
-    """Appends episodes to a log; each :meth:`write_episodes` is one write, flushed and fsync'ed.
+    """Appends episodes to a log; each :meth:`write_lines` is one write, flushed and fsync'ed.
 
     Args:
         path: The log file (created if missing; never truncated).

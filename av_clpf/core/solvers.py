@@ -299,6 +299,24 @@ def policy_iteration(
     )
 
 
+def _checked_policy(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
+    """A deterministic policy [S] as contiguous int64, its shape and action range checked."""
+    policy = np.ascontiguousarray(policy, dtype=np.int64)
+    if policy.shape != (mdp.num_states,):
+        raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
+    if policy.size and (policy.min() < 0 or policy.max() >= mdp.num_actions):
+        raise ValueError("policy holds an action index out of range")
+    return policy
+
+
+def _check_slack(rewards: Sequence, slack: Sequence[float]) -> None:
+    """One non-negative slack per objective but the last (the lexicographic solvers)."""
+    if len(slack) != len(rewards) - 1:
+        raise ValueError("lexicographic needs one slack per objective but the last")
+    if any(d < 0 for d in slack):
+        raise ValueError("slack must be non-negative")
+
+
 def policy_evaluation(
     mdp: TabularMDP,
     policy: np.ndarray,
@@ -313,11 +331,7 @@ def policy_evaluation(
     Stops with the span bounds applied to T_pi, so ||V - V^pi||_inf <= tol.
     ``rewards`` [S, A] overrides the MDP's reward (e.g. to evaluate a constraint objective).
     """
-    policy = np.ascontiguousarray(policy, dtype=np.int64)
-    if policy.shape != (mdp.num_states,):
-        raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
-    if policy.size and (policy.min() < 0 or policy.max() >= mdp.num_actions):
-        raise ValueError("policy holds an action index out of range")
+    policy = _checked_policy(mdp, policy)
     ws = _Workspace(mdp, rewards=rewards, parallel=parallel)
     ws.policy_rows(policy)
     g = _g(mdp)
@@ -385,10 +399,7 @@ def lexicographic(
     (plus a solver-tolerance margin 2 tol, so slack 0 keeps exact ties).
     Terminal states keep their original action set.
     """
-    if len(slack) != len(rewards) - 1:
-        raise ValueError("lexicographic needs one slack per objective but the last")
-    if any(d < 0 for d in slack):
-        raise ValueError("slack must be non-negative")
+    _check_slack(rewards, slack)
     mask = mdp.action_mask.copy()
     sols, masks = [], []
     for i, r in enumerate(rewards):
@@ -548,11 +559,7 @@ def ssp_policy_evaluation(
     probability 1; -inf where it does not (its expected total reward is undefined there, or
     infinite with rewards < 0). ``rewards`` [S, A] overrides the MDP's (e.g. violations).
     """
-    policy = np.ascontiguousarray(policy, dtype=np.int64)
-    if policy.shape != (mdp.num_states,):
-        raise ValueError(f"policy must have shape {(mdp.num_states,)}, got {policy.shape}")
-    if policy.size and (policy.min() < 0 or policy.max() >= mdp.num_actions):
-        raise ValueError("policy holds an action index out of range")
+    policy = _checked_policy(mdp, policy)
     rewards = _checked_rewards(mdp, mdp.rewards if rewards is None else rewards)
     chosen = np.zeros(mdp.action_mask.shape, dtype=bool)
     chosen[np.arange(mdp.num_states), policy] = True
@@ -604,10 +611,7 @@ def lexicographic_ssp(
     Outside W values are -inf, the masks keep the valid actions and the policy is a placeholder
     (the first valid action): no policy reaches the goal almost surely from there.
     """
-    if len(slack) != len(rewards) - 1:
-        raise ValueError("lexicographic needs one slack per objective but the last")
-    if any(d < 0 for d in slack):
-        raise ValueError("slack must be non-negative")
+    _check_slack(rewards, slack)
     wr = goal_reach(mdp)
     live = wr.reach & ~mdp.terminal
     mask, policy = wr.action_mask, wr.policy

@@ -75,7 +75,6 @@ def simulated_log_source(
     path = Path(out) / LOG_NAME
     if path.exists() and path.stat().st_size:
         raise InputError(f"{path} exists; --log-feedback writes a new log (remove it or use another --out)")
-    path.unlink(missing_ok=True)
     writer = FeedbackLogWriter(path, env, domain, state_decoder(env), simulated_participant(human))
     source = SimulatedSource(
         env, human, config.episodes_per_epoch, collection_rng(seed), log=log_simulated(writer, Path(out))

@@ -7,7 +7,6 @@ helpers are the one place that arithmetic is written.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
@@ -45,26 +44,6 @@ SUMO_DIRECTION |= {"r": Direction.RIGHT, "R": Direction.RIGHT, "t": Direction.UT
 """SUMO direction letters to directions ('L', 'R' are partial turns)."""
 
 
-@dataclass(frozen=True)
-class AVAction:
-    """One action: a direction and a modulation."""
-
-    direction: Direction
-    modulation: Modulation
-
-    @property
-    def index(self) -> int:
-        return int(action_index(self.direction, self.modulation))
-
-    @classmethod
-    def of(cls, index: int) -> AVAction:
-        """The action of an index."""
-        return cls(Direction(int(direction_of(index))), Modulation(int(modulation_of(index))))
-
-    def __str__(self) -> str:
-        return ACTION_NAMES[self.index]
-
-
 def action_index(direction, modulation):
     """Action index of a direction and a modulation (numpy arrays broadcast)."""
     return np.asarray(direction) * NUM_MODULATIONS + np.asarray(modulation)
@@ -88,7 +67,6 @@ __all__ = [
     "NUM_DIRECTIONS",
     "NUM_MODULATIONS",
     "SUMO_DIRECTION",
-    "AVAction",
     "Direction",
     "Modulation",
     "action_index",

@@ -39,6 +39,10 @@ HIGHWAY_ENV_TAU_ACC = 0.6
 __all__ = ["DIRECTIONS", "MODULATIONS", "SUMO_DIRECTION", "AVConfig"]
 
 
+FEATURE_SETS = ("paper", "compact")
+"""Feature maps phi(s, a) of the AV domain: ``paper`` (default) and the ``compact`` diagnostic."""
+
+
 @dataclass(frozen=True)
 class AVConfig:
     """Every constant of the AV domain; scenario TOML files may override fields in ``[config]``."""
@@ -125,8 +129,8 @@ class AVConfig:
             problems.append("max_goals >= 1, max_states >= 1 and max_steps >= 0")
         if not 0.0 < self.discount < 1.0:
             problems.append("discount must lie in (0, 1)")
-        if self.features not in ("paper", "compact"):
-            problems.append(f"features must be 'paper' or 'compact', got {self.features!r}")
+        if self.features not in FEATURE_SETS:
+            problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:
             raise ValueError("; ".join(problems))
 

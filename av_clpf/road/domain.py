@@ -62,11 +62,11 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.errors import InputError
-from av_clpf.road.discretize import DIRECTIONS, MODULATIONS, AVConfig
+from av_clpf.road.actions import direction_of, modulation_of
+from av_clpf.road.discretize import DIRECTIONS, FEATURE_SETS, MODULATIONS, AVConfig
 from av_clpf.road.mdp import (
     HARD_BRAKE,
     NUM_DIRECTIONS,
-    NUM_MODULATIONS,
     RoadMDP,
     StateLayout,
     build_road_mdp,
@@ -80,8 +80,6 @@ COMPACT_FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake"
 """Columns of the ``compact`` diagnostic feature map (the two constraints' own predicates)."""
 REGULATIONS = ("priority", "stop_sign", "traffic_light", "right_before_left")
 """How the junction ahead of an approach is regulated (one-hot in the ``paper`` features)."""
-FEATURE_SETS = ("paper", "compact")
-"""Feature maps phi(s, a) of the AV domain: ``paper`` (default) and the ``compact`` diagnostic."""
 ROLES = ("train", "test")
 _SCENARIO_KEYS = {"network", "role", "description", "config"}
 
@@ -133,7 +131,7 @@ def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig, kind: str =
 
     def compact(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         _, _, o, _, s, x = layout.decode(states)
-        m = actions % NUM_MODULATIONS
+        m = modulation_of(actions)
         out = np.zeros((len(states), len(names)), np.float32)
         out[:, 0] = o
         out[:, 1] = x == line
@@ -151,7 +149,7 @@ def make_features(road: RoadMDP, graph: RoadGraph, config: AVConfig, kind: str =
         for value, size in ((s, ns), (x, nx), (reg[e], len(REGULATIONS))):
             out[rows, col + value] = 1.0
             col += size
-        d, m = actions // NUM_MODULATIONS, actions % NUM_MODULATIONS
+        d, m = direction_of(actions), modulation_of(actions)
         # The direction of travel is the junction movement when the action takes the car into
         # the junction; before it (or waiting at the line) the car follows its lane, and the
         # MDP's placeholder direction for those actions says nothing about the action.

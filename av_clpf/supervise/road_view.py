@@ -56,7 +56,6 @@ class RoadView:
         self.g = self.hw.grounding
         self.net = self.hw.network
         self.graph = self.g.graph
-        self.layout = self.g.layout
         self.renderer = SceneRenderer(self.net, replace(self.hw.cfg.highway, scaling=SCALING), size)
         self.road = SumoRoad(self.net, np_random=np.random.default_rng(0))
         self.ego = Vehicle(self.road, np.zeros(2), 0.0, 0.0)
@@ -210,8 +209,7 @@ class RoadView:
             lines.append(note)
         return lines
 
-    def _render(self, ps: dict[str, int], lines: list[str]) -> np.ndarray:
-        del ps
+    def _render(self, lines: list[str]) -> np.ndarray:
         return self.renderer.render(self.road, self.ego, {"lines": lines, "intervene": False})
 
     def frame(self, state: int, action: int | None, note: str = "", alert: bool = False) -> np.ndarray:
@@ -221,7 +219,7 @@ class RoadView:
         e = ps["approach"]
         segs = self._segments_of(e, self._movement(e))
         self._place(ps, segs, self._path_coordinate(segs, self._distance(e, ps["x"])), 0.0, False)
-        return self._render(ps, self._lines(state, ps, action, note))
+        return self._render(self._lines(state, ps, action, note))
 
     def transition(self, state: int, action: int, intervened: bool, nxt: int) -> list[np.ndarray]:
         """Frames of the step from ``state`` to ``nxt`` along the lanes (through the junction when
@@ -249,5 +247,5 @@ class RoadView:
             s, ps = (state, a) if k < FRAMES_PER_STEP else (nxt, b)
             self._place(ps, segs, p0 + (p1 - p0) * w, v0 + (v1 - v0) * u, intervened)
             act = action if k < FRAMES_PER_STEP else None
-            frames.append(self._render(ps, self._lines(s, ps, act, note)))
+            frames.append(self._render(self._lines(s, ps, act, note)))
         return frames

@@ -114,8 +114,6 @@ class PersonSource(FeedbackSource):
         self.env, self.view, self.window, self.writer = env, view, window, writer
         self.logged, self.study, self.run_dir = logged, study, run_dir
         self.view.show_model = show_model
-        self._visits = 0
-        self._interventions = 0
 
     def collect(self, epoch: int, policy: np.ndarray) -> list[EpochFeedback]:
         pid = save_policy(self.run_dir, policy)
@@ -168,8 +166,6 @@ class PersonSource(FeedbackSource):
         )
         self.writer.write_lines(self.writer.records(epoch, fb, pid, np.array(shown), responses))
         n_f = int(fb.labels.sum())
-        self._visits += len(rows)
-        self._interventions += n_f
         outcome = "reached the goal" if env.mdp.terminal[s] else f"stopped at the step cap ({env.max_steps})"
         win.screen_text(
             [

@@ -92,7 +92,6 @@ _BG = (24, 26, 30)
 _FG = (235, 235, 235)
 _DIM = (160, 164, 170)
 _ALERT = (230, 60, 40)
-_OK = (120, 220, 120)
 
 
 class SupervisionWindow:
@@ -169,27 +168,26 @@ class SupervisionWindow:
         self._alert = alert
         self._draw()
 
-    def screen_text(self, lines: list[str], colours: list[tuple[int, int, int]] | None = None) -> None:
+    def screen_text(self, lines: list[str]) -> None:
         """A full-window text screen (training progress, summaries)."""
         scr = self.screen
         scr.fill(_BG)
         y = 40
         for i, text in enumerate(lines):
             font = self.big if i == 0 else self.font
-            colour = colours[i] if colours and i < len(colours) else (_FG if i == 0 else _DIM)
+            colour = _FG if i == 0 else _DIM
             scr.blit(font.render(text, True, colour), (30, y))
             y += font.get_linesize() + (10 if i == 0 else 4)
         scr.blit(self.font.render(self._keys_line(), True, _DIM), (8, self.height - self.config.font_size))
         pygame.display.flip()
 
-    def screenshot(self, path: Path | None = None) -> Path | None:
-        """Save the window as a PNG (F12: into ``screenshots``)."""
-        if path is None:
-            if self.screenshots is None:
-                return None
-            self.screenshots.mkdir(parents=True, exist_ok=True)
-            self._shots += 1
-            path = self.screenshots / f"screenshot-{time.strftime('%Y%m%d-%H%M%S')}-{self._shots}.png"
+    def screenshot(self) -> Path | None:
+        """Save the window as a PNG into ``screenshots`` (F12); None without a folder."""
+        if self.screenshots is None:
+            return None
+        self.screenshots.mkdir(parents=True, exist_ok=True)
+        self._shots += 1
+        path = self.screenshots / f"screenshot-{time.strftime('%Y%m%d-%H%M%S')}-{self._shots}.png"
         pygame.image.save(self.screen, str(path))
         print(f"av-clpf supervise: screenshot {path}", file=sys.stderr)
         return path

@@ -159,17 +159,15 @@ class DecisionLoop:
         world: The continuous world.
         grounding: The discretization of the AV environment.
         config: Route planning and stopping.
-        policy: The deterministic policy whose turns plan the route (None: the canonical
-            movement until the action at the stop line decides).
     """
 
-    def __init__(
-        self, world: World, grounding: Grounding, config: LoopConfig | None = None, policy=None
-    ) -> None:
+    def __init__(self, world: World, grounding: Grounding, config: LoopConfig | None = None) -> None:
         self.world = world
         self.g = grounding
         self.cfg = config or LoopConfig()
-        self.policy = None if policy is None else np.asarray(policy)
+        self.policy: np.ndarray | None = None
+        """The deterministic policy whose turns plan the route (set by :meth:`drive`; None: the
+        canonical movement until the action at the stop line decides)."""
         self.goal = 0
         self.approach = 0
         self.distance = 0.0

@@ -9,7 +9,6 @@ continuous world shares (:mod:`av_clpf.worlds.driving`).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -100,11 +99,6 @@ class SumoIntersectionEnv(gym.Env):
         self.substeps = self.world.substeps
         self.observation_space = spaces.Discrete(self.layout.num_states)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self.frame_hook: Callable[[SumoIntersectionEnv], None] | None = None
-        """Called every ``frame_every`` substeps within a step (rendered rollouts draw intermediate
-        frames with it)."""
-        self.frame_every = self.substeps
-        self.loop.on_substep = self._on_substep
         self._renderer = None
         self.steps = 0
         self.state = 0
@@ -116,10 +110,6 @@ class SumoIntersectionEnv(gym.Env):
     @property
     def ego(self) -> EgoVehicle | None:
         return self.world.ego
-
-    def _on_substep(self, i: int) -> None:
-        if self.frame_hook is not None and i % self.frame_every == 0 and i < self.substeps:
-            self.frame_hook(self)
 
     # -- gymnasium API ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[int, dict]:
