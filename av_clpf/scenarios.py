@@ -4,10 +4,10 @@ A scenario is a bundled name (``train``, ``test1`` ... within a domain) or a pat
 that domain. Files are recognised by their content, whatever their name (:func:`sniff`): an
 ASCII box-pushing map (two integer header lines, the format of the negative-side-effects
 literature, usually ``.map`` but often ``.txt`` or nothing), a SUMO network (XML, gzipped or
-not) or an AV scenario TOML (a ``network`` key). Bundled files are package data,
-``av_clpf/data/scenarios/{box-pushing,av,sweeps}/``, found through :mod:`importlib.resources`
-(never the working directory, so a wheel install has them too); ``AV_CLPF_SCENARIOS``
-overrides that folder.
+not) or an AV scenario TOML (a ``network`` key). Bundled files live in the checkout's top-level
+``scenarios/{box-pushing,av,sweeps}/`` (one copy); a wheel carries that folder inside the package
+as ``av_clpf/data/scenarios/`` (the build's force-include). :func:`scenarios_root` finds it
+either way, never through the working directory; ``AV_CLPF_SCENARIOS`` overrides it.
 """
 
 from __future__ import annotations
@@ -32,15 +32,26 @@ TOML_LIMIT = 1 << 20
 """Larger files are not parsed as TOML when sniffing (no scenario TOML is that large) [bytes]."""
 
 
+PACKAGED = ("data", "scenarios")
+"""Where a wheel puts the top-level ``scenarios/`` folder inside the ``av_clpf`` package."""
+
+
 def scenarios_root() -> Path:
-    """The folder holding the bundled scenarios (``AV_CLPF_SCENARIOS`` if set)."""
+    """The folder holding the bundled scenarios: ``AV_CLPF_SCENARIOS`` if set, else the copy
+    inside an installed wheel (``av_clpf/data/scenarios``), else the checkout's ``scenarios/``
+    (an editable install or a source tree)."""
     env = os.environ.get("AV_CLPF_SCENARIOS")
     if env:
         return Path(env)
-    root = files("av_clpf") / "data" / "scenarios"
-    if not isinstance(root, Path):  # a zipped install: SUMO and sumolib need real files
-        raise InputError(f"{root}: the bundled scenarios are not plain files; set AV_CLPF_SCENARIOS")
-    return root
+    packaged = files("av_clpf").joinpath(*PACKAGED)
+    if not isinstance(packaged, Path):  # a zipped install: SUMO and sumolib need real files
+        raise InputError(f"{packaged}: the bundled scenarios are not plain files; set AV_CLPF_SCENARIOS")
+    if packaged.is_dir():
+        return packaged
+    checkout = Path(__file__).resolve().parent.parent / "scenarios"
+    if checkout.is_dir():
+        return checkout
+    raise InputError(f"no bundled scenarios at {packaged} or {checkout}; set AV_CLPF_SCENARIOS")
 
 
 def check_domain(domain: str) -> str:

@@ -21,9 +21,11 @@ def av_clpf(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     )
 
 
-def test_bundled_scenarios_are_package_data():
+def test_bundled_scenarios_are_the_checkouts_top_level_folder():
     root = scenarios_root()
-    assert root.parent.name == "data" and root.parent.parent.name == "av_clpf"
+    # an editable install (the test setup) reads the one copy, the checkout's scenarios/; a wheel
+    # carries it as av_clpf/data/scenarios (.ci/run checks the wheel and runs from elsewhere)
+    assert root == Path(__file__).resolve().parent.parent / "scenarios"
     assert bundled("box-pushing") == ["test1", "test2", "test3", "train", "unavoidable"]
     assert bundled("av") == [
         "bottleneck",

@@ -278,7 +278,7 @@ def largest_av_network() -> tuple[str, dict[str, int], dict[str, float]]:
         counts[name] = int(load_environment("av", name).mdp.num_states)
         builds[name] = time.perf_counter() - t0
     if not counts:
-        raise InputError("no bundled AV scenarios (av_clpf/data/scenarios/av/*.toml)")
+        raise InputError("no bundled AV scenarios (scenarios/av/*.toml)")
     return max(counts, key=lambda n: (counts[n], n)), counts, builds
 
 

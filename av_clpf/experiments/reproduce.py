@@ -28,7 +28,7 @@ from av_clpf.files import atomic_write, hold_directory, write_json
 from av_clpf.scenarios import resolve_sweep
 
 PAPER_SWEEP = "paper"
-"""The bundled sweep behind ``reproduce all``: ``av_clpf/data/scenarios/sweeps/paper.toml``."""
+"""The bundled sweep behind ``reproduce all``: ``scenarios/sweeps/paper.toml``."""
 
 
 def heatmaps(summary: dict, out: Path) -> Path | None:

@@ -2,7 +2,7 @@
 
 A sweep names domains, scenarios (train and tests), agents, the simulated human's parameters
 (eps, h, beta) and seeds; their product is the set of *cells* (one trained and evaluated agent
-each). An example (the bundled ones are ``av_clpf/data/scenarios/sweeps/*.toml``)::
+each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
 
     name = "smoke"            # optional (default: the file stem)
     seeds = [0, 1]            # a list, or an int N meaning 0..N-1
