@@ -21,6 +21,7 @@ COMMANDS = (
     "reproduce",
     "report",
     "run",
+    "calibrate",
     "sumo-eval",
     "bench",
     "render",

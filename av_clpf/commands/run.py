@@ -13,6 +13,10 @@ AGENTS = ("ignorant", "reactive", "tN(4,0.5)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from av_clpf.road.calibration import WORLDS
+    from av_clpf.road.discretize import AVConfig
+    from av_clpf.worlds.calibrate import CalibrateConfig
+
     p.add_argument(
         "network", help="training network: bundled AV scenario name, .toml, .net.xml or .net.xml.gz"
     )
@@ -27,23 +31,63 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--out", required=True)
+    g = p.add_argument_group("calibration of the MDP's dynamics (av-clpf calibrate)")
+    g.add_argument(
+        "--calibration",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="a calibration file, matched to its network by content (repeatable); networks without "
+        "one are calibrated once into the user's cache",
+    )
+    g.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="use the uncalibrated dynamics (the hand-set obstruction formula) on every network",
+    )
+    g.add_argument(
+        "--calibration-world",
+        choices=WORLDS,
+        default=AVConfig().calibration_world,
+        help="the world a missing calibration is measured in (default %(default)s)",
+    )
+    g.add_argument(
+        "--calibration-periods",
+        type=_args.nonnegative(int),
+        default=CalibrateConfig().periods,
+        help="decision periods a missing calibration drives (default %(default)s)",
+    )
     _args.add_human(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from av_clpf.core.config import DeployConfig
+    from av_clpf.errors import InputError
+    from av_clpf.experiments.calibration import pin_calibrations
     from av_clpf.experiments.domains import load_environment
     from av_clpf.experiments.reproduce import write_outputs
-    from av_clpf.experiments.study import study
+    from av_clpf.experiments.study import env_keys, study
     from av_clpf.files import hold_directory
 
     domain = "av"
     human = _args.human(args, domain)
     cfg = _args.train_config(args, domain)
     networks = [_args.portable(domain, n) for n in [args.network, *(args.test or [])]]
+    if args.calibration and args.no_calibration:
+        raise InputError("--calibration and --no-calibration exclude each other")
+    for n in networks:  # every network is checked before anything is written
+        load_environment(domain, n)
     with hold_directory(Path(args.out)) as out:
-        for n in networks:  # every network is checked before any training starts
-            load_environment(domain, n)
+        networks = pin_calibrations(
+            networks,
+            list(env_keys(domain, networks)),
+            out,
+            files=args.calibration,
+            none=args.no_calibration,
+            world=args.calibration_world,
+            periods=max(args.calibration_periods, 1),
+            seed=args.seed,
+        )
         summary = study(
             domain,
             networks[0],

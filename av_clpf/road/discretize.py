@@ -39,6 +39,8 @@ HIGHWAY_ENV_TAU_ACC = 0.6
 __all__ = ["DIRECTIONS", "MODULATIONS", "SUMO_DIRECTION", "AVConfig"]
 
 
+CALIBRATION_WORLDS = ("highway-env", "sumo")
+"""The continuous worlds a calibration of the MDP's dynamics can come from."""
 FEATURE_SETS = ("paper", "compact")
 """Feature maps phi(s, a) of the AV domain: ``paper`` (default) and the ``compact`` diagnostic."""
 
@@ -96,6 +98,9 @@ class AVConfig:
     """Discount factor gamma of the nominal MDP [-]."""
     max_steps: int = 0
     """Episode cap T; 0 derives it from the network (twice the slowest shortest trip) [steps]."""
+    calibration_world: str = "highway-env"
+    """Which world's calibration the MDP uses when a network has one (``highway-env`` or
+    ``sumo``; :mod:`av_clpf.road.calibration`)."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
@@ -129,6 +134,8 @@ class AVConfig:
             problems.append("max_goals >= 1, max_states >= 1 and max_steps >= 0")
         if not 0.0 < self.discount < 1.0:
             problems.append("discount must lie in (0, 1)")
+        if self.calibration_world not in CALIBRATION_WORLDS:
+            problems.append(f"calibration_world must be one of {', '.join(CALIBRATION_WORLDS)}")
         if self.features not in FEATURE_SETS:
             problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:

@@ -63,6 +63,7 @@ import numpy as np
 from av_clpf.core.domain import Environment
 from av_clpf.errors import InputError
 from av_clpf.road.actions import direction_of, modulation_of
+from av_clpf.road.calibration import Dynamics, find_calibration, load_calibration, network_digest
 from av_clpf.road.discretize import DIRECTIONS, FEATURE_SETS, MODULATIONS, AVConfig
 from av_clpf.road.mdp import (
     HARD_BRAKE,
@@ -73,26 +74,15 @@ from av_clpf.road.mdp import (
     new_speed,
 )
 from av_clpf.road.metadata import AVMeta
-from av_clpf.road.network import RoadGraph, read_network
+from av_clpf.road.network import REGULATIONS, RoadGraph, read_network, regulation
 from av_clpf.scenarios import resolve, scenario_name
 
 COMPACT_FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake")
 """Columns of the ``compact`` diagnostic feature map (the two constraints' own predicates)."""
-REGULATIONS = ("priority", "stop_sign", "traffic_light", "right_before_left")
-"""How the junction ahead of an approach is regulated (one-hot in the ``paper`` features)."""
 ROLES = ("train", "test")
-_SCENARIO_KEYS = {"network", "role", "description", "config"}
-
-
-def regulation(graph: RoadGraph) -> np.ndarray:
-    """Index into :data:`REGULATIONS` of each approach's junction, int64 [E]: a traffic light,
-    else a stop sign (``s``/``w`` links), else right-before-left (``=`` links), else priority."""
-    rbl = np.array(["=" in "".join(links) for links in graph.movement_links], bool)
-    out = np.zeros(graph.num_approaches, np.int64)
-    out[rbl] = REGULATIONS.index("right_before_left")
-    out[graph.stop_sign] = REGULATIONS.index("stop_sign")
-    out[graph.traffic_light] = REGULATIONS.index("traffic_light")
-    return out
+AUTO, NONE = "auto", "none"
+"""Calibration choices besides a file: find the network's by content, or use none."""
+_SCENARIO_KEYS = {"network", "role", "description", "config", "calibration"}
 
 
 def feature_names(layout: StateLayout, kind: str = "paper") -> tuple[str, ...]:
@@ -185,7 +175,7 @@ def make_starts(road: RoadMDP, graph: RoadGraph, source: Path):
         block = flat[first[g] + (rng.random(n) * counts[g]).astype(np.int64)]
         _, e, _, _, s, x = layout.decode(block)
         # the obstruction is seen from the stop line (the near zone), never from x = 0
-        o = ((rng.random(n) < road.obstruction[e]) & (x == line)).astype(np.int64)
+        o = ((rng.random(n) < road.dynamics.start[e]) & (x == line)).astype(np.int64)
         pr = (rng.random(n) < road.protection[e]).astype(np.int64)
         return layout.encode(g, e, o, pr, s, x)
 
@@ -228,10 +218,15 @@ def make_intervene(road: RoadMDP):
 
 
 def environment_from_graph(
-    graph: RoadGraph, config: AVConfig, name: str, info: dict | None = None
+    graph: RoadGraph,
+    config: AVConfig,
+    name: str,
+    info: dict | None = None,
+    dynamics: Dynamics | None = None,
 ) -> Environment:
-    """Build the :class:`Environment` of a road graph."""
-    road = build_road_mdp(graph, config)
+    """Build the :class:`Environment` of a road graph (``dynamics``: a calibration's, else the
+    uncalibrated :func:`~av_clpf.road.calibration.default_dynamics`)."""
+    road = build_road_mdp(graph, config, dynamics=dynamics)
     starts = make_starts(road, graph, graph.source)
     features, names = make_features(road, graph, config, config.features)
     meta = AVMeta(
@@ -258,7 +253,8 @@ def environment_from_graph(
 
 
 def read_scenario(path: Path, config: AVConfig) -> tuple[Path, AVConfig, dict]:
-    """A scenario TOML: ``network`` (relative to the file), ``role``, ``description``, ``[config]``."""
+    """A scenario TOML: ``network`` (relative to the file), ``role``, ``description``,
+    ``calibration`` (``auto``, ``none`` or a calibration file relative to the TOML) and ``[config]``."""
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -278,17 +274,54 @@ def read_scenario(path: Path, config: AVConfig) -> tuple[Path, AVConfig, dict]:
     net_path = (path.parent / network).resolve()
     if not net_path.is_file():
         raise InputError(f"{path}: network file {network} not found")
-    info = {"role": role, "description": str(data.get("description", "")), "scenario_file": path}
+    calibration = data.get("calibration", AUTO)
+    if not isinstance(calibration, str) or not calibration:
+        raise InputError(f"{path}: 'calibration' must be {AUTO!r}, {NONE!r} or a calibration file")
+    if calibration not in (AUTO, NONE):
+        calibration = os.fspath((path.parent / calibration).resolve())
+    info = {
+        "role": role,
+        "description": str(data.get("description", "")),
+        "scenario_file": path,
+        "calibration": calibration,
+    }
     return net_path, config.with_overrides(overrides, os.fspath(path)), info
 
 
+def resolve_calibration(
+    graph: RoadGraph, network_file: Path, config: AVConfig, calibration: str | os.PathLike[str] | None
+) -> tuple[Dynamics | None, Path | None]:
+    """(dynamics, their calibration file) for a network: ``auto`` finds the network's calibration
+    from ``config.calibration_world`` by content (bundled, then the user's cache; none: the
+    uncalibrated dynamics), ``none`` (or None) is the uncalibrated dynamics, anything else is a
+    calibration file, refused (InputError) if damaged or of another network."""
+    if calibration is None or calibration == NONE:
+        return None, None
+    digest = network_digest(network_file)
+    if calibration == AUTO:
+        found = find_calibration(digest, config.calibration_world)
+        if found is None:
+            return None, None
+    else:
+        found = Path(calibration)
+        if not found.is_file():
+            raise InputError(f"{found}: no such calibration file")
+    return load_calibration(found, graph, digest, config).dynamics(graph), found
+
+
 def load_environment(
-    name_or_path: str | os.PathLike[str], *, config: AVConfig | None = None, name: str | None = None
+    name_or_path: str | os.PathLike[str],
+    *,
+    config: AVConfig | None = None,
+    name: str | None = None,
+    calibration: str | os.PathLike[str] | None = AUTO,
 ) -> Environment:
     """The AV environment of a bundled scenario name, a scenario TOML or a SUMO network file.
 
     ``config`` is the base configuration (default :class:`AVConfig`); a scenario TOML's
-    ``[config]`` table is applied on top of it. Bad files raise :class:`InputError`.
+    ``[config]`` table is applied on top of it. ``calibration`` (:func:`resolve_calibration`):
+    ``auto`` (default; a scenario TOML's own ``calibration`` key applies), ``none`` or a file.
+    Bad files raise :class:`InputError`.
     """
     path = resolve("av", name_or_path)
     base = config if config is not None else AVConfig()
@@ -297,6 +330,10 @@ def load_environment(
         net_path, base, info = read_scenario(path, base)
     else:
         net_path = path
+    own = info.pop("calibration", AUTO)  # the scenario TOML's choice
+    chosen = own if calibration == AUTO else calibration
     graph = read_network(net_path, base.max_signal_phase)
+    dynamics, found = resolve_calibration(graph, net_path, base, chosen)
     info["network_file"] = net_path
-    return environment_from_graph(graph, base, name or scenario_name(path), info)
+    info["calibration_file"] = found
+    return environment_from_graph(graph, base, name or scenario_name(path), info, dynamics)

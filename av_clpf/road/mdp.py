@@ -18,11 +18,16 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
   right on approaches of any length); the move stops at the stop-line bin x = NX - 1, where the
   junction is *reached*;
 * the junction can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
-  included): o = 0 before it, o ~ Bernoulli(P(o)) is drawn on entering it, and inside it an
-  apparent obstruction clears with probability ``obstruction_clear`` per step;
+  included): o = 0 before it; on entering it o = 1 with the approach's ``entry`` probability;
+  inside it o is a two-state process, an apparent obstruction appearing (``appear``) and
+  clearing (``clear``) with the approach's per-step probabilities, one pair while the car stands
+  at the stop line and one while it moves (:class:`~av_clpf.road.calibration.Dynamics`: measured
+  in a driving world, or the uncalibrated formula);
 * at a traffic light pr is the signal (1 green, 0 amber or red); it switches every step with the
-  approach's rates (:attr:`~av_clpf.road.network.RoadGraph.signal_rates`); elsewhere pr is the
-  link's protection and persists on the approach;
+  approach's probabilities (``Dynamics.signal``); elsewhere pr is the link's protection and
+  persists on the approach;
+* at x = 0 the car still crosses the junction behind it: a fraction ``Dynamics.hold`` of the
+  distance its speed covers is lost there (0 uncalibrated);
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
   direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn.
 
@@ -74,6 +79,7 @@ from av_clpf.road.actions import (
     direction_of,
     modulation_of,
 )
+from av_clpf.road.calibration import MOVING, STANDING, Dynamics, default_dynamics
 from av_clpf.road.discretize import AVConfig
 from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
@@ -137,36 +143,12 @@ class RoadMDP:
     """Per goal, the block indices (o = pr = 0) of every episode start, int64 [n_g]."""
     top_speed: np.ndarray
     """Highest allowed speed level per approach, int64 [E]."""
-    obstruction: np.ndarray
-    """P(o = 1) on entering an approach's near zone, float64 [E]."""
+    dynamics: Dynamics
+    """The o, pr and crossing processes per approach (calibrated or not)."""
     protection: np.ndarray
     """P(pr = 1) on entering an approach, float64 [E]."""
-    signal_switch: np.ndarray
-    """Per-step probabilities that an approach's signal turns (not green, green), float64 [E, 2]."""
     max_steps: int
     """Episode cap T [steps]."""
-
-
-def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
-    """P(o = 1) of an approach from its mean number of foe links n (SUMO ``<request foes>``).
-
-    ``p = clip(scale * max * (1 - exp(-n / foe_scale)), 0, 1)``: an approach whose movements
-    conflict with more links (crossing traffic, pedestrian crossings) more often appears
-    obstructed; a junction without foes never does. The paper leaves this unspecified.
-    """
-    p = (
-        config.obstruction_scale
-        * config.obstruction_max
-        * (1.0 - np.exp(-np.asarray(foes) / config.obstruction_foe_scale))
-    )
-    return np.clip(p, 0.0, 1.0)
-
-
-def signal_switch_probabilities(graph: RoadGraph, config: AVConfig) -> np.ndarray:
-    """Per-step probabilities (turns not green, turns green) of each approach's signal, [E, 2]:
-    ``1 - exp(-rate * decision_period)``, the two-state Markov process with the mean run lengths
-    of the signal plan's phases."""
-    return 1.0 - np.exp(-graph.signal_rates * config.decision_period)
 
 
 def top_speed_levels(graph: RoadGraph, config: AVConfig) -> np.ndarray:
@@ -263,8 +245,7 @@ class _Model:
     graph: RoadGraph
     config: AVConfig
     top: np.ndarray
-    p_obs: np.ndarray
-    switch: np.ndarray
+    dyn: Dynamics
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:
@@ -287,21 +268,25 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     target = np.maximum(g.movements[e, d], 0)
     # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
     bins = cfg.decision_period * 0.5 * (v[s] + v[s_new]) / np.maximum(g.length / nx, 1e-3)[e]
+    bins = np.where(x == 0, (1.0 - model.dyn.hold[e]) * bins, bins)  # still in the junction behind
     k0 = np.floor(bins)
     frac = np.where(at_line, 0.0, bins - k0)
     k0 = np.minimum(k0, nx).astype(np.int64)
     xs = [np.minimum(x + k0, nx - 1), np.minimum(x + k0 + 1, nx - 1)]
     px = [1.0 - frac, frac]
-    # The obstruction after the step: unseen outside the zone, drawn on entering it, kept or
-    # cleared inside it; never seen on entering the next approach (x = 0).
-    stay = (o == 1) * (1.0 - cfg.obstruction_clear)
+    # The obstruction after the step: unseen outside the zone, drawn on entering it, appearing or
+    # clearing inside it (standing at the line or moving); never seen on entering the next
+    # approach (x = 0).
+    dyn = model.dyn
+    context = np.where(at_line & (s == 0) & (s_new == 0), STANDING, MOVING)
+    inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
 
     def seen(x_to):
-        return np.where(cross | (x_to < zone), 0.0, np.where(x < zone, model.p_obs[e], stay))
+        return np.where(cross | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
 
     # The signal after the step (a traffic light switches; elsewhere pr persists); after a
     # crossing, the entered approach's pr is drawn.
-    p_green = np.where(pr == 1, 1.0 - model.switch[e, 0], model.switch[e, 1])
+    p_green = np.where(pr == 1, 1.0 - dyn.signal[e, 0], dyn.signal[e, 1])
     p_green = np.where(cross, g.protection[target], p_green)
     e_to = np.where(cross, target, e)
     succ, prob = [], []
@@ -453,16 +438,22 @@ def _compact(succ: np.ndarray, prob: np.ndarray, own: np.ndarray) -> tuple[np.nd
     return s.reshape(shape), p.reshape(shape)
 
 
-def _episode_cap(graph: RoadGraph, config: AVConfig, top: np.ndarray, goals: np.ndarray) -> int:
-    """Twice the longest shortest trip (each approach at its top speed, plus the stop-line step
-    and, at a traffic light, a mean red wait), plus one red wait that the MDP's signal exceeds
-    once in 1000 waits."""
+def _episode_cap(model: _Model, goals: np.ndarray) -> int:
+    """Twice the longest shortest trip (each approach at its top speed, its x = 0 bin slowed by the
+    junction hold, plus the stop-line step and a mean wait at the line: for a red light, and for
+    an obstruction to clear), plus one wait that the MDP exceeds once in 1000 waits [steps]."""
+    graph, config, dyn = model.graph, model.config, model.dyn
     if config.max_steps:
         return config.max_steps
-    v = np.asarray(config.speed_levels)[top]
-    on = graph.signal_rates[:, 1]
+    v = np.asarray(config.speed_levels)[model.top]
+    travel = graph.length / v / config.decision_period  # [steps]
+    held = travel / config.position_bins * dyn.hold / np.maximum(1.0 - dyn.hold, 1e-9)
+    on = dyn.signal[:, 1]
     red = np.where(on > 0, 1.0 / np.maximum(on, 1e-9), 0.0)
-    cost = (graph.length / v + red) / config.decision_period + config.position_bins
+    off = dyn.clear[:, STANDING]
+    blocked = np.where(graph.foes > 0, 1.0 / np.maximum(off, 1e-9), 0.0)
+    wait = np.maximum(red, blocked)
+    cost = travel + held + wait + config.position_bins
     rows, cols = np.nonzero(graph.movements >= 0)
     pairs = np.unique(np.stack([graph.movements[rows, cols], rows], axis=1), axis=0).reshape(-1, 2)
     # Reverse graph (entered approach -> approach it was entered from), weighted by the cost
@@ -474,8 +465,8 @@ def _episode_cap(graph: RoadGraph, config: AVConfig, top: np.ndarray, goals: np.
         into = approaches_into(graph, g)
         dist = dijkstra(rev, indices=into, min_only=True) + cost
         worst = max(worst, float(dist[np.isfinite(dist)].max()))
-    long_red = np.log(1000.0) * float(red.max()) / config.decision_period
-    return int(np.ceil(2.0 * worst + long_red)) + 4 * config.position_bins
+    long_wait = np.log(1000.0) * float(wait.max())
+    return int(np.ceil(2.0 * worst + long_wait)) + 4 * config.position_bins
 
 
 def _goal_block(model: _Model, layout: StateLayout, goal: int) -> np.ndarray:
@@ -504,17 +495,15 @@ def _start_variants(layout: StateLayout, starts: np.ndarray) -> np.ndarray:
     return np.concatenate([one.encode(0, e, o, pr, s, x) for o in (0, 1) for pr in (0, 1)])
 
 
-def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None = None) -> RoadMDP:
-    """Lower a :class:`RoadGraph` to the AV MDP (see module docstring)."""
+def build_road_mdp(
+    graph: RoadGraph, config: AVConfig, goals: np.ndarray | None = None, dynamics: Dynamics | None = None
+) -> RoadMDP:
+    """Lower a :class:`RoadGraph` to the AV MDP (see module docstring); ``dynamics`` defaults to
+    :func:`~av_clpf.road.calibration.default_dynamics` (no calibration)."""
     goals = choose_goals(graph, config) if goals is None else np.asarray(goals, dtype=np.int64)
     layout = StateLayout(len(goals), graph.num_approaches, config.num_speeds, config.position_bins)
-    model = _Model(
-        graph,
-        config,
-        top_speed_levels(graph, config),
-        obstruction_probability(graph.foes, config),
-        signal_switch_probabilities(graph, config),
-    )
+    dyn = default_dynamics(graph, config) if dynamics is None else dynamics
+    model = _Model(graph, config, top_speed_levels(graph, config), dyn)
     # Goal-independent: dynamics, the human's brake, validity.
     b = layout.block
     own = np.arange(b, dtype=np.int64)
@@ -580,10 +569,9 @@ def build_road_mdp(graph: RoadGraph, config: AVConfig, goals: np.ndarray | None 
         intervention=Transitions(hsucc, hprob),
         starts=tuple(starts),
         top_speed=model.top,
-        obstruction=model.p_obs,
+        dynamics=dyn,
         protection=graph.protection.copy(),
-        signal_switch=model.switch,
-        max_steps=_episode_cap(graph, config, model.top, goals),
+        max_steps=_episode_cap(model, goals),
     )
 
 
@@ -602,7 +590,6 @@ __all__ = [
     "human_brake_level",
     "intervention_outcomes",
     "new_speed",
-    "obstruction_probability",
     "outcomes",
     "start_approaches",
     "top_speed_levels",

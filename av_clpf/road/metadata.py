@@ -42,3 +42,5 @@ class AVMeta:
     """The scenario TOML's description."""
     scenario_file: Path | None = None
     """The scenario TOML (None for a bare network file)."""
+    calibration_file: Path | None = None
+    """The calibration the MDP's dynamics come from (None: uncalibrated, ``road.dynamics.source``)."""

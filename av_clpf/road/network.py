@@ -597,6 +597,21 @@ def _assemble(path: Path, pg: _PassengerGraph, chains: list[list[int]], moves: _
     )
 
 
+REGULATIONS = ("priority", "stop_sign", "traffic_light", "right_before_left")
+"""How the junction ahead of an approach is regulated (:func:`regulation`)."""
+
+
+def regulation(graph: RoadGraph) -> np.ndarray:
+    """Index into :data:`REGULATIONS` of each approach's junction, int64 [E]: a traffic light,
+    else a stop sign (``s``/``w`` links), else right-before-left (``=`` links), else priority."""
+    rbl = np.array(["=" in "".join(links) for links in graph.movement_links], bool)
+    out = np.zeros(graph.num_approaches, np.int64)
+    out[rbl] = REGULATIONS.index("right_before_left")
+    out[graph.stop_sign] = REGULATIONS.index("stop_sign")
+    out[graph.traffic_light] = REGULATIONS.index("traffic_light")
+    return out
+
+
 def reachable_from(graph: RoadGraph, targets: np.ndarray) -> np.ndarray:
     """Approaches from which one of ``targets`` (approach indices) can be reached through the
     movements, the targets included, bool [E] (a backward search)."""

@@ -1,0 +1,151 @@
+"""Which calibration each network of a study uses, fixed before training (``av-clpf run``).
+
+A network's calibration is found by its content (:func:`~av_clpf.road.calibration.find_calibration`:
+bundled, then the user's cache). ``run`` makes the choice explicit and durable: a network a user
+brings without a calibration is calibrated once (:func:`~av_clpf.worlds.calibrate.calibrate_network`,
+with a progress bar) into the cache; and every network given as a file, or with an explicit
+``--calibration FILE`` / ``--no-calibration``, gets a scenario TOML in ``OUT/scenarios/`` that
+names its network and its calibration, so the runs under ``OUT`` are evaluated, rendered and
+driven later with the same dynamics they were trained on; a calibration file is copied beside
+its TOML, so ``OUT`` keeps working whatever happens to the cache.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+from av_clpf.errors import InputError
+from av_clpf.files import atomic_write
+from av_clpf.road.calibration import WORLDS, find_calibration, network_digest
+from av_clpf.road.discretize import AVConfig
+from av_clpf.road.domain import AUTO, NONE
+from av_clpf.scenarios import looks_like_path, resolve
+
+SCENARIO_DIR = "scenarios"
+"""Folder of ``OUT`` holding the pinned scenario TOMLs."""
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to a scenario TOML")
+
+
+def write_scenario(path: Path, data: dict) -> None:
+    """A scenario TOML (top-level keys, then a ``[config]`` table), atomically."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if k != "config"]
+    if data.get("config"):
+        lines += ["", "[config]", *(f"{k} = {_toml_value(v)}" for k, v in data["config"].items())]
+    atomic_write(path, "\n".join(lines) + "\n")
+
+
+def _scenario_data(path: Path) -> dict:
+    """The TOML's keys with ``network`` (and a file ``calibration``) as absolute paths; a bare
+    network file as ``{"network": ...}``."""
+    if not path.name.endswith(".toml"):
+        return {"network": os.fspath(path.resolve())}
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    data["network"] = os.fspath((path.parent / data["network"]).resolve())
+    if data.get("calibration", AUTO) not in (AUTO, NONE):
+        data["calibration"] = os.fspath((path.parent / data["calibration"]).resolve())
+    return data
+
+
+def pin_calibrations(
+    networks: list[str],
+    keys: list[str],
+    out: Path,
+    *,
+    files: list[str] | None = None,
+    none: bool = False,
+    world: str | None = None,
+    periods: int | None = None,
+    seed: int = 0,
+) -> list[str]:
+    """The scenario each network is to be studied with (module docstring).
+
+    Args:
+        networks: Bundled names or (absolute) scenario files, as ``run`` got them.
+        keys: Their result keys (:func:`~av_clpf.experiments.study.env_keys`), the pinned files' stems.
+        out: The study's output directory.
+        files: ``--calibration`` files, each matched to a network by content (InputError if one
+            matches none).
+        none: ``--no-calibration``: every network uses the uncalibrated dynamics.
+        world: The world calibrations come from (default ``AVConfig.calibration_world``).
+        periods: Decision periods of a calibration this call runs (default CalibrateConfig's).
+        seed: Seed of a calibration this call runs.
+    """
+    from av_clpf.road import load_environment
+    from av_clpf.road.calibration import load_calibration
+
+    world = world or AVConfig().calibration_world
+    if world not in WORLDS:
+        raise InputError(f"unknown calibration world {world!r} (expected {' or '.join(WORLDS)})")
+    paths = [resolve("av", n) for n in networks]
+    datas = [_scenario_data(p) for p in paths]
+    digests = [network_digest(d["network"]) for d in datas]
+    given: dict[int, str] = {}
+    for f in files or []:
+        named = _file_digest(Path(f))
+        matches = [i for i, d in enumerate(digests) if d == named]
+        if not matches:
+            raise InputError(f"{f}: a calibration of none of the networks given")
+        for i in matches:
+            env = load_environment(networks[i], calibration=NONE)
+            load_calibration(Path(f), env.meta.graph, digests[i], env.meta.config)  # refuse a bad file
+            given[i] = os.fspath(Path(f).resolve())
+    scenarios = []
+    for i, (name, data) in enumerate(zip(networks, datas, strict=True)):
+        if i in given:
+            choice = given[i]
+        elif none:
+            choice = NONE
+        else:
+            choice = data.get("calibration", AUTO)
+            if choice == AUTO:
+                found = find_calibration(digests[i], world)
+                if found is None:
+                    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
+
+                    explore = CalibrateConfig() if periods is None else CalibrateConfig(periods=periods)
+                    print(
+                        f"[av-clpf] calibrating {keys[i]} in {world} ({explore.periods} decision periods, "
+                        "once: the result is cached)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    found, _ = calibrate_network(name, world, seed=seed, config=explore)
+                choice = os.fspath(found)
+            if not looks_like_path(name) and world == AVConfig().calibration_world:
+                scenarios.append(name)  # bundled: found by content, as every command finds it
+                continue
+        pinned = out / SCENARIO_DIR / f"{keys[i]}.toml"
+        if choice != NONE:  # a copy beside the TOML: OUT keeps working whatever happens to the cache
+            copy = pinned.with_suffix(".calibration.json")
+            atomic_write(copy, Path(choice).read_bytes())
+            choice = copy.name
+        write_scenario(pinned, {**data, "calibration": choice})
+        scenarios.append(os.fspath(pinned.resolve()))
+    return scenarios
+
+
+def _file_digest(path: Path) -> str:
+    """The network digest a calibration file names ('' if unreadable; load_calibration says why)."""
+    import json
+
+    try:
+        return str(json.loads(path.read_text(encoding="utf-8")).get("network_sha256", ""))
+    except (OSError, ValueError, AttributeError):
+        raise InputError(f"{path}: not a readable calibration file") from None
+
+
+__all__ = ["SCENARIO_DIR", "pin_calibrations", "write_scenario"]

@@ -1,0 +1,484 @@
+"""The AV MDP's dynamics, measured in a continuous world (paper Section VI-A-2).
+
+The paper gives the AV state (id, o, pr, s, x, theta) but not how o and pr evolve. The tabular
+model here treats each as a per-period Markov process on each approach, and this module holds
+the numbers of those processes (:class:`Dynamics`) and how they are estimated from a driving
+world (:class:`Calibration`), so that the MDP, the simulated human (who foresees with the MDP's
+dynamics, eqs. 3-6) and the scoring predict what the worlds do:
+
+* **Obstruction o** (the junction ahead appears obstructed) is seen only from the near zone, the
+  last ``near_bins`` bins of an approach, stop line included. On entering the zone o = 1 with
+  probability ``entry``; inside it an apparent obstruction appears with probability ``appear``
+  and clears with probability ``clear`` per decision period, each in two contexts: the car
+  *standing* at the stop line (waiting), or *moving* (everything else in the zone). An episode
+  that starts stopped at a stop line sees o = 1 with probability ``start``.
+* **Signal pr** at a traffic light switches (green -> not green, not green -> green) with
+  probabilities ``signal`` per period.
+* **Time to cross**: crossing a junction takes the MDP one step into x = 0 of the next approach;
+  in a world the car then still drives through the junction. ``hold`` is the probability that a
+  car at x = 0 stays there in a period beyond what its speed predicts.
+
+Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
+hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,
+the signal plan's run lengths, no hold). A calibration counts, per approach, the transitions of
+o, pr and x that a world shows when an exploring ego drives the network's own traffic
+(:mod:`av_clpf.worlds.calibrate` does the driving), and estimates each rate by pooling the
+approach's counts toward those of its class (regulation x foe links), and the class toward all
+approaches, with :attr:`CalibrationConfig.prior_strength` pseudo-counts: approaches with much
+data keep their own rate, thin ones borrow their class's. A file records the counts behind every
+rate; rates are recomputed from the counts on loading, so a damaged or edited file is refused.
+
+Structural zeros are kept: an approach without foe links is never obstructed, one without a
+signal never switches; every other rate lies in ``[rate_floor, 1 - rate_floor]`` so that the
+MDP's support (and so its states, masks and the policies over them) does not depend on which
+calibration is loaded.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from av_clpf.errors import InputError
+from av_clpf.road.discretize import CALIBRATION_WORLDS, AVConfig
+from av_clpf.road.network import REGULATIONS, RoadGraph, regulation
+
+WORLDS = CALIBRATION_WORLDS
+"""The continuous worlds a calibration can come from."""
+World = Literal["highway-env", "sumo"]
+DIGEST_CHARS = 20
+"""Hex digits of the network's SHA-256 in a calibration's file name."""
+FORMAT = "av-clpf calibration"
+VERSION = 1
+CONTEXTS = ("moving", "standing")
+"""Obstruction contexts: the car moving in the near zone, or standing at the stop line."""
+MOVING, STANDING = 0, 1
+RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "clear_standing")
+"""The obstruction rates of an approach, each estimated from (trials, events) counts."""
+SIGNAL_RATES = ("turns_red", "turns_green")
+"""Per-period switches of a traffic light's pr: green -> not green, not green -> green."""
+FOE_BUCKETS = (0.0, 2.0, 4.0, 8.0)
+"""Upper bounds of the foe-link classes (mean foe links over an approach's movements): (0, 2],
+(2, 4], (4, 8], above 8; no foes is a class of its own (never obstructed)."""
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """How counts become rates."""
+
+    prior_strength: float = 20.0
+    """Pseudo-counts with which an approach's rate is pooled toward its class's, and a class's
+    toward all approaches' (a Beta prior of this weight centred on the pooled rate) [trials]."""
+    rate_floor: float = 1e-3
+    """Every rate that is not a structural zero lies in [floor, 1 - floor] [probability]."""
+
+    def __post_init__(self) -> None:
+        if self.prior_strength <= 0 or not 0.0 < self.rate_floor < 0.5:
+            raise ValueError("prior_strength must be > 0 and rate_floor in (0, 0.5)")
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Per-approach numbers of the o, pr and crossing processes that the MDP uses (module docstring)."""
+
+    entry: np.ndarray
+    """P(o = 1) on entering the near zone, float64 [E]."""
+    start: np.ndarray
+    """P(o = 1) at an episode start stopped at the stop line, float64 [E]."""
+    appear: np.ndarray
+    """P(o: 0 -> 1) per period inside the zone, (moving, standing), float64 [E, 2]."""
+    clear: np.ndarray
+    """P(o: 1 -> 0) per period inside the zone, (moving, standing), float64 [E, 2]."""
+    signal: np.ndarray
+    """P(pr switches) per period at a traffic light, (turns not green, turns green), float64 [E, 2];
+    0 without a signal."""
+    hold: np.ndarray
+    """P(a car at x = 0 does not advance in a period although its speed would take it on), float64 [E]."""
+    source: str = "uncalibrated"
+    """``uncalibrated`` (AVConfig's formula) or ``<world> calibration <sha256 prefix>``."""
+
+
+def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
+    """The uncalibrated P(o = 1) of an approach from its mean number of foe links n (SUMO
+    ``<request foes>``): ``clip(scale * max * (1 - exp(-n / foe_scale)), 0, 1)``; a junction without
+    foes never appears obstructed."""
+    p = (
+        config.obstruction_scale
+        * config.obstruction_max
+        * (1.0 - np.exp(-np.asarray(foes) / config.obstruction_foe_scale))
+    )
+    return np.clip(p, 0.0, 1.0)
+
+
+def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
+    """The dynamics without a calibration: o enters at :func:`obstruction_probability` and then
+    appears and clears so that this is also its stationary probability (clearing at
+    ``obstruction_clear``); the signal switches with the plan's mean run lengths; no hold."""
+    q = obstruction_probability(graph.foes, config)
+    clear = np.full(graph.num_approaches, config.obstruction_clear)
+    appear = np.where(q < 1.0, q * clear / np.maximum(1.0 - q, 1e-12), 1.0)
+    return Dynamics(
+        entry=q,
+        start=q.copy(),
+        appear=np.stack([appear, appear], axis=1),
+        clear=np.stack([clear, clear], axis=1),
+        signal=1.0 - np.exp(-graph.signal_rates * config.decision_period),
+        hold=np.zeros(graph.num_approaches),
+    )
+
+
+# -- counts and estimation ----------------------------------------------------------------------
+@dataclass
+class Counts:
+    """Per-approach (trials, events) counts of what a world showed, int64 or float64 [E, 2] each."""
+
+    entry: np.ndarray
+    start: np.ndarray
+    appear_moving: np.ndarray
+    appear_standing: np.ndarray
+    clear_moving: np.ndarray
+    clear_standing: np.ndarray
+    turns_red: np.ndarray
+    turns_green: np.ndarray
+    hold: np.ndarray
+    """(expected advances without a hold, periods held beyond them): the moment estimate of
+    ``hold`` is their ratio, see :func:`hold_counts`."""
+
+    @staticmethod
+    def zeros(num_approaches: int) -> Counts:
+        return Counts(**{f.name: np.zeros((num_approaches, 2)) for f in fields(Counts)})
+
+    def add(self, other: Counts) -> None:
+        for f in fields(self):
+            getattr(self, f.name)[...] += getattr(other, f.name)
+
+
+def count_transitions(
+    graph: RoadGraph,
+    config: AVConfig,
+    layout,
+    states: np.ndarray,
+    commanded: np.ndarray,
+    next_states: np.ndarray,
+    first: np.ndarray,
+) -> Counts:
+    """What a world showed, as :class:`Counts`, from decision periods read off it.
+
+    Args:
+        graph, config, layout: The AV network, its constants and its state layout.
+        states: The discrete state read at the start of each period, int64 [n].
+        commanded: The speed level the period's action commanded (the modulation's), int64 [n].
+        next_states: The state read at its end, int64 [n].
+        first: The period is an episode's first (its state is an episode start), bool [n].
+
+    Periods that change approach (a crossing) count only toward nothing but the next period's x = 0.
+    The contexts and the hold follow :func:`~av_clpf.road.mdp.outcomes`: standing = at the stop
+    line at speed 0 with 0 commanded; the hold compares the bins advanced from x = 0 with those
+    the MDP's motion predicts at the same speeds.
+    """
+    from av_clpf.road.mdp import zone_start  # the one definition of the near zone
+
+    states, nxt = np.asarray(states, np.int64), np.asarray(next_states, np.int64)
+    _, e, o, pr, s, x = layout.decode(states)
+    _, e2, o2, pr2, _, x2 = layout.decode(nxt)
+    commanded = np.asarray(commanded, np.int64)
+    zone, line = zone_start(config), layout.num_positions - 1
+    same = e2 == e
+    out = Counts.zeros(graph.num_approaches)
+
+    def tally(name: str, where: np.ndarray, event: np.ndarray) -> None:
+        c = getattr(out, name)
+        np.add.at(c[:, 0], e[where], 1.0)
+        np.add.at(c[:, 1], e[where], event[where].astype(np.float64))
+
+    tally("start", np.asarray(first, bool) & (x == line), o == 1)
+    tally("entry", same & (x < zone) & (x2 >= zone), o2 == 1)
+    inside = same & (x >= zone) & (x2 >= zone)
+    standing = (x == line) & (s == 0) & (commanded == 0)
+    for name, ctx in (("moving", ~standing), ("standing", standing)):
+        tally(f"appear_{name}", inside & ctx & (o == 0), o2 == 1)
+        tally(f"clear_{name}", inside & ctx & (o == 1), o2 == 0)
+    light = same & graph.traffic_light[e]
+    tally("turns_red", light & (pr == 1), pr2 == 0)
+    tally("turns_green", light & (pr == 0), pr2 == 1)
+    at0 = same & (x == 0)
+    v = np.asarray(config.speed_levels)
+    bins = (
+        config.decision_period
+        * 0.5
+        * (v[s] + v[commanded])
+        / np.maximum(graph.length / layout.num_positions, 1e-3)[e]
+    )
+    np.add.at(out.hold[:, 0], e[at0], bins[at0])
+    np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
+    return out
+
+
+def approach_class(graph: RoadGraph) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(class index of each approach [E], class names): the junction's regulation x foe-link bucket."""
+    bounds = np.asarray(FOE_BUCKETS)
+    bucket = np.where(graph.foes <= 0, 0, np.maximum(np.searchsorted(bounds, graph.foes, side="left"), 1))
+    labels = ["no foes"] + [f"foes ({lo:g}, {hi:g}]" for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+    labels.append(f"foes > {bounds[-1]:g}")
+    names = tuple(f"{r}, {b}" for r in REGULATIONS for b in labels)
+    return regulation(graph) * len(labels) + bucket, names
+
+
+def pooled_ratio(counts: np.ndarray, classes: np.ndarray, allowed: np.ndarray, strength: float) -> np.ndarray:
+    """events / trials of each approach [E] from counts [E, 2] (trials, events), pooled: the
+    approach's ratio shrunk toward its class's with ``strength`` pseudo-trials, the class's toward
+    all allowed approaches' the same way; 0 where not ``allowed``."""
+    n = np.where(allowed, counts[:, 0], 0.0).astype(np.float64)
+    ev = np.where(allowed, counts[:, 1], 0.0).astype(np.float64)
+    overall = (ev.sum() + 0.5) / (n.sum() + 1.0)  # half an event in one trial when nothing was seen
+    out = np.zeros(len(n))
+    for c in np.unique(classes[allowed]):
+        m = allowed & (classes == c)
+        rate_c = (ev[m].sum() + strength * overall) / (n[m].sum() + strength)
+        out[m] = (ev[m] + strength * rate_c) / (n[m] + strength)
+    return out
+
+
+def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dynamics:
+    """The dynamics from a world's counts: every rate :func:`pooled_ratio`, clipped to
+    [floor, 1 - floor] except the structural zeros (no foe links: never obstructed; no signal:
+    never switches); ``hold`` in [0, 1 - floor]."""
+    classes, _ = approach_class(graph)
+    k, lo = config.prior_strength, config.rate_floor
+    foes = graph.foes > 0
+    signal = graph.traffic_light & (graph.signal_rates > 0).all(axis=1)
+    everywhere = np.ones(graph.num_approaches, bool)
+
+    def rate(name: str, allowed: np.ndarray) -> np.ndarray:
+        pooled = pooled_ratio(getattr(counts, name), classes, allowed, k)
+        return np.where(allowed, np.clip(pooled, lo, 1 - lo), 0.0)
+
+    return Dynamics(
+        entry=rate("entry", foes),
+        start=rate("start", foes),
+        appear=np.stack([rate("appear_moving", foes), rate("appear_standing", foes)], axis=1),
+        clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
+        signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
+        hold=np.clip(pooled_ratio(counts.hold, classes, everywhere, k), 0.0, 1.0 - lo),
+    )
+
+
+# -- files --------------------------------------------------------------------------------------
+def discretization(config: AVConfig) -> dict:
+    """The AV constants a calibration's counts depend on, JSON-ready."""
+    return {
+        "decision_period": config.decision_period,
+        "speed_levels": list(config.speed_levels),
+        "position_bins": config.position_bins,
+        "near_bins": config.near_bins,
+        "max_signal_phase": config.max_signal_phase,
+    }
+
+
+def network_digest(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a network's XML (decompressed, so a .net.xml and its .gz share it)."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        gz = fh.read(2) == b"\x1f\x8b"
+    digest = hashlib.sha256()
+    with (gzip.open if gz else open)(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A world's counts on one network and the dynamics estimated from them."""
+
+    world: str
+    """Which world was driven (:data:`WORLDS`)."""
+    network_sha256: str
+    """:func:`network_digest` of the network it was measured on."""
+    approaches: tuple[tuple[str, ...], ...]
+    """The SUMO edge chain of every approach, in the graph's order (a file for another reading of
+    the network is refused)."""
+    counts: Counts
+    discretization: dict
+    """The :class:`AVConfig` fields the counts depend on (:func:`discretization`); a file is
+    refused for another discretization."""
+    config: CalibrationConfig = field(default_factory=CalibrationConfig)
+    run: dict = field(default_factory=dict)
+    """How it was measured: seed, episodes, decision periods, seconds, the world's settings."""
+
+    def dynamics(self, graph: RoadGraph) -> Dynamics:
+        dyn = estimate(self.counts, graph, self.config)
+        return Dynamics(**{**dyn.__dict__, "source": f"{self.world} calibration {self.network_sha256[:12]}"})
+
+    def to_json(self, graph: RoadGraph) -> dict:
+        """The file's content: a header, then one record per approach with each rate and the
+        counts behind it."""
+        dyn = estimate(self.counts, graph, self.config)
+        classes, names = approach_class(graph)
+        rates = _rate_table(dyn)
+        records = []
+        for k, chain in enumerate(self.approaches):
+            rec = {
+                "approach": k,
+                "edges": list(chain),
+                "junction": graph.junction_ids[int(graph.to_junction[k])],
+                "class": names[int(classes[k])],
+                "foes": float(graph.foes[k]),
+            }
+            for name in (*RATES, *SIGNAL_RATES, "hold"):
+                c = getattr(self.counts, name)[k]
+                rec[name] = {"rate": float(rates[name][k]), "trials": float(c[0]), "events": float(c[1])}
+            records.append(rec)
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "world": self.world,
+            "network_sha256": self.network_sha256,
+            "discretization": self.discretization,
+            "estimator": {f.name: getattr(self.config, f.name) for f in fields(self.config)},
+            "run": self.run,
+            "approaches": records,
+        }
+
+    def save(self, path: str | os.PathLike[str], graph: RoadGraph) -> None:
+        from av_clpf.files import write_json  # atomic
+
+        write_json(Path(path), self.to_json(graph))
+
+
+def _rate_table(dyn: Dynamics) -> dict[str, np.ndarray]:
+    return {
+        "entry": dyn.entry,
+        "start": dyn.start,
+        "appear_moving": dyn.appear[:, MOVING],
+        "appear_standing": dyn.appear[:, STANDING],
+        "clear_moving": dyn.clear[:, MOVING],
+        "clear_standing": dyn.clear[:, STANDING],
+        "turns_red": dyn.signal[:, 0],
+        "turns_green": dyn.signal[:, 1],
+        "hold": dyn.hold,
+    }
+
+
+def load_calibration(
+    path: str | os.PathLike[str], graph: RoadGraph, network_sha256: str, av: AVConfig
+) -> Calibration:
+    """Read and check a calibration file against the network it is for; InputError (one line) if
+    it is damaged, of another format, of another network, or its rates do not follow from its
+    counts."""
+    path = Path(path)
+    where = os.fspath(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{where}: not a readable calibration file ({type(exc).__name__})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise InputError(f"{where}: not an av-clpf calibration file (no format {FORMAT!r})")
+    if data.get("version") != VERSION:
+        raise InputError(f"{where}: calibration format version {data.get('version')!r}, expected {VERSION}")
+    if data.get("network_sha256") != network_sha256:
+        raise InputError(
+            f"{where}: a calibration of another network (sha256 {str(data.get('network_sha256'))[:12]}, "
+            f"this network {network_sha256[:12]})"
+        )
+    if data.get("discretization") != discretization(av):
+        raise InputError(
+            f"{where}: a calibration for another discretization ({data.get('discretization')}); this "
+            f"scenario has {discretization(av)}"
+        )
+    if data.get("world") not in WORLDS:
+        raise InputError(f"{where}: unknown world {data.get('world')!r} (expected {' or '.join(WORLDS)})")
+    try:
+        config = CalibrationConfig(**data["estimator"])
+        records = data["approaches"]
+        if len(records) != graph.num_approaches:
+            raise InputError(f"{where}: {len(records)} approaches, the network has {graph.num_approaches}")
+        counts = Counts.zeros(graph.num_approaches)
+        for k, rec in enumerate(records):
+            if tuple(rec["edges"]) != graph.approach_edges[k]:
+                want = list(graph.approach_edges[k])
+                raise InputError(f"{where}: approach {k} is {rec['edges']}, not {want} (another network?)")
+            for name in (*RATES, *SIGNAL_RATES, "hold"):
+                getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
+        run = dict(data.get("run", {}))
+        world = str(data["world"])
+        grid = discretization(av)
+        calibration = Calibration(world, network_sha256, graph.approach_edges, counts, grid, config, run)
+        rates = _rate_table(estimate(counts, graph, config))
+        for k, rec in enumerate(records):
+            for name, values in rates.items():
+                if not np.isclose(float(rec[name]["rate"]), values[k], rtol=1e-9, atol=1e-12):
+                    raise InputError(
+                        f"{where}: approach {k} {name} rate {rec[name]['rate']} does not follow from its "
+                        f"counts ({values[k]:.6g}); the file is damaged"
+                    )
+    except InputError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{where}: damaged calibration file ({type(exc).__name__}: {exc})") from None
+    if not all(np.all(np.isfinite(getattr(counts, f.name))) for f in fields(counts)):
+        raise InputError(f"{where}: damaged calibration file (counts that are not finite)")
+    return calibration
+
+
+# -- where calibrations are found -----------------------------------------------------------------
+def cache_dir() -> Path:
+    """The user's calibration cache: ``$AV_CLPF_CACHE``, else ``$XDG_CACHE_HOME/av-clpf``, else
+    ``~/.cache/av-clpf``; calibrations go to its ``calibration/`` folder."""
+    root = os.environ.get("AV_CLPF_CACHE")
+    if root:
+        return Path(root) / "calibration"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "av-clpf" / "calibration"
+
+
+def calibration_name(network_sha256: str, world: str, label: str = "network") -> str:
+    """File name of a network's calibration from a world: ``LABEL.SHA.WORLD.json``, found by the
+    network's content (the SHA part), ``label`` only for people (e.g. the network's stem)."""
+    return f"{label}.{network_sha256[:DIGEST_CHARS]}.{world}.json"
+
+
+def bundled_dir() -> Path:
+    """Where the bundled networks' calibrations are: ``scenarios/av/calibration/``."""
+    from av_clpf.scenarios import scenarios_root
+
+    return scenarios_root() / "av" / "calibration"
+
+
+def find_calibration(network_sha256: str, world: str) -> Path | None:
+    """The calibration of a network (by content) from a world: bundled, else cached, else None."""
+    pattern = f"*.{network_sha256[:DIGEST_CHARS]}.{world}.json"
+    for folder in (bundled_dir(), cache_dir()):
+        found = sorted(folder.glob(pattern)) if folder.is_dir() else []
+        if found:
+            return found[0]
+    return None
+
+
+__all__ = [
+    "CONTEXTS",
+    "WORLDS",
+    "Calibration",
+    "CalibrationConfig",
+    "Counts",
+    "Dynamics",
+    "approach_class",
+    "bundled_dir",
+    "cache_dir",
+    "calibration_name",
+    "default_dynamics",
+    "discretization",
+    "estimate",
+    "find_calibration",
+    "load_calibration",
+    "network_digest",
+    "obstruction_probability",
+    "pooled_ratio",
+]

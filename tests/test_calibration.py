@@ -1,0 +1,248 @@
+"""Calibration of the AV MDP's dynamics: the MDP follows a calibration's counts, counting inverts
+the MDP, files round-trip and bad ones are refused, ``run`` calibrates a user network once."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from av_clpf.errors import InputError
+from av_clpf.road import load_environment
+from av_clpf.road.calibration import (
+    RATES,
+    SIGNAL_RATES,
+    STANDING,
+    Calibration,
+    CalibrationConfig,
+    Counts,
+    count_transitions,
+    discretization,
+    estimate,
+    load_calibration,
+    network_digest,
+)
+from av_clpf.road.domain import NONE, environment_from_graph
+from av_clpf.road.mdp import new_speed, zone_start
+from av_clpf.scenarios import resolve
+
+NET = "crossing"  # one signalised crossing, 3,840 states: every kind of rate, cheap to build
+
+
+@pytest.fixture(scope="module")
+def base():
+    return load_environment(NET, calibration=NONE)
+
+
+def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
+    counts = Counts.zeros(num_approaches)
+    for f in fields(Counts):
+        c = getattr(counts, f.name)
+        c[:, 0] = rng.integers(0, 400, num_approaches)
+        c[:, 1] = np.floor(c[:, 0] * rng.random(num_approaches))
+    return counts
+
+
+def calibration_of(env, counts: Counts, world: str = "sumo", config: CalibrationConfig | None = None):
+    m = env.meta
+    return Calibration(
+        world,
+        network_digest(m.network_file),
+        m.graph.approach_edges,
+        counts,
+        discretization(m.config),
+        config or CalibrationConfig(),
+        {"seed": 0},
+    )
+
+
+def o_probability(env, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """P(o' = 1 | s, a) of the MDP, summed over the successor slots."""
+    t = env.mdp.transitions
+    succ, prob = t.successors[states, actions], t.probabilities[states, actions]
+    o_next = env.meta.layout.decode(succ.reshape(-1))[2].reshape(succ.shape)
+    return (prob * (o_next == 1)).sum(axis=1)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), strength=st.sampled_from([0.5, 20.0, 1000.0]))
+def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength):
+    """Property: for any counts, every o transition of the calibrated MDP has the probability
+    that the pooled estimate of those counts gives (entry, appear and clear in both contexts)."""
+    m = base.meta
+    counts = random_counts(np.random.default_rng(seed), m.graph.num_approaches)
+    cal = calibration_of(base, counts, config=CalibrationConfig(prior_strength=strength))
+    dyn = cal.dynamics(m.graph)
+    env = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, dyn)
+    s, a = env.all_pairs()
+    _, e, o, _, sp, x = m.layout.decode(s)
+    _, _, _, _, _, x2 = m.layout.decode(env.mdp.transitions.successors[s, a, 0])
+    s_new = new_speed(sp, a % 4, m.config)
+    zone, line = zone_start(m.config), m.layout.num_positions - 1
+    stays = (s_new == 0) | (x < line)  # no crossing: the successors stay on the approach
+    got = o_probability(env, s, a)
+    standing = (x == line) & (sp == 0) & (s_new == 0)
+    ctx = np.where(standing, STANDING, 0)
+    inside = stays & (x >= zone)
+    # every successor of an in-zone pair is in the zone (positions only move forward)
+    want = np.where(o == 1, 1.0 - dyn.clear[e, ctx], dyn.appear[e, ctx])
+    assert np.allclose(got[inside], want[inside], atol=1e-12)
+    # entering the zone: successors in the zone see o = 1 with the entry rate, before it never
+    entering = stays & (x < zone)
+    t = env.mdp.transitions
+    succ, prob = t.successors[s[entering], a[entering]], t.probabilities[s[entering], a[entering]]
+    _, _, o2, _, _, xs = m.layout.decode(succ.reshape(-1))
+    o2, xs = o2.reshape(succ.shape), xs.reshape(succ.shape)
+    in_zone = (xs >= zone) & (prob > 0)
+    p_in = (prob * in_zone).sum(axis=1)
+    p_obs = (prob * in_zone * (o2 == 1)).sum(axis=1)
+    has = p_in > 0
+    assert np.allclose(p_obs[has] / p_in[has], dyn.entry[e[entering][has]], atol=1e-12)
+    assert not (o2[~in_zone & (prob > 0)] == 1).any()
+    # and the rates are the pooled estimate of the counts, clipped where structure allows
+    again = estimate(counts, m.graph, cal.config)
+    assert np.array_equal(again.appear, dyn.appear) and np.array_equal(again.clear, dyn.clear)
+    assert (dyn.entry[m.graph.foes <= 0] == 0).all() and (dyn.appear[m.graph.foes <= 0] == 0).all()
+
+
+def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
+    """Counting (what ``calibrate`` does to a world) applied to the MDP itself gives back the
+    MDP's rates: 200,000 sampled periods of random valid actions, a negligible prior."""
+    m = base.meta
+    rng = np.random.default_rng(3)
+    counts = random_counts(rng, m.graph.num_approaches)
+    truth = calibration_of(base, counts).dynamics(m.graph)
+    env = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, truth)
+    mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
+    live = np.flatnonzero(mask.any(axis=1))
+    states = rng.choice(live, 200_000)
+    actions = np.where(mask[states], rng.random((len(states), mask.shape[1])), -1).argmax(axis=1)
+    nxt = env.mdp.transitions.sample(states, actions, rng)
+    cmd = new_speed(m.layout.decode(states)[4], actions % 4, m.config)
+    seen = count_transitions(m.graph, m.config, m.layout, states, cmd, nxt, np.zeros(len(states), bool))
+    est = estimate(seen, m.graph, CalibrationConfig(prior_strength=1e-6))
+    for name, got, want in (
+        ("appear", est.appear, truth.appear),
+        ("clear", est.clear, truth.clear),
+        ("signal", est.signal, truth.signal),
+    ):
+        trials = np.stack(
+            [getattr(seen, f"{name}_{c}")[:, 0] for c in ("moving", "standing")]
+            if name != "signal"
+            else [getattr(seen, r)[:, 0] for r in SIGNAL_RATES],
+            axis=1,
+        )
+        ok = trials > 2000
+        assert ok.sum() >= 4, name
+        assert np.allclose(got[ok], want[ok], atol=0.03), name
+    ok = seen.entry[:, 0] > 1000
+    assert ok.any() and np.allclose(est.entry[ok], truth.entry[ok], atol=0.04)
+
+
+def test_a_calibration_file_round_trips(base, tmp_path):
+    m = base.meta
+    cal = calibration_of(base, random_counts(np.random.default_rng(1), m.graph.num_approaches))
+    path = tmp_path / "c.json"
+    cal.save(path, m.graph)
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    for f in fields(Counts):
+        assert np.array_equal(getattr(back.counts, f.name), getattr(cal.counts, f.name)), f.name
+    assert (back.world, back.network_sha256, back.config, back.run) == (
+        cal.world,
+        cal.network_sha256,
+        cal.config,
+        cal.run,
+    )
+    a, b = cal.dynamics(m.graph), back.dynamics(m.graph)
+    for name in ("entry", "start", "appear", "clear", "signal", "hold"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    record = json.loads(path.read_text())["approaches"][0]
+    assert set(RATES) <= set(record) and {"trials", "events", "rate"} == set(record["entry"])
+
+
+def damage(path: Path, how: str) -> None:
+    data = json.loads(path.read_text())
+    if how == "truncated":
+        path.write_text(path.read_text()[:200])
+        return
+    if how == "rate":
+        data["approaches"][1]["appear_moving"]["rate"] += 0.01
+    elif how == "network":
+        data["network_sha256"] = "0" * 64
+    elif how == "approaches":
+        data["approaches"].pop()
+    elif how == "format":
+        data["format"] = "something else"
+    elif how == "discretization":
+        data["discretization"]["position_bins"] = 9
+    path.write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize("how", ["truncated", "rate", "network", "approaches", "format", "discretization"])
+def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
+    m = base.meta
+    path = tmp_path / "c.json"
+    calibration_of(base, random_counts(np.random.default_rng(2), m.graph.num_approaches)).save(path, m.graph)
+    damage(path, how)
+    with pytest.raises(InputError):
+        load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+
+
+def av_clpf(*args: str, cache: Path, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, AV_CLPF_CACHE=str(cache))
+    return subprocess.run(
+        [sys.executable, "-m", "av_clpf", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=600,
+    )
+
+
+def test_a_damaged_calibration_file_exits_2_with_one_line(base, tmp_path):
+    m = base.meta
+    path = tmp_path / "c.json"
+    calibration_of(base, random_counts(np.random.default_rng(4), m.graph.num_approaches)).save(path, m.graph)
+    damage(path, "rate")
+    net = tmp_path / "mine.net.xml.gz"
+    shutil.copy(m.network_file, net)
+    done = av_clpf(
+        "run", str(net), "--calibration", str(path), "--out", str(tmp_path / "out"), cache=tmp_path
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "damaged" in lines[0] and str(path) in lines[0]
+
+
+def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
+    net = tmp_path / "mine.net.xml.gz"
+    shutil.copy(resolve("av", NET).with_name(f"{NET}.net.xml.gz"), net)
+    cache = tmp_path / "cache"
+    args = ["--agent", "ignorant", "--epochs", "0", "--episodes", "50", "--calibration-world", "sumo"]
+    args += ["--calibration-periods", "300"]
+    first = av_clpf("run", str(net), *args, "--out", str(tmp_path / "a"), cache=cache)
+    assert first.returncode == 0, first.stderr
+    files = sorted((cache / "calibration").glob("mine.*.sumo.json"))
+    assert len(files) == 1 and "calibrating" in first.stderr
+    stamp = files[0].stat().st_mtime_ns
+    second = av_clpf("run", str(net), *args, "--out", str(tmp_path / "b"), cache=cache)
+    assert second.returncode == 0, second.stderr
+    assert "calibrating" not in second.stderr
+    assert files[0].stat().st_mtime_ns == stamp
+    # the runs name their network and its calibration, a copy beside the scenario
+    pinned = tmp_path / "b" / "scenarios" / "mine.toml"
+    assert 'calibration = "mine.calibration.json"' in pinned.read_text()
+    copy = pinned.with_name("mine.calibration.json")
+    assert copy.read_bytes() == files[0].read_bytes()
+    env = load_environment(str(pinned))
+    assert env.meta.calibration_file == copy.resolve() and env.meta.road.dynamics.source.startswith("sumo")
