@@ -32,7 +32,7 @@ from av_clpf.road.calibration import (
     network_digest,
 )
 from av_clpf.road.domain import NONE, environment_from_graph
-from av_clpf.road.mdp import new_speed, zone_start
+from av_clpf.road.mdp import new_speed, speed_context, zone_start
 from av_clpf.scenarios import resolve
 
 NET = "crossing"  # one signalised crossing, 3,840 states: every kind of rate, cheap to build
@@ -44,9 +44,12 @@ def base():
 
 
 def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
-    counts = Counts.zeros(num_approaches)
+    counts = Counts.zeros(num_approaches, 3)
     for f in fields(Counts):
         c = getattr(counts, f.name)
+        if f.name == "speed":  # periods per (context, commanded, reached <= commanded)
+            c[...] = np.tril(rng.integers(0, 60, c.shape)) * (rng.random(c.shape[:2] + (1, 1)) < 0.8)
+            continue
         c[:, 0] = rng.integers(0, 400, num_approaches)
         c[:, 1] = np.floor(c[:, 0] * rng.random(num_approaches))
     return counts
@@ -108,6 +111,16 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     has = p_in > 0
     assert np.allclose(p_obs[has] / p_in[has], dyn.entry[e[entering][has]], atol=1e-12)
     assert not (o2[~in_zone & (prob > 0)] == 1).any()
+    # the level reached: for pairs that stay before the line, the successors' speed marginal is
+    # the calibrated P(reached | commanded) of the pair's context
+    t = env.mdp.transitions
+    before = x < line
+    succ, prob = t.successors[s[before], a[before]], t.probabilities[s[before], a[before]]
+    sp2 = m.layout.decode(succ.reshape(-1))[4].reshape(succ.shape)
+    ctx_b = speed_context(x[before], o[before], m.config)
+    for r in range(m.layout.num_speeds):
+        got_r = (prob * (sp2 == r)).sum(axis=1)
+        assert np.allclose(got_r, dyn.speed[e[before], ctx_b, s_new[before], r], atol=1e-12)
     # and the rates are the pooled estimate of the counts, clipped where structure allows
     again = estimate(counts, m.graph, cal.config)
     assert np.array_equal(again.appear, dyn.appear) and np.array_equal(again.clear, dyn.clear)
@@ -130,22 +143,22 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     cmd = new_speed(m.layout.decode(states)[4], actions % 4, m.config)
     seen = count_transitions(m.graph, m.config, m.layout, states, cmd, nxt, np.zeros(len(states), bool))
     est = estimate(seen, m.graph, CalibrationConfig(prior_strength=1e-6))
-    for name, got, want in (
-        ("appear", est.appear, truth.appear),
-        ("clear", est.clear, truth.clear),
-        ("signal", est.signal, truth.signal),
-    ):
-        trials = np.stack(
-            [getattr(seen, f"{name}_{c}")[:, 0] for c in ("moving", "standing")]
-            if name != "signal"
-            else [getattr(seen, r)[:, 0] for r in SIGNAL_RATES],
-            axis=1,
-        )
-        ok = trials > 2000
-        assert ok.sum() >= 4, name
-        assert np.allclose(got[ok], want[ok], atol=0.03), name
-    ok = seen.entry[:, 0] > 1000
-    assert ok.any() and np.allclose(est.entry[ok], truth.entry[ok], atol=0.04)
+
+    def close(got, want, trials, what):  # within 4 binomial standard errors
+        ok = trials >= 200
+        assert ok.sum() >= 2, what
+        se = np.sqrt(want[ok] * (1 - want[ok]) / trials[ok])
+        assert (np.abs(got[ok] - want[ok]) <= 4 * se + 1e-3).all(), what
+
+    for i, c in enumerate(("moving", "standing")):
+        close(est.appear[:, i], truth.appear[:, i], getattr(seen, f"appear_{c}")[:, 0], f"appear {c}")
+        close(est.clear[:, i], truth.clear[:, i], getattr(seen, f"clear_{c}")[:, 0], f"clear {c}")
+    for i, name in enumerate(SIGNAL_RATES):
+        close(est.signal[:, i], truth.signal[:, i], getattr(seen, name)[:, 0], name)
+    close(est.entry, truth.entry, seen.entry[:, 0], "entry")
+    n = seen.speed.sum(axis=-1)  # [E, context, commanded]
+    for r in range(3):
+        close(est.speed[..., 2, r].ravel(), truth.speed[..., 2, r].ravel(), n[..., 2].ravel(), f"speed {r}")
 
 
 def test_a_calibration_file_round_trips(base, tmp_path):
@@ -163,7 +176,7 @@ def test_a_calibration_file_round_trips(base, tmp_path):
         cal.run,
     )
     a, b = cal.dynamics(m.graph), back.dynamics(m.graph)
-    for name in ("entry", "start", "appear", "clear", "signal", "hold"):
+    for name in ("entry", "start", "appear", "clear", "signal", "hold", "speed"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     record = json.loads(path.read_text())["approaches"][0]
     assert set(RATES) <= set(record) and {"trials", "events", "rate"} == set(record["entry"])

@@ -15,8 +15,12 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
 * **Signal pr** at a traffic light switches (green -> not green, not green -> green) with
   probabilities ``signal`` per period.
 * **Time to cross**: crossing a junction takes the MDP one step into x = 0 of the next approach;
-  in a world the car then still drives through the junction. ``hold`` is the probability that a
-  car at x = 0 stays there in a period beyond what its speed predicts.
+  in a world the car then still drives through the junction. ``hold`` is the fraction of the
+  distance its speed would cover that a car at x = 0 loses to it.
+* **Speed reached**: the MDP's modulation commands a speed level; in a world a leader, a queue
+  or a car with right of way may hold the car below it (at the stop line: keep it from crossing).
+  ``speed`` is the distribution of the level reached given the level commanded, in five contexts
+  (before the near zone, in it clear or obstructed, at the line clear or obstructed).
 
 Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
 hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,
@@ -64,6 +68,9 @@ RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "
 """The obstruction rates of an approach, each estimated from (trials, events) counts."""
 SIGNAL_RATES = ("turns_red", "turns_green")
 """Per-period switches of a traffic light's pr: green -> not green, not green -> green."""
+SPEED_CONTEXTS = ("before zone", "zone", "zone obstructed", "line", "line obstructed")
+"""Where a commanded speed is reached or not (:func:`~av_clpf.road.mdp.speed_context`): the
+position segment and obstruction at the start of the period."""
 FOE_BUCKETS = (0.0, 2.0, 4.0, 8.0)
 """Upper bounds of the foe-link classes (mean foe links over an approach's movements): (0, 2],
 (2, 4], (4, 8], above 8; no foes is a class of its own (never obstructed)."""
@@ -100,7 +107,12 @@ class Dynamics:
     """P(pr switches) per period at a traffic light, (turns not green, turns green), float64 [E, 2];
     0 without a signal."""
     hold: np.ndarray
-    """P(a car at x = 0 does not advance in a period although its speed would take it on), float64 [E]."""
+    """Fraction of the distance its speed covers that a car at x = 0 loses to the junction it is
+    still crossing, float64 [E]."""
+    speed: np.ndarray
+    """P(speed level r reached | level c commanded), [E, context, c, r] (:data:`SPEED_CONTEXTS`),
+    float64, zero above r = c: the world's traffic (a leader, a queue, a car that has right of
+    way) may hold the car below its command; at the stop line a crossing that reaches 0 waits."""
     source: str = "uncalibrated"
     """``uncalibrated`` (AVConfig's formula) or ``<world> calibration <sha256 prefix>``."""
 
@@ -120,7 +132,10 @@ def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
 def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
     """The dynamics without a calibration: o enters at :func:`obstruction_probability` and then
     appears and clears so that this is also its stationary probability (clearing at
-    ``obstruction_clear``); the signal switches with the plan's mean run lengths; no hold."""
+    ``obstruction_clear``); the signal switches with the plan's mean run lengths; no hold; every
+    commanded speed is reached."""
+    ns = config.num_speeds
+    reached = np.broadcast_to(np.eye(ns), (graph.num_approaches, len(SPEED_CONTEXTS), ns, ns)).copy()
     q = obstruction_probability(graph.foes, config)
     clear = np.full(graph.num_approaches, config.obstruction_clear)
     appear = np.where(q < 1.0, q * clear / np.maximum(1.0 - q, 1e-12), 1.0)
@@ -131,6 +146,7 @@ def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
         clear=np.stack([clear, clear], axis=1),
         signal=1.0 - np.exp(-graph.signal_rates * config.decision_period),
         hold=np.zeros(graph.num_approaches),
+        speed=reached,
     )
 
 
@@ -148,12 +164,15 @@ class Counts:
     turns_red: np.ndarray
     turns_green: np.ndarray
     hold: np.ndarray
-    """(expected advances without a hold, periods held beyond them): the moment estimate of
-    ``hold`` is their ratio, see :func:`hold_counts`."""
+    """(bins the MDP's motion predicts from x = 0, bins fewer that the car advanced): the moment
+    estimate of ``hold`` is their ratio (:func:`count_transitions`)."""
+    speed: np.ndarray
+    """Periods per (context, commanded level, level reached), [E, context, NS, NS]."""
 
     @staticmethod
-    def zeros(num_approaches: int) -> Counts:
-        return Counts(**{f.name: np.zeros((num_approaches, 2)) for f in fields(Counts)})
+    def zeros(num_approaches: int, num_speeds: int) -> Counts:
+        pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name != "speed"}
+        return Counts(**pairs, speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)))
 
     def add(self, other: Counts) -> None:
         for f in fields(self):
@@ -183,15 +202,15 @@ def count_transitions(
     line at speed 0 with 0 commanded; the hold compares the bins advanced from x = 0 with those
     the MDP's motion predicts at the same speeds.
     """
-    from av_clpf.road.mdp import zone_start  # the one definition of the near zone
+    from av_clpf.road.mdp import speed_context, zone_start  # the one definition of the zone
 
     states, nxt = np.asarray(states, np.int64), np.asarray(next_states, np.int64)
     _, e, o, pr, s, x = layout.decode(states)
-    _, e2, o2, pr2, _, x2 = layout.decode(nxt)
+    _, e2, o2, pr2, s2, x2 = layout.decode(nxt)
     commanded = np.asarray(commanded, np.int64)
     zone, line = zone_start(config), layout.num_positions - 1
     same = e2 == e
-    out = Counts.zeros(graph.num_approaches)
+    out = Counts.zeros(graph.num_approaches, layout.num_speeds)
 
     def tally(name: str, where: np.ndarray, event: np.ndarray) -> None:
         c = getattr(out, name)
@@ -218,6 +237,12 @@ def count_transitions(
     )
     np.add.at(out.hold[:, 0], e[at0], bins[at0])
     np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
+    # the level reached, on the same approach or, having crossed, at x = 0 of the next one
+    crossed = (e2 != e) & (x == line)
+    moved = same | crossed
+    reached = np.minimum(s2, commanded)
+    ctx = speed_context(x, o, config)
+    np.add.at(out.speed, (e[moved], ctx[moved], commanded[moved], reached[moved]), 1.0)
     return out
 
 
@@ -246,6 +271,28 @@ def pooled_ratio(counts: np.ndarray, classes: np.ndarray, allowed: np.ndarray, s
     return out
 
 
+def pooled_speed(counts: np.ndarray, classes: np.ndarray, strength: float, floor: float) -> np.ndarray:
+    """P(level reached | level commanded) per approach and context, [E, context, NS, NS], from
+    counts of the same shape: each approach's distribution pooled toward its class's, the class's
+    toward all approaches', and those toward "every command is reached" (one pseudo-period),
+    each with ``strength`` pseudo-periods; every level at or below the command keeps at least
+    ``floor``."""
+    ns = counts.shape[-1]
+    reach = np.tril(np.ones((ns, ns)))  # reached <= commanded
+    eye = np.eye(ns)
+    total = counts.sum(axis=0)
+    overall = (total + eye) / (total.sum(axis=-1, keepdims=True) + 1.0)
+    out = np.zeros_like(counts, dtype=np.float64)
+    for c in np.unique(classes):
+        m = classes == c
+        n_c = counts[m].sum(axis=0)
+        p_c = (n_c + strength * overall) / (n_c.sum(axis=-1, keepdims=True) + strength)
+        n_e = counts[m]
+        out[m] = (n_e + strength * p_c) / (n_e.sum(axis=-1, keepdims=True) + strength)
+    out = np.maximum(out * reach, floor * reach)
+    return out / out.sum(axis=-1, keepdims=True)
+
+
 def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dynamics:
     """The dynamics from a world's counts: every rate :func:`pooled_ratio`, clipped to
     [floor, 1 - floor] except the structural zeros (no foe links: never obstructed; no signal:
@@ -263,6 +310,7 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
     return Dynamics(
         entry=rate("entry", foes),
         start=rate("start", foes),
+        speed=pooled_speed(counts.speed, classes, k, lo),
         appear=np.stack([rate("appear_moving", foes), rate("appear_standing", foes)], axis=1),
         clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
@@ -335,6 +383,16 @@ class Calibration:
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 c = getattr(self.counts, name)[k]
                 rec[name] = {"rate": float(rates[name][k]), "trials": float(c[0]), "events": float(c[1])}
+            rec["speed"] = [
+                {
+                    "context": context,
+                    "commanded": c,
+                    "periods": self.counts.speed[k, i, c, : c + 1].tolist(),
+                    "rate": dyn.speed[k, i, c, : c + 1].tolist(),
+                }
+                for i, context in enumerate(SPEED_CONTEXTS)
+                for c in range(self.counts.speed.shape[-1])
+            ]
             records.append(rec)
         return {
             "format": FORMAT,
@@ -400,24 +458,40 @@ def load_calibration(
         records = data["approaches"]
         if len(records) != graph.num_approaches:
             raise InputError(f"{where}: {len(records)} approaches, the network has {graph.num_approaches}")
-        counts = Counts.zeros(graph.num_approaches)
+        ns = len(av.speed_levels)
+        counts = Counts.zeros(graph.num_approaches, ns)
         for k, rec in enumerate(records):
             if tuple(rec["edges"]) != graph.approach_edges[k]:
                 want = list(graph.approach_edges[k])
                 raise InputError(f"{where}: approach {k} is {rec['edges']}, not {want} (another network?)")
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
+            speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
+            if len(speed) != len(SPEED_CONTEXTS) * ns:
+                raise ValueError(f"approach {k}: {len(speed)} speed records")
+            for i, context in enumerate(SPEED_CONTEXTS):
+                for c in range(ns):
+                    counts.speed[k, i, c, : c + 1] = np.asarray(speed[context, c]["periods"], np.float64)
         run = dict(data.get("run", {}))
         world = str(data["world"])
         grid = discretization(av)
         calibration = Calibration(world, network_sha256, graph.approach_edges, counts, grid, config, run)
-        rates = _rate_table(estimate(counts, graph, config))
+        dyn = estimate(counts, graph, config)
+        rates = _rate_table(dyn)
         for k, rec in enumerate(records):
-            for name, values in rates.items():
-                if not np.isclose(float(rec[name]["rate"]), values[k], rtol=1e-9, atol=1e-12):
+            stored = {name: [float(rec[name]["rate"])] for name in rates}
+            wanted = {name: [float(values[k])] for name, values in rates.items()}
+            for r in rec["speed"]:
+                i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
+                stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]
+                wanted[f"speed {r['context']}, commanded {c}"] = dyn.speed[k, i, c, : c + 1].tolist()
+            for name, values in stored.items():
+                if len(values) != len(wanted[name]) or not np.allclose(
+                    values, wanted[name], rtol=1e-9, atol=1e-12
+                ):
                     raise InputError(
-                        f"{where}: approach {k} {name} rate {rec[name]['rate']} does not follow from its "
-                        f"counts ({values[k]:.6g}); the file is damaged"
+                        f"{where}: approach {k} {name} rate {values} does not follow from its counts "
+                        f"({np.round(wanted[name], 6).tolist()}); the file is damaged"
                     )
     except InputError:
         raise

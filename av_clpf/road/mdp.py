@@ -85,9 +85,8 @@ from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
 ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = (int(m) for m in Modulation)
 LEFT, STRAIGHT, RIGHT, UTURN = (int(d) for d in Direction)
-K_MAX = 8
-"""Successor slots before compaction: 2 position x 2 obstruction x 2 signal outcomes (networks
-without traffic lights need 4)."""
+SIGNAL_OUTCOMES = 8
+"""Successor slots per reached speed level: 2 position x 2 obstruction x 2 signal outcomes."""
 
 
 @dataclass(frozen=True)
@@ -202,6 +201,15 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
     return tuple(np.arange(n).reshape([-1 if i == k else 1 for i in range(6)]) for k, n in enumerate(shape))
 
 
+def speed_context(x, o, config: AVConfig):
+    """Index into :data:`~av_clpf.road.calibration.SPEED_CONTEXTS` of a state's position and
+    obstruction: before the near zone, in it (clear or obstructed), at the stop line (clear or
+    obstructed)."""
+    x, o = np.asarray(x), np.asarray(o)
+    line = config.position_bins - 1
+    return np.where(x < zone_start(config), 0, np.where(x < line, 1, 3) + (o == 1))
+
+
 def zone_start(config: AVConfig) -> int:
     """First bin of the near zone, where the junction (and an obstruction) is seen [bin]."""
     return config.position_bins - config.near_bins
@@ -253,51 +261,52 @@ class _Model:
 
 
 def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.ndarray]:
-    """Successors and probabilities, [..., K_MAX] each (block indices), of reaching speed level
+    """Successors and probabilities, [..., NS * 8] each (block indices), of commanding speed level
     ``s_new`` from state (e, o, pr, s, x) with direction d (used only when crossing), broadcast.
 
-    One motion model for the AV's actions and the human's brake: the position outcomes
-    (stochastic rounding of the distance travelled, or the stop line, or x = 0 of the entered
-    approach) x the obstruction seen there x the signal after the step.
+    One motion model for the AV's actions and the human's brake: the speed level reached (the
+    commanded one, or a lower one where the world's traffic holds the car back,
+    ``Dynamics.speed``; at the stop line a crossing that reaches 0 waits there) x the position
+    outcomes (stochastic rounding of the distance travelled, or the stop line, or x = 0 of the
+    entered approach) x the obstruction seen there x the signal after the step.
     """
-    g, cfg = model.graph, model.config
+    g, cfg, dyn = model.graph, model.config, model.dyn
     nx, zone = cfg.position_bins, zone_start(cfg)
     v = np.asarray(cfg.speed_levels)
     at_line = x == nx - 1
-    cross = at_line & (s_new > 0)
+    length = np.maximum(g.length / nx, 1e-3)[e]
     target = np.maximum(g.movements[e, d], 0)
-    # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
-    bins = cfg.decision_period * 0.5 * (v[s] + v[s_new]) / np.maximum(g.length / nx, 1e-3)[e]
-    bins = np.where(x == 0, (1.0 - model.dyn.hold[e]) * bins, bins)  # still in the junction behind
-    k0 = np.floor(bins)
-    frac = np.where(at_line, 0.0, bins - k0)
-    k0 = np.minimum(k0, nx).astype(np.int64)
-    xs = [np.minimum(x + k0, nx - 1), np.minimum(x + k0 + 1, nx - 1)]
-    px = [1.0 - frac, frac]
-    # The obstruction after the step: unseen outside the zone, drawn on entering it, appearing or
-    # clearing inside it (standing at the line or moving); never seen on entering the next
-    # approach (x = 0).
-    dyn = model.dyn
-    context = np.where(at_line & (s == 0) & (s_new == 0), STANDING, MOVING)
-    inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
-
-    def seen(x_to):
-        return np.where(cross | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
-
-    # The signal after the step (a traffic light switches; elsewhere pr persists); after a
-    # crossing, the entered approach's pr is drawn.
-    p_green = np.where(pr == 1, 1.0 - dyn.signal[e, 0], dyn.signal[e, 1])
-    p_green = np.where(cross, g.protection[target], p_green)
-    e_to = np.where(cross, target, e)
+    held_back = dyn.speed[e, speed_context(x, o, cfg), s_new]  # [..., NS]: P(reached level | command)
+    # The signal after the step (a traffic light switches; elsewhere pr persists).
+    p_signal = np.where(pr == 1, 1.0 - dyn.signal[e, 0], dyn.signal[e, 1])
     succ, prob = [], []
-    for ix in range(2):
-        x_to = np.where(cross, 0, xs[ix])
-        q = seen(x_to)
-        for o_to, po in ((1, q), (0, 1.0 - q)):
-            for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
-                idx = ((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + s_new) * nx) + x_to
-                succ.append(idx)
-                prob.append(np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix])) * po * pp)
+    for r in range(cfg.num_speeds):
+        p_r = held_back[..., r]
+        cross = at_line & (r > 0)
+        # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
+        bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
+        bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, bins)  # still in the junction behind
+        k0 = np.floor(bins)
+        frac = np.where(at_line, 0.0, bins - k0)
+        k0 = np.minimum(k0, nx).astype(np.int64)
+        xs = [np.minimum(x + k0, nx - 1), np.minimum(x + k0 + 1, nx - 1)]
+        px = [1.0 - frac, frac]
+        # The obstruction after the step: unseen outside the zone, drawn on entering it, appearing
+        # or clearing inside it (standing at the line or moving); never seen on entering the next
+        # approach (x = 0).
+        context = np.where(at_line & (s == 0) & (r == 0), STANDING, MOVING)
+        inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
+        # After a crossing, the entered approach's pr is drawn.
+        p_green = np.where(cross, g.protection[target], p_signal)
+        e_to = np.where(cross, target, e)
+        for ix in range(2):
+            x_to = np.where(cross, 0, xs[ix])
+            q = np.where(cross | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
+            p_x = np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix])) * p_r
+            for o_to, po in ((1, q), (0, 1.0 - q)):
+                for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
+                    succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r) * nx) + x_to)
+                    prob.append(p_x * po * pp)
     full = np.broadcast_shapes(*(np.shape(p) for p in prob))
     return (
         np.stack([np.broadcast_to(a, full) for a in succ], axis=-1),
@@ -350,12 +359,13 @@ def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _block_dynamics(model: _Model) -> tuple[np.ndarray, np.ndarray]:
-    """Successors and probabilities of every (state, action) of one block, [B, A, K_MAX] each."""
+    """Successors and probabilities of every (state, action) of one block, [B, A, NS * 8] each."""
     g, cfg = model.graph, model.config
     e, o, pr, s, x, a = _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)
     succ, prob = outcomes(model, e, o, pr, s, x, new_speed(s, modulation_of(a), cfg), direction_of(a))
     b = int(np.prod(model.shape))
-    return succ.reshape(b, NUM_ACTIONS, K_MAX), prob.reshape(b, NUM_ACTIONS, K_MAX)
+    k = cfg.num_speeds * SIGNAL_OUTCOMES
+    return succ.reshape(b, NUM_ACTIONS, k), prob.reshape(b, NUM_ACTIONS, k)
 
 
 def human_brake_level(s, config: AVConfig):
@@ -367,7 +377,7 @@ def human_brake_level(s, config: AVConfig):
 
 
 def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
-    """The human's brake in one block: successors and probabilities, [B, K_MAX] each.
+    """The human's brake in one block: successors and probabilities, [B, NS * 8] each.
 
     Before the stop line they brake for one decision period (:func:`human_brake_level`: toward
     the crawl, never to a stop); at the stop line they brake to a stop. The motion is the MDP's
@@ -382,7 +392,8 @@ def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     d = canonical_direction(g.movements)[e]
     succ, prob = outcomes(model, e, o, pr, s, x, s_new, d)
     b = int(np.prod(model.shape))
-    return succ.reshape(b, K_MAX), prob.reshape(b, K_MAX)
+    k = cfg.num_speeds * SIGNAL_OUTCOMES
+    return succ.reshape(b, k), prob.reshape(b, k)
 
 
 def _viability(
@@ -591,6 +602,7 @@ __all__ = [
     "intervention_outcomes",
     "new_speed",
     "outcomes",
+    "speed_context",
     "start_approaches",
     "top_speed_levels",
     "zone_start",
