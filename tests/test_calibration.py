@@ -111,16 +111,21 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     has = p_in > 0
     assert np.allclose(p_obs[has] / p_in[has], dyn.entry[e[entering][has]], atol=1e-12)
     assert not (o2[~in_zone & (prob > 0)] == 1).any()
-    # the level reached: for pairs that stay before the line, the successors' speed marginal is
-    # the calibrated P(reached | commanded) of the pair's context
+    # the level reached is the calibrated P(reached | commanded) of the pair's context: before the
+    # zone the successors' speed marginal; in the zone, given the obstruction after the step
     t = env.mdp.transitions
-    before = x < line
-    succ, prob = t.successors[s[before], a[before]], t.probabilities[s[before], a[before]]
-    sp2 = m.layout.decode(succ.reshape(-1))[4].reshape(succ.shape)
-    ctx_b = speed_context(x[before], o[before], m.config)
-    for r in range(m.layout.num_speeds):
-        got_r = (prob * (sp2 == r)).sum(axis=1)
-        assert np.allclose(got_r, dyn.speed[e[before], ctx_b, s_new[before], r], atol=1e-12)
+    for part, given_o in ((x < zone, False), ((x >= zone) & (x < line), True)):
+        succ, prob = t.successors[s[part], a[part]], t.probabilities[s[part], a[part]]
+        _, _, o2b, _, sp2, _ = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+        for o_to in (0, 1) if given_o else (0,):
+            ctx_b = speed_context(x[part], o[part], o_to, m.config)
+            cond = (o2b == o_to) if given_o else np.ones_like(o2b, bool)
+            p_o = (prob * cond).sum(axis=1)
+            has = p_o > 1e-9
+            for r in range(m.layout.num_speeds):
+                got_r = (prob * (sp2 == r) * cond).sum(axis=1)[has] / p_o[has]
+                want_r = dyn.speed[e[part], ctx_b, s_new[part], r][has]
+                assert np.allclose(got_r, want_r, atol=1e-9)
     # and the rates are the pooled estimate of the counts, clipped where structure allows
     again = estimate(counts, m.graph, cal.config)
     assert np.array_equal(again.appear, dyn.appear) and np.array_equal(again.clear, dyn.clear)

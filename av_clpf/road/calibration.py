@@ -19,8 +19,10 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
   distance its speed would cover that a car at x = 0 loses to it.
 * **Speed reached**: the MDP's modulation commands a speed level; in a world a leader, a queue
   or a car with right of way may hold the car below it (at the stop line: keep it from crossing).
-  ``speed`` is the distribution of the level reached given the level commanded, in five contexts
-  (before the near zone, in it clear or obstructed, at the line clear or obstructed).
+  ``speed`` is the distribution of the level reached given the level commanded, in seven contexts
+  (before the near zone; in it, by the obstruction at the start and the end of the period, since
+  an obstruction that appears is what makes a world's car brake for the yield rule; at the line,
+  clear or obstructed).
 
 Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
 hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,
@@ -68,9 +70,17 @@ RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "
 """The obstruction rates of an approach, each estimated from (trials, events) counts."""
 SIGNAL_RATES = ("turns_red", "turns_green")
 """Per-period switches of a traffic light's pr: green -> not green, not green -> green."""
-SPEED_CONTEXTS = ("before zone", "zone", "zone obstructed", "line", "line obstructed")
-"""Where a commanded speed is reached or not (:func:`~av_clpf.road.mdp.speed_context`): the
-position segment and obstruction at the start of the period."""
+SPEED_CONTEXTS = (
+    "before zone",
+    "zone, stays clear",
+    "zone, becomes obstructed",
+    "zone obstructed, clears",
+    "zone, stays obstructed",
+    "line",
+    "line obstructed",
+)
+"""Where a commanded speed is reached or not (:func:`~av_clpf.road.mdp.speed_context`): before
+the near zone; in it, by the obstruction at the period's start and end; at the stop line."""
 FOE_BUCKETS = (0.0, 2.0, 4.0, 8.0)
 """Upper bounds of the foe-link classes (mean foe links over an approach's movements): (0, 2],
 (2, 4], (4, 8], above 8; no foes is a class of its own (never obstructed)."""
@@ -199,7 +209,7 @@ def count_transitions(
 
     Periods that change approach (a crossing) count only toward nothing but the next period's x = 0.
     The contexts and the hold follow :func:`~av_clpf.road.mdp.outcomes`: standing = at the stop
-    line at speed 0 with 0 commanded; the hold compares the bins advanced from x = 0 with those
+    line at speed 0 at the start and the end of the period; the hold compares the bins advanced from x = 0 with those
     the MDP's motion predicts at the same speeds.
     """
     from av_clpf.road.mdp import speed_context, zone_start  # the one definition of the zone
@@ -220,7 +230,7 @@ def count_transitions(
     tally("start", np.asarray(first, bool) & (x == line), o == 1)
     tally("entry", same & (x < zone) & (x2 >= zone), o2 == 1)
     inside = same & (x >= zone) & (x2 >= zone)
-    standing = (x == line) & (s == 0) & (commanded == 0)
+    standing = (x == line) & (s == 0) & (s2 == 0)  # stood at the line the whole period
     for name, ctx in (("moving", ~standing), ("standing", standing)):
         tally(f"appear_{name}", inside & ctx & (o == 0), o2 == 1)
         tally(f"clear_{name}", inside & ctx & (o == 1), o2 == 0)
@@ -241,7 +251,7 @@ def count_transitions(
     crossed = (e2 != e) & (x == line)
     moved = same | crossed
     reached = np.minimum(s2, commanded)
-    ctx = speed_context(x, o, config)
+    ctx = speed_context(x, o, o2, config)
     np.add.at(out.speed, (e[moved], ctx[moved], commanded[moved], reached[moved]), 1.0)
     return out
 

@@ -201,13 +201,14 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
     return tuple(np.arange(n).reshape([-1 if i == k else 1 for i in range(6)]) for k, n in enumerate(shape))
 
 
-def speed_context(x, o, config: AVConfig):
-    """Index into :data:`~av_clpf.road.calibration.SPEED_CONTEXTS` of a state's position and
-    obstruction: before the near zone, in it (clear or obstructed), at the stop line (clear or
-    obstructed)."""
-    x, o = np.asarray(x), np.asarray(o)
+def speed_context(x, o, o_next, config: AVConfig):
+    """Index into :data:`~av_clpf.road.calibration.SPEED_CONTEXTS` of a period: before the near
+    zone; in it, by the obstruction at its start and at its end (an obstruction that appears is
+    what makes a world's car brake for the yield rule); at the stop line, clear or obstructed."""
+    x, o, o_next = np.asarray(x), np.asarray(o), np.asarray(o_next)
     line = config.position_bins - 1
-    return np.where(x < zone_start(config), 0, np.where(x < line, 1, 3) + (o == 1))
+    zone = 1 + 2 * (o == 1) + (o_next == 1)
+    return np.where(x < zone_start(config), 0, np.where(x < line, zone, 5 + (o == 1)))
 
 
 def zone_start(config: AVConfig) -> int:
@@ -276,12 +277,13 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     at_line = x == nx - 1
     length = np.maximum(g.length / nx, 1e-3)[e]
     target = np.maximum(g.movements[e, d], 0)
-    held_back = dyn.speed[e, speed_context(x, o, cfg), s_new]  # [..., NS]: P(reached level | command)
+    # P(level reached | command) given the obstruction after the step [..., 2, NS] (before the
+    # zone and at the line the obstruction after the step does not change it)
+    held_back = np.stack([dyn.speed[e, speed_context(x, o, o_to, cfg), s_new] for o_to in (0, 1)], axis=-2)
     # The signal after the step (a traffic light switches; elsewhere pr persists).
     p_signal = np.where(pr == 1, 1.0 - dyn.signal[e, 0], dyn.signal[e, 1])
     succ, prob = [], []
     for r in range(cfg.num_speeds):
-        p_r = held_back[..., r]
         cross = at_line & (r > 0)
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
@@ -302,11 +304,12 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
         for ix in range(2):
             x_to = np.where(cross, 0, xs[ix])
             q = np.where(cross | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
-            p_x = np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix])) * p_r
+            p_x = np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix]))
             for o_to, po in ((1, q), (0, 1.0 - q)):
+                p_r = held_back[..., o_to, r]
                 for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
                     succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r) * nx) + x_to)
-                    prob.append(p_x * po * pp)
+                    prob.append(p_x * po * p_r * pp)
     full = np.broadcast_shapes(*(np.shape(p) for p in prob))
     return (
         np.stack([np.broadcast_to(a, full) for a in succ], axis=-1),
