@@ -112,18 +112,9 @@ def pin_calibrations(
         else:
             choice = data.get("calibration", AUTO)
             if choice == AUTO:
-                found = find_calibration(digests[i], world)
-                if found is None:
-                    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
-
-                    explore = CalibrateConfig() if periods is None else CalibrateConfig(periods=periods)
-                    print(
-                        f"[av-clpf] calibrating {keys[i]} in {world} ({explore.periods} decision periods, "
-                        "once: the result is cached)",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                    found, _ = calibrate_network(name, world, seed=seed, config=explore)
+                found = find_calibration(digests[i], world) or calibrate_once(
+                    name, keys[i], world, seed, periods
+                )
                 choice = os.fspath(found)
             if not looks_like_path(name) and world == AVConfig().calibration_world:
                 scenarios.append(name)  # bundled: found by content, as every command finds it
@@ -138,6 +129,32 @@ def pin_calibrations(
     return scenarios
 
 
+def world_environment(scenario: str, world: str, *, seed: int = 0, periods: int | None = None):
+    """The AV environment of a scenario with its network's dynamics as calibrated from ``world``
+    (found by content, bundled or cached; calibrated once into the cache if missing): the
+    tabular model that predicts what that world does (``fidelity``, Table II in the worlds)."""
+    from av_clpf.road import load_environment
+
+    env = load_environment(scenario, calibration=NONE)
+    digest = network_digest(env.meta.network_file)
+    found = find_calibration(digest, world) or calibrate_once(scenario, env.name, world, seed, periods)
+    return load_environment(scenario, calibration=found)
+
+
+def calibrate_once(scenario: str, label: str, world: str, seed: int, periods: int | None) -> Path:
+    """Calibrate a network that has no calibration from ``world`` into the user's cache, saying so."""
+    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
+
+    explore = CalibrateConfig() if periods is None else CalibrateConfig(periods=periods)
+    print(
+        f"[av-clpf] calibrating {label} in {world} ({explore.periods} decision periods, once: the result "
+        "is cached)",
+        file=sys.stderr,
+        flush=True,
+    )
+    return calibrate_network(scenario, world, seed=seed, config=explore)[0]
+
+
 def _file_digest(path: Path) -> str:
     """The network digest a calibration file names ('' if unreadable; load_calibration says why)."""
     import json
@@ -148,4 +165,4 @@ def _file_digest(path: Path) -> str:
         raise InputError(f"{path}: not a readable calibration file") from None
 
 
-__all__ = ["SCENARIO_DIR", "pin_calibrations", "write_scenario"]
+__all__ = ["SCENARIO_DIR", "calibrate_once", "pin_calibrations", "world_environment", "write_scenario"]

@@ -207,10 +207,10 @@ def count_transitions(
         next_states: The state read at its end, int64 [n].
         first: The period is an episode's first (its state is an episode start), bool [n].
 
-    Periods that change approach (a crossing) count only toward nothing but the next period's x = 0.
-    The contexts and the hold follow :func:`~av_clpf.road.mdp.outcomes`: standing = at the stop
-    line at speed 0 at the start and the end of the period; the hold compares the bins advanced from x = 0 with those
-    the MDP's motion predicts at the same speeds.
+    The contexts follow :func:`~av_clpf.road.mdp.outcomes`: standing = at the stop line at speed 0
+    at the start and the end of the period; the level reached is read at the end of the period,
+    on the same approach or, after a crossing, at x = 0 of the next; the hold compares the bins
+    advanced from x = 0 with those the MDP's motion predicts at the same speeds.
     """
     from av_clpf.road.mdp import speed_context, zone_start  # the one definition of the zone
 

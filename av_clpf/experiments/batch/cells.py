@@ -30,6 +30,7 @@ from typing import Any
 
 from av_clpf.core.config import TrainConfig
 from av_clpf.errors import InputError
+from av_clpf.road.discretize import CALIBRATION_WORLDS
 
 FORMAT = 1
 """Version of the cell file layout."""
@@ -43,6 +44,11 @@ SUPERVISED_EPISODES = TrainConfig.episodes_per_epoch
 """Supervised episodes per epoch when a sweep does not say (the paper's K)."""
 LEARNERS = ("default", "paper")
 """Learner names a sweep may give."""
+WORLDS = CALIBRATION_WORLDS
+"""Continuous worlds an AV cell's deployment may also drive in (Table II in the worlds)."""
+WORLD_EPISODES = 100
+"""Episodes per env and world when a sweep with worlds does not say (the issue's 100, with 95 %
+CIs) [episodes]."""
 RUN_FILES = ("config.json", "models.pt", "metrics.json")
 """Files of a run directory (``av_clpf.experiments.runs``), copied in this order; metrics.json
 marks completion."""
@@ -81,10 +87,16 @@ class CellKey:
     learner: str = "default"
     """The learner: ``default`` (:class:`~av_clpf.core.config.LearnerConfig`) or ``paper`` (eqs.
     7-16 as the paper writes them, :meth:`~av_clpf.core.config.LearnerConfig.paper`)."""
+    worlds: tuple[str, ...] = ()
+    """Continuous worlds the deployment also drives in, each on the model calibrated from it."""
+    world_episodes: int = 0
+    """Episodes per env and world [episodes]."""
 
     def to_dict(self) -> dict:
-        """The ``key`` of the cell file."""
-        return {
+        """The ``key`` of the cell file (world keys only when the cell drives in worlds, so a key
+        without them is what it was before they existed)."""
+        worlds = {"worlds": list(self.worlds), "world_episodes": self.world_episodes} if self.worlds else {}
+        return worlds | {
             "domain": self.domain,
             "train": self.train,
             "tests": list(self.tests),
@@ -117,6 +129,8 @@ class CellKey:
             episodes=int(d["episodes"]),
             supervised=int(d.get("supervised", SUPERVISED_EPISODES)),
             learner=str(d.get("learner", "default")),
+            worlds=tuple(d.get("worlds", ())),
+            world_episodes=int(d.get("world_episodes", 0)),
         )
 
     @property
@@ -132,6 +146,8 @@ class CellKey:
             extra += f" K{self.supervised}"
         if self.learner != "default":
             extra += f" {self.learner}"
+        if self.worlds:
+            extra += " + " + ", ".join(self.worlds)
         return f"{self.domain} {self.agent} h{h}{extra} seed {self.seed}"
 
 

@@ -10,6 +10,8 @@ each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
     exploration = [true]      # [true, false] adds the Table III ablation (w_E = 0); default [true]
     supervised = [100]        # supervised episodes per epoch (Algorithm 1's K, the feedback budget)
     learner = ["default"]     # "default" and/or "paper" (eqs. 7-16 as the paper writes them)
+    worlds = []               # AV cells also drive their deployment in "highway-env" and/or "sumo"
+    world_episodes = 100      # episodes per env and world (Table II in the worlds)
     epochs = 3                # training epochs: an int for every domain, or a table:
     # [epochs]                #   box-pushing = 10
     #                         #   av = 20           (defaults: box-pushing 10, av 20, as Table I)
@@ -54,7 +56,7 @@ from typing import Any
 from av_clpf.core.agents import BASELINES, agent_prior
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
-from av_clpf.experiments.batch.cells import LEARNERS, SUPERVISED_EPISODES, CellKey
+from av_clpf.experiments.batch.cells import LEARNERS, SUPERVISED_EPISODES, WORLD_EPISODES, WORLDS, CellKey
 from av_clpf.experiments.domains import EVAL_EPISODES
 from av_clpf.scenarios import DOMAINS, looks_like_path, resolve
 
@@ -74,6 +76,8 @@ _TOP_KEYS = (
     "exploration",
     "supervised",
     "learner",
+    "worlds",
+    "world_episodes",
     "epochs",
     "human",
     "scenarios",
@@ -153,6 +157,10 @@ class Sweep:
     """Supervised episodes per training epoch, the feedback budget (Algorithm 1's K) [episodes]."""
     learner: tuple[str, ...] = ("default",)
     """Learners: ``default`` and/or ``paper`` (:data:`~av_clpf.experiments.batch.cells.LEARNERS`)."""
+    worlds: tuple[str, ...] = ()
+    """Continuous worlds the AV cells' deployments also drive in (Table II in the worlds)."""
+    world_episodes: int = WORLD_EPISODES
+    """Episodes per env and world [episodes]."""
     source: str = field(default="", compare=False)
     """The file it was read from (not part of the fingerprint)."""
 
@@ -179,6 +187,18 @@ class Sweep:
             )
         if not self.groups:
             raise InputError(f"{where}: scenarios: empty (the sweep has no cells)")
+        if any(w not in WORLDS for w in self.worlds) or len(set(self.worlds)) < len(self.worlds):
+            raise InputError(
+                f"{where}: worlds: expected distinct ones of {', '.join(WORLDS)}, got {list(self.worlds)}"
+            )
+        if (
+            isinstance(self.world_episodes, bool)
+            or not isinstance(self.world_episodes, int)
+            or self.world_episodes < 1
+        ):
+            raise InputError(
+                f"{where}: world_episodes: expected an integer >= 1, got {self.world_episodes!r}"
+            )
 
     @property
     def domains(self) -> tuple[str, ...]:
@@ -223,6 +243,8 @@ class Sweep:
                                         episodes=self.episodes,
                                         supervised=k,
                                         learner=learner,
+                                        worlds=self.worlds if g.domain == "av" else (),
+                                        world_episodes=self.world_episodes if g.domain == "av" else 0,
                                     )
 
     def cells(self) -> list[CellKey]:
@@ -244,6 +266,7 @@ class Sweep:
             "exploration": list(self.exploration),
             "supervised": list(self.supervised),
             "learner": list(self.learner),
+            **({"worlds": list(self.worlds), "world_episodes": self.world_episodes} if self.worlds else {}),
             "epochs": dict(self.epochs),
             "human": self.human.to_dict(),
             "scenarios": [g.to_dict() for g in self.groups],
@@ -277,6 +300,11 @@ class Sweep:
             f"exploration = {_toml(list(self.exploration))}",
             f"supervised = {_toml(list(self.supervised))}",
             f"learner = {_toml(list(self.learner))}",
+            *(
+                [f"worlds = {_toml(list(self.worlds))}", f"world_episodes = {self.world_episodes}"]
+                if self.worlds
+                else []
+            ),
             "",
             "[epochs]",
             *(f"{d} = {n}" for d, n in self.epochs),
@@ -502,6 +530,11 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
     for i, x in enumerate(learner):
         if x not in LEARNERS:
             raise ctx.fail(f"learner[{i}]", f"expected one of {', '.join(LEARNERS)}, got {x!r}")
+    worlds = ctx.list_of(data["worlds"], "worlds", str) if data.get("worlds", []) != [] else []
+    for i, w in enumerate(worlds):
+        if w not in WORLDS:
+            raise ctx.fail(f"worlds[{i}]", f"expected one of {', '.join(WORLDS)}, got {w!r}")
+    world_episodes = _int(ctx, data.get("world_episodes", WORLD_EPISODES), "world_episodes", 1)
     from av_clpf.experiments.domains import DOMAINS as SPECS
 
     epochs = {d: s.epochs for d, s in SPECS.items()}
@@ -543,6 +576,8 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
         exploration=tuple(exploration),
         supervised=tuple(supervised),
         learner=tuple(learner),
+        worlds=tuple(worlds),
+        world_episodes=world_episodes,
         epochs=tuple((d, epochs[d]) for d in DOMAINS),
         groups=tuple(groups),
         human=human,
