@@ -6,9 +6,13 @@
   any work starts.
 * :func:`hold_directory`: an OS file lock (``flock``) on ``DIR/.av-clpf.lock`` held while a batch
   or a study writes into ``DIR``. A second process is refused with one line that names the
-  holder. The lock belongs to the open file, so it ends with its process, even on SIGKILL:
-  a killed run never leaves a directory locked. It needs POSIX ``fcntl`` (Linux, macOS);
-  elsewhere the directory is not locked.
+  holder. The holder removes the file when it lets go (normal exit, error, Ctrl-C). The lock
+  belongs to the open file, so it ends with its process, even on SIGKILL: a killed run leaves
+  the file behind, but not the lock, and the next holder takes it over. It needs POSIX
+  ``fcntl`` (Linux, macOS); elsewhere the directory is not locked.
+* :func:`make_directory`, :func:`removing_new_directories`: folders a command creates are
+  noted, so that a command that fails (bad input, an error, Ctrl-C) before it wrote anything
+  into them leaves none behind.
 """
 
 from __future__ import annotations
@@ -68,11 +72,42 @@ def write_json(path: Path, obj: Any) -> None:
     atomic_write(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
 
 
+_CREATED: list[Path] = []
+"""Folders :func:`make_directory` created in this process, outermost first (see
+:func:`removing_new_directories`)."""
+
+
+def make_directory(path: Path) -> Path:
+    """``path.mkdir(parents=True, exist_ok=True)``, noting each folder it creates."""
+    path = Path(path)
+    missing = [p for p in (path, *path.parents) if not p.exists()]
+    path.mkdir(parents=True, exist_ok=True)
+    _CREATED.extend(reversed(missing))
+    return path
+
+
+@contextlib.contextmanager
+def removing_new_directories() -> Iterator[None]:
+    """On an exception (bad input, an error, Ctrl-C), remove the folders :func:`make_directory`
+    created inside the block that are still empty, innermost first; a folder that holds anything
+    stays. The CLI runs every command in this block."""
+    mark = len(_CREATED)
+    try:
+        yield
+    except BaseException:
+        for folder in reversed(_CREATED[mark:]):
+            with contextlib.suppress(OSError):  # not empty, or gone: keep going
+                folder.rmdir()
+        raise
+    finally:
+        del _CREATED[mark:]
+
+
 def check_writable(path: Path) -> Path:
     """Create ``path`` as a directory (if needed) or raise InputError naming it."""
     path = Path(path)
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        make_directory(path)
         probe = tempfile.NamedTemporaryFile(dir=path, prefix=".probe", delete=True)
         probe.close()
     except OSError as err:
@@ -118,19 +153,7 @@ def hold_directory(out: Path, what: str | None = None) -> Iterator[Path]:
             _HELD[key][1] -= 1
         return
     path = out / LOCK_FILE
-    f = open(path, "a+")  # noqa: SIM115  (held open for the lock's lifetime)
-    try:
-        import fcntl
-    except ImportError:  # not POSIX: no OS lock to take
-        fcntl = None
-    try:
-        if fcntl is not None:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.seek(0)
-        holder = f.read().strip() or "another process"
-        f.close()
-        raise InputError(f"{out} is in use by {holder}; wait for it to finish or use another --out") from None
+    f = _lock(path, out)
     try:
         f.seek(0)
         f.truncate()
@@ -140,4 +163,35 @@ def hold_directory(out: Path, what: str | None = None) -> Iterator[Path]:
         yield out
     finally:
         _HELD.pop(key, None)
-        f.close()  # releases the lock; the file stays (removing it would race a new holder)
+        # Removed while still locked, then released: a process that opened the old file in between
+        # finds it unlinked after taking the lock and starts over on a new one (see _lock).
+        with contextlib.suppress(OSError):
+            path.unlink()
+        f.close()
+
+
+def _lock(path: Path, out: Path) -> Any:
+    """The open, flock-ed lock file ``path`` of ``out``; InputError naming the holder if another
+    process holds it. A file left behind by a killed holder is not locked, so it is taken over."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no OS lock to take
+        return open(path, "a+")  # noqa: SIM115  (held open for the lock's lifetime)
+    while True:
+        f = open(path, "a+")  # noqa: SIM115  (held open for the lock's lifetime)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise InputError(
+                f"{out} is in use by {holder}; wait for it to finish or use another --out"
+            ) from None
+        try:
+            same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return f
+        f.close()  # the holder removed this file as we locked it: lock the current one

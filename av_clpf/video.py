@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from av_clpf.errors import InputError
+from av_clpf.files import make_directory
 
 SUFFIXES = (".mp4", ".gif")
 """Video containers :func:`write_video` writes."""
@@ -36,7 +37,7 @@ def check_output(path: Path) -> Path:
     if existing is not None and not existing.is_dir():
         raise InputError(f"{path}: cannot write there ({existing} is not a directory)")
     try:
-        parent.mkdir(parents=True, exist_ok=True)
+        make_directory(parent)
         with tempfile.NamedTemporaryFile(dir=parent, prefix=".probe", delete=True):
             pass
     except OSError as err:

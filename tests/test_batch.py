@@ -22,6 +22,7 @@ from av_clpf.experiments import study as experiment
 from av_clpf.experiments.batch import CellKey, Sweep, cell_id, load_cells, load_sweep, parse_sweep, run_batch
 from av_clpf.experiments.batch import cells as cells_mod
 from av_clpf.experiments.batch import runner as runner_mod
+from av_clpf.files import LOCK_FILE
 from av_clpf.scenarios import scenarios_root
 
 REPO = Path(__file__).resolve().parents[1]
@@ -376,6 +377,7 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "interrupted" in err
+    assert not (out / LOCK_FILE).exists()  # Ctrl-C removes the lock file too
     first = mtimes(out)
     assert 1 <= len(first) < N_TINY
     # SIGKILL after one more cell: no chance to clean up.
@@ -387,14 +389,16 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
     p.communicate(timeout=60)
     second = mtimes(out)
     assert len(second) < N_TINY, "the batch finished before it could be killed"
+    assert (out / LOCK_FILE).exists()  # SIGKILL leaves the file behind (not the lock: see below)
     for name in second:
         json.loads((out / "cells" / name).read_text())  # every cell file is complete
     # The rerun (inline, to save the workers' start-up) completes the sweep, recomputes nothing
     # finished, and never imports ray.
     rerun = [sys.executable, "-c", CLI_NO_RAY, "batch", str(tiny), "--out", str(out), "--workers", "1"]
     p = subprocess.run(rerun, env=env(), capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
+    assert p.returncode == 0, p.stderr  # the killed holder's lock file was recognised as stale
     assert f"{len(second)} skipped" in p.stdout
+    assert not (out / LOCK_FILE).exists()
     after = mtimes(out)
     assert len(after) == N_TINY and {k: after[k] for k in second} == second
     assert numbers(out) == numbers(reference)  # the same numbers as uninterrupted
@@ -451,5 +455,45 @@ def test_a_directory_in_use_is_refused_until_its_holder_dies(tiny, tmp_path):
         holder.wait(timeout=60)
     from av_clpf.files import hold_directory
 
+    assert (out / LOCK_FILE).exists()  # the killed holder's file, stale: taken over below
     with hold_directory(out, "after the kill"), hold_directory(out):  # free again; nested holds count
-        assert "after the kill" in (out / ".av-clpf.lock").read_text()
+        assert "after the kill" in (out / LOCK_FILE).read_text()
+    assert not (out / LOCK_FILE).exists()  # the holder removes it when it lets go
+
+
+def test_the_lock_file_goes_on_error_and_a_file_opened_before_its_removal_is_not_held(tmp_path):
+    from av_clpf.files import hold_directory
+
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError), hold_directory(out, "failing"):
+        assert (out / LOCK_FILE).exists()
+        raise RuntimeError("boom")
+    assert out.is_dir() and not (out / LOCK_FILE).exists()
+
+
+def test_a_lock_file_removed_while_it_was_being_locked_is_not_held(tmp_path, monkeypatch):
+    """Between our open() and flock(), the last holder removes the file and a new process makes a
+    new one: the lock taken is on a deleted file, so the check after flock starts over."""
+    import fcntl
+
+    from av_clpf.files import hold_directory
+
+    out = tmp_path / "out"
+    out.mkdir()
+    real, raced = fcntl.flock, []
+
+    def racing_flock(fd: int, op: int) -> None:
+        if not raced:
+            raced.append(True)
+            (out / LOCK_FILE).unlink()
+            (out / LOCK_FILE).write_text("")
+        real(fd, op)
+
+    monkeypatch.setattr(fcntl, "flock", racing_flock)
+    with hold_directory(out, "after the race"):
+        monkeypatch.setattr(fcntl, "flock", real)
+        assert raced and "after the race" in (out / LOCK_FILE).read_text()
+        other = subprocess.run(
+            [sys.executable, "-c", HOLDER, str(out)], env=env(), capture_output=True, text=True, timeout=120
+        )
+        assert other.returncode != 0 and "is in use by pid" in other.stderr

@@ -97,6 +97,7 @@ def test_reproduce_tiny(tmp_path):
     assert len(s["agents"]["reactive"]["epochs"]) == 1
     for f in ("table1.md", "table2.md", "table1.csv", "table2.csv", "heatmaps.png", "findings.md"):
         assert (out / f).stat().st_size > 0
+    assert not (out / ".av-clpf.lock").exists()  # removed on a normal exit
     table2 = (out / "table2.md").read_text()
     assert "(0.33, -2.9)" in table2.replace("[", "(").replace("]", ")")
     assert "reach " in table2 and "(fewest violations possible)" in table2
@@ -120,11 +121,12 @@ def test_reproduce_tiny(tmp_path):
     ],
 )
 def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
-    args = [str(tmp_path / a) if a == "X" else a for a in args]
+    args = [str(tmp_path / "new" / a) if a == "X" else a for a in args]
     p = av_clpf(*args, cwd=tmp_path)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "new").exists()  # a refused command leaves no folder it created
 
 
 def test_malformed_map_names_file_line_column(tmp_path):
@@ -155,9 +157,11 @@ def test_run_on_sumo_networks(tmp_path):
 @pytest.mark.parametrize(
     "content, suffix, message",
     [
-        (b"this is not xml", ".net.xml", "XML"),
-        (b"<routes><vehicle id='a'/></routes>", ".net.xml", "SUMO network"),
+        (b"this is not xml", ".net.xml", "not XML"),
+        (b"some notes, not a network\n", ".txt", "not XML"),
+        (b"<routes><vehicle id='a'/></routes>", ".net.xml", "expected <net>"),
         (b"\x1f\x8b\x08\x00garbage", ".net.xml.gz", ""),
+        (b"", ".net.xml", "no element found"),
     ],
 )
 def test_bad_networks_exit_2(tmp_path, content, suffix, message):
@@ -167,7 +171,49 @@ def test_bad_networks_exit_2(tmp_path, content, suffix, message):
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0] and "Traceback" not in p.stderr
-    assert not (tmp_path / "o" / "summary.json").exists()
+    assert "SUMO network" in lines[0]  # says what was expected
+    assert not (tmp_path / "o").exists()  # refused: the output folder it created is gone
+
+
+def test_an_error_in_an_existing_directory_leaves_it_without_a_lock(tmp_path):
+    out = tmp_path / "existing"
+    out.mkdir()
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not a network\n")
+    p = av_clpf("run", "train", "--test", str(bad), "--epochs", "1", "--out", str(out))
+    assert p.returncode == 2 and "SUMO network" in p.stderr, p.stderr
+    assert out.is_dir() and list(out.iterdir()) == []  # the folder was the user's: kept, and no lock
+
+
+def test_help_has_a_line_per_option_defaults_from_the_configs_and_no_markup(monkeypatch):
+    import argparse
+    import dataclasses
+
+    from av_clpf import cli
+    from av_clpf.experiments import bench
+    from av_clpf.supervise import config
+
+    monkeypatch.setattr(
+        config, "SessionConfig", dataclasses.make_dataclass("S", [("epochs", int, 7), ("episodes", int, 11)])
+    )
+    monkeypatch.setattr(bench, "E2E_EPOCHS", 9)
+    parser = cli.build_parser()
+    assert "``" not in parser.format_help()
+    commands = parser._subparsers._group_actions[0].choices
+    assert set(commands) == set(cli.COMMANDS)
+    for name, sub in commands.items():
+        text = sub.format_help()
+        assert "``" not in text and ":class:" not in text and ":func:" not in text, name
+        for action in sub._actions:
+            if not isinstance(action, argparse._HelpAction):
+                assert action.help, f"{name} {action.option_strings or action.dest}: no help line"
+    supervise = " ".join(commands["supervise"].format_help().split())
+    assert "training epochs (default 7)" in supervise and "per epoch (default 11)" in supervise
+    step = config.WindowConfig()
+    assert (
+        f"{step.min_step_seconds:g} to {step.max_step_seconds:g} (default {step.step_seconds:g})" in supervise
+    )
+    assert "per domain (default 9)" in " ".join(commands["bench"].format_help().split())
 
 
 def test_env_keys_disambiguate_equal_stems(tmp_path):

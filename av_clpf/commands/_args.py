@@ -38,6 +38,21 @@ def add_episodes(p: argparse.ArgumentParser, what: str, flag: str = "--episodes"
     )
 
 
+def add_seed(
+    p: argparse.ArgumentParser, what: str = "seed of training and evaluation", default: int | None = 0
+) -> None:
+    """``--seed``: by default 0, or (``default=None``) the run's own seed."""
+    shown = "the run's" if default is None else default
+    p.add_argument("--seed", type=int, default=default, help=f"{what} (default {shown})")
+
+
+def add_domain(p: argparse.ArgumentParser) -> None:
+    """``--domain``: one of the bundled domains, the first by default."""
+    from av_clpf.scenarios import DOMAINS
+
+    p.add_argument("--domain", choices=DOMAINS, default=DOMAINS[0], help=f"domain (default {DOMAINS[0]})")
+
+
 def add_epochs(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--epochs", type=int, default=None, help=f"training epochs (default {per_domain('epochs')})"

@@ -12,7 +12,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("sweep", help="a bundled sweep (smoke, paper, beyond) or a sweep file (.toml)")
     p.add_argument("--out", required=True, help="batch directory (one file per finished cell)")
-    p.add_argument("--executor", choices=EXECUTORS, default="local", help="where cells run")
+    p.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default=EXECUTORS[0],
+        help=f"where cells run (default {EXECUTORS[0]})",
+    )
     p.add_argument("--address", default=None, help="existing Ray cluster (default: a local Ray instance)")
     p.add_argument("--workers", type=int, default=None, help="cells at once (default: all cores)")
 

@@ -10,22 +10,35 @@ HELP = "time our solvers against mdpsolver on the same MDPs"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--json", default=None)
-    p.add_argument("--repeats", type=int, default=5)
+    import inspect
+
+    from av_clpf.experiments import bench
+
+    repeats = inspect.signature(bench.run_solver_bench).parameters["repeats"].default
+    p.add_argument("--json", default=None, help="also write every number to this JSON file")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=repeats,
+        help=f"timed runs per solver, the median is reported (default {repeats})",
+    )
     p.add_argument(
         "--section",
         choices=("solvers", "e2e", "all"),
         default="all",
-        help="solvers, end-to-end cost, or both",
+        help="solvers, end-to-end cost, or both (default all)",
     )
     p.add_argument(
-        "--e2e-epochs", type=int, default=None, help="training epochs timed per domain (default 3)"
+        "--e2e-epochs",
+        type=int,
+        default=None,
+        help=f"training epochs timed per domain (default {bench.E2E_EPOCHS})",
     )
     p.add_argument(
         "--e2e-episodes",
         type=_args.nonnegative(int),
         default=None,
-        help="evaluation episodes timed per env (default 10000)",
+        help=f"evaluation episodes timed per env (default {bench.EVAL_EPISODES})",
     )
 
 

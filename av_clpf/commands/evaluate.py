@@ -11,10 +11,10 @@ HELP = "deploy a trained run (lexicographic [-C-hat, R]) and score it"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="run directory (av-clpf train, or runs/<id> of a batch)")
     p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
     _args.add_episodes(p, "evaluation episodes")
-    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    _args.add_seed(p, "evaluation seed", default=None)
     p.add_argument("--json", default=None, help="also write the metrics to this JSON file")
 
 

@@ -8,16 +8,21 @@ from pathlib import Path
 from av_clpf.commands import _args
 
 HELP = "an AV run's tabular predictions beside highway-env and SUMO closed loop"
+DEFAULT_EPISODES = 50
+"""Episodes in each continuous world when ``--episodes`` is not given [episodes]."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="AV run directory (av-clpf train, or runs/<id> of a batch)")
     p.add_argument("--scenario", default=None, help="AV scenario name or file (default: the run's own)")
     p.add_argument(
-        "--episodes", type=_args.nonnegative(int), default=50, help="episodes in highway-env and in SUMO"
+        "--episodes",
+        type=_args.nonnegative(int),
+        default=DEFAULT_EPISODES,
+        help=f"episodes in highway-env and in SUMO (default {DEFAULT_EPISODES})",
     )
     _args.add_episodes(p, "episodes in the MDP", "--tabular-episodes")
-    p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    _args.add_seed(p, "evaluation seed", default=None)
     p.add_argument("--json", default=None, help="also write every number to this JSON file")
 
 

@@ -16,16 +16,23 @@ from av_clpf.commands import _args
 from av_clpf.errors import InputError
 
 HELP = "a video of a run's deployment policy, with the human's view overlaid"
+DEFAULT_EPISODES = 3
+"""Episodes a video plays when ``--episodes`` is not given [episodes]."""
 DEFAULT_FPS = {"box-pushing": 4.0, "av": 5.0}
 """Video frame rate per domain when ``--fps`` is not given [Hz]; AV: real time, i.e. the replay's
 frames per decision (``av_clpf.worlds.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="run directory (av-clpf train, or runs/<id> of a batch)")
     p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
-    p.add_argument("--episodes", type=_args.nonnegative(int), default=3, help="episodes to play")
-    p.add_argument("--seed", type=int, default=None, help="episode seed (default: the run's)")
+    p.add_argument(
+        "--episodes",
+        type=_args.nonnegative(int),
+        default=DEFAULT_EPISODES,
+        help=f"episodes to play (default {DEFAULT_EPISODES})",
+    )
+    _args.add_seed(p, "episode seed", default=None)
     fps = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_FPS.items())
     p.add_argument("--fps", type=float, default=None, help=f"frame rate [Hz] (default {fps})")
     p.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")

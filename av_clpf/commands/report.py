@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-HELP = "tables (mean, 95%% CI over seeds) and figures of a batch directory"
+HELP = "tables (mean, 95% CI over seeds) and figures of a batch directory"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -15,14 +15,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from av_clpf.scenarios import DOMAINS
 
     p.add_argument("domain", choices=(*DOMAINS, "all"), help="'all': both domains, Tables I-III, Fig. 2")
-    p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--out", required=True, help="output directory (a study directory; 'all': a batch directory)"
+    )
+    _args.add_seed(p, "seed of training and evaluation, not 'all'")
     _args.add_episodes(p, "evaluation episodes per env")
     _args.add_epochs(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
     p.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default 1)")
-    p.add_argument("--executor", choices=EXECUTORS, default="local", help="'all' only: where cells run")
+    p.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default=EXECUTORS[0],
+        help=f"'all' only: where cells run (default {EXECUTORS[0]})",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,9 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     _args.add_epochs(p)
     _args.add_episodes(p, "evaluation episodes per network")
-    p.add_argument("--seed", type=int, default=0)
+    _args.add_seed(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="study directory to write (summary, tables, runs/)")
     _args.add_human(p)
 
 

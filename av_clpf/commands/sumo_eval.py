@@ -19,10 +19,15 @@ DEFAULT_EPISODES = 100
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="AV run directory (av-clpf train, or runs/<id> of a batch)")
     p.add_argument("--scenario", default=None, help="bundled AV name or file (default: the run's own)")
-    p.add_argument("--episodes", type=_args.nonnegative(int), default=DEFAULT_EPISODES, help="ego trips")
-    p.add_argument("--seed", type=int, default=None, help="trips, traffic and SUMO seed (default: the run's)")
+    p.add_argument(
+        "--episodes",
+        type=_args.nonnegative(int),
+        default=DEFAULT_EPISODES,
+        help=f"ego trips (default {DEFAULT_EPISODES})",
+    )
+    _args.add_seed(p, "seed of the trips, the traffic and SUMO", default=None)
     p.add_argument("--json", default=None, help="also write the metrics to this JSON file")
 
 

@@ -15,15 +15,13 @@ HELP = "train one agent (Algorithm 1) and write a run directory"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from av_clpf.scenarios import DOMAINS
-
-    p.add_argument("--domain", choices=DOMAINS, default=DOMAINS[0])
+    _args.add_domain(p)
     p.add_argument(
         "--scenario", default=None, help="bundled name or file (default: the domain's training one)"
     )
     p.add_argument("--agent", required=True, help="ignorant, reactive, oracle, or a prior such as U(1,4)")
     _args.add_epochs(p)
-    p.add_argument("--seed", type=int, default=0)
+    _args.add_seed(p)
     p.add_argument("--out", required=True, help="run directory to write")
     p.add_argument(
         "--feedback",

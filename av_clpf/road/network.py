@@ -159,10 +159,13 @@ def _check_root(path: Path) -> None:
     except InputError:
         raise
     except ET.ParseError as exc:
-        raise InputError(f"{path}: not XML or malformed XML ({exc})") from None
+        raise InputError(
+            f"{path}: not a SUMO network (expected a .net.xml or .net.xml.gz with root <net>; "
+            f"this is not XML or malformed XML: {exc})"
+        ) from None
     except (OSError, EOFError, zlib.error) as exc:
-        raise InputError(f"{path}: cannot read ({exc})") from None
-    raise InputError(f"{path}: empty file, not a SUMO network")
+        raise InputError(f"{path}: cannot read it as a SUMO network ({exc})") from None
+    raise InputError(f"{path}: empty file, not a SUMO network (expected a .net.xml with root <net>)")
 
 
 def _read_sumo(path: Path):

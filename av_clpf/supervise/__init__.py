@@ -1,5 +1,6 @@
 """``av-clpf supervise``: a person supervises the agent in a window (Algorithm 1 with a person).
 
+- :mod:`~av_clpf.supervise.config`: a session's budget and the window's pace (no pygame);
 - :mod:`~av_clpf.supervise.window`: the pygame window (keys, pace, pause, the training screen);
 - :mod:`~av_clpf.supervise.grid_view`, :mod:`~av_clpf.supervise.road_view`: a state of each
   domain drawn for the window (the grid renderer; the highway-env scene on the SUMO geometry);

@@ -49,10 +49,6 @@ from av_clpf.supervise.window import Quit, SupervisionWindow, WindowConfig
 
 SETTINGS_NAME = "supervise.json"
 """The session's settings in RUN_DIR; a rerun must match them (it may add epochs)."""
-DEFAULT_EPOCHS = 5
-"""Epochs of a session by default (a person's budget, not the paper's 10-20)."""
-DEFAULT_EPISODES = 10
-"""Supervised episodes per epoch by default (the paper's simulated human: 100)."""
 
 
 @dataclass(frozen=True)
@@ -312,4 +308,4 @@ def supervise(
     return {"status": "complete", "epochs": study.epochs, "decisions": done.records}
 
 
-__all__ = ["DEFAULT_EPISODES", "DEFAULT_EPOCHS", "PersonSource", "Study", "supervise"]
+__all__ = ["PersonSource", "Study", "supervise"]

@@ -32,45 +32,13 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
+from av_clpf.supervise.config import WindowConfig  # noqa: E402
+
 T = TypeVar("T")
 TITLE = "av-clpf supervise"
 """Window title prefix."""
 MIN_WIDTH = 640
 """The window is at least this wide, so the status bar fits; narrower views are centred [px]."""
-
-
-@dataclass(frozen=True)
-class WindowConfig:
-    """Pace and look of the supervision window."""
-
-    step_seconds: float = 1.5
-    """How long each decision is shown before the agent acts [s]. A person's choice reaction
-    time is about 0.4-0.6 s; reading the state and the action takes longer, so 1.5 s leaves
-    time to judge. The - and + keys scale it."""
-    pace_factor: float = 1.5
-    """The slow-down key multiplies the step time by this, the speed-up key divides by it."""
-    min_step_seconds: float = 0.1
-    """Fastest pace [s per decision]."""
-    max_step_seconds: float = 20.0
-    """Slowest pace [s per decision]."""
-    transition_share: float = 0.3
-    """The animation of a step lasts this share of the step time [fraction]."""
-    episode_seconds: float = 1.0
-    """The summary between episodes stays this long [s]."""
-    epoch_seconds: float = 2.5
-    """The summary after training stays this long before the next epoch [s]."""
-    fps: float = 30.0
-    """Redraw and key-polling rate [Hz]."""
-    status_px: int = 46
-    """Height of the status bar under the view [px]."""
-    font_size: int = 22
-    """Status and screen text size [pt]."""
-
-    def __post_init__(self) -> None:
-        if not 0 < self.min_step_seconds <= self.step_seconds <= self.max_step_seconds:
-            raise ValueError("need 0 < min_step_seconds <= step_seconds <= max_step_seconds")
-        if self.pace_factor <= 1 or self.fps <= 0 or not 0 <= self.transition_share <= 1:
-            raise ValueError("pace_factor > 1, fps > 0 and transition_share in [0, 1]")
 
 
 class Quit(Exception):
