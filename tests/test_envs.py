@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -14,6 +15,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import av_clpf.envs
+from av_clpf.envs.masking import InvalidActionWarning, default_action
+from av_clpf.envs.observations import OBSERVATIONS
 from gridworld import BoxPushingConfig
 from gridworld.rendering import FRAME_MULTIPLE, GridRenderer, RenderConfig
 
@@ -36,15 +39,94 @@ def gymnasium_warnings(record: list[warnings.WarningMessage]) -> list[str]:
     return [str(w.message) for w in record if "gymnasium" in w.filename]
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-@pytest.mark.parametrize("render_mode", [None, "rgb_array"])
-def test_check_env(env_id, render_mode):
-    env = gym.make(env_id, render_mode=render_mode)
+@pytest.mark.parametrize(
+    "env_id, render_mode, observation",
+    [(i, None, o) for i in ENV_IDS for o in OBSERVATIONS] + [(i, "rgb_array", "index") for i in ENV_IDS],
+)
+def test_check_env(env_id, render_mode, observation):
+    env = gym.make(env_id, render_mode=render_mode, observation=observation)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=render_mode is None)
     env.close()
     assert gymnasium_warnings(record) == []
+
+
+def test_registered_time_limits_are_the_default_scenarios_episode_caps():
+    from av_clpf.road import load_environment
+
+    assert av_clpf.envs.MAX_EPISODE_STEPS[BOX] == BoxPushingConfig().max_steps
+    assert av_clpf.envs.MAX_EPISODE_STEPS[SUMO] == load_environment("train").max_steps
+    for env_id in ENV_IDS:
+        assert gym.spec(env_id).max_episode_steps == av_clpf.envs.MAX_EPISODE_STEPS[env_id]
+    env = gym.make(BOX, config=BoxPushingConfig(slip=0.0), max_episode_steps=3)
+    env.reset(seed=0, options={"state": state_of(env, (1, 1), (8, 8))})
+    ends = [env.step(4)[3] for _ in range(3)]  # south, three times: the TimeLimit truncates
+    assert ends == [False, False, True]
+
+
+def invalid_setup(env_id: str):
+    """A fresh env reset at seed 0 in a state with an invalid action (box-pushing: every action
+    but SE masked, so N ... S are invalid), and that action."""
+    env = gym.make(env_id, **({"config": BoxPushingConfig(slip=0.0)} if env_id == BOX else {}))
+    if env_id == BOX:
+        inner = env.unwrapped
+        mask = np.zeros_like(inner.env.mdp.action_mask)
+        mask[:, 3] = True
+        inner.env = dataclasses.replace(inner.env, mdp=inner.env.mdp.with_action_mask(mask))
+    obs, info = env.reset(seed=0)
+    mask = env.unwrapped.action_masks()
+    assert mask.dtype == bool and np.array_equal(mask, info["action_mask"].astype(bool))
+    assert not mask.all(), "no invalid action in the start state"
+    return env, int(np.flatnonzero(~mask)[0])
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_an_invalid_action_runs_the_states_default_action_and_warns_once(env_id):
+    env, bad = invalid_setup(env_id)
+    default = default_action(env.unwrapped.action_masks(), env.unwrapped.action_preference)
+    assert default >= 0 and default != bad
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        got = env.step(bad)
+        nxt = env.unwrapped.action_masks()
+        bad_again = int(np.flatnonzero(~nxt)[0]) if not nxt.all() else None
+        if bad_again is not None and not (got[2] or got[3]):
+            assert env.step(bad_again)[4]["invalid_action"]
+    ours = [w for w in record if issubclass(w.category, InvalidActionWarning)]
+    assert len(ours) == 1 and f"action {bad} is invalid" in str(ours[0].message)
+    info = got[4]
+    assert info["invalid_action"] and info["action_taken"] == default
+    twin, _ = invalid_setup(env_id)  # the same seed, the default action chosen directly
+    want = twin.step(default)
+    assert not want[4]["invalid_action"] and want[4]["action_taken"] == default
+    assert data_equivalence(got[:4], want[:4])
+    with pytest.raises(ValueError):
+        env.step(env.action_space.n)  # outside the action space: an error, not the rule
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_tuple_and_dict_observations_are_the_papers_state(env_id):
+    envs = {o: gym.make(env_id, observation=o) for o in OBSERVATIONS}
+    steps = {o: [e.reset(seed=4)] for o, e in envs.items()}
+    for _ in range(3):
+        for o, e in envs.items():
+            steps[o].append(e.step(int(np.flatnonzero(e.unwrapped.action_masks())[0]))[::4])
+    names = envs["tuple"].unwrapped.state_tuple.names
+    for (index, info), (tup, _), (named, _) in zip(
+        steps["index"], steps["tuple"], steps["dict"], strict=True
+    ):
+        assert isinstance(index, int) and tup.dtype == np.int64
+        assert envs["tuple"].observation_space.contains(tup) and envs["dict"].observation_space.contains(
+            named
+        )
+        assert [named[n] for n in names] == tup.tolist()
+        if env_id == BOX:
+            assert tup.tolist() == [*info["robot"], *info["goal"], int(info["on_rug"])]
+        else:
+            assert tup.tolist() == [info["paper_state"][n] for n in names] and info["state"] == index
+    with pytest.raises(ValueError, match="observation must be one of"):
+        gym.make(env_id, observation="pixels")
 
 
 def rollout(env_id: str, seed: int, steps: int, render_every: int) -> list:
@@ -122,6 +204,25 @@ def test_box_pushing_steps_follow_the_mdp():
         env.step(8)
     with pytest.raises(ValueError):
         env.reset(options={"state": obs})  # terminal states are no start
+
+
+def test_maskable_ppo_example_trains_through_action_masks(monkeypatch):
+    """The docs' MaskablePPO example, a few hundred steps (the 90 % run is in docs/examples)."""
+    import importlib.util
+
+    from av_clpf.envs.box_pushing import BoxPushingEnv
+
+    spec = importlib.util.spec_from_file_location(
+        "maskable_ppo", REPO / "docs" / "examples" / "maskable_ppo.py"
+    )
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    calls = []
+    real = BoxPushingEnv.action_masks
+    monkeypatch.setattr(BoxPushingEnv, "action_masks", lambda self: calls.append(1) or real(self))
+    result = example.main(["--steps", "256", "--n-steps", "128", "--episodes", "3"])
+    assert result["timesteps"] == 256 and 0.0 <= result["success"] <= 1.0
+    assert len(calls) >= 256  # MaskablePPO asked for the mask at every training step
 
 
 def test_renderer_draws_cells_where_the_geometry_says():
