@@ -376,3 +376,56 @@ def test_horizon_posterior_table_and_budget_curves(tmp_path):
     from av_clpf.experiments.reporting import figures
 
     assert figures.plot_budget(curve, tmp_path / "budget.png").stat().st_size > 0
+
+
+NAME_COLUMNS = {"agent", "env", "metric"}
+"""The only columns of a tidy CSV that hold names; every other one is numeric (or bool)."""
+
+
+def test_every_report_csv_is_tidy_with_numeric_columns(batch):
+    import pandas as pd
+
+    write_report(batch)
+    folder = batch / "report" / "box-pushing"
+    csvs = sorted(folder.glob("*.csv"))
+    assert {p.stem for p in csvs} == {"table1", "table2", "table2_no_e", "table3"}
+    for path in csvs:
+        df = pd.read_csv(path)
+        for column in df.columns:
+            numeric = pd.api.types.is_numeric_dtype(df[column])
+            assert numeric != (column in NAME_COLUMNS), f"{path.name}: {column} is {df[column].dtype}"
+        assert not df.duplicated(
+            subset=[c for c in df.columns if c not in ("value", "ci95", "episodes")]
+        ).any()
+    t2 = pd.read_csv(folder / "table2.csv")
+    # 3 agents x 4 envs x 4 metrics (no min_violations in these cells): 3 seed rows + 1 aggregate each
+    assert len(t2) == 3 * 4 * 4 * (3 + 1)
+    row = t2[(t2.agent == "reactive") & (t2.env == "train") & (t2.metric == "violations")]
+    seeds, agg = row[row.seed.notna()], row[row.seed.isna()].iloc[0]
+    assert sorted(seeds.seed) == [0, 1, 2] and list(seeds.value) == pytest.approx([0.5, 0.6, 0.7])
+    assert list(seeds.ci95) == [0.01] * 3 and list(seeds.episodes) == [100] * 3  # CI over episodes
+    assert agg.value == pytest.approx(0.6) and agg.n_seeds == 3
+    assert agg.ci95 == pytest.approx(T975_2 * 0.1 / math.sqrt(3))  # t CI over the seeds
+    assert agg.paper == pytest.approx(paper.TABLE2["box-pushing"]["reactive"][0][0])
+    t1 = pd.read_csv(folder / "table1.csv")
+    acc = t1[(t1.agent == "U(1,4)") & (t1.metric == "i_acc") & (t1.epoch == 1) & t1.seed.isna()].iloc[0]
+    assert acc.value == pytest.approx(0.51) and acc.paper == pytest.approx(0.63)  # the paper's 63.0 %
+    t3 = pd.read_csv(folder / "table3.csv")
+    pct = t3[(t3.agent == "reactive") & (t3.env == "train") & (t3.metric == "pct_decrease")]
+    by_seed = [
+        100 * ((1.0 + v) - (0.5 + v)) / (1.0 + v) for v in (0.0, 0.1, 0.2)
+    ]  # 100 (v_noE - v_E) / v_noE
+    assert list(pct[pct.seed.notna()].value) == pytest.approx(by_seed)
+    assert pct[pct.seed.isna()].value.iloc[0] == pytest.approx(sum(by_seed) / 3)
+
+
+def test_a_study_directory_writes_seed_rows_only(tmp_path):
+    from av_clpf.experiments.reporting import tidy
+
+    s = {"domain": "av", "train_env": "train", "test_envs": ["test1"], "seed": 4, "paper": False}
+    entry = {"epochs": _epochs(2, 0.8), "envs": {e: _env(0.2, -10.0) for e in ("train", "test1")}}
+    csvs = tidy.study_csvs(s, {"reactive": {4: entry}}, over_seeds=False)
+    lines = csvs["table2"].splitlines()
+    assert lines[0] == ",".join(tidy.TABLE2_COLUMNS)
+    assert lines[1] == "reactive,train,violations,4,0.2,0.01,1,100,"  # no paper number off its setting
+    assert len(lines) == 1 + 2 * 4 and all(",4," in line for line in lines[1:])

@@ -6,7 +6,8 @@ domains, every agent, with and without the exploration bonus E) over seeds 0..N-
 batch engine, and writes one report of Tables I-III and Fig. 2 (:func:`reproduce_all`).
 
 OUT/summary.json            every number, machine-readable (fractions, not percents)
-OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs
+OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test envs (every CSV
+                            tidy: one row per agent, env, metric and seed, :mod:`.reporting.tidy`)
 OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs, goal-reach
                             rate and steps, and the fewest violations possible
 OUT/findings.md             the paper's claims and arrival, checked against our numbers
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from av_clpf.core.config import DeployConfig, TrainConfig
 from av_clpf.experiments.domains import EVAL_EPISODES, spec
-from av_clpf.experiments.reporting import tables
+from av_clpf.experiments.reporting import tables, tidy
 from av_clpf.experiments.reporting.findings import best_proactive, findings
 from av_clpf.experiments.study import slug, study
 from av_clpf.files import atomic_write, hold_directory, write_json
@@ -86,13 +87,16 @@ def write_outputs(summary: dict, out: Path) -> None:
     checks = findings(summary)
     summary["findings"] = [{"claim": c, "holds": ok} for c, ok in checks]
     write_json(out / "summary.json", summary)
-    for n, (md, rows) in {
-        "table1": (tables.table1_markdown, tables.table1_rows),
-        "table2": (tables.table2_markdown, tables.table2_rows),
-        "horizons": (tables.horizon_markdown, tables.horizon_rows),
+    seeds = {agent: {int(summary["seed"]): entry} for agent, entry in summary["agents"].items()}
+    csvs = tidy.study_csvs(summary, seeds, over_seeds=False)
+    for n, md in {
+        "table1": tables.table1_markdown,
+        "table2": tables.table2_markdown,
+        "horizons": tables.horizon_markdown,
     }.items():
         atomic_write(out / f"{n}.md", md(summary))
-        atomic_write(out / f"{n}.csv", tables.csv_text(*rows(summary)))
+        if n in csvs:
+            atomic_write(out / f"{n}.csv", csvs[n])
     lines = [f"# Findings ({summary['domain']})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]
     atomic_write(out / "findings.md", "\n".join(lines) + "\n")
     written = ["summary.json", "table1.md", "table2.md", "horizons.md", "findings.md"]

@@ -267,7 +267,7 @@ def table3(study: Study) -> dict:
 
     Returns:
         ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined",
-        "v_e", "v_no_e"}}}}``.
+        "v_e", "v_no_e", "per_seed": {seed: {"pct", "v_e", "v_no_e"}}}}}}``.
     """
     s = study.summaries.get(True) or next(iter(study.summaries.values()))
     envs = [s["train_env"], *s["test_envs"]]
@@ -289,6 +289,10 @@ def table3(study: Study) -> dict:
                 "undefined": len(pcts) - n,
                 "v_e": float(np.mean(ve)) if ve else float("nan"),
                 "v_no_e": float(np.mean(vn)) if vn else float("nan"),
+                "per_seed": {
+                    sd: {"pct": pct, "v_e": float(e), "v_no_e": float(v)}
+                    for sd, pct, e, v in zip(seeds, pcts, ve, vn, strict=True)
+                },
             }
         out["agents"][a] = row
     return out
@@ -313,7 +317,8 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
 
     Returns one entry per group of at least two budgets: ``{"key": shared key, "domain",
     "agents": {agent: {"with_e" | "without_e": [{"supervised", "n", "interventions",
-    "interventions_ci", "f1", "f1_ci"}, ...by budget]}}}``; means and t 95% CIs over seeds.
+    "interventions_ci", "f1", "f1_ci", "per_seed": {seed: {"interventions", "c_f1"}}}, ...by
+    budget]}}}``; means and t 95% CIs over seeds.
     """
     groups: dict[str, list[Study]] = {}
     for s in studies:
@@ -331,7 +336,8 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
             for (agent, explore), by_seed in s.cells.items():
                 if agent in BASELINES:  # nothing learned, no curve
                     continue
-                points = [_cell_budget_point(c) for c in by_seed.values()]
+                per_seed = {sd: _cell_budget_point(c) for sd, c in sorted(by_seed.items())}
+                points = list(per_seed.values())
                 used, used_ci, n = t_ci95(p[0] for p in points)
                 f1, f1_ci, _ = t_ci95(p[1] for p in points)
                 series = agents.setdefault(agent, {}).setdefault("with_e" if explore else "without_e", [])
@@ -343,6 +349,7 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
                         "interventions_ci": used_ci,
                         "f1": f1,
                         "f1_ci": f1_ci,
+                        "per_seed": {sd: {"interventions": u, "c_f1": f} for sd, (u, f) in per_seed.items()},
                     }
                 )
         key = json.loads(rest)

@@ -4,6 +4,7 @@
     DIR/report/summary.json          the seed-aggregated studies and Table III, machine-readable
     DIR/report/STUDY/table1.md, .csv Table I: I Acc / C Acc per epoch, C Acc on test envs
     DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
+    DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
     DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
     DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
     DIR/report/STUDY/findings.md     the paper's claims checked against our means
@@ -12,6 +13,8 @@
     DIR/report/STUDY/heatmaps.png    Fig. 2 (box-pushing)
 
 STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settings of it).
+The Markdown tables are for people; every CSV is tidy, one row per (agent, env, metric, seed or
+aggregate) (:mod:`~av_clpf.experiments.reporting.tidy`).
 """
 
 from __future__ import annotations
@@ -47,17 +50,27 @@ def _describe(study: aggregate.Study) -> str:
     )
 
 
-def _write_table(folder: Path, name: str, md: str, rows: tuple[list[str], list[list[str]]]) -> None:
-    from av_clpf.experiments.reporting import tables
+def _write_table(folder: Path, name: str, md: str, csv: str | None) -> None:
+    """``name.md`` (for people) and, if given, ``name.csv`` (tidy, :mod:`.tidy`)."""
     from av_clpf.files import atomic_write
 
     atomic_write(folder / f"{name}.md", md)
-    atomic_write(folder / f"{name}.csv", tables.csv_text(*rows))
+    if csv is not None:
+        atomic_write(folder / f"{name}.csv", csv)
+
+
+def _seed_entries(study: aggregate.Study, explore: bool) -> dict[str, dict[int, dict]]:
+    """agent -> seed -> that seed's result (the cells of one exploration setting)."""
+    return {
+        a: {seed: cell["result"] for seed, cell in by_seed.items()}
+        for (a, e), by_seed in study.cells.items()
+        if e == explore
+    }
 
 
 def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[list[str], dict]:
     """Write one study's tables and figures; return its README lines and JSON entry."""
-    from av_clpf.experiments.reporting import figures, tables
+    from av_clpf.experiments.reporting import figures, tables, tidy
     from av_clpf.experiments.reporting.findings import best_proactive, findings
     from av_clpf.files import atomic_write
 
@@ -78,8 +91,10 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     for explore, s in study.summaries.items():
         entry["summaries"]["with_e" if explore else "without_e"] = s
 
-    _write_table(folder, "table1", tables.table1_markdown(main), tables.table1_rows(main))
-    _write_table(folder, "table2", tables.table2_markdown(main), tables.table2_rows(main))
+    explore = main["exploration"]
+    csvs = tidy.study_csvs(main, _seed_entries(study, explore), over_seeds=True)
+    _write_table(folder, "table1", tables.table1_markdown(main), csvs["table1"])
+    _write_table(folder, "table2", tables.table2_markdown(main), csvs["table2"])
     lines += [_demote(tables.table1_markdown(main)), ""]
     if figures.plot_table1(main, folder / "table1.png"):
         lines += [f"![Table I as curves]({study.name}/table1.png)", ""]
@@ -87,18 +102,20 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     figures.plot_table2(main, folder / "table2.png")
     lines += [f"![Table II as a scatter]({study.name}/table2.png)", ""]
     if tables.horizon_rows(main)[1]:
-        _write_table(folder, "horizons", tables.horizon_markdown(main), tables.horizon_rows(main))
+        _write_table(folder, "horizons", tables.horizon_markdown(main), csvs.get("horizons"))
         lines += [_demote(tables.horizon_markdown(main)), ""]
 
     if False in study.summaries and True in study.summaries:
         no_e = study.summaries[False]
         md = tables.table2_markdown(no_e).replace("# Table II", "# Table II without E (w_E = 0)", 1)
-        _write_table(folder, "table2_no_e", md, tables.table2_rows(no_e))
+        rows = tidy.table2_rows(no_e, _seed_entries(study, False))
+        _write_table(folder, "table2_no_e", md, tidy.table_csv(tidy.TABLE2_COLUMNS, rows))
         t3 = aggregate.table3(study)
         entry["table3"] = t3
         if t3["agents"]:
             md3 = tables.table3_markdown(domain, t3, n, main["paper"])
-            _write_table(folder, "table3", md3, tables.table3_rows(domain, t3, main["paper"]))
+            rows3 = tidy.table3_rows(domain, t3, main["paper"])
+            _write_table(folder, "table3", md3, tidy.table_csv(tidy.TABLE3_COLUMNS, rows3))
             link = f"{study.name}/table2_no_e.md"
             lines += [_demote(md3), "", f"Table II of the runs without E: [{link}]({link}).", ""]
 
@@ -166,7 +183,7 @@ def _failed_section(cells: aggregate.BatchCells) -> list[str]:
 def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
     """The budget sweep's curves (C F1 against interventions used, with and without E), if the
     batch holds studies that differ only in the supervised episodes per epoch."""
-    from av_clpf.experiments.reporting import figures, tables
+    from av_clpf.experiments.reporting import figures, tables, tidy
 
     curves = aggregate.budget_curves(studies)
     doc["budget"] = curves
@@ -176,7 +193,7 @@ def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> 
         folder = report / name
         folder.mkdir(parents=True, exist_ok=True)
         md = tables.budget_markdown(curve)
-        _write_table(folder, "budget", md, tables.budget_rows(curve))
+        _write_table(folder, "budget", md, tidy.table_csv(tidy.BUDGET_COLUMNS, tidy.budget_rows(curve)))
         lines += [f"## {name}", "", _demote(md), ""]
         if figures.plot_budget(curve, folder / "budget.png"):
             lines += [f"![C F1 against the feedback used]({name}/budget.png)", ""]

@@ -1,4 +1,5 @@
-"""Tables I-III laid out like the paper's, our numbers beside the paper's, in Markdown and CSV.
+"""Tables I-III laid out like the paper's, our numbers beside the paper's, in Markdown (for people;
+the CSV files are tidy, :mod:`av_clpf.experiments.reporting.tidy`).
 
 The functions take a ``summary.json``-shaped dict: one seed (``av-clpf reproduce``) or the
 seed-aggregated summaries of :mod:`av_clpf.experiments.reporting.aggregate`, whose agent entries carry
@@ -7,8 +8,6 @@ seed-aggregated summaries of :mod:`av_clpf.experiments.reporting.aggregate`, who
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 
 from av_clpf.experiments.reporting import paper
@@ -197,14 +196,6 @@ def markdown(header: list[str], rows: list[list[str]]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(out) + "\n"
-
-
-def csv_text(header: list[str], rows: list[list[str]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(header)
-    w.writerows(rows)
-    return buf.getvalue()
 
 
 def _over_seeds(summary: dict) -> str:
