@@ -225,7 +225,7 @@ def test_too_narrow_lanes_are_an_input_error(tmp_path):
     assert "drawable" in str(exc.value) and "\n" not in str(exc.value)
 
 
-def test_render_smoke_ego_centred():
+def test_render_smoke_frames_the_ego_at_a_visible_size_with_a_legend():
     from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
     from av_clpf.core.deployment import deployment_policy
     from av_clpf.experiments.domains import load_environment
@@ -242,10 +242,33 @@ def test_render_smoke_ego_centred():
         if len(frames) >= 8:
             break
     assert len(frames) == 8
+    from av_clpf.worlds.graphics import CameraConfig
+
+    car = 5.0 * 2.0 * CameraConfig().min_scaling ** 2  # a 5 m x 2 m car at the widest zoom [px]
     for f in frames:
         assert f.shape == (240, 320, 3) and f.dtype == np.uint8 and f.std() > 5
-        centre = f[120 - 6 : 120 + 6, 160 - 6 : 160 + 6].reshape(-1, 3).astype(int)
-        assert (np.abs(centre - np.array(EGO_COLOR)).sum(axis=1) < 60).any()
+        ego = (np.abs(f.astype(int) - np.array(EGO_COLOR)).sum(axis=2) < 60).sum()
+        assert ego >= 0.6 * car  # in view, at least ~30 x 12 px (outline and lights in other colours)
+        assert f[-20:].mean() < f[100:140].mean()  # the legend's dark panel along the bottom
+
+
+def test_camera_frames_the_ego_and_the_point_ahead():
+    from av_clpf.worlds.graphics import Camera, CameraConfig
+
+    cfg = CameraConfig(lookahead=40.0, beyond=12.0, behind=5.0, margin=6.0, min_scaling=6.0, max_scaling=10.0)
+    cam = Camera(cfg)
+    ego = np.array([100.0, 50.0])
+    # 20 m ahead (down the screen): from 5 m behind to 32 m ahead, 6 m margins -> 49 m in 400 px
+    centre, scaling = cam.target(ego, ego + [0.0, 20.0], (600.0, 400.0))
+    assert centre == pytest.approx([100.0, 63.5]) and scaling == pytest.approx(400 / 49)
+    far, far_scaling = cam.target(ego, ego + [0.0, 100.0], (600.0, 400.0))  # beyond the lookahead
+    assert far == pytest.approx([100.0, 73.5]) and far_scaling == 6.0  # 400 / 69 clipped up to 6
+    assert cam.target(ego, ego, (600.0, 400.0)) == (pytest.approx(ego), 10.0)  # at the point: closest
+    first = cam.view(ego, ego + [0.0, 20.0], (600.0, 400.0))
+    second = cam.view(ego + [0.0, 10.0], ego + [0.0, 20.0], (600.0, 400.0))  # eased, not jumped
+    target = cam.target(ego + [0.0, 10.0], ego + [0.0, 20.0], (600.0, 400.0))
+    assert second[0] == pytest.approx(first[0] + cfg.easing * (target[0] - first[0]))
+    assert cam.view(ego + [500.0, 0.0], None, (600.0, 400.0))[0] == pytest.approx(ego + [500.0, 0.0])  # jump
 
 
 def test_highway_rollouts_keys():

@@ -332,3 +332,24 @@ def test_rerun_with_other_settings_is_refused(tmp_path):
         text=True,
     )
     assert r.returncode == 2 and "needs a learning agent" in r.stderr
+
+
+def _pixels(frame: np.ndarray, colour: tuple[int, int, int]) -> int:
+    return int((np.abs(frame.astype(int) - np.array(colour)).sum(axis=2) < 40).sum())
+
+
+def test_road_view_draws_the_ego_at_a_visible_size_and_an_obstruction_when_o_is_1(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from av_clpf.supervise.road_view import CAMERA, EGO_COLOUR, OBSTACLE_COLOUR, RoadView
+
+    env = load_environment("av", "train")
+    view = RoadView(env)
+    layout = env.meta.layout
+    goal, e, _, pr, _, _ = (int(v[0]) for v in layout.decode(env.sample_starts(np.random.default_rng(1), 1)))
+    near = layout.num_positions - 2  # inside the near zone, where o can be 1
+    frames = {o: view.frame(int(layout.encode(goal, e, o, pr, 1, near)), None) for o in (0, 1)}
+    car = 5.0 * 2.0 * CAMERA.min_scaling**2  # a 5 m x 2 m car at the widest zoom [px]
+    for frame in frames.values():
+        assert _pixels(frame, EGO_COLOUR) >= 0.8 * car  # the ego: at least ~30 x 12 px
+    assert _pixels(frames[1], OBSTACLE_COLOUR) >= 0.8 * car  # o = 1: a car stands in the junction
+    assert _pixels(frames[0], OBSTACLE_COLOUR) == 0  # o = 0: none

@@ -2,10 +2,12 @@
 
 The episode is the tabular MDP's (Section VI-A-2), stepped exactly as the simulated human's
 episodes are, so a person's feedback and the simulated human's mean the same thing. This view
-draws each MDP state in the world of ``av-clpf render`` (:mod:`av_clpf.worlds.graphics`): the ego
-on its SUMO lane at the position bin's centre (at the stop line in the stop-line bin), the
-speed level, a vehicle standing in the junction on a crossing (``foes``) link when the state's
-o = 1, and the stop bar in the colour that the state's pr implies at a traffic light. A step is
+draws each MDP state in the world of ``av-clpf render`` (:mod:`av_clpf.worlds.graphics`), framed
+on the ego and the stop line ahead of it (:data:`CAMERA`), so that the car is drawn at 6-10 px/m:
+the ego on its SUMO lane at the position bin's centre (at the stop line in the stop-line bin),
+the speed level, a vehicle standing in the junction when the state's o = 1 (on a link that
+crosses the ego's movements, SUMO ``foes``, or else on any other link of that junction), and the
+stop bar in the colour that the state's pr implies at a traffic light. A step is
 animated along the lanes, through the junction when the approach changes; an intervention
 shows the car braking to where the domain's ``Environment.intervene`` hands control back.
 There is no other traffic: in the MDP nothing but o stands for it.
@@ -18,7 +20,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from av_clpf.core.domain import Environment
 from av_clpf.road.mdp import ACTION_NAMES
-from av_clpf.worlds.graphics import SceneRenderer
+from av_clpf.worlds.graphics import CameraConfig, SceneRenderer
 from av_clpf.worlds.highway import SumoRoad, start_node
 
 EGO_COLOUR = (50, 200, 0)
@@ -31,9 +33,10 @@ LINE_OFFSET = 0.2
 """The ego's front waits this far before the stop line in the stop-line bin [m]."""
 FRAMES_PER_STEP = 6
 """Frames of one step's animation [frames]."""
-SCALING = 3.0
-"""Zoom [px/m]: at 3 px/m a 680 px tall view shows 110 m ahead of the ego, so the junction is in
-view before the near zone is reached (``render``'s 4 px/m shows 75 m)."""
+CAMERA = CameraConfig(lookahead=60.0)
+"""The view reaches 60 m ahead toward the stop line, more than ``render``'s 40 m, so that the
+junction (and an obstruction in it) is in view before the near zone is reached (the last 3 bins,
+about 40 m on the bundled networks); zoom 6-10 px/m (a car 30-50 px long)."""
 SIZE = (720, 680)
 """Frame size (width, height) [px]."""
 
@@ -47,8 +50,6 @@ class RoadView:
     """
 
     def __init__(self, env: Environment, size: tuple[int, int] = SIZE) -> None:
-        from dataclasses import replace
-
         from av_clpf.worlds.sumo_intersection import SumoIntersectionEnv
 
         self.env = env
@@ -56,7 +57,8 @@ class RoadView:
         self.g = self.hw.grounding
         self.net = self.hw.network
         self.graph = self.g.graph
-        self.renderer = SceneRenderer(self.net, replace(self.hw.cfg.highway, scaling=SCALING), size)
+        self.renderer = SceneRenderer(self.net, self.hw.cfg.highway, size, CAMERA)
+        self._ahead: np.ndarray | None = None
         self.road = SumoRoad(self.net, np_random=np.random.default_rng(0))
         self.ego = Vehicle(self.road, np.zeros(2), 0.0, 0.0)
         self.ego.color = EGO_COLOUR
@@ -135,12 +137,27 @@ class RoadView:
         lane = self.net.get_lane(segs[-1][0])
         return lane.position(lane.length, 0.0), float(lane.heading_at(lane.length))
 
+    def _stop_line_ahead(self, segs: list, p: float) -> np.ndarray:
+        """The end of the first edge lane (a stop line) that ends at or after path coordinate ``p``."""
+        end = 0.0
+        last = None
+        for key, length, d0 in segs:
+            end += length
+            if d0 is None:
+                continue
+            last = key
+            if end >= p:
+                break
+        lane = self.net.get_lane(last if last is not None else segs[-1][0])
+        return np.asarray(lane.position(lane.length, 0.0), np.float64)
+
     def _state(self, state: int) -> dict[str, int]:
         return {k: int(v[0]) for k, v in self._decode(np.array([state])).items()}
 
     # -- scene -----------------------------------------------------------------------------------
     def _place(self, ps: dict[str, int], segs: list, p: float, speed: float, braking: bool) -> None:
         self.ego.position, self.ego.heading = self._pose(segs, p)
+        self._ahead = self._stop_line_ahead(segs, p)
         self.ego.speed = speed
         self.ego.color = BRAKING_COLOUR if braking else EGO_COLOUR
         vehicles = [self.ego]
@@ -153,13 +170,15 @@ class RoadView:
         self.road.time = self._signal_time(ps["approach"], bool(ps["pr"]))
 
     def _obstacle_pose(self, approach: int) -> tuple[np.ndarray, float] | None:
-        """Middle of a connection of the junction ahead that crosses the ego's movements."""
+        """Middle of a connection of the junction ahead that crosses the ego's movements (else of
+        any connection of that junction that does not start on the ego's approach)."""
         foes = self.hw.world.foe_links(approach)
         junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
-        cands = sorted(
-            (c for c in self.net.connections.values() if c.junction == junction and c.link_index in foes),
-            key=lambda c: c.link_index,
+        own = {k[:2] for e in self.graph.approach_edges[approach] for k in self.net.edge_lanes.get(e, ())}
+        links = sorted(
+            (c for c in self.net.connections.values() if c.junction == junction), key=lambda c: c.link_index
         )
+        cands = [c for c in links if c.link_index in foes] or [c for c in links if c.from_lane[:2] not in own]
         if not cands:
             return None
         lane = self.net.get_lane(cands[0].lane)
@@ -210,7 +229,8 @@ class RoadView:
         return lines
 
     def _render(self, lines: list[str]) -> np.ndarray:
-        return self.renderer.render(self.road, self.ego, {"lines": lines, "intervene": False})
+        overlay = {"lines": lines, "intervene": False, "legend": False}  # the lines say it in words
+        return self.renderer.render(self.road, self.ego, overlay, ahead=self._ahead)
 
     def frame(self, state: int, action: int | None, note: str = "", alert: bool = False) -> np.ndarray:
         """The state with the action the agent is about to take."""
