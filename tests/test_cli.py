@@ -152,6 +152,9 @@ def test_run_on_sumo_networks(tmp_path):
     assert s["domain"] == "av" and s["train_env"] == "train" and s["test_envs"] == ["test3"]
     assert set(s["agents"]) == {"ignorant", "tN(4,0.5)"}
     assert s["agents"]["tN(4,0.5)"]["envs"]["test3"]["episodes"] == 100
+    assert s["paper"] is False  # not the paper's test networks: its numbers are not shown
+    assert "([1.04, -14.07])" not in (tmp_path / "run" / "table2.md").read_text()
+    assert not (tmp_path / "run" / ".av-clpf.lock").exists()
 
 
 @pytest.mark.parametrize(

@@ -378,3 +378,13 @@ def test_scenario_toml_errors(tmp_path, wheel_net):
     env = load_environment(good)
     assert env.name == "good" and env.meta.role == "test"
     assert (env.meta.road.obstruction == 0.0).all()
+
+
+def test_a_relative_network_path_is_kept_absolute(monkeypatch):
+    """SUMO's tools (randomTrips for sumo-eval) run in other folders: the file must be absolute."""
+    from av_clpf.road import load_environment
+    from av_clpf.scenarios import scenarios_root
+
+    monkeypatch.chdir(scenarios_root() / "av")
+    env = load_environment("crossing.net.xml.gz")
+    assert env.meta.network_file.is_absolute() and env.meta.network_file.is_file()

@@ -33,6 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from av_clpf.core.config import DeployConfig
     from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.reporting.aggregate import is_paper_setting
     from av_clpf.experiments.reproduce import write_outputs
     from av_clpf.experiments.study import study
     from av_clpf.files import hold_directory
@@ -56,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
             train_config=cfg,
             deploy=DeployConfig(),
             workers=args.workers,
+        )
+        # the paper's numbers sit beside ours only on the paper's networks with the paper's human
+        summary["paper"] = is_paper_setting(
+            {"domain": domain, "train": networks[0], "tests": networks[1:], "human": summary["human"]}
         )
         write_outputs(summary, out)
     return 0

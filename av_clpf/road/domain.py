@@ -298,5 +298,5 @@ def load_environment(
     else:
         net_path = path
     graph = read_network(net_path, base.max_signal_phase)
-    info["network_file"] = net_path
+    info["network_file"] = net_path.resolve()  # absolute: SUMO tools run in other folders
     return environment_from_graph(graph, base, name or scenario_name(path), info)

@@ -35,7 +35,7 @@ class AVMeta:
     feature_names: tuple[str, ...] = ()
     """Names of the columns of phi(s, a) (``AVConfig.features``)."""
     network_file: Path | None = None
-    """The ``.net.xml``/``.net.xml.gz`` file (None for a graph built in memory)."""
+    """The ``.net.xml``/``.net.xml.gz`` file, an absolute path (None for a graph built in memory)."""
     role: str | None = None
     """``train`` or ``test``, from a scenario TOML (None for a bare network file)."""
     description: str = ""

@@ -139,7 +139,7 @@ def study_key(key: dict) -> str:
     return json.dumps(rest, sort_keys=True)
 
 
-def _is_paper_setting(key: dict) -> bool:
+def is_paper_setting(key: dict) -> bool:
     """The paper's numbers apply: bundled train/test scenarios (further test scenarios may follow
     the paper's, as the arrival tests of ``paper.toml`` do) and the paper's human."""
     d = DOMAINS.get(key["domain"])
@@ -239,7 +239,7 @@ def group_studies(cells: Sequence[dict]) -> list[Study]:
                 "human": key.get("human"),
                 "exploration": explore,
                 "seeds": seeds,
-                "paper": _is_paper_setting(key),
+                "paper": is_paper_setting(key),
                 "agents": {a: _agent_entry(list(by[(a, explore)].values())) for a in agents},
             }
         used[domain] = used.get(domain, 0) + 1
