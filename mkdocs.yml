@@ -10,6 +10,9 @@ nav:
   - Learning: learning.md
   - Deployment: deployment.md
   - The AV domain: av.md
+  - Bring your own network: own-network.md
+  - Scenario files: scenarios.md
+  - Gymnasium envs and RL libraries: envs.md
   - Continuous worlds and fidelity: worlds.md
   - Batch runs and reports: batch.md
   - Running a study with people: study.md

@@ -186,3 +186,13 @@ def test_import_av_clpf_registers_the_ids_and_imports_nothing_heavy():
     assert p.returncode == 0, p.stderr
     loaded, state = p.stdout.strip().splitlines()
     assert loaded == "[]" and int(state) >= 0
+
+
+def test_the_docs_index_links_every_page_of_the_nav():
+    lines = (ROOT / "mkdocs.yml").read_text().split("\nnav:\n", 1)[1].splitlines()
+    nav = lines[: next(i for i, x in enumerate(lines) if not x.startswith("  "))]
+    pages = [line.rsplit(":", 1)[1].strip() for line in nav]
+    assert "index.md" in pages and len(pages) > 5
+    index = (ROOT / "docs" / "index.md").read_text()
+    missing = [p for p in pages if p != "index.md" and f"]({p})" not in index]
+    assert not missing, f"docs/index.md does not link {missing}"
