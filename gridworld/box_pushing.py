@@ -9,16 +9,9 @@ rug". There is one state per (robot free cell, goal free cell) pair, indexed
 ``s = goal_index * F + robot_index`` over the F free cells in row-major order.
 
 ## Actions
-| Index | Name | Move (dx, dy), y grows downwards |
-|-------|------|----------------------------------|
-| 0 | N  | (0, -1)  |
-| 1 | NE | (1, -1)  |
-| 2 | E  | (1, 0)   |
-| 3 | SE | (1, 1)   |
-| 4 | S  | (0, 1)   |
-| 5 | SW | (-1, 1)  |
-| 6 | W  | (-1, 0)  |
-| 7 | NW | (-1, -1) |
+The 8 moves N, NE, E, SE, S, SW, W, NW, clockwise from north (:data:`ACTION_NAMES`, with the
+(dx, dy) of each in :data:`MOVES`, y growing downwards; the table is in the docstring of the
+gym env, :class:`av_clpf.envs.box_pushing.BoxPushingEnv`).
 
 The intended move happens with probability ``1 - slip``; each of the two adjacent
 directions (45 degrees either side) with ``slip / 2``. A move onto a wall or off the

@@ -29,13 +29,23 @@ def per_domain(field: str) -> str:
     return ", ".join(f"{getattr(d, field)} {name}" for name, d in DOMAINS.items())
 
 
-def add_episodes(p: argparse.ArgumentParser, what: str, flag: str = "--episodes") -> None:
+def add_episodes(
+    p: argparse.ArgumentParser, what: str, flag: str = "--episodes", default: int | None = None
+) -> None:
     """An episode count, by default Table II's (:data:`~av_clpf.experiments.domains.EVAL_EPISODES`)."""
-    from av_clpf.experiments.domains import EVAL_EPISODES
+    if default is None:
+        from av_clpf.experiments.domains import EVAL_EPISODES
 
-    p.add_argument(
-        flag, type=nonnegative(int), default=EVAL_EPISODES, help=f"{what} (default {EVAL_EPISODES})"
-    )
+        default = EVAL_EPISODES
+    p.add_argument(flag, type=nonnegative(int), default=default, help=f"{what} (default {default})")
+
+
+def add_run(p: argparse.ArgumentParser, av_only: bool = False) -> None:
+    """``RUN_DIR`` and ``--scenario`` (default: the run's own) of the verbs that deploy a run."""
+    what = "AV run directory" if av_only else "run directory"
+    p.add_argument("run_dir", help=f"{what} (av-clpf train, or runs/<id> of a batch)")
+    kind = "bundled AV name" if av_only else "bundled name"
+    p.add_argument("--scenario", default=None, help=f"{kind} or file (default: the run's own)")
 
 
 def add_seed(

@@ -11,8 +11,7 @@ HELP = "deploy a trained run (lexicographic [-C-hat, R]) and score it"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", help="run directory (av-clpf train, or runs/<id> of a batch)")
-    p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
+    _args.add_run(p)
     _args.add_episodes(p, "evaluation episodes")
     _args.add_seed(p, "evaluation seed", default=None)
     p.add_argument("--json", default=None, help="also write the metrics to this JSON file")

@@ -13,14 +13,8 @@ DEFAULT_EPISODES = 50
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", help="AV run directory (av-clpf train, or runs/<id> of a batch)")
-    p.add_argument("--scenario", default=None, help="AV scenario name or file (default: the run's own)")
-    p.add_argument(
-        "--episodes",
-        type=_args.nonnegative(int),
-        default=DEFAULT_EPISODES,
-        help=f"episodes in highway-env and in SUMO (default {DEFAULT_EPISODES})",
-    )
+    _args.add_run(p, av_only=True)
+    _args.add_episodes(p, "episodes in highway-env and in SUMO", default=DEFAULT_EPISODES)
     _args.add_episodes(p, "episodes in the MDP", "--tabular-episodes")
     _args.add_seed(p, "evaluation seed", default=None)
     p.add_argument("--json", default=None, help="also write every number to this JSON file")

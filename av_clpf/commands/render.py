@@ -24,14 +24,8 @@ frames per decision (``av_clpf.worlds.replay.FRAMES_PER_DECISION``) per 1 s deci
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", help="run directory (av-clpf train, or runs/<id> of a batch)")
-    p.add_argument("--scenario", default=None, help="bundled name or file (default: the run's own)")
-    p.add_argument(
-        "--episodes",
-        type=_args.nonnegative(int),
-        default=DEFAULT_EPISODES,
-        help=f"episodes to play (default {DEFAULT_EPISODES})",
-    )
+    _args.add_run(p)
+    _args.add_episodes(p, "episodes to play", default=DEFAULT_EPISODES)
     _args.add_seed(p, "episode seed", default=None)
     fps = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_FPS.items())
     p.add_argument("--fps", type=float, default=None, help=f"frame rate [Hz] (default {fps})")

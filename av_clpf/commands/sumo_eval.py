@@ -19,14 +19,8 @@ DEFAULT_EPISODES = 100
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", help="AV run directory (av-clpf train, or runs/<id> of a batch)")
-    p.add_argument("--scenario", default=None, help="bundled AV name or file (default: the run's own)")
-    p.add_argument(
-        "--episodes",
-        type=_args.nonnegative(int),
-        default=DEFAULT_EPISODES,
-        help=f"ego trips (default {DEFAULT_EPISODES})",
-    )
+    _args.add_run(p, av_only=True)
+    _args.add_episodes(p, "ego trips", default=DEFAULT_EPISODES)
     _args.add_seed(p, "seed of the trips, the traffic and SUMO", default=None)
     p.add_argument("--json", default=None, help="also write the metrics to this JSON file")
 

@@ -16,7 +16,6 @@ import argparse
 import time
 
 import gymnasium as gym
-import numpy as np
 import torch
 from sb3_contrib import MaskablePPO
 
@@ -53,7 +52,8 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     model.learn(total_timesteps=args.steps)
     seconds = time.perf_counter() - t0
-    success, steps = evaluate(model, gym.make(args.env, observation="tuple"), args.episodes, 10_000 + args.seed)
+    eval_env = gym.make(args.env, observation="tuple")
+    success, steps = evaluate(model, eval_env, args.episodes, 10_000 + args.seed)
     print(
         f"{args.env}: MaskablePPO trained {model.num_timesteps} steps in {seconds:.0f} s; reached the goal "
         f"in {success:.0%} of {args.episodes} evaluation episodes ({steps:.1f} steps per episode)"
