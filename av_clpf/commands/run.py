@@ -28,9 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     _args.add_epochs(p)
     _args.add_episodes(p, "evaluation episodes per network")
-    p.add_argument("--seed", type=int, default=0)
+    _args.add_seed(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="study directory to write (summary, tables, runs/)")
     g = p.add_argument_group("calibration of the MDP's dynamics (av-clpf calibrate)")
     g.add_argument(
         "--calibration",
@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from av_clpf.errors import InputError
     from av_clpf.experiments.calibration import pin_calibrations
     from av_clpf.experiments.domains import load_environment
+    from av_clpf.experiments.reporting.aggregate import is_paper_setting
     from av_clpf.experiments.reproduce import write_outputs
     from av_clpf.experiments.study import env_keys, study
     from av_clpf.files import hold_directory
@@ -100,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
             train_config=cfg,
             deploy=DeployConfig(),
             workers=args.workers,
+        )
+        # the paper's numbers sit beside ours only on the paper's networks with the paper's human
+        summary["paper"] = is_paper_setting(
+            {"domain": domain, "train": networks[0], "tests": networks[1:], "human": summary["human"]}
         )
         write_outputs(summary, out)
     return 0

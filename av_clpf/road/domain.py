@@ -334,6 +334,6 @@ def load_environment(
     chosen = own if calibration == AUTO else calibration
     graph = read_network(net_path, base.max_signal_phase)
     dynamics, found = resolve_calibration(graph, net_path, base, chosen)
-    info["network_file"] = net_path
+    info["network_file"] = net_path.resolve()  # absolute: SUMO tools run in other folders
     info["calibration_file"] = found
     return environment_from_graph(graph, base, name or scenario_name(path), info, dynamics)
