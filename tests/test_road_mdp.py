@@ -286,15 +286,16 @@ def test_never_enters_an_obstructed_junction_or_a_red_light(name):
     assert env.mdp.terminal[cur].mean() > 0.99
 
 
-def test_signals_switch_with_the_plan(train):
+def test_signals_switch_with_the_plan():
+    train = load_environment("train", calibration="none")  # uncalibrated: the plan's run lengths
     g, road = train.meta.graph, train.meta.road
     tl = np.flatnonzero(g.traffic_light)
-    assert (
-        len(tl) and (road.signal_switch[tl] > 0).all() and (road.signal_switch[~g.traffic_light] == 0).all()
-    )
+    switch = road.dynamics.signal
+    assert len(tl) and (switch[tl] > 0).all() and (switch[~g.traffic_light] == 0).all()
     # Long-run green share of the two-state signal = pr on entering the approach.
-    off, on = road.signal_switch[tl, 0], road.signal_switch[tl, 1]
+    off, on = switch[tl, 0], switch[tl, 1]
     assert np.allclose(on / (on + off), g.protection[tl], atol=0.02)
+    assert np.allclose(road.protection[tl], on / (on + off))  # entered at the process's share
     # pr flips on a signalled approach while driving, never elsewhere.
     s_all, a_all = train.all_pairs()
     succ = train.mdp.transitions.successors[s_all, a_all]

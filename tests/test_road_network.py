@@ -377,7 +377,8 @@ def test_scenario_toml_errors(tmp_path, wheel_net):
     good.write_text(f'network = "{wheel_net}"\nrole = "test"\n[config]\nobstruction_scale = 0.0\n')
     env = load_environment(good)
     assert env.name == "good" and env.meta.role == "test"
-    assert (env.meta.road.obstruction == 0.0).all()
+    dyn = env.meta.road.dynamics  # uncalibrated: the scale switches obstructions off
+    assert (dyn.entry == 0.0).all() and (dyn.appear == 0.0).all() and dyn.source == "uncalibrated"
 
 
 def test_a_relative_network_path_is_kept_absolute(monkeypatch):

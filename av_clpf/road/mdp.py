@@ -257,6 +257,14 @@ class _Model:
     dyn: Dynamics
 
     @property
+    def protection(self) -> np.ndarray:
+        """P(pr = 1) on entering an approach, [E]: the link's protection, or at a traffic light
+        the long-run green share of its signal process (``Dynamics.signal``)."""
+        off, on = self.dyn.signal[:, 0], self.dyn.signal[:, 1]
+        share = on / np.maximum(on + off, 1e-12)
+        return np.where(self.graph.traffic_light & (on + off > 0), share, self.graph.protection)
+
+    @property
     def shape(self) -> tuple[int, int, int, int, int]:
         return (self.graph.num_approaches, 2, 2, self.config.num_speeds, self.config.position_bins)
 
@@ -299,7 +307,7 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
         context = np.where(at_line & (s == 0) & (r == 0), STANDING, MOVING)
         inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
         # After a crossing, the entered approach's pr is drawn.
-        p_green = np.where(cross, g.protection[target], p_signal)
+        p_green = np.where(cross, model.protection[target], p_signal)
         e_to = np.where(cross, target, e)
         for ix in range(2):
             x_to = np.where(cross, 0, xs[ix])
@@ -584,7 +592,7 @@ def build_road_mdp(
         starts=tuple(starts),
         top_speed=model.top,
         dynamics=dyn,
-        protection=graph.protection.copy(),
+        protection=model.protection,
         max_steps=_episode_cap(model, goals),
     )
 
