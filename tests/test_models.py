@@ -19,16 +19,20 @@ def test_intervention_loss_is_weighted_bce():
         + 3 * F.binary_cross_entropy_with_logits(logits[0, 1], torch.tensor(0.0))
         + 1 * F.binary_cross_entropy_with_logits(logits[0, 2], torch.tensor(1.0))
     ) / 7
-    torch.testing.assert_close(intervention_loss(logits, n1, n0)[0], expected)
+    log_p1, log_p0 = F.logsigmoid(logits), F.logsigmoid(-logits)
+    torch.testing.assert_close(intervention_loss(log_p1, log_p0, n1, n0)[0], expected)
 
 
 def test_ordering_loss_prefers_more_violations_after_interventions():
     n1 = torch.tensor([[1.0, 0.0]])
     n0 = torch.tensor([[0.0, 1.0]])
-    good = ordering_loss(torch.tensor([[2.0, 0.0]]), n1, n0)
-    bad = ordering_loss(torch.tensor([[0.0, 2.0]]), n1, n0)
+    good = ordering_loss(torch.tensor([[2.0, 0.0]]), n1, n0, "softplus")
+    bad = ordering_loss(torch.tensor([[0.0, 2.0]]), n1, n0, "softplus")
     torch.testing.assert_close(good, F.softplus(torch.tensor([-2.0])))  # -log softmax (eq. 12)
     assert good.item() < np.log(2) < bad.item()
+    # The default hinge: zero once eq. 11 holds, the shortfall otherwise.
+    assert ordering_loss(torch.tensor([[2.0, 0.0]]), n1, n0).item() == 0.0
+    assert ordering_loss(torch.tensor([[0.0, 2.0]]), n1, n0).item() == 2.0
     # No intervened visit: J_1 undefined, no ordering pressure.
     assert ordering_loss(torch.tensor([[1.0, 2.0]]), torch.zeros(1, 2), torch.ones(1, 2)).item() == 0.0
 

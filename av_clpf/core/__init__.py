@@ -2,7 +2,9 @@
 
 A domain hands it an :class:`~av_clpf.core.domain.Environment`; from there, in pipeline order:
 :mod:`~av_clpf.core.mdp` (tabular MDPs, ``[S, A, K]`` successor arrays), :mod:`~av_clpf.core.solvers`
-(VI, MPI, PI, MOMDP, LMDP), :mod:`~av_clpf.core.human` (the simulated human, eqs. 3-5),
+(VI, MPI, PI, MOMDP, LMDP), :mod:`~av_clpf.core.lookahead` (eq. 8's h-step look-ahead: CV^h and
+its occupancy weights, the one home of both), :mod:`~av_clpf.core.episodes` (the one vectorised
+episode loop), :mod:`~av_clpf.core.human` (the simulated human, eqs. 3-5),
 :mod:`~av_clpf.core.feedback` (interventions collected and aggregated),
 :mod:`~av_clpf.core.feedback_log` (feedback as JSON Lines, and learning from it),
 :mod:`~av_clpf.core.models` and :mod:`~av_clpf.core.ensemble` (C_theta1, I_theta2, eqs. 7-16),

@@ -1,12 +1,14 @@
 """Frozen configuration of the MB-CLPF core. Every choice the paper leaves open is a field here.
 
-Defaults are documented once, in the README's design-choices section.
+Each field's docstring says what its default does, with its units, and which option follows the
+paper as written (``LearnerConfig.paper()`` gives all of those at once); the measurements behind
+the defaults are in ``docs/learning.md``, ``docs/deployment.md`` and ``docs/design.md``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, Literal, get_args
 
 from av_clpf.errors import InputError
 
@@ -34,27 +36,34 @@ class HumanConfig:
             raise InputError(f"human beta must be positive, got {self.beta}")
 
 
-LIKELIHOODS = ("noisy-or", "exponential", "paper")
-ORDERINGS = ("hinge", "softplus", "none")
-HORIZON_MODES = ("support", "quantiles")
-WEIGHTINGS = ("posterior", "likelihood", "accuracy", "uniform")
-EXPLORATIONS = ("disagreement", "entropy")
+Likelihood = Literal["noisy-or", "exponential", "paper"]
+Ordering = Literal["hinge", "softplus", "none"]
+HorizonMode = Literal["support", "quantiles"]
+Weighting = Literal["posterior", "likelihood", "accuracy", "uniform"]
+Exploration = Literal["disagreement", "entropy"]
+Objective = Literal["ssp", "discounted"]
+LIKELIHOODS = get_args(Likelihood)
+ORDERINGS = get_args(Ordering)
+HORIZON_MODES = get_args(HorizonMode)
+WEIGHTINGS = get_args(Weighting)
+EXPLORATIONS = get_args(Exploration)
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
     """Constraint and intervention models, their losses and the ensemble (Sections V-B, V-C)."""
 
-    likelihood: str = "noisy-or"
-    """How f-hat follows from C-hat (eqs. 8-10). ``paper``: sigma(I_theta2(CV)) with I_theta2 a
-    free ReLU MLP of CV (eq. 9). ``exponential``: the human's link form, f-hat = 1 - exp(-beta_k
-    CV), beta_k learned. ``noisy-or``: the same link with each pair's constraint an unknown
-    Bernoulli(C-hat), f-hat = 1 - prod_p (1 - C-hat_p (1 - exp(-beta_k W_p)))."""
-    ordering: str = "hinge"
-    """The ordering constraint eq. 11: ``softplus`` (eq. 12, the paper's loss), ``hinge``
-    (relu(margin - (J_1 - J_0)), zero once eq. 11 holds) or ``none``."""
+    likelihood: Likelihood = "noisy-or"
+    """How f-hat follows from C-hat (eqs. 8-10). ``noisy-or`` (default): the human's link with
+    each pair's constraint an unknown Bernoulli(C-hat), f-hat = 1 - prod_p (1 - C-hat_p (1 -
+    exp(-beta_k W_p))), I_theta2 one learned beta_k per member. ``exponential``: the same link on
+    the expected CV, f-hat = 1 - exp(-beta_k CV). ``paper``: eq. 9 as written, sigma(I_theta2(CV))
+    with I_theta2 a free ReLU MLP of CV."""
+    ordering: Ordering = "hinge"
+    """The ordering constraint eq. 11 beside L_f. ``hinge`` (default): relu(margin - (J_1 - J_0)),
+    eq. 11 as a constraint, zero once it holds. ``softplus``: eq. 12 as written (L_c). ``none``."""
     ordering_weight: float = 1.0
-    """Weight of the ordering term beside L_f (eq. 10)."""
+    """Weight of the ordering term beside L_f (eq. 10) [-]."""
     ordering_margin: float = 0.0
     """Margin of the ``hinge`` ordering term [expected violations]."""
     observer_eps: float = 0.0
@@ -64,10 +73,11 @@ class LearnerConfig:
     occupancy_floor: float = 1e-3
     """Pair occupancies of W_h (eq. 8) below this are dropped; each changes a CV by at most its
     own weight [expected visits]."""
-    horizons: str = "support"
-    """Member horizons: ``support`` (every horizon of D_h with mass >= ``horizon_min_mass``,
-    ``members_per_horizon`` each, prior mass as the members' prior) or ``quantiles``
-    (``ensemble_size`` members at D_h's stratified quantiles (i + 1/2) / K, equal mass)."""
+    horizons: HorizonMode = "support"
+    """Member horizons. ``support`` (default, deterministic): every horizon of D_h with mass >=
+    ``horizon_min_mass``, ``members_per_horizon`` bootstrap replicates each, prior mass as the
+    members' prior. ``quantiles``: the paper's horizons sampled from D_h (Section V-C), here
+    ``ensemble_size`` members at D_h's stratified quantiles (i + 1/2) / K, equal mass."""
     horizon_min_mass: float = 0.01
     """``support``: horizons with less prior mass get no member [probability]."""
     members_per_horizon: int = 2
@@ -83,19 +93,19 @@ class LearnerConfig:
     intervention_hidden: tuple[int, ...] = (16,)
     """Hidden ReLU layer widths of I_theta2 (eq. 9) for ``likelihood = "paper"``."""
     learning_rate: float = 0.01
-    """Adam step size."""
+    """Adam step size [parameter units per step]."""
     steps_per_epoch: int = 50
     """Full-batch gradient steps per training epoch (models are warm-started across epochs)."""
-    member_weighting: str = "posterior"
-    """eq. 15 weights: ``posterior`` (w_k ~ p(h_k) P(D | k)^(1/T)), ``likelihood``
-    (w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss), ``accuracy`` (the paper's
-    literal w_k ~ Acc(I_k)) or ``uniform``."""
+    member_weighting: Weighting = "posterior"
+    """eq. 15's weights. ``posterior`` (default): the posterior over h, w_k ~ p(h_k) P(D | k)^(1/T).
+    ``likelihood``: w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss. ``accuracy``: eq. 15
+    as written, w_k ~ Acc(I_k). ``uniform``."""
     weight_temperature: float = 1.0
     """T of the ``posterior`` (per data set) or ``likelihood`` (nats per visit) weighting."""
-    exploration: str = "disagreement"
-    """E (eq. 16): ``entropy`` of the weighted C-hat (the paper), or ``disagreement``, the
-    members' mutual information within each horizon (does not vanish when eq. 15's weights
-    become winner-take-all)."""
+    exploration: Exploration = "disagreement"
+    """E(s, a) [bits]. ``disagreement`` (default): the members' mutual information within each
+    horizon, averaged under eq. 15's weights (does not vanish when they become winner-take-all).
+    ``entropy``: eq. 16 as written, the entropy of the weighted C-hat."""
     bootstrap: bool = True
     """Train each member on a bootstrap resample of D (Section V-C)."""
 
@@ -163,7 +173,7 @@ class TrainConfig:
             raise InputError("MOMDP weights must be non-negative")
 
 
-OBJECTIVES = ("ssp", "discounted")
+OBJECTIVES = get_args(Objective)
 """Deployment objectives of :class:`DeployConfig` (see ``docs/deployment.md``)."""
 
 
@@ -171,7 +181,7 @@ OBJECTIVES = ("ssp", "discounted")
 class DeployConfig:
     """The deployment LMDP M^D = <S, A, T, [-C_hat, R], <delta>, [o_C, o_R]> (Section V-D)."""
 
-    objective: str = "ssp"
+    objective: Objective = "ssp"
     """``ssp``: undiscounted, over the policies that reach the goal with probability 1 (a
     stochastic shortest path): the least expected o_C cost to the goal, then the most reward
     within the slack. ``discounted``: the paper's setting as written, gamma-discounted (a policy

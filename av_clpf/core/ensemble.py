@@ -1,6 +1,12 @@
-"""The ensemble of (C_theta1^k, I_theta2^k) pairs (Section V-C): one horizon per member drawn from
-the prior D_h, bootstrap samples of D, the weighted vote of eq. 15, the posterior over the human's
-horizon, and the exploration bonus of eq. 16.
+"""The ensemble of (C_theta1^k, I_theta2^k) pairs (Section V-C), the weighted vote of eq. 15, the
+posterior over the human's horizon, and the exploration bonus of eq. 16.
+
+The default (``LearnerConfig.horizons = "support"``) places the members deterministically: one
+horizon per value of the prior D_h with mass >= 1 %, each with ``members_per_horizon`` bootstrap
+replicates of D, the prior mass as their prior; ``quantiles`` follows the paper's members
+sampled from D_h, at K stratified quantiles. The default weights (``posterior``) are the
+posterior over h, the default exploration bonus (``disagreement``) the replicates' mutual
+information; ``accuracy`` and ``entropy`` are eqs. 15 and 16 as written.
 
 Horizons count state-action pairs: a member with horizon h sums C-hat over the pairs
 t = 0 .. h - 1 of eq. 6 (the paper's upper limit is h - 1 in this convention), so ``H=1`` is the
@@ -15,14 +21,13 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from av_clpf.core.config import LearnerConfig
+from av_clpf.core.config import MU, LearnerConfig
 from av_clpf.core.features import unique_rows
 from av_clpf.core.feedback import AssembledData
 from av_clpf.core.models import (
     Adam,
     BatchedMLP,
     ExponentialLink,
-    bernoulli_nll,
     intervention_loss,
     log_no_intervention,
     ordering_loss,
@@ -173,8 +178,8 @@ def member_weights(
       each member; every member its own group if None) and p(h) the prior mass (``prior``, per
       member; uniform if None), split evenly among the replicates. T = 1 is Bayes' rule.
     * ``likelihood``: w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss L_k.
-    * ``accuracy``: the paper's literal w_k ~ Accuracy(I_k) (flat whenever no member predicts an
-      intervention above 1/2).
+    * ``accuracy``: the paper's literal w_k ~ Accuracy(I_k), f-hat > mu (flat whenever no member
+      predicts an intervention above mu).
     * ``uniform``.
     """
     k = len(probs)
@@ -182,7 +187,7 @@ def member_weights(
         return np.full(k, 1.0 / k)
     total = max(float((n1 + n0).sum()), 1.0)
     if mode == "accuracy":
-        pred = probs > 0.5
+        pred = probs > MU
         acc = ((n1 * pred) + (n0 * ~pred)).sum(axis=1) / total
         w = np.maximum(acc, 1e-12)
         return w / w.sum()
@@ -324,8 +329,9 @@ class ConstraintEnsemble:
         return cv, log_p1, log_p0
 
     def fit(self, data: AssembledData, features: np.ndarray, rng: np.random.Generator) -> dict:
-        """Jointly train C and I of every member on D: the intervention likelihood (eq. 10, or
-        its ``noisy-or``/``exponential`` form) plus the ordering term for eq. 11 (eq. 12)."""
+        """Jointly train C and I of every member on D: L_f (eq. 10) of the configured likelihood
+        (default ``noisy-or``) plus the ordering term for eq. 11 (default ``hinge``, a
+        constraint; ``softplus`` is eq. 12's L_c), ``steps_per_epoch`` full-batch Adam steps."""
         cfg = self.config
         k = len(self.horizons)
         x, w = self._occupancy(data, features)
@@ -340,10 +346,7 @@ class ConstraintEnsemble:
         for _ in range(cfg.steps_per_epoch):
             self.optimizer.zero_grad()
             cv, log_p1, log_p0 = self._log_probs(self.constraint_model(x), w)
-            if cfg.likelihood == "paper":
-                loss_f = intervention_loss(log_p1 - log_p0, n1, n0)
-            else:
-                loss_f = bernoulli_nll(log_p1, log_p0, n1, n0)
+            loss_f = intervention_loss(log_p1, log_p0, n1, n0)
             loss = loss_f
             if cv is not None and cfg.ordering != "none":
                 loss_c = ordering_loss(cv, n1, n0, cfg.ordering, cfg.ordering_margin)

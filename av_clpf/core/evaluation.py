@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from av_clpf.core.domain import Environment
+from av_clpf.core.episodes import run_episodes
 from av_clpf.core.features import unique_rows
 from av_clpf.core.metrics import confusion, mean_ci95
 
@@ -55,47 +56,30 @@ def episode_summary(violations: np.ndarray, rewards: np.ndarray, **columns: np.n
 def rollout(
     env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator, *, record: bool = False
 ) -> Rollouts:
-    """Run ``episodes`` episodes at once under a deterministic policy, no human present.
+    """Run ``episodes`` episodes at once under a deterministic policy, no human present
+    (:func:`~av_clpf.core.episodes.run_episodes`).
 
     With ``record`` the visited states and actions are kept too (videos); the random draws,
     and so the episodes, are the same either way.
     """
     mdp = env.mdp
-    cur = env.sample_starts(rng, episodes).astype(np.int64)
-    alive = ~mdp.terminal[cur]
-    viol = np.zeros(episodes)
-    rew = np.zeros(episodes)
-    steps = np.zeros(episodes, np.int64)
-    first = cur.copy()
-    trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    for _ in range(env.max_steps):
-        idx = np.nonzero(alive)[0]
-        if len(idx) == 0:
-            break
-        s = cur[idx]
-        a = policy[s]
-        viol[idx] += env.constraints[s, a]
-        rew[idx] += mdp.rewards[s, a]
-        steps[idx] += 1
-        nxt = mdp.transitions.sample(s, a, rng)
-        if record:
-            trace.append((idx, a, nxt))
-        cur[idx] = nxt
-        alive[idx] = ~mdp.terminal[nxt]
-    out = Rollouts(viol, rew, steps, mdp.terminal[cur], first)
+    visits = run_episodes(env, policy, episodes, rng)
+    s, a = visits.states, visits.actions
+    out = Rollouts(
+        visits.per_episode(env.constraints[s, a].astype(np.float64)),
+        visits.per_episode(mdp.rewards[s, a]),
+        np.bincount(visits.episode, minlength=episodes).astype(np.int64),
+        mdp.terminal[visits.final],
+        visits.starts,
+    )
     if not record:
         return out
-    states: list[list[int]] = [[int(x)] for x in first]
-    actions: list[list[int]] = [[] for _ in range(episodes)]
-    for idx, a, nxt in trace:
-        for i, ai, ni in zip(idx.tolist(), a.tolist(), nxt.tolist(), strict=True):
-            actions[i].append(ai)
-            states[i].append(ni)
-    as_arrays = (
-        [np.asarray(x, dtype=np.int64) for x in states],
-        [np.asarray(x, dtype=np.int64) for x in actions],
-    )
-    return replace(out, states=as_arrays[0], actions=as_arrays[1])
+    order = visits.episode_major()
+    cuts = np.cumsum(out.steps)[:-1]
+    actions = np.split(a[order], cuts)
+    nxt = np.split(visits.next_states[order], cuts)
+    states = [np.concatenate([[s0], n]).astype(np.int64) for s0, n in zip(visits.starts, nxt, strict=True)]
+    return replace(out, states=states, actions=[x.astype(np.int64) for x in actions])
 
 
 def minimum_violations(env: Environment) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 Each feedback signal is <s, f> with f = 1 if the human intervened in state s (Section V-A).
 D stores, for every epoch i, the states labelled under pi_i and, per horizon h, the
-sparse h-step occupancy weights W_h[j, (s, pi_i(s))] = sum_{t<h} P(s_t = s | s_0 = s_j, pi_i),
-so that CV^h_{pi_i}(s_j) = W_h[j] . C-hat (eq. 8) is one sparse product over only the
-(state, action) pairs those weights touch.
+sparse h-step occupancy weights W_h[j, (s, pi_i(s))] = sum_{t<h} P(s_t = s | s_0 = s_j, pi_i)
+(eq. 8, built by :meth:`~av_clpf.core.lookahead.Lookahead.weights`), so that
+CV^h_{pi_i}(s_j) = W_h[j] . C-hat is one sparse product over only the (state, action) pairs
+those weights touch. Episodes run in the one episode loop, :func:`~av_clpf.core.episodes.run_episodes`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from av_clpf.core.domain import Environment
+from av_clpf.core.episodes import run_episodes
 from av_clpf.core.human import observer_policy
+from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.mdp import TabularMDP
 
 
@@ -73,38 +76,28 @@ def collect_feedback(
     episodes: int,
     rng: np.random.Generator,
 ) -> Feedback:
-    """Run ``episodes`` supervised episodes at once; the human intervenes w.p. P(f=1|s).
+    """Run ``episodes`` supervised episodes at once (:func:`~av_clpf.core.episodes.run_episodes`);
+    the human intervenes w.p. P(f=1|s), drawn before each step.
 
     Visits are returned episode-major (episode, then step), the order a feedback log stores.
     """
-    mdp = env.mdp
-    cur = env.sample_starts(rng, episodes).astype(np.int64)
-    alive = ~mdp.terminal[cur]
-    parts: list[tuple[np.ndarray, ...]] = []
-    for t in range(env.max_steps):
-        idx = np.nonzero(alive)[0]
-        if len(idx) == 0:
-            break
-        s = cur[idx]
+
+    def supervised(s: np.ndarray, a: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         f = rng.random(len(s)) < intervention_probability[s]
-        a = policy[s]
-        nxt = advance(env, s, a, f, rng)
-        parts.append((idx, np.full(len(s), t), s, f, a, nxt))
-        cur[idx] = nxt
-        alive[idx] = ~mdp.terminal[nxt]
-    cols = [np.concatenate(c) for c in zip(*parts, strict=True)] if parts else [np.zeros(0, np.int64)] * 6
-    episode, step, states, labels, actions, nxt = cols
-    order = np.lexsort((step, episode))
+        return advance(env, s, a, f, rng), f
+
+    visits = run_episodes(env, policy, episodes, rng, supervised)
+    order = visits.episode_major()
     return feedback_from_visits(
         env,
-        episode[order],
-        step[order],
-        states[order],
-        labels[order].astype(bool),
-        actions[order],
-        nxt[order],
+        visits.episode[order],
+        visits.step[order],
+        visits.states[order],
+        visits.marks[order],
+        visits.actions[order],
+        visits.next_states[order],
         episodes,
-        reached_goal=int(mdp.terminal[cur].sum()),
+        reached_goal=int(env.mdp.terminal[visits.final].sum()),
     )
 
 
@@ -145,46 +138,8 @@ def occupancy_weights(
     lookahead: np.ndarray | None = None,
     floor: float = 0.0,
 ) -> list[sp.csr_matrix]:
-    """W_h for h = 1..h_max: [len(starts), S * A] cumulative h-step pair occupancies (eqs. 6, 8).
-
-    W_h[j, s * A + a] = sum_{t<h} P(s_t = s, a_t = a | s_0 = starts[j]), so that
-    CV^h(s_j) = W_h[j] . C-hat. The first pair uses pi's own action (the human sees what the agent
-    does now, Section IV); pairs t >= 1 follow ``lookahead``, a stochastic [S, A] policy (the
-    corrupted observer policy of eq. 3, see :func:`~av_clpf.core.human.observer_policy`), or pi
-    itself when None (eq. 8 as written). Mass that reaches a terminal state stops there
-    (terminal pairs cost nothing). Entries below ``floor`` are dropped (each changes a CV by at
-    most its own weight).
-    """
-    s_count, a_count = mdp.num_states, mdp.num_actions
-    live = (~mdp.terminal).astype(np.float64)
-    rows = np.arange(s_count)
-    first = sp.csr_matrix(
-        (live, (rows, rows * a_count + policy)), shape=(s_count, s_count * a_count)
-    )  # state -> the pair (s, pi(s))
-    p_first = (sp.diags(live) @ mdp.transitions.policy_matrix(policy)).tocsr()
-    if lookahead is None:
-        expand, p_look = first, p_first
-    else:
-        look = np.where(mdp.terminal[:, None], 0.0, lookahead)
-        expand = sp.csr_matrix(
-            (look.reshape(-1), (np.repeat(rows, a_count), np.arange(s_count * a_count))),
-            shape=(s_count, s_count * a_count),
-        )
-        expand.eliminate_zeros()
-        p_look = (expand @ mdp.transitions.matrix).tocsr()
-    n = len(starts)
-    d = sp.csr_matrix((np.ones(n), (np.arange(n), starts)), shape=(n, s_count))
-    out, acc = [], None
-    for t in range(h_max):
-        step = d @ (first if t == 0 else expand)
-        acc = step if acc is None else acc + step
-        w = acc.tocsr()
-        if floor > 0:
-            w.data[w.data < floor] = 0.0
-            w.eliminate_zeros()
-        out.append(w)
-        d = (d @ (p_first if t == 0 else p_look)).tocsr()
-    return out
+    """W_h for h = 1..h_max (eqs. 6, 8): :meth:`~av_clpf.core.lookahead.Lookahead.weights`."""
+    return Lookahead(mdp, policy, lookahead).weights(starts, h_max, floor)
 
 
 class FeedbackData:
@@ -210,7 +165,7 @@ class FeedbackData:
         n1 = np.bincount(inverse, weights=feedback.labels, minlength=len(rows))
         n0 = np.bincount(inverse, minlength=len(rows)) - n1
         look = observer_policy(self.mdp, policy, self.observer_eps) if self.observer_eps > 0 else None
-        weights = occupancy_weights(self.mdp, policy, rows, self.h_max, look, self.floor)
+        weights = Lookahead(self.mdp, policy, look).weights(rows, self.h_max, self.floor)
         self._blocks.append(
             {
                 "rows": rows,

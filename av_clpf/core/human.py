@@ -17,6 +17,7 @@ import numpy as np
 
 from av_clpf.core.config import HumanConfig
 from av_clpf.core.domain import Environment
+from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.priors import parse_prior
 
@@ -38,28 +39,9 @@ def expected_violations(
     h_max: int,
     lookahead: np.ndarray | None = None,
 ) -> np.ndarray:
-    """CV^h(s) for h = 1..h_max, all states at once: an [h_max, S] array (eqs. 4, 6, 8).
-
-    The first pair uses the policy's own action; pairs i >= 1 follow ``lookahead``, a
-    stochastic [S, A] policy (the observer policy of eq. 3 for the human; pi itself,
-    one-hot, when None).
-    """
-    s_idx = np.arange(mdp.num_states)
-    costs = np.where(mdp.terminal[:, None], 0.0, costs)
-    if lookahead is None:
-        lookahead = np.zeros_like(costs)
-        lookahead[s_idx, policy] = 1.0
-    c_look = (lookahead * costs).sum(axis=1)
-    first_cost = costs[s_idx, policy]
-    out = np.empty((h_max, mdp.num_states))
-    tail = np.zeros(mdp.num_states)  # V^{h-1} under the lookahead policy
-    for h in range(1, h_max + 1):
-        ev = mdp.transitions.expectation(tail)
-        out[h - 1] = first_cost + ev[s_idx, policy]
-        tail = c_look + (lookahead * ev).sum(axis=1)
-        tail[mdp.terminal] = 0.0
-    out[:, mdp.terminal] = 0.0
-    return out
+    """CV^h(s) for h = 1..h_max, all states at once: an [h_max, S] array (eqs. 4, 6, 8); pairs
+    t >= 1 follow ``lookahead`` (pi itself when None). See :class:`~av_clpf.core.lookahead.Lookahead`."""
+    return Lookahead(mdp, policy, lookahead).expected_costs(costs, h_max)
 
 
 class SimulatedHuman:
@@ -72,11 +54,8 @@ class SimulatedHuman:
 
     def expected_violations(self, policy: np.ndarray) -> np.ndarray:
         """CV^h(s) under the observer policy, [h_max, S] (eq. 4)."""
-        mdp = self.env.mdp
-        look = observer_policy(mdp, policy, self.config.eps)
-        return expected_violations(
-            mdp, self.env.constraints.astype(np.float64), policy, self.horizon_prior.h_max, look
-        )
+        look = Lookahead(self.env.mdp, policy, observer_policy(self.env.mdp, policy, self.config.eps))
+        return look.expected_costs(self.env.constraints.astype(np.float64), self.horizon_prior.h_max)
 
     def intervention_probability(self, policy: np.ndarray) -> np.ndarray:
         """P(f = 1 | s) for every state (eqs. 4, 5)."""

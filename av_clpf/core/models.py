@@ -1,8 +1,11 @@
 """The constraint model C_theta1 (eq. 7), the intervention model I_theta2 (eq. 9) and their
-losses L_f (eq. 10) and L_c (eqs. 11-14), batched over the K ensemble members.
+losses L_f (eq. 10) and the ordering term for eq. 11 (eqs. 11-14), batched over the K members.
 
-Both are small feed-forward ReLU networks (Section V-A). Each layer holds the K members'
-weights as one [K, in, out] tensor so that the whole ensemble trains in one pass.
+C_theta1 is a small feed-forward ReLU network (Section V-A), one per member: each layer holds
+the K members' weights as one [K, in, out] tensor so that the whole ensemble trains in one pass.
+I_theta2 is by default one learned temperature beta_k per member (:class:`ExponentialLink`, the
+human's link of eq. 4); the paper's free ReLU network of CV (eq. 9 as written) is a
+:class:`BatchedMLP` with ``LearnerConfig.likelihood = "paper"``.
 """
 
 from __future__ import annotations
@@ -84,25 +87,29 @@ class Adam:
             p.addcdiv_(m / c1, (v / c2).sqrt_().add_(self.eps), value=-self.lr)
 
 
-def intervention_loss(logits: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor) -> torch.Tensor:
-    """L_f (eq. 10): binary cross-entropy of f-hat = sigmoid(I(CV)) over D, per member [K].
+def intervention_loss(
+    log_p1: torch.Tensor, log_p0: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor
+) -> torch.Tensor:
+    """L_f (eq. 10): the binary cross-entropy of f-hat over D, per member [K], from log f-hat
+    and log (1 - f-hat) [K, N] (every likelihood gives both in a stable form).
 
-    Rows carry counts n1 (intervened) and n0 (not) of their repeated visits.
+    Rows carry counts n1 (intervened) and n0 (not) of their repeated visits; the loss is per visit.
     """
     total = (n1 + n0).sum(dim=-1).clamp_min(1e-12)
-    return (n1 * F.softplus(-logits) + n0 * F.softplus(logits)).sum(dim=-1) / total
+    return -(n1 * log_p1 + n0 * log_p0).sum(dim=-1) / total
 
 
 def ordering_loss(
-    cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor, mode: str = "softplus", margin: float = 0.0
+    cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor, mode: str = "hinge", margin: float = 0.0
 ) -> torch.Tensor:
     """The ordering constraint of eq. 11, J_1 > J_0, as a loss per member [K].
 
     J_1 and J_0 are the mean CV^h over intervened and non-intervened visits (eqs. 13, 14).
-    ``softplus`` is eq. 12, -log softmax over (J_1, J_0) = softplus(J_0 - J_1): linear in C-hat
-    and never saturating, so it keeps pushing C-hat up on every pair common after interventions.
-    ``hinge`` enforces eq. 11 as a constraint, relu(margin - (J_1 - J_0)): zero once it holds.
-    Zero where a member has no intervened visit (J_1 undefined).
+    ``hinge`` (the default) enforces eq. 11 as a constraint, relu(margin - (J_1 - J_0)): zero
+    once it holds. ``softplus`` is eq. 12 as written, L_c = -log softmax over (J_1, J_0) =
+    softplus(J_0 - J_1): linear in C-hat and never saturating, so it keeps pushing C-hat up on
+    every pair common after interventions. Zero where a member has no intervened visit
+    (J_1 undefined).
     """
     w1 = n1.sum(dim=-1)
     w0 = n0.sum(dim=-1)
@@ -144,11 +151,3 @@ def log_no_intervention(
     terms = torch.log1p(-c * (-torch.expm1(-beta[:, None] * w[None, :])).clamp(max=1.0 - 1e-7))
     out = torch.zeros(c.shape[0], rows)
     return out.index_add(1, row, terms)
-
-
-def bernoulli_nll(
-    log_p1: torch.Tensor, log_p0: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor
-) -> torch.Tensor:
-    """L_f (eq. 10) from log f-hat and log (1 - f-hat), per member [K], over visit counts."""
-    total = (n1 + n0).sum(dim=-1).clamp_min(1e-12)
-    return -(n1 * log_p1 + n0 * log_p0).sum(dim=-1) / total

@@ -317,6 +317,23 @@ def _check_slack(rewards: Sequence, slack: Sequence[float]) -> None:
         raise ValueError("slack must be non-negative")
 
 
+def slack_mask(q: np.ndarray, values: np.ndarray, slack: float, tie: float, live: np.ndarray) -> np.ndarray:
+    """The slack rule of Section III, the one home of it: the actions a of state s with
+    max_a' Q_i(s, a') - Q_i(s, a) <= delta_i, plus a solver margin tie * max(1, |V_i(s)|) so that
+    exact ties are kept with delta_i = 0; rows outside ``live`` keep every action, bool [S, A].
+
+    Args:
+        q: Q_i [S, A] (-inf on masked actions).
+        values: V_i = max_a Q_i [S].
+        slack: delta_i [units of objective i].
+        tie: Relative solver margin: the discounted solvers' value error bound (2 tol: V and
+            Q each within tol), the SSP solvers' improvement threshold tol.
+        live: States the rule applies to, bool [S] (non-terminal, and inside W for the SSP).
+    """
+    margin = slack + tie * np.maximum(1.0, np.abs(np.where(live, values, 0.0)))
+    return (q >= values[:, None] - margin[:, None]) | ~live[:, None]
+
+
 def policy_evaluation(
     mdp: TabularMDP,
     policy: np.ndarray,
@@ -395,22 +412,20 @@ def lexicographic(
 ) -> LexSolution:
     """Solve the LMDP <S, A, T, [R_1..R_k], Delta, o> in order (Section III).
 
-    After objective i, actions are kept where max_a' Q_i(s, a') - Q_i(s, a) <= delta_i
-    (plus a solver-tolerance margin 2 tol, so slack 0 keeps exact ties).
-    Terminal states keep their original action set.
+    After objective i, actions are kept by :func:`slack_mask`: where
+    max_a' Q_i(s, a') - Q_i(s, a) <= delta_i, plus the margin 2 tol * max(1, |V_i(s)|) (V and Q
+    are each within tol), so slack 0 keeps exact ties. Terminal states keep their action set.
     """
     _check_slack(rewards, slack)
     mask = mdp.action_mask.copy()
+    live = ~mdp.terminal
     sols, masks = [], []
     for i, r in enumerate(rewards):
         sol = solve(mdp.with_rewards(r).with_action_mask(mask), tol=tol, method=method)
         sols.append(sol)
         masks.append(mask)
         if i < len(slack):
-            margin = slack[i] + 2.0 * tol
-            keep = sol.q >= sol.values[:, None] - margin
-            mask = mask & keep
-            mask[mdp.terminal] = mdp.action_mask[mdp.terminal]
+            mask = mask & slack_mask(sol.q, sol.values, slack[i], 2.0 * tol, live)
     return LexSolution(tuple(sols), tuple(masks))
 
 
@@ -599,8 +614,9 @@ def lexicographic_ssp(
     """The lexicographic MDP of Section III over proper policies, undiscounted (rewards <= 0).
 
     Objective i is optimised by :func:`ssp_policy_iteration` over A_i, and
-    A_{i+1}(s) = {a in A_i(s) : max_a' Q_i(s, a') - Q_i(s, a) <= delta_i} as in the paper (plus
-    the solver margin tol * max(1, |V_i(s)|)). A_1 = A_W keeps episodes inside W. Every A_i holds
+    A_{i+1}(s) = {a in A_i(s) : max_a' Q_i(s, a') - Q_i(s, a) <= delta_i} as in the paper
+    (:func:`slack_mask`, with the solver margin tol * max(1, |V_i(s)|)). A_1 = A_W keeps
+    episodes inside W. Every A_i holds
     a proper policy (objective i-1's optimum, whose Q equals V), so the final policy is proper:
     from W it reaches a terminal state with probability 1, whatever the objectives reward.
 
@@ -622,9 +638,6 @@ def lexicographic_ssp(
         sols.append(sol)
         masks.append(np.where(outside[:, None], mdp.action_mask, mask))
         if i < len(slack):
-            v = sol.values
-            margin = slack[i] + tol * np.maximum(1.0, np.abs(np.where(live, v, 0.0)))
-            keep = sol.q >= v[:, None] - margin[:, None]
-            mask = mask & (keep | ~live[:, None])
+            mask = mask & slack_mask(sol.q, sol.values, slack[i], tol, live)
             policy = sol.policy
     return LexSolution(tuple(sols), tuple(masks))

@@ -35,7 +35,8 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
 from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
-from av_clpf.core.human import SimulatedHuman, expected_violations
+from av_clpf.core.human import SimulatedHuman
+from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.metrics import intervention_scores
 from av_clpf.core.solvers import solve
 from av_clpf.progress import Progress
@@ -55,15 +56,12 @@ def predict_constraints(ensemble: ConstraintEnsemble | None, env: Environment) -
 def intervention_penalty(
     ensemble: ConstraintEnsemble, c_hat_members: np.ndarray, env: Environment, policy: np.ndarray, mu: float
 ) -> np.ndarray:
-    """I-hat(s, a) = -1[f-hat(s, a) > mu], f-hat from CV^h with first action a, then pi (Section V-C)."""
-    mdp = env.mdp
-    cv_a = []
-    for k, h in enumerate(ensemble.horizons):
-        costs = c_hat_members[k]
-        tail = expected_violations(mdp, costs, policy, int(h) - 1)[-1] if h > 1 else np.zeros(mdp.num_states)
-        cv_a.append(costs + mdp.transitions.expectation(tail))
+    """I-hat(s, a) = -1[f-hat(s, a) > mu], f-hat from CV^h with first action a, then pi (eq. 8,
+    :meth:`~av_clpf.core.lookahead.Lookahead.pair_costs`; Section V-C)."""
+    chain = Lookahead(env.mdp, policy)
+    cv_a = [chain.pair_costs(c_hat_members[k], int(h)) for k, h in enumerate(ensemble.horizons)]
     member_probs = ensemble.link_probability(np.stack(cv_a).reshape(len(cv_a), -1))  # [K, S * A]
-    prob = (ensemble.weights @ member_probs).reshape(mdp.action_mask.shape)
+    prob = (ensemble.weights @ member_probs).reshape(env.mdp.action_mask.shape)
     return -(prob > mu).astype(np.float64)
 
 
