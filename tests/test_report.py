@@ -299,7 +299,11 @@ def test_bench_e2e_tiny():
     from av_clpf.experiments import bench
 
     result = bench.run_e2e_bench(
-        domains=("box-pushing",), epochs=1, episodes=500, train_config=bench.tiny_train_config()
+        domains=("box-pushing",),
+        epochs=1,
+        episodes=500,
+        train_config=bench.tiny_train_config(),
+        cells=False,  # the per-phase cell profile: tests/test_bench.py
     )
     bp = result["domains"]["box-pushing"]
     assert bp["train_seconds_per_epoch"] > 0 and set(bp["eval_seconds_per_10k"]) == set(ENVS)

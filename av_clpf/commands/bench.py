@@ -27,6 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="evaluation episodes timed per env (default 10000)",
     )
+    p.add_argument(
+        "--cold-numba",
+        action="store_true",
+        help="e2e: profile the cells with an empty numba cache (compile included, as in a fresh install)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
         print(bench.format_solver_bench(result["solvers"]))
     if args.section in ("e2e", "all"):
         given = {"epochs": args.e2e_epochs, "episodes": args.e2e_episodes}
-        result["e2e"] = bench.run_e2e_bench(**{k: v for k, v in given.items() if v is not None})
+        given = {k: v for k, v in given.items() if v is not None}
+        result["e2e"] = bench.run_e2e_bench(**given, cold_numba=args.cold_numba)
         print(("\n" if len(result) > 1 else "") + bench.format_e2e_bench(result["e2e"]))
     _args.write_output(json_path, result if len(result) > 1 else next(iter(result.values())))
     return 0

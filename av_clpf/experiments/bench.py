@@ -292,8 +292,15 @@ def run_e2e_bench(
     train_config: TrainConfig | None = None,
     network: bool = True,
     repeats: int = 3,
+    cells: bool = True,
+    cold_numba: bool = False,
 ) -> dict:
     """Time the pipeline end to end, so that regressions show.
+
+    With ``cells``, first one cell of the paper sweep per domain (``agent``, with E) in a fresh
+    process, phase by phase (:func:`profile_cell`: start-up and imports, numba, feedback
+    collection, occupancy weights, fitting, the MOMDP and deployment solves, evaluation,
+    writing); ``cold_numba`` compiles numba from scratch there.
 
     Per domain (:func:`time_domain`): Algorithm 1 on the bundled training scenario (seconds per
     epoch, with the per-epoch times), and per env (train and tests) the deployment LMDP solve and
@@ -311,6 +318,8 @@ def run_e2e_bench(
             with ``epochs``).
         network: Also time the largest AV network.
         repeats: Solves timed on that network.
+        cells: Profile one paper-sweep cell per domain (seconds per phase).
+        cold_numba: Profile those cells with an empty numba cache.
 
     Returns:
         ``{"agent", "episodes", "domains": {domain: {"train_env", "states", "epochs",
@@ -321,6 +330,11 @@ def run_e2e_bench(
 
     cfg = train_config or Config(epochs=epochs)
     result: dict = {"agent": agent, "episodes": episodes, "seed": seed, "domains": {}, "network": None}
+    if cells:
+        result["cells"] = {
+            d: profile_cell(cell_key(d, agent, seed=seed, episodes=episodes), cold_numba=cold_numba)
+            for d in domains
+        }
     for domain in domains:
         result["domains"][domain] = time_domain(domain, agent, cfg, episodes=episodes, seed=seed)
     if network:
@@ -391,9 +405,248 @@ def time_largest_network(repeats: int) -> dict:
     }
 
 
+# -- one cell, phase by phase (where a cell's seconds go) --------------------------------------
+
+PHASES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("feedback: human look-ahead", ("av_clpf.core.human:SimulatedHuman.intervention_probability",)),
+    ("feedback: episodes", ("av_clpf.core.training:collect_feedback",)),
+    (
+        "D: occupancy weights (eq. 8)",
+        ("av_clpf.core.feedback:FeedbackData.add", "av_clpf.core.feedback:FeedbackData.assemble"),
+    ),
+    ("model fitting", ("av_clpf.core.ensemble:ConstraintEnsemble.fit",)),
+    (
+        "epoch scores (I, C)",
+        (
+            "av_clpf.core.ensemble:ConstraintEnsemble.intervention_probability",
+            "av_clpf.core.training:predict_constraints",
+            "av_clpf.core.training:constraint_scores",
+        ),
+    ),
+    ("training reward R^T", ("av_clpf.core.training:training_reward",)),
+    ("MOMDP solve", ("av_clpf.core.training:solve", "av_clpf.core.training:TrainingPlanner.policy")),
+    ("environment load", ("av_clpf.experiments.study:load_environment",)),
+    ("deployment solve", ("av_clpf.experiments.study:deployment_policy",)),
+    ("evaluation episodes", ("av_clpf.experiments.study:rollout",)),
+    ("exact evaluation", ("av_clpf.experiments.study:exact_evaluation",)),
+    (
+        "evaluation scores",
+        (
+            "av_clpf.experiments.study:agent_constraints",
+            "av_clpf.experiments.study:minimum_violations",
+            "av_clpf.experiments.study:constraint_scores",
+        ),
+    ),
+    ("writing", ("av_clpf.experiments.study:save_run", "av_clpf.experiments.batch.cells:write_cell")),
+)
+"""Phases of one batch cell and the functions whose time (exclusive of nested phases) they get;
+a name missing from the tree is skipped. The rest of the cell is ``other``."""
+
+
+class _PhaseClock:
+    """Exclusive wall time per phase: a nested phase's time is taken out of its caller's."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._stack: list[list] = []
+
+    def wrap(self, phase: str, fn: Callable) -> Callable:
+        import functools
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            frame = [phase, time.perf_counter(), 0.0]
+            self._stack.append(frame)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self._stack.pop()
+                took = time.perf_counter() - frame[1]
+                self.seconds[phase] = self.seconds.get(phase, 0.0) + took - frame[2]
+                if self._stack:
+                    self._stack[-1][2] += took
+
+        return timed
+
+
+@contextlib.contextmanager
+def _phase_wrappers(clock: _PhaseClock) -> Iterator[None]:
+    """Patch every function of :data:`PHASES` with ``clock``'s timer; restore them on exit."""
+    import importlib
+
+    undo = []
+    for phase, names in PHASES:
+        for name in names:
+            module_name, _, attr = name.partition(":")
+            owner = importlib.import_module(module_name)
+            *path, leaf = attr.split(".")
+            for part in path:
+                owner = getattr(owner, part)
+            fn = owner.__dict__.get(leaf) if isinstance(owner, type) else getattr(owner, leaf, None)
+            if fn is None:
+                continue
+            undo.append((owner, leaf, fn))
+            setattr(owner, leaf, clock.wrap(phase, fn))
+    try:
+        yield
+    finally:
+        for owner, leaf, fn in reversed(undo):
+            setattr(owner, leaf, fn)
+
+
+def warm_numba() -> float:
+    """Call every numba kernel once on a tiny MDP, serial and parallel builds (compile, or load
+    the on-disk cache); returns the seconds it took."""
+    from av_clpf.core import _kernels
+    from av_clpf.core.mdp import from_dense
+    from av_clpf.core.solvers import lexicographic_ssp, policy_evaluation, solve
+
+    t0 = time.perf_counter()
+    t = np.zeros((3, 2, 3))
+    t[0, 0, 1] = t[0, 1, 0] = t[1, :, 2] = t[2, :, 2] = 1.0
+    mdp = from_dense(t, -np.ones((3, 2)), terminal=np.array([False, False, True]))
+    for parallel in (False, True):
+        solve(mdp, parallel=parallel)
+        policy_evaluation(mdp, np.zeros(3, np.int64), parallel=parallel)
+    lexicographic_ssp(mdp, [mdp.rewards, mdp.rewards], [0.0])
+    tr = mdp.transitions
+    _kernels.q_values(
+        tr.successors,
+        tr.probabilities,
+        mdp.rewards,
+        mdp.action_mask,
+        mdp.terminal,
+        1.0,
+        np.zeros(3),
+        np.empty((3, 2)),
+    )
+    return time.perf_counter() - t0
+
+
+def profile_cell_inline(key: dict, out: str) -> dict:
+    """Compute one batch cell here (``compute_cell``, then ``write_cell`` into ``out``) with the
+    functions of :data:`PHASES` timed; numba is warmed first and timed on its own."""
+    import av_clpf.experiments.batch.cells as cells
+
+    numba_seconds = warm_numba()
+    clock = _PhaseClock()
+    t0 = time.perf_counter()
+    with _phase_wrappers(clock):
+        outcome = cells.compute_cell(key)
+        cells.write_cell(out, outcome)  # the patched (timed) one
+    total = time.perf_counter() - t0
+    if outcome["cell"]["status"] != "ok":
+        raise RuntimeError(f"profiled cell failed: {outcome['cell']['error']}")
+    phases = {name: clock.seconds.get(name, 0.0) for name, _ in PHASES if name in clock.seconds}
+    phases["other"] = total - sum(phases.values())
+    return {"numba_seconds": numba_seconds, "cell_seconds": total, "phases": phases}
+
+
+_CHILD = """
+import time, json, sys
+t0 = time.perf_counter()
+import torch
+t1 = time.perf_counter()
+import numba
+t2 = time.perf_counter()
+import av_clpf.experiments.batch.cells, av_clpf.experiments.study
+from av_clpf.experiments import bench, pool
+t3 = time.perf_counter()
+pool._one_core()  # as a pool worker runs its cells
+out = bench.profile_cell_inline(json.loads(sys.argv[1]), sys.argv[2])
+out["imports"] = {"torch": t1 - t0, "numba": t2 - t1, "av_clpf": t3 - t2}
+out["in_process_seconds"] = time.perf_counter() - t0
+print("PROFILE " + json.dumps(out))
+"""
+
+
+def cell_key(
+    domain: str, agent: str, *, seed: int = 0, epochs: int | None = None, episodes: int = EVAL_EPISODES
+) -> dict:
+    """The key of the paper sweep's cell of ``agent`` in ``domain`` (with E), as a dict."""
+    from av_clpf.experiments.batch.cells import CellKey
+    from av_clpf.experiments.domains import spec
+    from av_clpf.experiments.study import env_keys
+
+    d = spec(domain)
+    tests = (*d.tests, *d.arrival_tests)
+    human = d.human()
+    return CellKey(
+        domain,
+        d.train,
+        tests,
+        env_keys(domain, (d.train, *tests)),
+        agent,
+        human.eps,
+        human.horizon,
+        human.beta,
+        seed,
+        True,
+        d.epochs if epochs is None else epochs,
+        episodes,
+    ).to_dict()
+
+
+def profile_cell(key: dict, *, cold_numba: bool = False) -> dict:
+    """Profile one cell in a fresh ``python`` process, as a pool worker would run it: interpreter
+    start-up, imports (torch, numba, av_clpf), numba compile or cache load, and the cell's phases.
+
+    Args:
+        key: The cell key (:func:`cell_key`).
+        cold_numba: Compile numba from scratch (an empty ``NUMBA_CACHE_DIR``), as in a fresh
+            install, instead of loading the on-disk cache.
+    """
+    import json
+    import subprocess
+
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory(prefix="av-clpf-profile-") as tmp:
+        if cold_numba:
+            env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "numba")
+        t0 = time.perf_counter()
+        p = subprocess.run(
+            [sys.executable, "-c", _CHILD, json.dumps(key), os.path.join(tmp, "out")],
+            capture_output=True,
+            text=True,
+            env=env,
+        )
+        wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"profiled cell failed:\n{p.stderr[-2000:]}")
+    line = next(x for x in p.stdout.splitlines() if x.startswith("PROFILE "))
+    out = json.loads(line[len("PROFILE ") :])
+    out["interpreter_seconds"] = wall - out["in_process_seconds"]
+    out["wall_seconds"] = wall
+    out["key"] = key
+    out["cold_numba"] = cold_numba
+    return out
+
+
+def format_cell_profile(domain: str, prof: dict) -> str:
+    """One cell's seconds per phase, start-up included, largest first within each group."""
+    key = prof["key"]
+    imports = prof["imports"]
+    numba = "numba " + ("compile" if prof["cold_numba"] else "cache load")
+    lines = [
+        f"{domain} cell: {key['agent']}, {key['epochs']} epochs x {key['supervised']} supervised episodes, "
+        f"{key['episodes']} evaluation episodes x {len(key['env_keys'])} envs; "
+        f"wall {prof['wall_seconds']:.2f} s",
+        f"  {'interpreter start-up':<32} {prof['interpreter_seconds']:8.2f}",
+        f"  {'imports: torch':<32} {imports['torch']:8.2f}",
+        f"  {'imports: numba':<32} {imports['numba']:8.2f}",
+        f"  {'imports: av_clpf':<32} {imports['av_clpf']:8.2f}",
+        f"  {numba:<32} {prof['numba_seconds']:8.2f}",
+    ]
+    for name, s in sorted(prof["phases"].items(), key=lambda kv: -kv[1]):
+        lines.append(f"  {name:<32} {s:8.2f}")
+    return "\n".join(lines)
+
+
 def format_e2e_bench(result: dict) -> str:
     """Seconds per training epoch, per 10,000 evaluation episodes, and the network solve."""
     lines = [f"end-to-end cost: agent {result['agent']}, evaluation of {result['episodes']} episodes per env"]
+    for domain, prof in result.get("cells", {}).items():
+        lines += ["", format_cell_profile(domain, prof)]
     for domain, e in result["domains"].items():
         per_epoch = ", ".join(f"{s:.2f}" for s in e["epoch_seconds"])
         lines += [
