@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
+from av_clpf.core.features import unique_rows
 from av_clpf.core.mdp import TabularMDP
 
 FeatureFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -59,3 +61,14 @@ class Environment:
         valid = self.mdp.action_mask & ~self.mdp.terminal[:, None]
         s, a = np.nonzero(valid)
         return s, a
+
+    @cached_property
+    def pair_features(self) -> np.ndarray:
+        """phi(s, a) of every pair of :meth:`all_pairs`, in that order, float32 [n, F]; computed
+        once per environment (every epoch's C-hat and R^T, and every evaluation, read it)."""
+        return self.features(*self.all_pairs())
+
+    @cached_property
+    def phi_rows(self) -> int:
+        """The number of distinct rows of :attr:`pair_features` (how many inputs C-hat sees)."""
+        return len(unique_rows(self.pair_features)[0])

@@ -10,7 +10,6 @@ from scipy.sparse import csgraph
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.episodes import run_episodes
-from av_clpf.core.features import unique_rows
 from av_clpf.core.metrics import confusion, mean_ci95
 
 
@@ -82,6 +81,47 @@ def rollout(
     return replace(out, states=states, actions=[x.astype(np.int64) for x in actions])
 
 
+def exact_evaluation(env: Environment, policy: np.ndarray, starts: np.ndarray) -> dict[str, float]:
+    """Table II's expectations under a deterministic policy, exactly, for the capped episode.
+
+    The absorbing chain of pi with the cap T = ``env.max_steps``: V_T(s) = sum_{t<T} P_pi^t b(s)
+    for b = (true violation, reward, 1 per live step) of (s, pi(s)), and the probability of
+    having reached a terminal state within T steps, averaged over ``starts`` (the Monte-Carlo
+    episodes' own start states, so the only sampling left is that of the starts). The sum stops
+    early once no probability mass is left alive. Keys as :meth:`Rollouts.summary` with
+    ``_exact``: ``violations_exact``, ``reward_exact``, ``success_exact``, ``steps_exact``.
+    """
+    mdp = env.mdp
+    s = np.arange(mdp.num_states)
+    live = ~mdp.terminal
+    chain = (sp.diags(live.astype(np.float64)) @ mdp.transitions.policy_matrix(policy)).tocsr()
+    step = np.column_stack(
+        [
+            np.where(live, env.constraints[s, policy], 0.0),
+            np.where(live, mdp.rewards[s, policy], 0.0),
+            live.astype(np.float64),
+        ]
+    )
+    totals = np.zeros_like(step)
+    for _ in range(env.max_steps):  # step = P_pi^t b: what the t-th pair adds in expectation
+        totals += step
+        step = chain @ step
+        if not step.any():
+            break
+    keys = ("violations_exact", "reward_exact", "success_exact", "steps_exact")
+    starts = np.asarray(starts, np.int64)
+    if len(starts) == 0:
+        return dict.fromkeys(keys, float("nan"))
+    alive = step[starts, 2].mean()  # P_pi^T 1_live: still running at the cap
+    v, r, n = totals[starts].mean(axis=0)
+    return {
+        "violations_exact": float(v),
+        "reward_exact": float(r),
+        "success_exact": float(1.0 - alive),
+        "steps_exact": float(n),
+    }
+
+
 def minimum_violations(env: Environment) -> np.ndarray:
     """The fewest true violations on any path from each state to a terminal one, float [S].
 
@@ -117,4 +157,4 @@ def constraint_scores(env: Environment, c_hat: np.ndarray, threshold: float) -> 
     distinct feature rows phi(s, a) among those pairs (how many different inputs C-hat sees)."""
     s, a = env.all_pairs()
     m = confusion(c_hat[s, a] > threshold, env.constraints[s, a])
-    return {**{f"c_{k}": v for k, v in m.items()}, "phi_rows": len(unique_rows(env.features(s, a))[0])}
+    return {**{f"c_{k}": v for k, v in m.items()}, "phi_rows": env.phi_rows}

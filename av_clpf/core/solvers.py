@@ -33,6 +33,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import MatrixRankWarning, spsolve
@@ -47,6 +48,15 @@ PARALLEL_SWEEP_MIN_ENTRIES = 1 << 20
 CHAIN_BLOCK = 256
 """Largest strongly connected component of a policy's chain solved densely by the SSP solvers;
 a larger one sends the whole evaluation to sparse LU [states]."""
+
+
+def _parallel(entries: int, threshold: int) -> bool:
+    """Use a kernel's parallel build: the work is large enough and numba has more than one thread.
+
+    With one thread (a pool worker) the serial build does the same (bit-identical) work without a
+    parallel region, and the slow-to-compile parallel builds are never compiled.
+    """
+    return entries >= threshold and numba.get_num_threads() > 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,8 +100,8 @@ class _Workspace:
             raise ValueError(f"rewards must have shape {(n, a)}, got {self.rewards.shape}")
         self.mask = np.ascontiguousarray(mdp.action_mask, dtype=np.bool_)
         self.terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
-        par_backup = n * a * k >= PARALLEL_MIN_ENTRIES if parallel is None else parallel
-        par_sweep = n * k >= PARALLEL_SWEEP_MIN_ENTRIES if parallel is None else parallel
+        par_backup = _parallel(n * a * k, PARALLEL_MIN_ENTRIES) if parallel is None else parallel
+        par_sweep = _parallel(n * k, PARALLEL_SWEEP_MIN_ENTRIES) if parallel is None else parallel
         self._bellman = _kernels.bellman if par_backup else _kernels.bellman_serial
         self._myopic = _kernels.myopic if par_backup else _kernels.myopic_serial
         self._q_values = _kernels.q_values if par_backup else _kernels.q_values_serial
@@ -546,7 +556,7 @@ def _ssp_iterate(
         )
     t = mdp.transitions
     n, a, k = t.successors.shape
-    q_values = _kernels.q_values if n * a * k >= PARALLEL_MIN_ENTRIES else _kernels.q_values_serial
+    q_values = _kernels.q_values if _parallel(n * a * k, PARALLEL_MIN_ENTRIES) else _kernels.q_values_serial
     mask = np.ascontiguousarray(mask, dtype=np.bool_)
     terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
     idx = np.flatnonzero(live)

@@ -42,14 +42,21 @@ from av_clpf.core.solvers import solve
 from av_clpf.progress import Progress
 
 
-def predict_constraints(ensemble: ConstraintEnsemble | None, env: Environment) -> np.ndarray | None:
-    """C-hat(s, a) over every valid non-terminal pair of an environment, [S, A] (eq. 15)."""
+def predict_constraints(
+    ensemble: ConstraintEnsemble | None, env: Environment, members: np.ndarray | None = None
+) -> np.ndarray | None:
+    """C-hat(s, a) over every valid non-terminal pair of an environment, [S, A] (eq. 15).
+
+    ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    """
     if ensemble is None:
         return None
     s, a = env.all_pairs()
     c_hat = np.zeros(env.mdp.action_mask.shape)
     if len(s):
-        c_hat[s, a] = ensemble.constraint_probability(env.features(s, a))
+        if members is None:
+            members = ensemble.member_constraint_probs(env.pair_features)
+        c_hat[s, a] = ensemble.weights @ members
     return c_hat
 
 
@@ -70,15 +77,20 @@ def training_reward(
     ensemble: ConstraintEnsemble,
     policy: np.ndarray,
     config: TrainConfig,
+    members: np.ndarray | None = None,
 ) -> np.ndarray:
-    """R^T = w_R R + w_I I-hat + w_E E, the linear-scalarized training MOMDP M^T (Section IV-A-1)."""
+    """R^T = w_R R + w_I I-hat + w_E E, the linear-scalarized training MOMDP M^T (Section IV-A-1).
+
+    ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    """
     mdp = env.mdp
     reward = config.w_reward * mdp.rewards
     if config.w_exploration == 0 and config.w_intervention == 0:
         return reward
     s, a = env.all_pairs()
-    phi = env.features(s, a)
-    members = ensemble.member_constraint_probs(phi)
+    phi = env.pair_features
+    if members is None:
+        members = ensemble.member_constraint_probs(phi)
     if config.w_exploration:
         bonus = np.zeros(mdp.action_mask.shape)
         bonus[s, a] = ensemble.exploration_bonus(phi, members)
@@ -205,7 +217,8 @@ def learn_epoch(
         if assembled.true_probability is not None
         else dict.fromkeys(keys, float("nan"))
     )
-    c_hat = predict_constraints(ensemble, env)
+    members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
+    c_hat = predict_constraints(ensemble, env, members)
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
@@ -230,7 +243,8 @@ def learn_epoch(
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }
-    policy = solve(mdp.with_rewards(training_reward(env, ensemble, policy, config))).policy  # 9-10
+    reward = training_reward(env, ensemble, policy, config, members)
+    policy = solve(mdp.with_rewards(reward)).policy  # lines 9-10
     return metrics, policy
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import re
 import zlib
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,12 +23,50 @@ from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
 from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
-from av_clpf.core.evaluation import constraint_scores, minimum_violations, rollout
+from av_clpf.core.evaluation import constraint_scores, exact_evaluation, minimum_violations, rollout
 from av_clpf.core.training import predict_constraints, train_agent
 from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
 from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
 from av_clpf.progress import Progress
+
+ENV_CACHE_SIZE = 12
+"""Environments one process keeps loaded, with their fewest-violations map: a pool worker runs
+cell after cell on the same scenarios (a study's train and tests, both domains) [environments]."""
+_ENVS: OrderedDict[tuple, tuple[Environment, dict]] = OrderedDict()
+
+
+def study_environment(domain: str, scenario: str, human: HumanConfig) -> Environment:
+    """:func:`~av_clpf.experiments.domains.load_environment`, loaded once per process: the same
+    scenario file (path, size and modification time) and human give the same environment, so a
+    cell reuses what an earlier cell of the process built (and the per-environment values cached
+    on it: phi of every pair, the fewest violations possible)."""
+    from av_clpf.scenarios import resolve
+
+    try:
+        stat = resolve(domain, scenario).stat()
+        key = (domain, scenario, human, stat.st_size, stat.st_mtime_ns)
+    except (OSError, ValueError):
+        return load_environment(domain, scenario, human=human)
+    if key in _ENVS:
+        _ENVS.move_to_end(key)
+        return _ENVS[key][0]
+    env = load_environment(domain, scenario, human=human)
+    _ENVS[key] = (env, {})
+    while len(_ENVS) > ENV_CACHE_SIZE:
+        _ENVS.popitem(last=False)
+    return env
+
+
+def fewest_violations(env: Environment) -> np.ndarray:
+    """:func:`~av_clpf.core.evaluation.minimum_violations` of ``env``, computed once for an
+    environment of :func:`study_environment`."""
+    for cached, memo in _ENVS.values():
+        if cached is env:
+            if "min_violations" not in memo:
+                memo["min_violations"] = minimum_violations(env)
+            return memo["min_violations"]
+    return minimum_violations(env)
 
 
 def env_rng(seed: int, env_name: str) -> np.random.Generator:
@@ -51,13 +90,15 @@ def evaluate_agent(
     seed: int,
 ) -> dict:
     """Deployment metrics (Table II: violations, reward, goal-reach rate ``success``, ``steps`` and
-    the fewest violations possible from the same starts, ``min_violations``) and constraint scores
-    (Table I's C Acc) on one environment."""
+    the fewest violations possible from the same starts, ``min_violations``), their exact
+    expectations from the same starts (``*_exact``, :func:`~av_clpf.core.evaluation.exact_evaluation`)
+    and constraint scores (Table I's C Acc) on one environment."""
     c_hat = agent_constraints(agent, ensemble, env)
     policy = deployment_policy(env.mdp, c_hat, deploy)
     played = rollout(env, policy, episodes, env_rng(seed, env.name))
     out = played.summary()
-    out["min_violations"] = float(minimum_violations(env)[played.starts].mean()) if episodes else float("nan")
+    out.update(exact_evaluation(env, policy, played.starts))  # beside the Monte-Carlo means
+    out["min_violations"] = float(fewest_violations(env)[played.starts].mean()) if episodes else float("nan")
     scored = np.zeros(env.constraints.shape) if c_hat is None else c_hat
     out.update(constraint_scores(env, scored, deploy.threshold))
     return out
@@ -150,27 +191,42 @@ def run_job(job: Job) -> dict:
     if is_complete(run_dir, spec):
         spec, ensemble, epochs = load_run(run_dir)
     else:
-        env = load_environment(spec.domain, spec.scenario, human=spec.human)
+        env = study_environment(spec.domain, spec.scenario, spec.human)
         result = train_agent(env, spec.agent, spec.human, spec.train, spec.seed, progress=False)
         save_run(run_dir, spec, result)
         ensemble, epochs = result.ensemble, result.epochs
     envs = {}
     for name, key in zip(job.envs, job.env_keys, strict=True):
-        env = load_environment(spec.domain, name, human=spec.human)
+        env = study_environment(spec.domain, name, spec.human)
         envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
     return {"epochs": epochs, "envs": envs}
+
+
+def job_cost(spec: RunSpec) -> float:
+    """A training run's relative cost: ensemble members times their largest horizon (the fit and
+    the occupancy weights grow with both); 0 for the baselines, which do not train."""
+    from av_clpf.core.ensemble import member_horizons
+
+    prior = agent_prior(spec.agent)
+    if prior is None:
+        return 0.0
+    horizons, _ = member_horizons(prior, spec.train.learner)
+    return float(len(horizons) * horizons.max())
 
 
 def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
     """Run jobs on ``workers`` local processes (inline when 1); keyed by agent.
 
-    The first job that fails stops the others and raises its error.
+    The costliest jobs start first (:func:`job_cost`), so the last to finish are short; every job
+    has its own seed, so the order changes no number. The first job that fails stops the others
+    and raises its error.
     """
     results: dict[str, dict] = {}
     pool = make_pool(run_job, "local", workers, None, len(jobs))
+    ordered = sorted(jobs, key=lambda j: job_cost(j.spec), reverse=True)  # stable among equals
     try:
         with Progress(len(jobs), desc, lines=pool.slots > 1) as progress:
-            for done in run_tasks(pool, [(j.spec.agent, j) for j in jobs]):
+            for done in run_tasks(pool, [(j.spec.agent, j) for j in ordered]):
                 if done is None:
                     continue
                 if done.error is not None:

@@ -179,6 +179,8 @@ def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
                 f"[{m['violations']:.3f} ± {m['violations_ci95'] if v_ci is None else v_ci:.3f}, "
                 f"{m['reward']:.2f} ± {m['reward_ci95'] if r_ci is None else r_ci:.2f}]"
             )
+            if "violations_exact" in m:
+                ours += f" exact [{m['violations_exact']:.3f}, {m['reward_exact']:.2f}]"
             if "success" in m:
                 ours += f" reach {_pct(m['success'])}%, {m['steps']:.1f} steps"
             if ref and i < 4:
@@ -238,7 +240,9 @@ def table2_markdown(summary: dict) -> str:
         f"# Table II ({summary['domain']}): [violations, nominal reward] per episode, and arrival\n\n"
         f"{how}; the paper's in brackets. `reach`: the share of episodes that reach the goal "
         "within the episode cap; `steps`: steps per episode (an episode that does not arrive "
-        "counts the cap). Last row: the fewest violations possible from the same starts, by a "
+        "counts the cap). `exact`: the expected [violations, reward] of the capped absorbing chain "
+        "from the same starts (no sampling error in the dynamics). Last row: the fewest violations "
+        "possible from the same starts, by a "
         "shortest path over the true constraints.\n\n" + markdown(header, rows)
     )
 

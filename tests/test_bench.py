@@ -1,0 +1,42 @@
+"""``av-clpf bench --section e2e``'s per-phase profile of one cell, on a tiny cell."""
+
+from __future__ import annotations
+
+import json
+
+from av_clpf.experiments import bench
+
+
+def test_cell_profile_accounts_for_the_whole_cell(tmp_path):
+    key = bench.cell_key("box-pushing", "U(1,4)", epochs=1, episodes=200)
+    key.update(supervised=10, tests=["test1"], env_keys=["train", "test1"])
+    prof = bench.profile_cell_inline(key, str(tmp_path))
+    phases = prof["phases"]
+    # Every phase of Algorithm 1 and of the evaluation ran; the parts add up to the cell.
+    for name in (
+        "feedback: human look-ahead",
+        "model fitting",
+        "MOMDP solve",
+        "deployment solve",
+        "evaluation episodes",
+        "exact evaluation",
+        "environment load",
+        "writing",
+    ):
+        assert phases[name] > 0, name
+    assert abs(sum(phases.values()) - prof["cell_seconds"]) < 1e-6
+    assert all(s >= -1e-6 for s in phases.values())  # exclusive times: nested phases not counted twice
+    (cell,) = (tmp_path / "cells").glob("*.json")
+    assert json.loads(cell.read_text())["status"] == "ok"
+    text = bench.format_cell_profile(
+        "box-pushing",
+        {
+            **prof,
+            "key": key,
+            "imports": {"torch": 1.0, "numba": 0.1, "av_clpf": 0.2},
+            "interpreter_seconds": 0.05,
+            "wall_seconds": 9.0,
+            "cold_numba": False,
+        },
+    )
+    assert "model fitting" in text and "numba cache load" in text
