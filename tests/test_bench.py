@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 
-from av_clpf.experiments import bench
+from av_clpf.experiments import bench, study
 
 
 def test_cell_profile_accounts_for_the_whole_cell(tmp_path):
     key = bench.cell_key("box-pushing", "U(1,4)", epochs=1, episodes=200)
     key.update(supervised=10, tests=["test1"], env_keys=["train", "test1"])
+    study._ENVS.clear()  # a fresh worker: nothing loaded yet
     prof = bench.profile_cell_inline(key, str(tmp_path))
     phases = prof["phases"]
     # Every phase of Algorithm 1 and of the evaluation ran; the parts add up to the cell.

@@ -54,3 +54,21 @@ def test_deployment_with_true_constraints_beats_nominal(box_train):
     assert careful["violations"] < 0.5 * nominal["violations"]
     assert careful["reward"] <= nominal["reward"] + 1e-9  # safety costs some nominal reward
     assert careful["success"] > 0.95
+
+
+def test_warm_started_replanning_keeps_the_accuracy_in_fewer_backups(box_train):
+    from av_clpf.core.training import TrainingPlanner
+
+    mdp = box_train.mdp
+    rng = np.random.default_rng(0)
+    bonus = np.where(mdp.terminal[:, None], 0.0, 0.05 * rng.random(mdp.rewards.shape))
+    first, second = 0.5 * mdp.rewards + bonus, 0.5 * mdp.rewards + 1.1 * bonus  # R^T of two epochs
+    planner = TrainingPlanner(warm_start=True)
+    planner.policy(mdp.with_rewards(first))
+    warm_policy = planner.policy(mdp.with_rewards(second))
+    cold = solve(mdp.with_rewards(second))
+    # Both within tol = 1e-6 of V*; the warm start from the first epoch's values needs fewer backups.
+    assert np.abs(planner.values - cold.values).max() <= 2e-6
+    assert planner.iterations < cold.iterations
+    q_gap = cold.q.max(axis=1) - cold.q[np.arange(mdp.num_states), warm_policy]
+    assert q_gap[~mdp.terminal].max() <= 4e-6  # any policy difference is a near-tie

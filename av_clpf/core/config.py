@@ -162,6 +162,11 @@ class TrainConfig:
     """mu, the classification threshold for constraints and interventions."""
     torch_threads: int = 1
     """Torch intra-op threads (fixed so that results are bit-identical)."""
+    warm_start: bool = True
+    """Start each epoch's solve of M^T (Algorithm 1, line 10) from the previous epoch's values
+    (R^T changes little between epochs: about half the backups and sweeps); the same accuracy
+    ||V - V*|| <= 1e-6 either way, so the policy can differ only where two actions' Q are within
+    that of each other. False: every solve from the lower bound on V*."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
     def __post_init__(self) -> None:

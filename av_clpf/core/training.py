@@ -37,8 +37,9 @@ from av_clpf.core.evaluation import constraint_scores
 from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman
 from av_clpf.core.lookahead import Lookahead
+from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.metrics import intervention_scores
-from av_clpf.core.solvers import solve
+from av_clpf.core.solvers import modified_policy_iteration, solve
 from av_clpf.progress import Progress
 
 
@@ -188,6 +189,26 @@ class SimulatedSource(FeedbackSource):
         return [block]
 
 
+class TrainingPlanner:
+    """CalculatePolicy(D, R^T) (Algorithm 1, line 10): the training MOMDP M^T solved by modified
+    policy iteration (:func:`~av_clpf.core.solvers.solve`, ||V - V*|| <= 1e-6), warm-started
+    from the previous epoch's values when ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
+
+    def __init__(self, warm_start: bool = True) -> None:
+        self.warm_start = warm_start
+        self.values: np.ndarray | None = None
+        """V of the last solve [S] (the next solve's start when warm-starting)."""
+        self.iterations = 0
+        """Bellman backups of the last solve."""
+
+    def policy(self, mdp: TabularMDP) -> np.ndarray:
+        """The greedy policy of M^T with ``mdp``'s rewards R^T [S]."""
+        start = self.values if self.warm_start else None
+        solution = modified_policy_iteration(mdp, initial_values=start)
+        self.values, self.iterations = solution.values, solution.iterations
+        return solution.policy
+
+
 def learn_epoch(
     env: Environment,
     ensemble: ConstraintEnsemble,
@@ -197,10 +218,11 @@ def learn_epoch(
     config: TrainConfig,
     rng: np.random.Generator,
     epoch: int,
+    planner: TrainingPlanner | None = None,
 ) -> tuple[dict, np.ndarray]:
     """Algorithm 1, lines 7-10 for one epoch: add the blocks to D, fit, score, re-plan.
 
-    Returns the epoch's metrics and pi_{i+1}.
+    ``planner`` solves M^T (default: a cold solve). Returns the epoch's metrics and pi_{i+1}.
     """
     mdp = env.mdp
     for b in blocks:
@@ -244,7 +266,7 @@ def learn_epoch(
         "loss_c": losses["loss_c"],
     }
     reward = training_reward(env, ensemble, policy, config, members)
-    policy = solve(mdp.with_rewards(reward)).policy  # lines 9-10
+    policy = (planner or TrainingPlanner(warm_start=False)).policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 
 
@@ -275,6 +297,7 @@ def train_agent(
     lc = config.learner
     data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
+    planner = TrainingPlanner(config.warm_start)
     result = TrainResult(agent, ensemble, policy=policy)
     with Progress(config.epochs, f"train {agent}", show=progress, leave=False) as bar:
         for epoch in range(1, config.epochs + 1):
@@ -282,7 +305,7 @@ def train_agent(
             blocks = source.collect(epoch, policy)  # line 6
 
             def learn(blocks=blocks, policy=policy, epoch=epoch) -> tuple[dict, np.ndarray]:
-                return learn_epoch(env, ensemble, data, blocks, policy, config, rng, epoch)
+                return learn_epoch(env, ensemble, data, blocks, policy, config, rng, epoch, planner)
 
             metrics, policy = source.run_learning(epoch, learn)
             metrics["seconds"] = time.perf_counter() - t0
