@@ -81,43 +81,52 @@ def rollout(
     return replace(out, states=states, actions=[x.astype(np.int64) for x in actions])
 
 
+EXACT_TOLERANCE = 1e-12
+""":func:`exact_evaluation` stops summing once what the remaining steps can still add to any of its
+expectations is at most this (alive mass x steps left x the largest per-step value) [violations,
+reward or steps per episode]."""
+
+
 def exact_evaluation(env: Environment, policy: np.ndarray, starts: np.ndarray) -> dict[str, float]:
     """Table II's expectations under a deterministic policy, exactly, for the capped episode.
 
-    The absorbing chain of pi with the cap T = ``env.max_steps``: V_T(s) = sum_{t<T} P_pi^t b(s)
-    for b = (true violation, reward, 1 per live step) of (s, pi(s)), and the probability of
-    having reached a terminal state within T steps, averaged over ``starts`` (the Monte-Carlo
-    episodes' own start states, so the only sampling left is that of the starts). The sum stops
-    early once no probability mass is left alive. Keys as :meth:`Rollouts.summary` with
-    ``_exact``: ``violations_exact``, ``reward_exact``, ``success_exact``, ``steps_exact``.
+    The absorbing chain of pi with the cap T = ``env.max_steps``, from the empirical
+    distribution d_0 of ``starts`` (the Monte-Carlo episodes' own start states, so the only
+    sampling left is that of the starts): sum_{t<T} d_0 P_pi^t b for b = (true violation,
+    reward, 1 per live step) of (s, pi(s)), and the mass d_0 P_pi^T that is still running at
+    the cap (1 - arrival). Terminal states absorb (their mass leaves the sum); the sum stops once
+    the rest can change no value by more than :data:`EXACT_TOLERANCE`. Keys as
+    :meth:`Rollouts.summary` with ``_exact``: ``violations_exact``, ``reward_exact``,
+    ``success_exact``, ``steps_exact``.
     """
+    keys = ("violations_exact", "reward_exact", "success_exact", "steps_exact")
+    starts = np.asarray(starts, np.int64)
+    if len(starts) == 0:
+        return dict.fromkeys(keys, float("nan"))
     mdp = env.mdp
     s = np.arange(mdp.num_states)
     live = ~mdp.terminal
-    chain = (sp.diags(live.astype(np.float64)) @ mdp.transitions.policy_matrix(policy)).tocsr()
-    step = np.column_stack(
+    chain_t = (sp.diags(live.astype(np.float64)) @ mdp.transitions.policy_matrix(policy)).T.tocsr()
+    per_step = np.column_stack(
         [
             np.where(live, env.constraints[s, policy], 0.0),
             np.where(live, mdp.rewards[s, policy], 0.0),
             live.astype(np.float64),
         ]
     )
-    totals = np.zeros_like(step)
-    for _ in range(env.max_steps):  # step = P_pi^t b: what the t-th pair adds in expectation
-        totals += step
-        step = chain @ step
-        if not step.any():
+    scale = max(1.0, float(np.abs(per_step).max()))
+    d = np.bincount(starts, minlength=mdp.num_states) / len(starts)  # d_t: alive at t, where
+    totals = np.zeros(3)
+    for t in range(env.max_steps):
+        totals += d @ per_step  # what step t adds in expectation
+        d = chain_t @ d
+        if d.sum() * (env.max_steps - t - 1) * scale <= EXACT_TOLERANCE:
             break
-    keys = ("violations_exact", "reward_exact", "success_exact", "steps_exact")
-    starts = np.asarray(starts, np.int64)
-    if len(starts) == 0:
-        return dict.fromkeys(keys, float("nan"))
-    alive = step[starts, 2].mean()  # P_pi^T 1_live: still running at the cap
-    v, r, n = totals[starts].mean(axis=0)
+    v, r, n = totals
     return {
         "violations_exact": float(v),
         "reward_exact": float(r),
-        "success_exact": float(1.0 - alive),
+        "success_exact": float(1.0 - d[live].sum()),
         "steps_exact": float(n),
     }
 

@@ -481,7 +481,9 @@ def _phase_wrappers(clock: _PhaseClock) -> Iterator[None]:
             owner = importlib.import_module(module_name)
             *path, leaf = attr.split(".")
             for part in path:
-                owner = getattr(owner, part)
+                owner = getattr(owner, part, None)
+            if owner is None:
+                continue
             fn = owner.__dict__.get(leaf) if isinstance(owner, type) else getattr(owner, leaf, None)
             if fn is None:
                 continue
