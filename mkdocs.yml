@@ -9,6 +9,7 @@ nav:
   - Design choices: design.md
   - Learning: learning.md
   - Deployment: deployment.md
+  - Where a cell's time goes: profile.md
   - The AV domain: av.md
   - Continuous worlds and fidelity: worlds.md
   - Batch runs and reports: batch.md
