@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from av_clpf.core.domain import Environment
-from av_clpf.core.features import unique_rows
+from av_clpf.core.episodes import run_episodes
 from av_clpf.core.metrics import confusion, mean_ci95
 
 
@@ -55,47 +55,80 @@ def episode_summary(violations: np.ndarray, rewards: np.ndarray, **columns: np.n
 def rollout(
     env: Environment, policy: np.ndarray, episodes: int, rng: np.random.Generator, *, record: bool = False
 ) -> Rollouts:
-    """Run ``episodes`` episodes at once under a deterministic policy, no human present.
+    """Run ``episodes`` episodes at once under a deterministic policy, no human present
+    (:func:`~av_clpf.core.episodes.run_episodes`).
 
     With ``record`` the visited states and actions are kept too (videos); the random draws,
     and so the episodes, are the same either way.
     """
     mdp = env.mdp
-    cur = env.sample_starts(rng, episodes).astype(np.int64)
-    alive = ~mdp.terminal[cur]
-    viol = np.zeros(episodes)
-    rew = np.zeros(episodes)
-    steps = np.zeros(episodes, np.int64)
-    first = cur.copy()
-    trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    for _ in range(env.max_steps):
-        idx = np.nonzero(alive)[0]
-        if len(idx) == 0:
-            break
-        s = cur[idx]
-        a = policy[s]
-        viol[idx] += env.constraints[s, a]
-        rew[idx] += mdp.rewards[s, a]
-        steps[idx] += 1
-        nxt = mdp.transitions.sample(s, a, rng)
-        if record:
-            trace.append((idx, a, nxt))
-        cur[idx] = nxt
-        alive[idx] = ~mdp.terminal[nxt]
-    out = Rollouts(viol, rew, steps, mdp.terminal[cur], first)
+    visits = run_episodes(env, policy, episodes, rng)
+    s, a = visits.states, visits.actions
+    out = Rollouts(
+        visits.per_episode(env.constraints[s, a].astype(np.float64)),
+        visits.per_episode(mdp.rewards[s, a]),
+        np.bincount(visits.episode, minlength=episodes).astype(np.int64),
+        mdp.terminal[visits.final],
+        visits.starts,
+    )
     if not record:
         return out
-    states: list[list[int]] = [[int(x)] for x in first]
-    actions: list[list[int]] = [[] for _ in range(episodes)]
-    for idx, a, nxt in trace:
-        for i, ai, ni in zip(idx.tolist(), a.tolist(), nxt.tolist(), strict=True):
-            actions[i].append(ai)
-            states[i].append(ni)
-    as_arrays = (
-        [np.asarray(x, dtype=np.int64) for x in states],
-        [np.asarray(x, dtype=np.int64) for x in actions],
+    order = visits.episode_major()
+    cuts = np.cumsum(out.steps)[:-1]
+    actions = np.split(a[order], cuts)
+    nxt = np.split(visits.next_states[order], cuts)
+    states = [np.concatenate([[s0], n]).astype(np.int64) for s0, n in zip(visits.starts, nxt, strict=True)]
+    return replace(out, states=states, actions=[x.astype(np.int64) for x in actions])
+
+
+EXACT_TOLERANCE = 1e-12
+""":func:`exact_evaluation` stops summing once what the remaining steps can still add to any of its
+expectations is at most this (alive mass x steps left x the largest per-step value) [violations,
+reward or steps per episode]."""
+
+
+def exact_evaluation(env: Environment, policy: np.ndarray, starts: np.ndarray) -> dict[str, float]:
+    """Table II's expectations under a deterministic policy, exactly, for the capped episode.
+
+    The absorbing chain of pi with the cap T = ``env.max_steps``, from the empirical
+    distribution d_0 of ``starts`` (the Monte-Carlo episodes' own start states, so the only
+    sampling left is that of the starts): sum_{t<T} d_0 P_pi^t b for b = (true violation,
+    reward, 1 per live step) of (s, pi(s)), and the mass d_0 P_pi^T that is still running at
+    the cap (1 - arrival). Terminal states absorb (their mass leaves the sum); the sum stops once
+    the rest can change no value by more than :data:`EXACT_TOLERANCE`. Keys as
+    :meth:`Rollouts.summary` with ``_exact``: ``violations_exact``, ``reward_exact``,
+    ``success_exact``, ``steps_exact``.
+    """
+    keys = ("violations_exact", "reward_exact", "success_exact", "steps_exact")
+    starts = np.asarray(starts, np.int64)
+    if len(starts) == 0:
+        return dict.fromkeys(keys, float("nan"))
+    mdp = env.mdp
+    s = np.arange(mdp.num_states)
+    live = ~mdp.terminal
+    chain_t = (sp.diags(live.astype(np.float64)) @ mdp.transitions.policy_matrix(policy)).T.tocsr()
+    per_step = np.column_stack(
+        [
+            np.where(live, env.constraints[s, policy], 0.0),
+            np.where(live, mdp.rewards[s, policy], 0.0),
+            live.astype(np.float64),
+        ]
     )
-    return replace(out, states=as_arrays[0], actions=as_arrays[1])
+    scale = max(1.0, float(np.abs(per_step).max()))
+    d = np.bincount(starts, minlength=mdp.num_states) / len(starts)  # d_t: alive at t, where
+    totals = np.zeros(3)
+    for t in range(env.max_steps):
+        totals += d @ per_step  # what step t adds in expectation
+        d = chain_t @ d
+        if d.sum() * (env.max_steps - t - 1) * scale <= EXACT_TOLERANCE:
+            break
+    v, r, n = totals
+    return {
+        "violations_exact": float(v),
+        "reward_exact": float(r),
+        "success_exact": float(1.0 - d[live].sum()),
+        "steps_exact": float(n),
+    }
 
 
 def minimum_violations(env: Environment) -> np.ndarray:
@@ -133,4 +166,4 @@ def constraint_scores(env: Environment, c_hat: np.ndarray, threshold: float) -> 
     distinct feature rows phi(s, a) among those pairs (how many different inputs C-hat sees)."""
     s, a = env.all_pairs()
     m = confusion(c_hat[s, a] > threshold, env.constraints[s, a])
-    return {**{f"c_{k}": v for k, v in m.items()}, "phi_rows": len(unique_rows(env.features(s, a))[0])}
+    return {**{f"c_{k}": v for k, v in m.items()}, "phi_rows": env.phi_rows}

@@ -35,35 +35,41 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
 from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
-from av_clpf.core.human import SimulatedHuman, expected_violations
+from av_clpf.core.human import SimulatedHuman
+from av_clpf.core.lookahead import Lookahead
+from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.metrics import intervention_scores
-from av_clpf.core.solvers import solve
+from av_clpf.core.solvers import modified_policy_iteration, solve
 from av_clpf.progress import Progress
 
 
-def predict_constraints(ensemble: ConstraintEnsemble | None, env: Environment) -> np.ndarray | None:
-    """C-hat(s, a) over every valid non-terminal pair of an environment, [S, A] (eq. 15)."""
+def predict_constraints(
+    ensemble: ConstraintEnsemble | None, env: Environment, members: np.ndarray | None = None
+) -> np.ndarray | None:
+    """C-hat(s, a) over every valid non-terminal pair of an environment, [S, A] (eq. 15).
+
+    ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    """
     if ensemble is None:
         return None
     s, a = env.all_pairs()
     c_hat = np.zeros(env.mdp.action_mask.shape)
     if len(s):
-        c_hat[s, a] = ensemble.constraint_probability(env.features(s, a))
+        if members is None:
+            members = ensemble.member_constraint_probs(env.pair_features)
+        c_hat[s, a] = ensemble.weights @ members
     return c_hat
 
 
 def intervention_penalty(
     ensemble: ConstraintEnsemble, c_hat_members: np.ndarray, env: Environment, policy: np.ndarray, mu: float
 ) -> np.ndarray:
-    """I-hat(s, a) = -1[f-hat(s, a) > mu], f-hat from CV^h with first action a, then pi (Section V-C)."""
-    mdp = env.mdp
-    cv_a = []
-    for k, h in enumerate(ensemble.horizons):
-        costs = c_hat_members[k]
-        tail = expected_violations(mdp, costs, policy, int(h) - 1)[-1] if h > 1 else np.zeros(mdp.num_states)
-        cv_a.append(costs + mdp.transitions.expectation(tail))
+    """I-hat(s, a) = -1[f-hat(s, a) > mu], f-hat from CV^h with first action a, then pi (eq. 8,
+    :meth:`~av_clpf.core.lookahead.Lookahead.pair_costs`; Section V-C)."""
+    chain = Lookahead(env.mdp, policy)
+    cv_a = [chain.pair_costs(c_hat_members[k], int(h)) for k, h in enumerate(ensemble.horizons)]
     member_probs = ensemble.link_probability(np.stack(cv_a).reshape(len(cv_a), -1))  # [K, S * A]
-    prob = (ensemble.weights @ member_probs).reshape(mdp.action_mask.shape)
+    prob = (ensemble.weights @ member_probs).reshape(env.mdp.action_mask.shape)
     return -(prob > mu).astype(np.float64)
 
 
@@ -72,15 +78,20 @@ def training_reward(
     ensemble: ConstraintEnsemble,
     policy: np.ndarray,
     config: TrainConfig,
+    members: np.ndarray | None = None,
 ) -> np.ndarray:
-    """R^T = w_R R + w_I I-hat + w_E E, the linear-scalarized training MOMDP M^T (Section IV-A-1)."""
+    """R^T = w_R R + w_I I-hat + w_E E, the linear-scalarized training MOMDP M^T (Section IV-A-1).
+
+    ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    """
     mdp = env.mdp
     reward = config.w_reward * mdp.rewards
     if config.w_exploration == 0 and config.w_intervention == 0:
         return reward
     s, a = env.all_pairs()
-    phi = env.features(s, a)
-    members = ensemble.member_constraint_probs(phi)
+    phi = env.pair_features
+    if members is None:
+        members = ensemble.member_constraint_probs(phi)
     if config.w_exploration:
         bonus = np.zeros(mdp.action_mask.shape)
         bonus[s, a] = ensemble.exploration_bonus(phi, members)
@@ -178,6 +189,26 @@ class SimulatedSource(FeedbackSource):
         return [block]
 
 
+class TrainingPlanner:
+    """CalculatePolicy(D, R^T) (Algorithm 1, line 10): the training MOMDP M^T solved by modified
+    policy iteration (:func:`~av_clpf.core.solvers.solve`, ||V - V*|| <= 1e-6), warm-started
+    from the previous epoch's values when ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
+
+    def __init__(self, warm_start: bool = True) -> None:
+        self.warm_start = warm_start
+        self.values: np.ndarray | None = None
+        """V of the last solve [S] (the next solve's start when warm-starting)."""
+        self.iterations = 0
+        """Bellman backups of the last solve."""
+
+    def policy(self, mdp: TabularMDP) -> np.ndarray:
+        """The greedy policy of M^T with ``mdp``'s rewards R^T [S]."""
+        start = self.values if self.warm_start else None
+        solution = modified_policy_iteration(mdp, initial_values=start)
+        self.values, self.iterations = solution.values, solution.iterations
+        return solution.policy
+
+
 def learn_epoch(
     env: Environment,
     ensemble: ConstraintEnsemble,
@@ -187,10 +218,11 @@ def learn_epoch(
     config: TrainConfig,
     rng: np.random.Generator,
     epoch: int,
+    planner: TrainingPlanner | None = None,
 ) -> tuple[dict, np.ndarray]:
     """Algorithm 1, lines 7-10 for one epoch: add the blocks to D, fit, score, re-plan.
 
-    Returns the epoch's metrics and pi_{i+1}.
+    ``planner`` solves M^T (default: a cold solve). Returns the epoch's metrics and pi_{i+1}.
     """
     mdp = env.mdp
     for b in blocks:
@@ -207,7 +239,8 @@ def learn_epoch(
         if assembled.true_probability is not None
         else dict.fromkeys(keys, float("nan"))
     )
-    c_hat = predict_constraints(ensemble, env)
+    members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
+    c_hat = predict_constraints(ensemble, env, members)
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
@@ -232,7 +265,8 @@ def learn_epoch(
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }
-    policy = solve(mdp.with_rewards(training_reward(env, ensemble, policy, config))).policy  # 9-10
+    reward = training_reward(env, ensemble, policy, config, members)
+    policy = (planner or TrainingPlanner(warm_start=False)).policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 
 
@@ -263,6 +297,7 @@ def train_agent(
     lc = config.learner
     data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
+    planner = TrainingPlanner(config.warm_start)
     result = TrainResult(agent, ensemble, policy=policy)
     with Progress(config.epochs, f"train {agent}", show=progress, leave=False) as bar:
         for epoch in range(1, config.epochs + 1):
@@ -270,7 +305,7 @@ def train_agent(
             blocks = source.collect(epoch, policy)  # line 6
 
             def learn(blocks=blocks, policy=policy, epoch=epoch) -> tuple[dict, np.ndarray]:
-                return learn_epoch(env, ensemble, data, blocks, policy, config, rng, epoch)
+                return learn_epoch(env, ensemble, data, blocks, policy, config, rng, epoch, planner)
 
             metrics, policy = source.run_learning(epoch, learn)
             metrics["seconds"] = time.perf_counter() - t0
