@@ -19,10 +19,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _args.add_episodes(p, "episodes in the MDP", "--tabular-episodes")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
     p.add_argument("--json", default=None, help="also write every number to this JSON file")
+    p.add_argument("--profile", action="store_true", help="also report the seconds per phase of each world")
 
 
 def run(args: argparse.Namespace) -> int:
-    from av_clpf.experiments.fidelity import format_table, run_fidelity
+    from av_clpf.experiments.fidelity import format_profile, format_table, run_fidelity
 
     json_path = _args.output_file(args.json)
     result = run_fidelity(
@@ -31,8 +32,11 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         seed=args.seed,
         tabular_episodes=args.tabular_episodes,
+        profile=args.profile,
     )
     print(format_table(result, f"{result['agent']} on {result['env']} (seed {result['seed']})"))
+    if "profile" in result:
+        print("\n" + format_profile(result["profile"]))
     if json_path is not None:
         _args.write_output(json_path, result)
         print(f"wrote {json_path}")

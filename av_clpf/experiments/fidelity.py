@@ -18,6 +18,7 @@ worlds also count ego collisions and who caused them (``collisions``, ``at_fault
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -54,6 +55,19 @@ def tabular_rollouts(env: Environment, policy: np.ndarray, *, episodes: int, see
     return out
 
 
+def _score(env: Environment, policy: np.ndarray, world: str, episodes: int, seed: int) -> dict:
+    """One world's metrics."""
+    if world == "tabular":
+        return tabular_rollouts(env, policy, episodes=episodes, seed=seed)
+    if world == "highway-env":
+        from av_clpf.worlds.replay import highway_rollouts
+
+        return highway_rollouts(env, policy, episodes=episodes, seed=seed)
+    from av_clpf.worlds.sumo_loop import sumo_rollouts
+
+    return sumo_rollouts(env, policy, episodes=episodes, seed=seed)
+
+
 def fidelity(
     deployment: Deployment,
     *,
@@ -61,21 +75,51 @@ def fidelity(
     seed: int,
     tabular_episodes: int = EVAL_EPISODES,
     worlds: tuple[str, ...] = WORLDS,
+    profile: dict | None = None,
 ) -> dict:
-    """Score one deployment in the tabular MDP, highway-env and SUMO; returns {world: metrics}."""
+    """Score one deployment in the tabular MDP, highway-env and SUMO; returns {world: metrics}.
+
+    With ``profile`` (a dict) each world's seconds per phase
+    (:data:`~av_clpf.worlds.timing.PHASES`, ``other``: what no phase claims, ``total``: its wall
+    time) are stored in it under the world's name.
+    """
+    from av_clpf.worlds.timing import profiling
+
     env, policy = deployment.env, deployment.policy
     out: dict[str, dict] = {}
-    if "tabular" in worlds:
-        out["tabular"] = tabular_rollouts(env, policy, episodes=tabular_episodes, seed=seed)
-    if "highway-env" in worlds:
-        from av_clpf.worlds.replay import highway_rollouts
-
-        out["highway-env"] = highway_rollouts(env, policy, episodes=episodes, seed=seed)
-    if "sumo" in worlds:
-        from av_clpf.worlds.sumo_loop import sumo_rollouts
-
-        out["sumo"] = sumo_rollouts(env, policy, episodes=episodes, seed=seed)
+    for world in WORLDS:
+        if world not in worlds:
+            continue
+        n = tabular_episodes if world == "tabular" else episodes
+        t0 = time.perf_counter()
+        with profiling() as phases:
+            out[world] = _score(env, policy, world, n, seed)
+        if profile is not None:
+            profile[world] = profile_block(phases, time.perf_counter() - t0)
     return out
+
+
+def profile_block(phases: dict[str, float], total: float) -> dict[str, float]:
+    """Seconds per phase in :data:`~av_clpf.worlds.timing.PHASES` order, then ``other`` (the
+    rest of ``total``) and ``total`` [s]."""
+    from av_clpf.worlds.timing import PHASES
+
+    block = {p: round(phases[p], 3) for p in PHASES if p in phases}
+    block["other"] = round(total - sum(phases.values()), 3)
+    block["total"] = round(total, 3)
+    return block
+
+
+def format_profile(profile: dict[str, dict[str, float]]) -> str:
+    """Markdown: seconds per phase (rows) and world (columns)."""
+    worlds = [w for w in WORLDS if w in profile]
+    rows = list(dict.fromkeys(p for w in worlds for p in profile[w] if p not in ("other", "total")))
+    head = ["phase [s]", *worlds]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in [*rows, "other", "total"]:
+        cells = [f"{profile[w][p]:.2f}" if p in profile[w] else "—" for w in worlds]
+        lines.append("| " + " | ".join([p, *cells]) + " |")
+    return "\n".join(lines)
 
 
 def format_table(result: dict, title: str) -> str:
@@ -116,12 +160,15 @@ def run_fidelity(
     episodes: int,
     seed: int | None,
     tabular_episodes: int = EVAL_EPISODES,
+    profile: bool = False,
 ) -> dict:
-    """The ``fidelity`` command's work: deploy the run, score it in the three worlds."""
+    """The ``fidelity`` command's work: deploy the run, score it in the three worlds (with
+    ``profile``, also seconds per phase and world: ``profile``, :func:`fidelity`)."""
     dep = load_deployment(run_dir, scenario, domain="av")
     seed = dep.spec.seed if seed is None else seed
-    worlds = fidelity(dep, episodes=episodes, seed=seed, tabular_episodes=tabular_episodes)
-    return {
+    phases: dict | None = {} if profile else None
+    worlds = fidelity(dep, episodes=episodes, seed=seed, tabular_episodes=tabular_episodes, profile=phases)
+    out = {
         "agent": dep.spec.agent,
         "env": dep.env.name,
         "seed": seed,
@@ -129,3 +176,6 @@ def run_fidelity(
         "tabular_episodes": tabular_episodes,
         "worlds": worlds,
     }
+    if phases is not None:
+        out["profile"] = phases
+    return out

@@ -21,6 +21,7 @@ once, here (:class:`DecisionLoop`):
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Protocol
@@ -28,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from av_clpf.worlds.grounding import Grounding
+from av_clpf.worlds.timing import WATCH
 
 STOP_FLOOR = 0.5
 """A stop never aims closer than this: a car creeping at the line stops gently a little past it
@@ -183,13 +185,17 @@ class DecisionLoop:
     def begin(self, rng: np.random.Generator) -> bool:
         """Draw a trip as the MDP draws its starts and place the ego; False if it cannot start."""
         g = self.g
+        t = time.perf_counter()
         self.goal, self.approach, self.distance = g.sample_trip(rng)
         self.plan = []
         self._extend_plan(0, 0, 0)
         self.world.route(self.approach, self.plan)
+        WATCH.add("setup", t)
         if not self.world.place(self.goal, self.approach, self.distance, rng):
             return False
+        t = time.perf_counter()
         self.world.route(self.approach, self.plan)
+        WATCH.add("routing", t)
         self.observe()
         return True
 
@@ -210,6 +216,7 @@ class DecisionLoop:
     def observe(self) -> int:
         """Read the discrete state off the world (step 1), keeping the plan up to date (step 2)."""
         g, world = self.g, self.world
+        t = time.perf_counter()
         loc = world.locate()
         if loc is not None:
             if loc[0] != self.approach:
@@ -221,6 +228,7 @@ class DecisionLoop:
         self._extend_plan(int(self.obstructed_now), 0, g.speed_level(speed))
         pr = world.protected(self.approach, self.plan[0] if self.plan else -1)
         self.state = g.state(self.goal, self.approach, self.obstructed_now, pr, speed, self.distance)
+        WATCH.add("observe", t)
         return self.state
 
     @property
@@ -243,7 +251,9 @@ class DecisionLoop:
             if nxt >= 0 and (not self.plan or self.plan[0] != nxt):
                 self.plan = [nxt]
                 self._extend_plan(0, 0, g.speed_level(world.speed()))
+        t = time.perf_counter()
         world.route(approach, self.plan, crossing=at_line and target > 0)
+        WATCH.add("routing", t)
         # A linear ramp to the target (the MDP's motion model); waiting at the line stops there.
         speed = world.speed()
         stop_line = None
@@ -280,12 +290,15 @@ class DecisionLoop:
 
     def _reached_goal(self) -> bool:
         """The ego's front is in the goal's stop-line bin (checked every substep)."""
+        t = time.perf_counter()
         loc = self.world.locate()
-        if loc is None:
-            return False
-        k, dist = loc
-        goal_j = int(self.g.road.goals[self.goal])
-        return int(self.g.graph.to_junction[k]) == goal_j and self.g.at_stop_line(k, dist)
+        reached = False
+        if loc is not None:
+            k, dist = loc
+            goal_j = int(self.g.road.goals[self.goal])
+            reached = int(self.g.graph.to_junction[k]) == goal_j and self.g.at_stop_line(k, dist)
+        WATCH.add("observe", t)
+        return reached
 
     def _arrived(self) -> bool:
         """The ego left the world at the end of its route, which ends at the goal."""

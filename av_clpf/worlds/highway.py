@@ -42,6 +42,7 @@ from highway_env.road.road import LaneIndex, Road, RoadNetwork, Route
 
 from av_clpf.errors import InputError
 from av_clpf.road.network import MAX_SIGNAL_PHASE, junction_link_indices, signal_letter, signal_plan, sumo_net
+from av_clpf.worlds.timing import WATCH
 
 PASSENGER = "passenger"
 _NORMAL_FUNCTIONS = ("", "normal")
@@ -752,9 +753,11 @@ class SumoRoad(Road):
         """Upstream's step, with collisions checked only between vehicles closer than
         :data:`COLLISION_RANGE` (upstream tests every pair with polygons); each new collision's
         pair of vehicles is appended to ``collisions``."""
+        t = time.perf_counter()
         vehicles = self.vehicles
         for v in vehicles:
             v.step(dt)
+        t = WATCH.add("motion", t)
         if len(vehicles) > 1:
             pos = np.array([v.position for v in vehicles])
             d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
@@ -771,6 +774,7 @@ class SumoRoad(Road):
         self.time += dt
         self._by_lane = None
         self._lon = {}
+        WATCH.add("collisions", t)
 
 
 COLLISION_RANGE = 12.0

@@ -20,6 +20,7 @@ same layer beneath it that SUMO's speed mode gives the ego there:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -41,6 +42,7 @@ from av_clpf.worlds.highway import (
     on_route_lane_update,
     start_node,
 )
+from av_clpf.worlds.timing import WATCH
 from av_clpf.worlds.traffic import TrafficConfig, TrafficManager, collision_fault, junction_occupancy
 
 EGO_COLOR = (50, 200, 0)
@@ -147,6 +149,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         on_route_lane_update(self)
 
     def act(self, action=None) -> None:
+        t = time.perf_counter()
         cfg = self.config
         self.follow_road()
         dt = 1.0 / self.road_frequency
@@ -162,6 +165,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             "steering": self.steering_control(self.target_lane_index),
             "acceleration": max(-cfg.max_decel, acc),
         }
+        WATCH.add("ego", t)
 
     def speed_ceiling(self) -> float:
         """The highest speed that keeps every lane limit on the route ahead (this lane and the
@@ -236,6 +240,7 @@ class HighwayWorld:
 
     # -- placing and routing --------------------------------------------------------------------------
     def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
+        t = time.perf_counter()
         net = self.network
         self.road = SumoRoad(net, np_random=rng)
         self._approach, self._crossing, self._count, self._seen_collisions = approach, False, 0, 0
@@ -271,9 +276,11 @@ class HighwayWorld:
         self.road.vehicles.append(ego)
         self.route(approach, self._plan)
         self.traffic = TrafficManager(self.road, self.cfg.traffic, rng)
+        t = WATCH.add("setup", t)
         spawn = self.cfg.traffic
         for _ in range(int(np.ceil(spawn.max_vehicles / max(spawn.spawn_per_step, 1)))):
             self.traffic.spawn(ego)
+        WATCH.add("traffic_spawning", t)
         return True
 
     def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
@@ -461,6 +468,7 @@ class HighwayWorld:
         return None
 
     def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
+        t = time.perf_counter()
         ego = self.ego
         hold = self._hold()
         ego.target_speed = float(command)
@@ -468,8 +476,10 @@ class HighwayWorld:
             ego.stop_line, ego.stop_decel = hold, self.cfg.ego.max_decel
         else:
             ego.stop_line, ego.stop_decel = stop_line, stop_decel
+        WATCH.add("ego", t)
         self.road.act()
         self.road.step(self.substep_length)
+        t = time.perf_counter()
         collision = fault = False
         for a, b in self.road.collisions[self._seen_collisions :]:
             if ego is a or ego is b:
@@ -478,9 +488,11 @@ class HighwayWorld:
                 fault |= collision_fault(ego, other, self.network)
         self._seen_collisions = len(self.road.collisions)
         collision |= bool(ego.crashed)
+        t = WATCH.add("collisions", t)
         self._count += 1
         if self._count % self.substeps == 0:
             self.traffic.update(ego)
+            WATCH.add("traffic_spawning", t)
         return Substep(float(ego.speed), collision, fault, False)
 
     def remove(self) -> None:

@@ -15,6 +15,7 @@ intervene with probability P(f = 1 | s) (eqs. 4, 5), and their intervention is t
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
@@ -24,6 +25,7 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.human import SimulatedHuman
 from av_clpf.worlds.driving import DecisionLoop, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
+from av_clpf.worlds.timing import WATCH
 
 if TYPE_CHECKING:
     from av_clpf.core.config import HumanConfig
@@ -37,11 +39,14 @@ INTERVENTION_THRESHOLD = 0.5
 
 def highway_loop(env: Environment, config: dict | None = None) -> DecisionLoop:
     """The decision loop of the highway-env world on an AV environment's network."""
+    t = time.perf_counter()
     from av_clpf.worlds.highway_world import HighwayWorld, HighwayWorldConfig
 
     cfg = HighwayWorldConfig.from_overrides(config)
     g = Grounding(env, cfg.grounding)
-    return DecisionLoop(HighwayWorld(env, g, cfg), g, cfg.loop)
+    loop = DecisionLoop(HighwayWorld(env, g, cfg), g, cfg.loop)
+    WATCH.add("startup", t)
+    return loop
 
 
 def highway_rollouts(

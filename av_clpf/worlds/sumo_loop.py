@@ -26,6 +26,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from av_clpf.core.domain import Environment
 from av_clpf.road.network import junction_link_indices, protected_now, signal_plan, sumo_net
 from av_clpf.worlds.driving import STOP_FLOOR, DecisionLoop, LoopConfig, Substep, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
+from av_clpf.worlds.timing import WATCH
 
 PLAN_PROGRAM = "av_clpf"
 """Program id of the installed signal plans."""
@@ -197,11 +199,14 @@ class _Traffic:
         import sumolib
 
         while self.next_chunk * self.config.traffic_chunk <= now + lead:
+            t = time.perf_counter()
             routes = self._generate(self.next_chunk)
+            t = WATCH.add("traffic_generation", t)
             for veh in sumolib.output.parse(str(routes), "vehicle"):
                 rid = f"r_{veh.id}"
                 libsumo.route.add(rid, veh.route[0].edges.split())
                 libsumo.vehicle.add(veh.id, rid, typeID=_BACKGROUND_TYPE, depart=veh.depart)
+            WATCH.add("traffic_loading", t)
             self.next_chunk += 1
 
 
@@ -247,6 +252,7 @@ class SumoWorld:
 
         if libsumo.simulation.isLoaded():
             raise RuntimeError("a libsumo simulation is already running in this process")
+        t = time.perf_counter()
         cfg = self.cfg
         libsumo.start(
             [
@@ -276,8 +282,9 @@ class SumoWorld:
         vt.setSpeedFactor(_EGO_TYPE, av.speed_limit_tolerance)
         vt.setSpeedDeviation(_EGO_TYPE, 0.0)
         vt.setMaxSpeed(_EGO_TYPE, float(levels[-1]))
+        WATCH.add("startup", t)
         self.traffic.feed(0.0, cfg.traffic_chunk)
-        self._advance(cfg.warmup)
+        self._advance(cfg.warmup, "warmup")
 
     def close(self) -> None:
         import libsumo
@@ -293,11 +300,13 @@ class SumoWorld:
     def _feed(self) -> None:
         self.traffic.feed(self.now(), self.cfg.traffic_chunk / 4)
 
-    def _advance(self, seconds: float) -> None:
+    def _advance(self, seconds: float, phase: str = "stepping") -> None:
         import libsumo
 
+        t = time.perf_counter()
         for _ in range(int(round(seconds / self.cfg.step_length))):
             libsumo.simulation.step()
+        WATCH.add(phase, t)
         self._feed()
 
     # -- placing and routing --------------------------------------------------------------------------
@@ -311,6 +320,7 @@ class SumoWorld:
     def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
         import libsumo
 
+        t = time.perf_counter()
         cfg = self.cfg
         self.number += 1
         ego = self.ego = f"ego{self.number}"
@@ -328,9 +338,12 @@ class SumoWorld:
             if waited >= cfg.insert_timeout:
                 libsumo.vehicle.remove(ego)
                 self.ego = ""
+                WATCH.add("setup", t)
                 self._feed()
                 return False
+            WATCH.add("setup", t)
             self._advance(cfg.step_length)
+            t = time.perf_counter()
             waited += cfg.step_length
         libsumo.vehicle.setSpeedMode(ego, cfg.ego_speed_mode)
         libsumo.vehicle.subscribeContext(
@@ -339,6 +352,7 @@ class SumoWorld:
             cfg.emergency_radius,
             [libsumo.constants.VAR_ACCELERATION],
         )
+        WATCH.add("setup", t)
         return True
 
     def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
@@ -360,12 +374,14 @@ class SumoWorld:
     def remove(self) -> None:
         import libsumo
 
+        t = time.perf_counter()
         if self.ego and self.ego in libsumo.vehicle.getIDList():
             libsumo.vehicle.unsubscribeContext(
                 self.ego, libsumo.constants.CMD_GET_VEHICLE_VARIABLE, self.cfg.emergency_radius
             )
             libsumo.vehicle.remove(self.ego)
         self.ego = ""
+        WATCH.add("setup", t)
         self._feed()
 
     # -- reading ----------------------------------------------------------------------------------------
@@ -431,13 +447,16 @@ class SumoWorld:
     def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
         import libsumo
 
+        t = time.perf_counter()
         ego, dt = self.ego, self.substep_length
         if stop_line is not None:  # brake at the constant rate that stops at the line
             v = self.speed()
             rate = v * v / (2.0 * max(stop_line, STOP_FLOOR))
             command = min(command, max(v - min(rate, stop_decel) * dt, 0.0))
         libsumo.vehicle.setSpeed(ego, max(float(command), 0.0))
+        t = WATCH.add("substep_reads", t)
         libsumo.simulation.step()
+        t = WATCH.add("stepping", t)
         collision = fault = False
         for c in libsumo.simulation.getCollisions():
             if ego in (c.collider, c.victim):
@@ -447,6 +466,7 @@ class SumoWorld:
         if ego in libsumo.simulation.getStartingTeleportIDList():
             self.teleported = True
         if ego not in libsumo.vehicle.getIDList():
+            WATCH.add("substep_reads", t)
             return Substep(0.0, collision, fault, True)
         for veh, values in libsumo.vehicle.getContextSubscriptionResults(ego).items():
             if veh == ego:
@@ -457,10 +477,12 @@ class SumoWorld:
                     self.emergency_brakes += 1
             else:
                 self._braking.discard(veh)
+        speed = self.speed()
+        WATCH.add("substep_reads", t)
         self._count += 1
         if self._count % self.substeps == 0:
             self._feed()
-        return Substep(self.speed(), collision, fault, self.teleported)
+        return Substep(speed, collision, fault, self.teleported)
 
 
 def sumo_rollouts(
@@ -493,10 +515,12 @@ def sumo_rollouts(
         seconds, ...), plus ``emergency_brakes`` (other vehicles near the ego, per episode) and
         ``teleports``.
     """
+    t = time.perf_counter()
     from tqdm.auto import tqdm
 
     config = config or SumoLoopConfig()
     g = Grounding(env, grounding)
+    WATCH.add("startup", t)
     rng = np.random.default_rng([int(seed), 5])
     tallies: list[Tally] = []
     brakes: list[int] = []

@@ -28,6 +28,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from av_clpf.worlds.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
+from av_clpf.worlds.timing import WATCH
 
 GO_STATES = frozenset("MOG")
 """Link letters that never yield."""
@@ -219,14 +221,17 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         """IDM along the route (upstream's equations in scalar math), capped by yielding."""
         if self.crashed:
             return
+        t = time.perf_counter()
         self.follow_road()
         steering = self.steering_control(self.target_lane_index)
         front, gap = self.road.leader(self)
         acc = self.idm(front, gap)
+        t = WATCH.add("traffic_driving", t)
         stop = self._yield_acceleration()
         if stop is not None:
             acc = min(acc, stop)
         self.action = {"steering": steering, "acceleration": max(-self.ACC_MAX, min(self.ACC_MAX, acc))}
+        WATCH.add("traffic_yielding", t)
 
     def idm(self, front, gap: float | None) -> float:
         """IDM acceleration toward the target speed and behind ``front`` at distance ``gap`` [m/s^2]."""
