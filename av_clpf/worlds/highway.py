@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 from highway_env.road.lane import AbstractLane, LineType
 from highway_env.road.road import LaneIndex, Road, RoadNetwork, Route
@@ -102,6 +103,39 @@ def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
+@nb.njit(cache=True)
+def _project(px, py, geometry):  # pragma: no cover (compiled)
+    """(longitudinal, lateral) of the point (px, py) on a polyline, ``geometry`` [n, 6]: per
+    segment its start (x, y), unit direction (x, y), length and start coordinate. The closest
+    point over all segments (the first on a tie), extrapolated before the start and past the end.
+
+    The operations of numpy's ``clip``/``argmin`` over the segments, in the same order (no
+    ``fastmath``), so the result is the same bit for bit; one call costs about a microsecond
+    instead of 15.
+    """
+    n = geometry.shape[0]
+    best = 0
+    best_d = np.inf
+    best_proj = best_t = best_dx = best_dy = 0.0
+    for i in range(n):
+        dx = px - geometry[i, 0]
+        dy = py - geometry[i, 1]
+        proj = dx * geometry[i, 2] + dy * geometry[i, 3]
+        t = proj if proj > 0.0 else 0.0
+        t = t if t < geometry[i, 4] else geometry[i, 4]
+        cx = dx - t * geometry[i, 2]
+        cy = dy - t * geometry[i, 3]
+        d = cx * cx + cy * cy
+        if d < best_d or i == 0:
+            best, best_d, best_proj, best_t, best_dx, best_dy = i, d, proj, t, dx, dy
+    if (best == 0 and best_proj < 0) or (best == n - 1 and best_proj > geometry[best, 4]):
+        lon = geometry[best, 5] + best_proj  # before the start / past the end: extrapolate
+    else:
+        lon = geometry[best, 5] + best_t
+    lat = best_dy * geometry[best, 2] - best_dx * geometry[best, 3]
+    return lon, lat
+
+
 class SumoLane(AbstractLane):
     """A fixed-width polyline lane with vectorized local/global coordinates.
 
@@ -149,17 +183,25 @@ class SumoLane(AbstractLane):
         self.sumo_lanes = tuple(sumo_lanes)
         self.sumo_length = float(sumo_length)
         self._single = len(seg) == 1
+        self._geometry = np.ascontiguousarray(np.column_stack([self.p0, self.u, seg, self.s0]))
+        self._p0 = [(float(x), float(y)) for x, y in self.p0]
+        self._u = [(float(x), float(y)) for x, y in self.u]
+        self._u0 = self._u[0]
+        self._p00 = self._p0[0]
 
     def _segment(self, longitudinal: float) -> int:
         return min(max(bisect.bisect_right(self._s0, float(longitudinal)) - 1, 0), len(self._s0) - 1)
 
     def position(self, longitudinal: float, lateral: float) -> np.ndarray:
+        return np.array(self.position_xy(longitudinal, lateral), dtype=np.float64)
+
+    def position_xy(self, longitudinal: float, lateral: float = 0.0) -> tuple[float, float]:
+        """:meth:`position` as two floats (no array) [m]."""
         i = self._segment(longitudinal)
-        ux, uy = self.u[i]
+        ux, uy = self._u[i]
+        x0, y0 = self._p0[i]
         ds = float(longitudinal) - self._s0[i]
-        return np.array(
-            [self.p0[i, 0] + ux * ds - uy * lateral, self.p0[i, 1] + uy * ds + ux * lateral], dtype=np.float64
-        )
+        return x0 + ux * ds - uy * lateral, y0 + uy * ds + ux * lateral
 
     def positions(self, longitudinal: np.ndarray, lateral: float | np.ndarray = 0.0) -> np.ndarray:
         """World positions of many longitudinal coordinates at once, [n, 2] [m]."""
@@ -173,23 +215,10 @@ class SumoLane(AbstractLane):
     def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
         px, py = float(position[0]), float(position[1])
         if self._single:
-            ux, uy = self.u[0]
-            dx, dy = px - self.p0[0, 0], py - self.p0[0, 1]
+            ux, uy = self._u0
+            dx, dy = px - self._p00[0], py - self._p00[1]
             return dx * ux + dy * uy, dy * ux - dx * uy
-        dx = px - self.p0[:, 0]
-        dy = py - self.p0[:, 1]
-        proj = dx * self.u[:, 0] + dy * self.u[:, 1]
-        t = np.clip(proj, 0.0, self.seg_length)
-        cx = dx - t * self.u[:, 0]
-        cy = dy - t * self.u[:, 1]
-        i = int(np.argmin(cx * cx + cy * cy))
-        last = len(t) - 1
-        if (i == 0 and proj[0] < 0) or (i == last and proj[i] > self.seg_length[i]):
-            lon = float(self.s0[i] + proj[i])  # before the start / past the end: extrapolate
-        else:
-            lon = float(self.s0[i] + t[i])
-        lat = float(dy[i] * self.u[i, 0] - dx[i] * self.u[i, 1])
-        return lon, lat
+        return _project(px, py, self._geometry)
 
     def heading_at(self, longitudinal: float) -> float:
         return self._headings[self._segment(longitudinal)]
@@ -658,7 +687,6 @@ class SumoRoad(Road):
         """Simulated time [s] (traffic-light phases)."""
         self.collisions: list[tuple] = []
         """Pairs of vehicles in each collision so far, in order."""
-        self._lon: dict[int, float] = {}
 
     def vehicles_by_lane(self) -> dict[LaneIndex, list]:
         """Vehicles grouped by their current lane index (cached until the next step)."""
@@ -670,15 +698,24 @@ class SumoRoad(Road):
             self._by_lane = groups
         return self._by_lane
 
-    def _longitudinal(self, vehicle, key: LaneIndex, lane) -> float:
-        """A vehicle's longitudinal coordinate on a lane, cached per step for its own lane (every
-        neighbour search of the step asks for the same ones)."""
-        if key != vehicle.lane_index:
-            return lane.local_coordinates(vehicle.position)[0]
-        cached = self._lon.get(id(vehicle))
-        if cached is None:
-            cached = self._lon[id(vehicle)] = lane.local_coordinates(vehicle.position)[0]
-        return cached
+    def coordinates(self, vehicle, key: LaneIndex | None = None) -> tuple[float, float]:
+        """(longitudinal, lateral) of a vehicle's position on lane ``key`` (default: its own) [m],
+        computed once per position and lane: a substep asks for the same ones many times (lane
+        tracking, following the road, steering, the leader search, right of way)."""
+        key = tuple(vehicle.lane_index if key is None else key)
+        position = vehicle.position
+        memo = vehicle.__dict__.get("_lane_coordinates")
+        if memo is None or memo[0] is not position:  # every move assigns a new position array
+            memo = vehicle._lane_coordinates = (position, {})
+        out = memo[1].get(key)
+        if out is None:
+            out = memo[1][key] = self.network.get_lane(key).local_coordinates(position)
+        return out
+
+    def to_lane_end(self, vehicle) -> float:
+        """Distance from a vehicle's front to the end of its own lane [m]."""
+        key = tuple(vehicle.lane_index)
+        return self.network.get_lane(key).length - self.coordinates(vehicle, key)[0] - vehicle.LENGTH / 2
 
     def leader(self, vehicle) -> tuple[object | None, float | None]:
         """(nearest vehicle ahead, its centre distance along the lanes [m]) on the vehicle's own
@@ -690,23 +727,25 @@ class SumoRoad(Road):
         net = self.network
         key = tuple(vehicle.lane_index)
         lane = net.get_lane(key)
-        s = self._longitudinal(vehicle, key, lane)
-        path = [(key, lane, 0.0)]
-        route = [tuple(e) for e in vehicle.route or ()]
-        at = route.index(key) if key in route else None
+        s = self.coordinates(vehicle, key)[0]
+        path = [(key, 0.0)]
+        route = vehicle.route or ()
+        try:
+            at = route.index(key)  # route entries are lane-index tuples
+        except ValueError:
+            at = None
         if at is not None:
             offset = lane.length
             for entry in route[at + 1 : at + 3]:
-                nxt = net.get_lane(entry)
-                path.append((entry, nxt, offset))
-                offset += nxt.length
+                path.append((tuple(entry), offset))
+                offset += net.get_lane(tuple(entry)).length
         groups = self.vehicles_by_lane()
-        for k, ln, off in path:
+        for k, off in path:
             best, best_s = None, None
             for v in groups.get(k, ()):
                 if v is vehicle:
                     continue
-                s_v = self._longitudinal(v, k, ln) + off
+                s_v = self.coordinates(v, k)[0] + off
                 if s_v >= s and (best_s is None or s_v < best_s):
                     best, best_s = v, s_v
             if best is not None:
@@ -724,12 +763,12 @@ class SumoRoad(Road):
             return None, None, None, None
         lane_index = tuple(lane_index)
         net = self.network
-        s = self._longitudinal(vehicle, lane_index, net.get_lane(lane_index))
+        s = self.coordinates(vehicle, lane_index)[0]
         groups = self.vehicles_by_lane()
         s_front = s_rear = None
         v_front = v_rear = None
         seen = set()
-        for key, lane, offset in net.neighbour_search(lane_index):
+        for key, _, offset in net.neighbour_search(lane_index):
             group = groups.get(key)
             if not group:
                 continue
@@ -737,7 +776,7 @@ class SumoRoad(Road):
                 if v is vehicle or id(v) in seen:
                     continue
                 seen.add(id(v))
-                s_v = self._longitudinal(v, key, lane) + offset
+                s_v = self.coordinates(v, key)[0] + offset
                 if s <= s_v and (s_front is None or s_v <= s_front):
                     s_front, v_front = s_v, v
                 if s_v < s and (s_rear is None or s_v > s_rear):
@@ -751,18 +790,21 @@ class SumoRoad(Road):
 
     def step(self, dt: float) -> None:
         """Upstream's step, with collisions checked only between vehicles closer than
-        :data:`COLLISION_RANGE` (upstream tests every pair with polygons); each new collision's
-        pair of vehicles is appended to ``collisions``."""
+        :data:`COLLISION_RANGE` (upstream tests every pair with polygons) whose rectangles can
+        meet within the step (:func:`_collision_candidates`); each new collision's pair of
+        vehicles is appended to ``collisions``."""
         t = time.perf_counter()
         vehicles = self.vehicles
+        flat: list[float] = []
         for v in vehicles:
             v.step(dt)
+            flat += v.position.tolist()
+            flat += (v.heading, v.speed, v.LENGTH, v.WIDTH, v.diagonal)
         t = WATCH.add("motion", t)
         if len(vehicles) > 1:
-            pos = np.array([v.position for v in vehicles])
-            d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
-            ii, jj = np.nonzero(np.triu(d2 < COLLISION_RANGE**2, k=1))
-            for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
+            body = np.array(flat, dtype=np.float64).reshape(len(vehicles), 7)
+            pairs = _collision_candidates(body, float(dt), COLLISION_RANGE, SEPARATION_MARGIN)
+            for i, j in pairs.tolist():
                 a, b = vehicles[i], vehicles[j]
                 before = (a.crashed, b.crashed, a.impact is None, b.impact is None)
                 a.handle_collisions(b, dt)
@@ -773,12 +815,78 @@ class SumoRoad(Road):
                 v.handle_collisions(other, dt)
         self.time += dt
         self._by_lane = None
-        self._lon = {}
         WATCH.add("collisions", t)
 
 
 COLLISION_RANGE = 12.0
 """Vehicles farther apart than this cannot touch within one substep [m]."""
+SEPARATION_MARGIN = 1e-6
+"""A pair is left out of highway-env's collision check only if its rectangles stay apart by more
+than this, far above the rounding of the two computations [m]."""
+
+
+@nb.njit(cache=True)
+def _collision_candidates(body, dt, reach, margin):  # pragma: no cover (compiled)
+    """Pairs (i, j), i < j in row-major order, that highway-env's ``handle_collisions(i, j)``
+    could find touching within ``dt``; ``body`` [n, 7] is x, y, heading, speed, length, width,
+    diagonal per vehicle.
+
+    A pair is left out when its centres are ``reach`` or more apart, when they are farther than
+    highway-env's own spherical pre-check allows (``(diagonal_i + diagonal_j) / 2 + speed_i
+    dt``), or when one of the four rectangle axes separates the two bodies with i swept along
+    its displacement relative to j: then highway-env's separating-axis test reports neither
+    "intersecting" nor "will intersect" and does nothing. ``margin`` keeps every pair that the
+    rounding of highway-env's own arithmetic could decide otherwise.
+    """
+    n = body.shape[0]
+    out = []
+    for i in range(n):
+        xi, yi, hi, vi, li, wi, di = (
+            body[i, 0],
+            body[i, 1],
+            body[i, 2],
+            body[i, 3],
+            body[i, 4],
+            body[i, 5],
+            body[i, 6],
+        )
+        ci, si = np.cos(hi), np.sin(hi)
+        for j in range(i + 1, n):
+            dx = body[j, 0] - xi
+            dy = body[j, 1] - yi
+            d2 = dx * dx + dy * dy
+            if not d2 < reach * reach:
+                continue
+            if np.sqrt(d2) > 0.5 * (di + body[j, 6]) + vi * dt + margin:
+                continue
+            cj, sj = np.cos(body[j, 2]), np.sin(body[j, 2])
+            # displacement of i relative to j over the step
+            rx = vi * dt * ci - body[j, 3] * dt * cj
+            ry = vi * dt * si - body[j, 3] * dt * sj
+            apart = False
+            for k in range(4):
+                if k == 0:
+                    ax, ay = ci, si
+                elif k == 1:
+                    ax, ay = -si, ci
+                elif k == 2:
+                    ax, ay = cj, sj
+                else:
+                    ax, ay = -sj, cj
+                ri = 0.5 * li * abs(ci * ax + si * ay) + 0.5 * wi * abs(-si * ax + ci * ay)
+                rj = 0.5 * body[j, 4] * abs(cj * ax + sj * ay) + 0.5 * body[j, 5] * abs(-sj * ax + cj * ay)
+                centre = dx * ax + dy * ay  # j's centre relative to i's, along the axis
+                sweep = rx * ax + ry * ay
+                lo_i, hi_i = -ri + min(sweep, 0.0), ri + max(sweep, 0.0)
+                if max(centre - rj - hi_i, lo_i - (centre + rj)) > margin:
+                    apart = True
+                    break
+            if not apart:
+                out.append((i, j))
+    result = np.empty((len(out), 2), dtype=np.int64)
+    for k in range(len(out)):
+        result[k, 0], result[k, 1] = out[k]
+    return result
 
 
 PURSUIT_TIME = 0.5
@@ -807,15 +915,27 @@ class FastKinematics:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
         :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
         lane = self.road.network.get_lane(target_lane_index)
-        lon, _ = lane.local_coordinates(self.position)
+        lon, _ = self.road.coordinates(self, target_lane_index)
         lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
-        tx, ty = lane.position(lon + lookahead, 0.0)
+        tx, ty = lane.position_xy(lon + lookahead, 0.0)
         dx, dy = tx - self.position[0], ty - self.position[1]
         dist = max(math.hypot(dx, dy), 1e-6)
         alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
         beta = math.asin(max(-1.0, min(1.0, self.wheelbase * math.sin(alpha) / dist)))
         steer = math.atan(2 * math.tan(beta))
         return max(-self.MAX_STEERING_ANGLE, min(self.MAX_STEERING_ANGLE, steer))
+
+    def follow_road(self) -> None:
+        """Upstream's: at the end of the target lane (``AbstractLane.after_end``), switch to the next."""
+        net = self.road.network
+        lane = net.get_lane(self.target_lane_index)
+        if self.road.coordinates(self, self.target_lane_index)[0] > lane.length - lane.VEHICLE_LENGTH / 2:
+            self.target_lane_index = net.next_lane(
+                self.target_lane_index,
+                route=self.route,
+                position=self.position,
+                np_random=self.road.np_random,
+            )
 
     def step(self, dt: float) -> None:
         if self.crashed:
@@ -825,7 +945,9 @@ class FastKinematics:
         acc = float(self.action["acceleration"])
         beta = math.atan(0.5 * math.tan(delta_f))
         h = self.heading + beta
-        self.position = self.position + self.speed * dt * np.array([math.cos(h), math.sin(h)])
+        ds = self.speed * dt
+        x, y = self.position.tolist()
+        self.position = np.array([x + ds * math.cos(h), y + ds * math.sin(h)])
         if self.impact is not None:
             self.position = self.position + self.impact
             self.crashed = True
@@ -847,7 +969,7 @@ def on_route_lane_update(vehicle) -> None:
     lane_index = None
     if target is not None:
         lane = net.get_lane(target)
-        lon, lat = lane.local_coordinates(vehicle.position)
+        lon, lat = road.coordinates(vehicle, target)
         if abs(lat) <= lane.width / 2 + 0.5 and -0.5 <= lon <= lane.length + 0.5:
             lane_index = tuple(target)
     if lane_index is None:

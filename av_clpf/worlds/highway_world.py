@@ -188,7 +188,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             ahead = route[:2]
         else:
             return ceiling
-        dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
+        dist = self.road.to_lane_end(self)
         for entry in ahead:
             nxt = net.get_lane(tuple(entry))
             limit = nxt.speed_limit * self.limit_factor
@@ -338,7 +338,7 @@ class HighwayWorld:
         if key in net.connections or not ego.route:
             return
         lane = net.get_lane(key)
-        if lane.length - lane.local_coordinates(ego.position)[0] > self.cfg.ego.lane_change_distance:
+        if lane.length - self.road.coordinates(ego, key)[0] > self.cfg.ego.lane_change_distance:
             return
         for entry in ego.route:
             conn = net.connections.get(tuple(entry)) if entry[2] is not None else None
@@ -352,7 +352,7 @@ class HighwayWorld:
         ego, net = self.ego, self.network
         key = tuple(ego.lane_index)
         lane = net.get_lane(key)
-        front = lane.local_coordinates(ego.position)[0] + ego.LENGTH / 2
+        front = self.road.coordinates(ego, key)[0] + ego.LENGTH / 2
         if key not in net.connections and front > lane.length:
             nxt = None
             if self._crossing:  # the front is past the stop line of a crossing: in the junction
@@ -402,14 +402,12 @@ class HighwayWorld:
         if not foes:
             return False
         junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
-        net = self.network
         for other, link, inside, tta in junction_occupancy(self.road, self.cfg.traffic).get(junction, ()):
             if other is self.ego or link not in foes:
                 continue
             if inside:
                 return True
-            lane = net.get_lane(tuple(other.lane_index))
-            dist = lane.length - lane.local_coordinates(other.position)[0] - other.LENGTH / 2
+            dist = self.road.to_lane_end(other)
             if dist <= cfg.obstruction_distance and tta <= cfg.obstruction_lookahead:
                 return True
         return False
@@ -451,8 +449,7 @@ class HighwayWorld:
         edge = edge_of_lane(tuple(ego.lane_index))
         if edge != self.graph.approach_edges[approach][-1]:
             return None
-        lane = net.get_lane(tuple(ego.lane_index))
-        to_line = lane.length - lane.local_coordinates(ego.position)[0] - ego.LENGTH / 2
+        to_line = self.road.to_lane_end(ego)
         if to_line > cfg.rule_distance:
             return None
         v = max(ego.speed, 0.0)

@@ -139,8 +139,7 @@ def junction_occupancy(
         if conn is not None:
             out.setdefault(conn.junction, []).append((v, conn.link_index, True, 0.0))
             continue
-        lane = net.get_lane(key)
-        dist = lane.length - lane.local_coordinates(v.position)[0] - v.LENGTH / 2
+        dist = road.to_lane_end(v)
         if dist > config.foe_distance:
             continue
         conn = planned_connection(v)
@@ -256,8 +255,7 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         key = tuple(self.lane_index)
         if key in net.connections:
             return None
-        lane = net.get_lane(key)
-        dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
+        dist = self.road.to_lane_end(self)
         if dist > cfg.yield_distance:
             return None
         conn = planned_connection(self)
@@ -381,11 +379,9 @@ JUNCTION_REACH = 2.0
 
 def _at_junction(vehicle, network: SumoRoadNetwork) -> bool:
     """Inside a junction, or at its stop line (front within :data:`JUNCTION_REACH`)."""
-    key = tuple(vehicle.lane_index)
-    if key in network.connections:
+    if tuple(vehicle.lane_index) in network.connections:
         return True
-    lane = network.get_lane(key)
-    return lane.length - lane.local_coordinates(vehicle.position)[0] - vehicle.LENGTH / 2 <= JUNCTION_REACH
+    return vehicle.road.to_lane_end(vehicle) <= JUNCTION_REACH
 
 
 def _entered(vehicle, conn: Connection | None) -> float:
@@ -418,7 +414,7 @@ class TrafficManager:
             if isinstance(v, TrafficVehicle):
                 key = tuple(v.lane_index)
                 lane = net.get_lane(key)
-                s_v = lane.local_coordinates(v.position)[0]
+                s_v = self.road.coordinates(v, key)[0]
                 far = np.hypot(*(v.position - ego.position)) > cfg.despawn_radius
                 done = not net.next_lanes.get(key) and s_v > lane.length - v.LENGTH
                 if far or done or not v.route or v.crashed:
