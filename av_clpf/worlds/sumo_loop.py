@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -167,7 +168,8 @@ class _Traffic:
         self.folder = folder
         self.next_chunk = 0
 
-    def _generate(self, chunk: int) -> Path:
+    def _generate(self, chunk: int) -> tuple[subprocess.Popen, Path]:
+        """Start randomTrips.py + duarouter for one chunk; (the process, its route file)."""
         import sumo
 
         cfg = self.config
@@ -187,27 +189,43 @@ class _Traffic:
             "-o", str(trips), "-r", str(routes),
         ]  # fmt: skip
         env = dict(os.environ, SUMO_HOME=sumo.SUMO_HOME)
-        done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=self.folder)
-        if done.returncode != 0 or not routes.is_file():
-            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
-            raise RuntimeError(f"randomTrips.py failed on {self.network_file}: {tail[0]}")
-        return routes
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=self.folder
+        )
+        return proc, routes
 
     def feed(self, now: float, lead: float) -> None:
-        """Add every chunk that starts before ``now + lead`` to the running simulation."""
+        """Add every chunk that starts before ``now + lead`` to the running simulation, in order
+        (the chunks' generators run side by side)."""
         import libsumo
         import sumolib
 
-        while self.next_chunk * self.config.traffic_chunk <= now + lead:
-            t = time.perf_counter()
-            routes = self._generate(self.next_chunk)
-            t = WATCH.add("traffic_generation", t)
+        due = []
+        while (self.next_chunk + len(due)) * self.config.traffic_chunk <= now + lead:
+            due.append(self.next_chunk + len(due))
+        if not due:
+            return
+        t = time.perf_counter()
+        started = [self._generate(chunk) for chunk in due]
+        try:
+            for proc, routes in started:
+                out, err = proc.communicate()
+                if proc.returncode != 0 or not routes.is_file():
+                    tail = (err or out).strip().splitlines()[-1:] or ["no output"]
+                    raise RuntimeError(f"randomTrips.py failed on {self.network_file}: {tail[0]}")
+        finally:
+            for proc, _ in started:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        t = WATCH.add("traffic_generation", t)
+        for _, routes in started:
             for veh in sumolib.output.parse(str(routes), "vehicle"):
                 rid = f"r_{veh.id}"
                 libsumo.route.add(rid, veh.route[0].edges.split())
                 libsumo.vehicle.add(veh.id, rid, typeID=_BACKGROUND_TYPE, depart=veh.depart)
-            WATCH.add("traffic_loading", t)
             self.next_chunk += 1
+        WATCH.add("traffic_loading", t)
 
 
 class SumoWorld:
@@ -334,7 +352,7 @@ class SumoWorld:
             ego, f"{ego}_r0", typeID=_EGO_TYPE, departLane="best", departPos=f"{depart:g}", departSpeed="0"
         )
         waited = 0.0
-        while ego not in libsumo.vehicle.getIDList():
+        while self._present_speed() is None:
             if waited >= cfg.insert_timeout:
                 libsumo.vehicle.remove(ego)
                 self.ego = ""
@@ -375,7 +393,7 @@ class SumoWorld:
         import libsumo
 
         t = time.perf_counter()
-        if self.ego and self.ego in libsumo.vehicle.getIDList():
+        if self.ego and self._present_speed() is not None:
             libsumo.vehicle.unsubscribeContext(
                 self.ego, libsumo.constants.CMD_GET_VEHICLE_VARIABLE, self.cfg.emergency_radius
             )
@@ -394,6 +412,18 @@ class SumoWorld:
         import libsumo
 
         return float(libsumo.vehicle.getSpeed(self.ego))
+
+    def _present_speed(self) -> float | None:
+        """The ego's speed [m/s], or None if it is not in the network (not inserted yet, arrived,
+        removed after a collision, or teleporting): exactly when ``vehicle.getIDList()``, which
+        lists every vehicle at each call, would not hold it."""
+        import libsumo
+
+        try:
+            speed = libsumo.vehicle.getSpeed(self.ego)
+        except libsumo.TraCIException:  # unknown: arrived or removed
+            return None
+        return None if speed == libsumo.constants.INVALID_DOUBLE_VALUE else float(speed)
 
     def _view(self, approach: int) -> _JunctionView:
         if approach not in self.views:
@@ -465,7 +495,8 @@ class SumoWorld:
                 fault |= c.collider == ego
         if ego in libsumo.simulation.getStartingTeleportIDList():
             self.teleported = True
-        if ego not in libsumo.vehicle.getIDList():
+        speed = self._present_speed()
+        if speed is None:
             WATCH.add("substep_reads", t)
             return Substep(0.0, collision, fault, True)
         for veh, values in libsumo.vehicle.getContextSubscriptionResults(ego).items():
@@ -477,12 +508,114 @@ class SumoWorld:
                     self.emergency_brakes += 1
             else:
                 self._braking.discard(veh)
-        speed = self.speed()
         WATCH.add("substep_reads", t)
         self._count += 1
         if self._count % self.substeps == 0:
             self._feed()
         return Substep(speed, collision, fault, self.teleported)
+
+
+TRIP_STREAM = 5
+"""Tag of the trip stream, ``default_rng([seed, TRIP_STREAM])``: episode i's trip is its i-th draw."""
+
+
+@dataclass(frozen=True)
+class SumoBlock:
+    """The episodes of one simulation, :attr:`SumoLoopConfig.episodes_per_simulation` of an
+    evaluation (the last block may be shorter); each block runs on its own (a worker process)."""
+
+    index: int
+    """Which simulation: its traffic and SUMO seeds derive from it."""
+    first: int
+    """Its first episode."""
+    count: int
+    """Its episodes [episodes]."""
+    trips: dict
+    """The trip stream's state (``bit_generator.state``) at its first episode."""
+
+
+@dataclass(frozen=True)
+class SumoEpisode:
+    """One ego episode in SUMO: the shared counts and SUMO's own."""
+
+    tally: Tally
+    emergency_brakes: int
+    """Vehicles near the ego that braked harder than :attr:`SumoLoopConfig.emergency_decel`."""
+    teleported: bool
+    """SUMO teleported the ego (the episode failed)."""
+
+
+def sumo_blocks(
+    env: Environment,
+    *,
+    episodes: int,
+    seed: int,
+    config: SumoLoopConfig | None = None,
+    grounding: GroundingConfig | None = None,
+) -> list[SumoBlock]:
+    """Split ``episodes`` into simulations. The trips are one stream over all episodes (as when
+    the simulations run one after another): a trip is an episode's only draw from it (SUMO's
+    randomness is its own, seeded per simulation; nobody intervenes), so each block's starting
+    state is found by drawing the trips of the blocks before it."""
+    config = config or SumoLoopConfig()
+    g = Grounding(env, grounding)
+    rng = np.random.default_rng([int(seed), TRIP_STREAM])
+    blocks = []
+    for index, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
+        count = min(config.episodes_per_simulation, episodes - first)
+        blocks.append(SumoBlock(index, first, count, rng.bit_generator.state))
+        for _ in range(count):
+            g.sample_trip(rng)
+    return blocks
+
+
+def sumo_block(
+    env: Environment,
+    policy: np.ndarray,
+    block: SumoBlock,
+    *,
+    seed: int,
+    config: SumoLoopConfig | None = None,
+    grounding: GroundingConfig | None = None,
+    loop: LoopConfig | None = None,
+    on_episode: Callable[[], None] | None = None,
+) -> list[SumoEpisode]:
+    """The episodes of one block in a fresh simulation (the arguments as for :func:`sumo_rollouts`);
+    ``on_episode`` is called after each."""
+    t = time.perf_counter()
+    config = config or SumoLoopConfig()
+    g = Grounding(env, grounding)
+    rng = np.random.default_rng()
+    rng.bit_generator.state = block.trips
+    WATCH.add("startup", t)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
+        world = SumoWorld(env, g, config, _seed(seed, 11, block.index), Path(folder))
+        driver = DecisionLoop(world, g, loop)
+        world.start()
+        try:
+            for _ in range(block.count):
+                tally = driver.episode(
+                    policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
+                )
+                tally.success = tally.success and not world.teleported
+                out.append(SumoEpisode(tally, world.emergency_brakes, world.teleported))
+                if on_episode is not None:
+                    on_episode()
+        finally:
+            world.close()
+    return out
+
+
+def summarize_sumo(episodes: list[SumoEpisode], decision_period: float) -> dict:
+    """:func:`~av_clpf.worlds.driving.summarize` of SUMO episodes, with ``emergency_brakes`` and
+    ``teleports`` per episode."""
+    return summarize(
+        [e.tally for e in episodes],
+        float(decision_period),
+        emergency_brakes=np.array([e.emergency_brakes for e in episodes], np.float64),
+        teleports=np.array([e.teleported for e in episodes], np.float64),
+    )
 
 
 def sumo_rollouts(
@@ -519,39 +652,24 @@ def sumo_rollouts(
     from tqdm.auto import tqdm
 
     config = config or SumoLoopConfig()
-    g = Grounding(env, grounding)
     WATCH.add("startup", t)
-    rng = np.random.default_rng([int(seed), 5])
-    tallies: list[Tally] = []
-    brakes: list[int] = []
-    teleports: list[bool] = []
     bar = tqdm(
         total=episodes,
         desc=f"SUMO {env.name}",
         disable=not (progress and sys.stderr.isatty()),
         dynamic_ncols=True,
     )
-    for block, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
-        with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
-            world = SumoWorld(env, g, config, _seed(seed, 11, block), Path(folder))
-            driver = DecisionLoop(world, g, loop)
-            world.start()
-            try:
-                for _ in range(first, min(first + config.episodes_per_simulation, episodes)):
-                    tally = driver.episode(
-                        policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
-                    )
-                    tally.success = tally.success and not world.teleported
-                    tallies.append(tally)
-                    brakes.append(world.emergency_brakes)
-                    teleports.append(world.teleported)
-                    bar.update()
-            finally:
-                world.close()
+    out: list[SumoEpisode] = []
+    for block in sumo_blocks(env, episodes=episodes, seed=seed, config=config, grounding=grounding):
+        out += sumo_block(
+            env,
+            policy,
+            block,
+            seed=seed,
+            config=config,
+            grounding=grounding,
+            loop=loop,
+            on_episode=bar.update,
+        )
     bar.close()
-    return summarize(
-        tallies,
-        float(g.av.decision_period),
-        emergency_brakes=np.asarray(brakes, np.float64),
-        teleports=np.asarray(teleports, np.float64),
-    )
+    return summarize_sumo(out, float(env.meta.config.decision_period))
