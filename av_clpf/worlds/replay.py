@@ -16,14 +16,14 @@ intervene with probability P(f = 1 | s) (eqs. 4, 5), and their intervention is t
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.human import SimulatedHuman
-from av_clpf.worlds.driving import DecisionLoop, summarize
+from av_clpf.worlds.driving import DecisionLoop, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
 from av_clpf.worlds.timing import WATCH
 
@@ -35,6 +35,15 @@ FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""
 INTERVENTION_THRESHOLD = 0.5
 """The overlay marks states where the simulated human's P(f = 1 | s) exceeds this [probability]."""
+EPISODE_STREAM = 17
+"""Tag of the episode streams: episode i draws its trip, its traffic and the human's choices from
+``default_rng([seed, EPISODE_STREAM, i])``, so any split of the episodes (worker processes)
+gives the same numbers."""
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """The random stream of one highway-env episode (:data:`EPISODE_STREAM`)."""
+    return np.random.default_rng([int(seed), EPISODE_STREAM, int(episode)])
 
 
 def highway_loop(env: Environment, config: dict | None = None) -> DecisionLoop:
@@ -74,15 +83,30 @@ def highway_rollouts(
         step) with its CI, ``success``, ``collisions``, ``at_fault``, ``interventions``,
         ``steps``, ``model_violations``, ``travel_time``, ``episodes``.
     """
+    tallies = highway_tallies(env, policy, range(int(episodes)), seed=seed, config=config, human=human)
+    return summarize(tallies, float(env.meta.config.decision_period))
+
+
+def highway_tallies(
+    env: Environment,
+    policy: np.ndarray,
+    episodes: Sequence[int],
+    *,
+    seed: int,
+    config: GroundingConfig | None = None,
+    human: HumanConfig | None = None,
+) -> list[Tally]:
+    """The :class:`~av_clpf.worlds.driving.Tally` of each of the given episodes (numbers of
+    :func:`episode_rng`; the other arguments as for :func:`highway_rollouts`)."""
     loop = highway_loop(env, {"grounding": config} if config is not None else None)
     policy = np.asarray(policy)
     p_int = None if human is None else SimulatedHuman(human, env).intervention_probability(policy)
-    rng = np.random.default_rng([int(seed), 17])
-    tallies = [
-        loop.episode(policy, rng, env.max_steps, constraints=env.constraints, intervention=p_int)
-        for _ in range(int(episodes))
+    return [
+        loop.episode(
+            policy, episode_rng(seed, i), env.max_steps, constraints=env.constraints, intervention=p_int
+        )
+        for i in episodes
     ]
-    return summarize(tallies, float(loop.g.av.decision_period))
 
 
 def av_frames(
@@ -119,9 +143,9 @@ def av_frames(
             pending.append(renderer.render(world.road, world.ego, overlay))
 
     loop.on_substep = hook
-    rng = np.random.default_rng([int(seed), 17])
-    for _ in range(int(episodes)):
+    for i in range(int(episodes)):
         collisions = at_fault = 0
+        rng = episode_rng(seed, i)
         for d in loop.drive(policy, rng, env.max_steps, intervention=p_int if supervised else None):
             yield from pending
             pending.clear()
@@ -149,4 +173,13 @@ def av_frames(
         yield renderer.render(world.road, world.ego, overlay)
 
 
-__all__ = ["FRAMES_PER_DECISION", "INTERVENTION_THRESHOLD", "av_frames", "highway_loop", "highway_rollouts"]
+__all__ = [
+    "EPISODE_STREAM",
+    "FRAMES_PER_DECISION",
+    "INTERVENTION_THRESHOLD",
+    "av_frames",
+    "episode_rng",
+    "highway_loop",
+    "highway_rollouts",
+    "highway_tallies",
+]
