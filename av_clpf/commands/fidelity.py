@@ -18,6 +18,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     _args.add_episodes(p, "episodes in the MDP", "--tabular-episodes")
     p.add_argument("--seed", type=int, default=None, help="evaluation seed (default: the run's)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes (default: all cores; the numbers do not depend on it)",
+    )
     p.add_argument("--json", default=None, help="also write every number to this JSON file")
     p.add_argument("--profile", action="store_true", help="also report the seconds per phase of each world")
 
@@ -32,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         seed=args.seed,
         tabular_episodes=args.tabular_episodes,
+        workers=args.workers,
         profile=args.profile,
     )
     print(format_table(result, f"{result['agent']} on {result['env']} (seed {result['seed']})"))
