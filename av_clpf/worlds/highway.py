@@ -371,6 +371,8 @@ class SumoRoadNetwork(RoadNetwork):
         """junction id -> link index -> SUMO ``foes`` bit string (bit j: the links cross)."""
         self.prohibits: dict[str, dict[int, str]] = {}
         """junction id -> link index -> SUMO ``response`` bit string (bit j: yields to link j)."""
+        self._signal_time: float | None = None
+        self._signals: dict[tuple[str, int], str] = {}
         self.grid: LaneGrid | None = None
         self.grid_keys: list[LaneIndex] = []
         self._search: dict[LaneIndex, list[tuple[LaneIndex, SumoLane, float]]] = {}
@@ -487,11 +489,17 @@ class SumoRoadNetwork(RoadNetwork):
 
     def tls_state(self, tls: str, index: int, t: float) -> str:
         """Signal letter of a traffic-light link at simulated time ``t`` [s] (the signal plan,
-        cycling from t = 0); 'O' when unknown."""
+        cycling from t = 0); 'O' when unknown. Remembered for the last ``t`` asked (every
+        vehicle near a light asks in each substep)."""
         plan = self.tls_programs.get(tls)
         if plan is None or index < 0:
             return "O"
-        return signal_letter(plan, index, t)
+        if t != self._signal_time:
+            self._signal_time, self._signals = t, {}
+        letter = self._signals.get((tls, index))
+        if letter is None:
+            letter = self._signals[(tls, index)] = signal_letter(plan, index, t)
+        return letter
 
 
 def _line_types(i: int, n: int) -> tuple[int, int]:
@@ -688,13 +696,15 @@ class SumoRoad(Road):
         self.collisions: list[tuple] = []
         """Pairs of vehicles in each collision so far, in order."""
 
-    def vehicles_by_lane(self) -> dict[LaneIndex, list]:
-        """Vehicles grouped by their current lane index (cached until the next step)."""
+    def vehicles_by_lane(self) -> dict[LaneIndex, list[tuple[object, float]]]:
+        """lane index -> [(vehicle on it, its longitudinal coordinate there [m])], in the order of
+        ``vehicles`` (cached until the next step; set ``_by_lane = None`` after moving one)."""
         if self._by_lane is None:
             groups: dict[LaneIndex, list] = {}
             for v in self.vehicles:
                 if v.lane_index is not None:
-                    groups.setdefault(tuple(v.lane_index), []).append(v)
+                    key = tuple(v.lane_index)
+                    groups.setdefault(key, []).append((v, self.coordinates(v, key)[0]))
             self._by_lane = groups
         return self._by_lane
 
@@ -742,10 +752,10 @@ class SumoRoad(Road):
         groups = self.vehicles_by_lane()
         for k, off in path:
             best, best_s = None, None
-            for v in groups.get(k, ()):
+            for v, s_v in groups.get(k, ()):
                 if v is vehicle:
                     continue
-                s_v = self.coordinates(v, k)[0] + off
+                s_v += off
                 if s_v >= s and (best_s is None or s_v < best_s):
                     best, best_s = v, s_v
             if best is not None:
@@ -772,11 +782,11 @@ class SumoRoad(Road):
             group = groups.get(key)
             if not group:
                 continue
-            for v in group:
+            for v, s_v in group:
                 if v is vehicle or id(v) in seen:
                     continue
                 seen.add(id(v))
-                s_v = self.coordinates(v, key)[0] + offset
+                s_v += offset
                 if s <= s_v and (s_front is None or s_v <= s_front):
                     s_front, v_front = s_v, v
                 if s_v < s and (s_rear is None or s_v > s_rear):
