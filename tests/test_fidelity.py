@@ -80,3 +80,73 @@ def test_load_deployment_foreign_dir(tmp_path):
     (tmp_path / "x").mkdir()
     with pytest.raises(InputError, match="not a complete av-clpf run"):
         load_deployment(tmp_path / "x")
+
+
+def test_highway_episodes_do_not_depend_on_the_split():
+    """Each highway-env episode has its own stream: any split over tasks gives the same episodes."""
+    from av_clpf.core.deployment import deployment_policy
+    from av_clpf.experiments.domains import load_environment
+    from av_clpf.worlds.replay import highway_tallies
+
+    env = load_environment("av", "crossing")
+    policy = deployment_policy(env.mdp, None, DeployConfig())
+    whole = highway_tallies(env, policy, range(3), seed=4)
+    parts = highway_tallies(env, policy, [2], seed=4) + highway_tallies(env, policy, [0, 1], seed=4)
+    assert [repr(t) for t in whole] == [repr(t) for t in parts[1:] + parts[:1]]
+    assert len({repr(t) for t in whole}) > 1  # the episodes differ from one another
+
+
+def test_stopwatch_counts_only_while_profiling():
+    import time
+
+    from av_clpf.worlds.timing import WATCH, profiling
+
+    WATCH.add("observe", time.perf_counter() - 1.0)
+    assert "observe" not in WATCH.seconds
+    with profiling() as outer:
+        WATCH.add("observe", time.perf_counter() - 1.0)
+        with profiling() as inner:
+            WATCH.add("stepping", time.perf_counter() - 2.0)
+        WATCH.add("observe", time.perf_counter() - 1.0)
+    assert set(inner) == {"stepping"} and inner["stepping"] >= 2.0
+    assert set(outer) == {"observe"} and outer["observe"] >= 2.0
+    assert not WATCH.on
+
+
+def test_profile_block_and_table():
+    from av_clpf.experiments.fidelity import format_profile, profile_block
+
+    block = profile_block({"stepping": 2.0, "startup": 1.0}, 4.5)
+    assert list(block) == ["startup", "stepping", "other", "total"]
+    assert block["other"] == 1.5 and block["total"] == 4.5
+    text = format_profile({"sumo": block, "tabular": profile_block({}, 0.5), "wall": 3.0, "workers": 2})
+    assert "| stepping | — | 2.00 |" in text and "| total | 0.50 | 4.50 |" in text
+    assert text.endswith("wall 3.00 s, 2 worker(s)")
+
+
+def test_cli_fidelity_on_two_workers(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    run = _baseline_run(tmp_path / "run", "av")
+    out = tmp_path / "out.json"
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-m", "av_clpf", "fidelity", str(run), "--scenario", "crossing", "--episodes", "2"]
+        + ["--tabular-episodes", "50", "--workers", "2", "--profile", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(root)),
+    )
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    assert set(result["worlds"]) == {"tabular", "highway-env", "sumo"}
+    assert result["worlds"]["highway-env"]["episodes"] == 2 and result["worlds"]["sumo"]["episodes"] == 2
+    profile = result["profile"]
+    assert profile["workers"] == 2 and profile["wall"] > 0
+    assert profile["sumo"]["stepping"] > 0 and profile["highway-env"]["motion"] > 0
+    assert "| phase [s] |" in done.stdout

@@ -155,6 +155,101 @@ def test_lane_coordinates_and_closest_lane():
     rn.position_heading_along_route(route, 5.0, 0.0, route[0])
 
 
+def _numpy_projection(lane: SumoLane, point: np.ndarray) -> tuple[float, float]:
+    """The projection the kernel replaced: clip and argmin over the segments in numpy."""
+    px, py = float(point[0]), float(point[1])
+    dx, dy = px - lane.p0[:, 0], py - lane.p0[:, 1]
+    proj = dx * lane.u[:, 0] + dy * lane.u[:, 1]
+    t = np.clip(proj, 0.0, lane.seg_length)
+    cx, cy = dx - t * lane.u[:, 0], dy - t * lane.u[:, 1]
+    i = int(np.argmin(cx * cx + cy * cy))
+    end = (i == 0 and proj[0] < 0) or (i == len(t) - 1 and proj[i] > lane.seg_length[i])
+    lon = float(lane.s0[i] + (proj[i] if end else t[i]))
+    return lon, float(dy[i] * lane.u[i, 0] - dx[i] * lane.u[i, 1])
+
+
+def test_projection_kernel_is_numpy_bit_for_bit():
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    rng = np.random.default_rng(1)
+    lanes = [lane for lane in rn.lanes.values() if len(lane.seg_length) > 1]
+    assert len(lanes) > 100
+    checked = 0
+    for i in rng.choice(len(lanes), 120, replace=False):
+        lane = lanes[int(i)]
+        lo, hi = lane.points.min(axis=0) - 10.0, lane.points.max(axis=0) + 10.0
+        # random points around the lane, its vertices and its segment midpoints (ties)
+        points = np.vstack(
+            [rng.uniform(lo, hi, (20, 2)), lane.points, 0.5 * (lane.points[1:] + lane.points[:-1])]
+        )
+        for p in points:
+            assert lane.local_coordinates(p) == _numpy_projection(lane, p)
+            checked += 1
+    assert checked > 3000
+
+
+def test_closest_lane_and_signal_letters_as_before():
+    """The closest-lane kernel picks numpy's lane; the kept phase ends give signal_letter's letters."""
+    from av_clpf.road.network import signal_letter
+    from av_clpf.worlds.highway import _wrap
+
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    grid, rng = rn.grid, np.random.default_rng(3)
+
+    def numpy_closest(position, heading):
+        segs = grid.cells.get(grid._cell_of(position[0], position[1]))
+        if segs is None or len(segs) == 0:
+            return None
+        d = position[None, :2] - grid.p0[segs]
+        proj = d[:, 0] * grid.u[segs, 0] + d[:, 1] * grid.u[segs, 1]
+        c = d - grid.u[segs] * np.clip(proj, 0.0, grid.seg_length[segs])[:, None]
+        cost = np.hypot(c[:, 0], c[:, 1])
+        if heading is not None:
+            cost = cost + 4.0 * np.abs(_wrap(heading - grid.heading[segs]))
+        return int(grid.owner[segs[int(np.argmin(cost))]])
+
+    lo, hi = grid.p0.min(axis=0), grid.p0.max(axis=0)
+    cases = [(rng.uniform(lo, hi), None if i % 5 == 0 else float(rng.uniform(-4, 4))) for i in range(2000)]
+    cases += [
+        (p, float(h))
+        for lane in list(rn.lanes.values())[:100]
+        for p, h in zip(lane.points[:-1], lane.headings, strict=True)
+    ]
+    assert all(grid.closest(p, h, 4.0) == numpy_closest(p, h) for p, h in cases)
+    assert rn.tls_programs
+    for tls, plan in rn.tls_programs.items():
+        ends = np.cumsum(plan[0])
+        for t in np.concatenate([ends, rng.uniform(0.0, 3 * ends[-1], 50), np.arange(0.0, ends[-1], 1 / 15)]):
+            for index in range(-1, len(plan[1][0]) + 1):
+                expected = signal_letter(plan, index, float(t)) if index >= 0 else "O"
+                assert rn.tls_state(tls, index, float(t)) == expected
+
+
+def test_collision_candidates_keep_every_pair_highway_env_would_touch():
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from av_clpf.worlds.highway import COLLISION_RANGE, SEPARATION_MARGIN, _collision_candidates
+
+    road = Road(RoadNetwork.straight_road_network(1))
+    rng = np.random.default_rng(2)
+    dt = 1 / 15
+    touching = left_out = 0
+    for _ in range(3000):
+        scale = float(rng.choice([3.0, 6.0, 9.0]))
+        a, b = (
+            Vehicle(road, rng.uniform(-scale, scale, 2), rng.uniform(-np.pi, np.pi), rng.uniform(0, 15))
+            for _ in range(2)
+        )
+        body = np.array([(*v.position, v.heading, v.speed, v.LENGTH, v.WIDTH, v.diagonal) for v in (a, b)])
+        kept = len(_collision_candidates(body, dt, COLLISION_RANGE, SEPARATION_MARGIN)) == 1
+        intersecting, will_intersect, _ = a._is_colliding(b, dt)
+        touching += intersecting or will_intersect
+        left_out += not kept
+        if intersecting or will_intersect:
+            assert kept
+    assert touching > 300 and left_out > 1000  # both cases occur, and the filter does filter
+
+
 def test_check_env():
     from gymnasium.utils.env_checker import check_env
 

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,14 @@ from av_clpf.road.mdp import canonical_direction
 from av_clpf.scenarios import scenarios_root
 from av_clpf.worlds.driving import DecisionLoop, LoopConfig
 from av_clpf.worlds.grounding import Grounding
-from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld, junction_view, summarize, sumo_rollouts
+from av_clpf.worlds.sumo_loop import (
+    SumoLoopConfig,
+    SumoWorld,
+    junction_view,
+    summarize,
+    sumo_blocks,
+    sumo_rollouts,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)
@@ -104,6 +112,32 @@ def test_hard_brake_at_stop_line_counts_c2(train_env, nominal):
     assert sum(e.c2 for e in _scripted(env, nominal, obstructed=lambda approach: False, episodes=3)) < sum(
         e.c2 for e in braked
     )
+
+
+def test_an_episode_draws_only_its_trip(train_env, nominal):
+    """sumo_blocks finds each simulation's trip-stream state by drawing the trips before it; that
+    holds while a trip is all an episode draws from the stream."""
+    g = Grounding(train_env)
+    rng = np.random.default_rng(7)
+    expected = np.random.default_rng(7)
+    with tempfile.TemporaryDirectory() as folder:
+        world = SumoWorld(train_env, g, FAST, 0, Path(folder))
+        loop = DecisionLoop(world, g)
+        world.start()
+        try:
+            for _ in range(2):
+                assert loop.episode(nominal, rng, train_env.max_steps).steps > 0
+                g.sample_trip(expected)
+                assert rng.bit_generator.state == expected.bit_generator.state
+        finally:
+            world.close()
+    blocks = sumo_blocks(train_env, episodes=5, seed=3, config=replace(FAST, episodes_per_simulation=2))
+    assert [(b.index, b.first, b.count) for b in blocks] == [(0, 0, 2), (1, 2, 2), (2, 4, 1)]
+    stream = np.random.default_rng([3, 5])
+    for b in blocks:
+        assert b.trips == stream.bit_generator.state
+        for _ in range(b.count):
+            g.sample_trip(stream)
 
 
 def test_junction_view_sees_foes(train_env):

@@ -10,7 +10,8 @@ Pipeline, in module order:
   ``av_clpf/SumoIntersection-v0``;
 - :mod:`~av_clpf.worlds.replay`: a deployed policy driven in it (rollouts, video frames);
 - :mod:`~av_clpf.worlds.sumo_loop`: the same policy commanding a car in SUMO itself (libsumo);
-- :mod:`~av_clpf.worlds.graphics`: H x W x 3 frames of the highway-env scene.
+- :mod:`~av_clpf.worlds.graphics`: H x W x 3 frames of the highway-env scene;
+- :mod:`~av_clpf.worlds.timing`: seconds per phase of the worlds (``av-clpf fidelity --profile``).
 
 May import: :mod:`av_clpf.core`, the tabular AV domain :mod:`av_clpf.road`, and the leaf
 modules (:mod:`av_clpf.errors`, :mod:`av_clpf.progress`, :mod:`av_clpf.scenarios`). Never

@@ -42,7 +42,7 @@ from highway_env.road.lane import AbstractLane, LineType
 from highway_env.road.road import LaneIndex, Road, RoadNetwork, Route
 
 from av_clpf.errors import InputError
-from av_clpf.road.network import MAX_SIGNAL_PHASE, junction_link_indices, signal_letter, signal_plan, sumo_net
+from av_clpf.road.network import MAX_SIGNAL_PHASE, junction_link_indices, signal_plan, sumo_net
 from av_clpf.worlds.timing import WATCH
 
 PASSENGER = "passenger"
@@ -250,6 +250,28 @@ class SumoLane(AbstractLane):
         }
 
 
+@nb.njit(cache=True)
+def _closest_segment(px, py, heading, use_heading, heading_weight, geometry, segs):  # pragma: no cover
+    """Position in ``segs`` of the segment nearest (px, py): distance plus ``heading_weight``
+    times the wrapped heading difference (with ``use_heading``); the first on a tie. numpy's
+    clip / hypot / argmin over the segments in the same operations (hypot is libm's in both)."""
+    best = 0
+    best_cost = np.inf
+    for k in range(segs.shape[0]):
+        g = geometry[segs[k]]
+        dx = px - g[0]
+        dy = py - g[1]
+        proj = dx * g[2] + dy * g[3]
+        t = proj if proj > 0.0 else 0.0
+        t = t if t < g[4] else g[4]
+        cost = math.hypot(dx - g[2] * t, dy - g[3] * t)
+        if use_heading:
+            cost = cost + heading_weight * abs((heading - g[5] + np.pi) % (2 * np.pi) - np.pi)
+        if cost < best_cost or k == 0:
+            best, best_cost = k, cost
+    return best
+
+
 class LaneGrid:
     """Uniform-grid spatial index of lane segments (closest-lane and on-screen queries).
 
@@ -282,6 +304,10 @@ class LaneGrid:
         self.u = np.asarray(us).reshape(-1, 2)
         self.seg_length = np.asarray(lens)
         self.heading = np.asarray(heads)
+        self.geometry = np.ascontiguousarray(
+            np.column_stack([self.p0, self.u, self.seg_length, self.heading]).reshape(-1, 6)
+        )
+        """Per segment: start (x, y), unit direction (x, y), length, heading (the kernels' layout)."""
         self.owner = np.asarray(owner, dtype=np.int64)
         self.cells: dict[tuple[int, int], np.ndarray] = {
             k: np.array(sorted({s for s, _ in v}), dtype=np.int64) for k, v in buckets.items()
@@ -295,18 +321,13 @@ class LaneGrid:
 
     def closest(self, position: np.ndarray, heading: float | None, heading_weight: float) -> int | None:
         """Index (into ``keys``) of the lane closest to a position (with heading), or None."""
-        segs = self.cells.get(self._cell_of(position[0], position[1]))
+        x, y = float(position[0]), float(position[1])
+        segs = self.cells.get(self._cell_of(x, y))
         if segs is None or len(segs) == 0:
             return None
-        d = position[None, :2] - self.p0[segs]
-        u = self.u[segs]
-        proj = d[:, 0] * u[:, 0] + d[:, 1] * u[:, 1]
-        t = np.clip(proj, 0.0, self.seg_length[segs])
-        c = d - u * t[:, None]
-        cost = np.hypot(c[:, 0], c[:, 1])
-        if heading is not None:
-            cost = cost + heading_weight * np.abs(_wrap(heading - self.heading[segs]))
-        return int(self.owner[segs[int(np.argmin(cost))]])
+        h = 0.0 if heading is None else float(heading)
+        best = _closest_segment(x, y, h, heading is not None, float(heading_weight), self.geometry, segs)
+        return int(self.owner[segs[best]])
 
     def lanes_in_box(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Indices of lanes with a segment near the axis-aligned box [lo, hi] [m]."""
@@ -371,8 +392,7 @@ class SumoRoadNetwork(RoadNetwork):
         """junction id -> link index -> SUMO ``foes`` bit string (bit j: the links cross)."""
         self.prohibits: dict[str, dict[int, str]] = {}
         """junction id -> link index -> SUMO ``response`` bit string (bit j: yields to link j)."""
-        self._signal_time: float | None = None
-        self._signals: dict[tuple[str, int], str] = {}
+        self._signal_ends: dict[str, list[float]] = {}
         self.grid: LaneGrid | None = None
         self.grid_keys: list[LaneIndex] = []
         self._search: dict[LaneIndex, list[tuple[LaneIndex, SumoLane, float]]] = {}
@@ -489,17 +509,18 @@ class SumoRoadNetwork(RoadNetwork):
 
     def tls_state(self, tls: str, index: int, t: float) -> str:
         """Signal letter of a traffic-light link at simulated time ``t`` [s] (the signal plan,
-        cycling from t = 0); 'O' when unknown. Remembered for the last ``t`` asked (every
-        vehicle near a light asks in each substep)."""
+        cycling from t = 0, :func:`~av_clpf.road.network.signal_letter`); 'O' when unknown."""
         plan = self.tls_programs.get(tls)
         if plan is None or index < 0:
             return "O"
-        if t != self._signal_time:
-            self._signal_time, self._signals = t, {}
-        letter = self._signals.get((tls, index))
-        if letter is None:
-            letter = self._signals[(tls, index)] = signal_letter(plan, index, t)
-        return letter
+        # signal_letter's lookup with the phase ends kept (it sums them at every call; a test
+        # holds the two to the same letters)
+        ends = self._signal_ends.get(tls)
+        if ends is None:
+            ends = self._signal_ends[tls] = np.cumsum(plan[0]).tolist()
+        states = plan[1]
+        i = min(bisect.bisect_right(ends, float(t) % ends[-1]), len(states) - 1)
+        return states[i][index] if index < len(states[i]) else "O"
 
 
 def _line_types(i: int, n: int) -> tuple[int, int]:
@@ -928,7 +949,8 @@ class FastKinematics:
         lon, _ = self.road.coordinates(self, target_lane_index)
         lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
         tx, ty = lane.position_xy(lon + lookahead, 0.0)
-        dx, dy = tx - self.position[0], ty - self.position[1]
+        px, py = self.position.tolist()
+        dx, dy = tx - px, ty - py
         dist = max(math.hypot(dx, dy), 1e-6)
         alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
         beta = math.asin(max(-1.0, min(1.0, self.wheelbase * math.sin(alpha) / dist)))

@@ -6,7 +6,9 @@ The deployment policy is the one :func:`av_clpf.experiments.study.evaluate_agent
 decision period reads the discrete state off the world, takes the policy's action there (or in
 the nearest state the MDP acts in, :meth:`~av_clpf.worlds.grounding.Grounding.act`) and simulates
 one period. Episode starts are the MDP's (:meth:`Grounding.sample_trip`); the route is chosen
-turn by turn by the policy's direction at each junction.
+turn by turn by the policy's direction at each junction. Episode i draws its trip, its traffic
+(and the human's choices) from a stream of its own (:func:`episode_rng`), so episodes can be
+split over processes (``av-clpf fidelity --workers``) without changing a number.
 
 With ``supervised=True`` the run's simulated human acts as in training: in each state they
 intervene with probability P(f = 1 | s) (eqs. 4, 5), and their intervention is the MDP's
@@ -73,7 +75,8 @@ def highway_rollouts(
         env: An AV environment (the network to drive on).
         policy: Deterministic policy over the MDP's states, int [S].
         episodes: Number of episodes.
-        seed: Seeds the trips and the traffic: same seed, same numbers.
+        seed: Seeds the trips and the traffic (episode i: :func:`episode_rng`); same seed, same
+            numbers.
         config: Grounding thresholds (default :class:`GroundingConfig`).
         human: A simulated human who intervenes (None: deployment, nobody does).
 

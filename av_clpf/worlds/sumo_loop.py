@@ -4,7 +4,8 @@
 One libsumo simulation runs on the scenario's network. Background traffic comes from SUMO's own
 tools -- ``randomTrips.py`` (routed by ``duarouter``) with an explicit seed -- and keeps running
 the whole time; the ego episodes follow one another in the same simulation, a fresh one every
-:attr:`SumoLoopConfig.episodes_per_simulation` episodes. Every traffic light runs the signal
+:attr:`SumoLoopConfig.episodes_per_simulation` episodes (a :class:`SumoBlock`; blocks are
+independent, so they can run in separate processes, :func:`sumo_block`). Every traffic light runs the signal
 plan the MDP and highway-env use (:func:`~av_clpf.road.network.signal_plan`). Each episode is
 the decision loop every continuous world shares (:class:`~av_clpf.worlds.driving.DecisionLoop`):
 the trip is drawn as the MDP draws its starts, the state is read off SUMO each decision period
