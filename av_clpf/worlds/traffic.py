@@ -392,6 +392,14 @@ def _entered(vehicle, conn: Connection | None) -> float:
     return where[1]
 
 
+def _distances(vehicles: list, point: np.ndarray) -> np.ndarray:
+    """Distance of each vehicle's position from ``point``, [n] [m] (numpy's hypot, as before)."""
+    if not vehicles:
+        return np.zeros(0)
+    d = np.array([v.position for v in vehicles]) - point
+    return np.hypot(d[:, 0], d[:, 1])
+
+
 class TrafficManager:
     """Spawns and removes :class:`TrafficVehicle` s in the bubble around the ego, on every lane
     (the ego's own lanes too: the ego follows a leader like any car)."""
@@ -410,14 +418,15 @@ class TrafficManager:
         cfg = self.config
         net = self.road.network
         keep = []
-        for v in self.road.vehicles:
+        vehicles = self.road.vehicles
+        far = _distances(vehicles, ego.position) > cfg.despawn_radius
+        for v, v_far in zip(vehicles, far.tolist(), strict=True):
             if isinstance(v, TrafficVehicle):
                 key = tuple(v.lane_index)
                 lane = net.get_lane(key)
                 s_v = self.road.coordinates(v, key)[0]
-                far = np.hypot(*(v.position - ego.position)) > cfg.despawn_radius
                 done = not net.next_lanes.get(key) and s_v > lane.length - v.LENGTH
-                if far or done or not v.route or v.crashed:
+                if v_far or done or not v.route or v.crashed:
                     continue
             keep.append(v)
         self.road.vehicles = keep
@@ -445,7 +454,7 @@ class TrafficManager:
             d_ego = np.hypot(*(pos - ego.position))
             if d_ego < cfg.min_spawn_distance or d_ego > cfg.radius:
                 continue
-            if any(np.hypot(*(pos - v.position)) < cfg.spawn_clearance for v in self.road.vehicles):
+            if (_distances(self.road.vehicles, pos) < cfg.spawn_clearance).any():
                 continue
             speed = min(lane.speed_limit, cfg.max_speed)
             v = TrafficVehicle(
