@@ -2,8 +2,9 @@
 
 The worlds add the wall time of each phase of their work to :data:`WATCH` (``WATCH.add(phase,
 since)``); it counts only while :func:`profiling` is active, so an unprofiled run pays one
-``perf_counter`` per timed phase and nothing else. Phases do not nest: each second is counted
-once, and what no phase claims is the caller's ``other``.
+``perf_counter`` per timed phase and nothing else (the per-vehicle phases check ``WATCH.on``
+first). Phases do not nest: each second is counted once, and what no phase claims is the
+caller's ``other``.
 
 Phases (:data:`PHASES`):
 
@@ -11,7 +12,8 @@ Phases (:data:`PHASES`):
   SUMO also ``libsumo.start`` of each simulation, its signal plans and vehicle types),
   ``observe`` (the discrete state read off the world, the goal check of every substep),
   ``setup`` (drawing a trip, placing and removing the ego), ``routing`` (the ego's route);
-* highway-env: ``ego`` (the ego's speed layer: gap keeping, junction rules, steering),
+* highway-env: ``ego`` (the ego's speed layer: gap keeping, junction rules, steering; its rule
+  check usually builds the substep's junction-occupancy table, which traffic reuses),
   ``traffic_driving`` (car following and steering of the background vehicles), ``traffic_yielding``
   (their right-of-way checks), ``traffic_spawning`` (spawning and removing them), ``motion``
   (the kinematics of every vehicle and its lane tracking), ``collisions``;

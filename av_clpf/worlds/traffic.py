@@ -220,17 +220,20 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         """IDM along the route (upstream's equations in scalar math), capped by yielding."""
         if self.crashed:
             return
-        t = time.perf_counter()
+        timed = WATCH.on  # timed per vehicle only when profiling: this runs for every car and substep
+        t = time.perf_counter() if timed else 0.0
         self.follow_road()
         steering = self.steering_control(self.target_lane_index)
         front, gap = self.road.leader(self)
         acc = self.idm(front, gap)
-        t = WATCH.add("traffic_driving", t)
+        if timed:
+            t = WATCH.add("traffic_driving", t)
         stop = self._yield_acceleration()
         if stop is not None:
             acc = min(acc, stop)
         self.action = {"steering": steering, "acceleration": max(-self.ACC_MAX, min(self.ACC_MAX, acc))}
-        WATCH.add("traffic_yielding", t)
+        if timed:
+            WATCH.add("traffic_yielding", t)
 
     def idm(self, front, gap: float | None) -> float:
         """IDM acceleration toward the target speed and behind ``front`` at distance ``gap`` [m/s^2]."""
