@@ -20,6 +20,7 @@ same layer beneath it that SUMO's speed mode gives the ego there:
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -41,6 +42,7 @@ from av_clpf.worlds.highway import (
     on_route_lane_update,
     start_node,
 )
+from av_clpf.worlds.timing import WATCH
 from av_clpf.worlds.traffic import TrafficConfig, TrafficManager, collision_fault, junction_occupancy
 
 EGO_COLOR = (50, 200, 0)
@@ -147,6 +149,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         on_route_lane_update(self)
 
     def act(self, action=None) -> None:
+        t = time.perf_counter()
         cfg = self.config
         self.follow_road()
         dt = 1.0 / self.road_frequency
@@ -162,6 +165,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             "steering": self.steering_control(self.target_lane_index),
             "acceleration": max(-cfg.max_decel, acc),
         }
+        WATCH.add("ego", t)
 
     def speed_ceiling(self) -> float:
         """The highest speed that keeps every lane limit on the route ahead (this lane and the
@@ -184,7 +188,7 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             ahead = route[:2]
         else:
             return ceiling
-        dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
+        dist = self.road.to_lane_end(self)
         for entry in ahead:
             nxt = net.get_lane(tuple(entry))
             limit = nxt.speed_limit * self.limit_factor
@@ -236,6 +240,7 @@ class HighwayWorld:
 
     # -- placing and routing --------------------------------------------------------------------------
     def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
+        t = time.perf_counter()
         net = self.network
         self.road = SumoRoad(net, np_random=rng)
         self._approach, self._crossing, self._count, self._seen_collisions = approach, False, 0, 0
@@ -271,9 +276,11 @@ class HighwayWorld:
         self.road.vehicles.append(ego)
         self.route(approach, self._plan)
         self.traffic = TrafficManager(self.road, self.cfg.traffic, rng)
+        t = WATCH.add("setup", t)
         spawn = self.cfg.traffic
         for _ in range(int(np.ceil(spawn.max_vehicles / max(spawn.spawn_per_step, 1)))):
             self.traffic.spawn(ego)
+        WATCH.add("traffic_spawning", t)
         return True
 
     def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
@@ -331,7 +338,7 @@ class HighwayWorld:
         if key in net.connections or not ego.route:
             return
         lane = net.get_lane(key)
-        if lane.length - lane.local_coordinates(ego.position)[0] > self.cfg.ego.lane_change_distance:
+        if lane.length - self.road.coordinates(ego, key)[0] > self.cfg.ego.lane_change_distance:
             return
         for entry in ego.route:
             conn = net.connections.get(tuple(entry)) if entry[2] is not None else None
@@ -345,7 +352,7 @@ class HighwayWorld:
         ego, net = self.ego, self.network
         key = tuple(ego.lane_index)
         lane = net.get_lane(key)
-        front = lane.local_coordinates(ego.position)[0] + ego.LENGTH / 2
+        front = self.road.coordinates(ego, key)[0] + ego.LENGTH / 2
         if key not in net.connections and front > lane.length:
             nxt = None
             if self._crossing:  # the front is past the stop line of a crossing: in the junction
@@ -395,14 +402,12 @@ class HighwayWorld:
         if not foes:
             return False
         junction = self.graph.junction_ids[int(self.graph.to_junction[approach])]
-        net = self.network
         for other, link, inside, tta in junction_occupancy(self.road, self.cfg.traffic).get(junction, ()):
             if other is self.ego or link not in foes:
                 continue
             if inside:
                 return True
-            lane = net.get_lane(tuple(other.lane_index))
-            dist = lane.length - lane.local_coordinates(other.position)[0] - other.LENGTH / 2
+            dist = self.road.to_lane_end(other)
             if dist <= cfg.obstruction_distance and tta <= cfg.obstruction_lookahead:
                 return True
         return False
@@ -444,8 +449,7 @@ class HighwayWorld:
         edge = edge_of_lane(tuple(ego.lane_index))
         if edge != self.graph.approach_edges[approach][-1]:
             return None
-        lane = net.get_lane(tuple(ego.lane_index))
-        to_line = lane.length - lane.local_coordinates(ego.position)[0] - ego.LENGTH / 2
+        to_line = self.road.to_lane_end(ego)
         if to_line > cfg.rule_distance:
             return None
         v = max(ego.speed, 0.0)
@@ -461,6 +465,7 @@ class HighwayWorld:
         return None
 
     def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
+        t = time.perf_counter()
         ego = self.ego
         hold = self._hold()
         ego.target_speed = float(command)
@@ -468,8 +473,10 @@ class HighwayWorld:
             ego.stop_line, ego.stop_decel = hold, self.cfg.ego.max_decel
         else:
             ego.stop_line, ego.stop_decel = stop_line, stop_decel
+        WATCH.add("ego", t)
         self.road.act()
         self.road.step(self.substep_length)
+        t = time.perf_counter()
         collision = fault = False
         for a, b in self.road.collisions[self._seen_collisions :]:
             if ego is a or ego is b:
@@ -478,9 +485,11 @@ class HighwayWorld:
                 fault |= collision_fault(ego, other, self.network)
         self._seen_collisions = len(self.road.collisions)
         collision |= bool(ego.crashed)
+        t = WATCH.add("collisions", t)
         self._count += 1
         if self._count % self.substeps == 0:
             self.traffic.update(ego)
+            WATCH.add("traffic_spawning", t)
         return Substep(float(ego.speed), collision, fault, False)
 
     def remove(self) -> None:

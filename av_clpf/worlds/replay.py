@@ -6,7 +6,9 @@ The deployment policy is the one :func:`av_clpf.experiments.study.evaluate_agent
 decision period reads the discrete state off the world, takes the policy's action there (or in
 the nearest state the MDP acts in, :meth:`~av_clpf.worlds.grounding.Grounding.act`) and simulates
 one period. Episode starts are the MDP's (:meth:`Grounding.sample_trip`); the route is chosen
-turn by turn by the policy's direction at each junction.
+turn by turn by the policy's direction at each junction. Episode i draws its trip, its traffic
+(and the human's choices) from a stream of its own (:func:`episode_rng`), so episodes can be
+split over processes (``av-clpf fidelity --workers``) without changing a number.
 
 With ``supervised=True`` the run's simulated human acts as in training: in each state they
 intervene with probability P(f = 1 | s) (eqs. 4, 5), and their intervention is the MDP's
@@ -15,15 +17,17 @@ intervene with probability P(f = 1 | s) (eqs. 4, 5), and their intervention is t
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import time
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.human import SimulatedHuman
-from av_clpf.worlds.driving import DecisionLoop, summarize
+from av_clpf.worlds.driving import DecisionLoop, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
+from av_clpf.worlds.timing import WATCH
 
 if TYPE_CHECKING:
     from av_clpf.core.config import HumanConfig
@@ -33,15 +37,27 @@ FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""
 INTERVENTION_THRESHOLD = 0.5
 """The overlay marks states where the simulated human's P(f = 1 | s) exceeds this [probability]."""
+EPISODE_STREAM = 17
+"""Tag of the episode streams: episode i draws its trip, its traffic and the human's choices from
+``default_rng([seed, EPISODE_STREAM, i])``, so any split of the episodes (worker processes)
+gives the same numbers."""
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """The random stream of one highway-env episode (:data:`EPISODE_STREAM`)."""
+    return np.random.default_rng([int(seed), EPISODE_STREAM, int(episode)])
 
 
 def highway_loop(env: Environment, config: dict | None = None) -> DecisionLoop:
     """The decision loop of the highway-env world on an AV environment's network."""
+    t = time.perf_counter()
     from av_clpf.worlds.highway_world import HighwayWorld, HighwayWorldConfig
 
     cfg = HighwayWorldConfig.from_overrides(config)
     g = Grounding(env, cfg.grounding)
-    return DecisionLoop(HighwayWorld(env, g, cfg), g, cfg.loop)
+    loop = DecisionLoop(HighwayWorld(env, g, cfg), g, cfg.loop)
+    WATCH.add("startup", t)
+    return loop
 
 
 def highway_rollouts(
@@ -59,7 +75,8 @@ def highway_rollouts(
         env: An AV environment (the network to drive on).
         policy: Deterministic policy over the MDP's states, int [S].
         episodes: Number of episodes.
-        seed: Seeds the trips and the traffic: same seed, same numbers.
+        seed: Seeds the trips and the traffic (episode i: :func:`episode_rng`); same seed, same
+            numbers.
         config: Grounding thresholds (default :class:`GroundingConfig`).
         human: A simulated human who intervenes (None: deployment, nobody does).
 
@@ -69,15 +86,30 @@ def highway_rollouts(
         step) with its CI, ``success``, ``collisions``, ``at_fault``, ``interventions``,
         ``steps``, ``model_violations``, ``travel_time``, ``episodes``.
     """
+    tallies = highway_tallies(env, policy, range(int(episodes)), seed=seed, config=config, human=human)
+    return summarize(tallies, float(env.meta.config.decision_period))
+
+
+def highway_tallies(
+    env: Environment,
+    policy: np.ndarray,
+    episodes: Sequence[int],
+    *,
+    seed: int,
+    config: GroundingConfig | None = None,
+    human: HumanConfig | None = None,
+) -> list[Tally]:
+    """The :class:`~av_clpf.worlds.driving.Tally` of each of the given episodes (numbers of
+    :func:`episode_rng`; the other arguments as for :func:`highway_rollouts`)."""
     loop = highway_loop(env, {"grounding": config} if config is not None else None)
     policy = np.asarray(policy)
     p_int = None if human is None else SimulatedHuman(human, env).intervention_probability(policy)
-    rng = np.random.default_rng([int(seed), 17])
-    tallies = [
-        loop.episode(policy, rng, env.max_steps, constraints=env.constraints, intervention=p_int)
-        for _ in range(int(episodes))
+    return [
+        loop.episode(
+            policy, episode_rng(seed, i), env.max_steps, constraints=env.constraints, intervention=p_int
+        )
+        for i in episodes
     ]
-    return summarize(tallies, float(loop.g.av.decision_period))
 
 
 def av_frames(
@@ -114,9 +146,9 @@ def av_frames(
             pending.append(renderer.render(world.road, world.ego, overlay))
 
     loop.on_substep = hook
-    rng = np.random.default_rng([int(seed), 17])
-    for _ in range(int(episodes)):
+    for i in range(int(episodes)):
         collisions = at_fault = 0
+        rng = episode_rng(seed, i)
         for d in loop.drive(policy, rng, env.max_steps, intervention=p_int if supervised else None):
             yield from pending
             pending.clear()
@@ -144,4 +176,13 @@ def av_frames(
         yield renderer.render(world.road, world.ego, overlay)
 
 
-__all__ = ["FRAMES_PER_DECISION", "INTERVENTION_THRESHOLD", "av_frames", "highway_loop", "highway_rollouts"]
+__all__ = [
+    "EPISODE_STREAM",
+    "FRAMES_PER_DECISION",
+    "INTERVENTION_THRESHOLD",
+    "av_frames",
+    "episode_rng",
+    "highway_loop",
+    "highway_rollouts",
+    "highway_tallies",
+]

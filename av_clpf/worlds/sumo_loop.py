@@ -4,7 +4,8 @@
 One libsumo simulation runs on the scenario's network. Background traffic comes from SUMO's own
 tools -- ``randomTrips.py`` (routed by ``duarouter``) with an explicit seed -- and keeps running
 the whole time; the ego episodes follow one another in the same simulation, a fresh one every
-:attr:`SumoLoopConfig.episodes_per_simulation` episodes. Every traffic light runs the signal
+:attr:`SumoLoopConfig.episodes_per_simulation` episodes (a :class:`SumoBlock`; blocks are
+independent, so they can run in separate processes, :func:`sumo_block`). Every traffic light runs the signal
 plan the MDP and highway-env use (:func:`~av_clpf.road.network.signal_plan`). Each episode is
 the decision loop every continuous world shares (:class:`~av_clpf.worlds.driving.DecisionLoop`):
 the trip is drawn as the MDP draws its starts, the state is read off SUMO each decision period
@@ -26,6 +27,8 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +38,7 @@ from av_clpf.core.domain import Environment
 from av_clpf.road.network import junction_link_indices, protected_now, signal_plan, sumo_net
 from av_clpf.worlds.driving import STOP_FLOOR, DecisionLoop, LoopConfig, Substep, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
+from av_clpf.worlds.timing import WATCH
 
 PLAN_PROGRAM = "av_clpf"
 """Program id of the installed signal plans."""
@@ -165,7 +169,8 @@ class _Traffic:
         self.folder = folder
         self.next_chunk = 0
 
-    def _generate(self, chunk: int) -> Path:
+    def _generate(self, chunk: int) -> tuple[subprocess.Popen, Path]:
+        """Start randomTrips.py + duarouter for one chunk; (the process, its route file)."""
         import sumo
 
         cfg = self.config
@@ -185,24 +190,43 @@ class _Traffic:
             "-o", str(trips), "-r", str(routes),
         ]  # fmt: skip
         env = dict(os.environ, SUMO_HOME=sumo.SUMO_HOME)
-        done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=self.folder)
-        if done.returncode != 0 or not routes.is_file():
-            tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
-            raise RuntimeError(f"randomTrips.py failed on {self.network_file}: {tail[0]}")
-        return routes
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=self.folder
+        )
+        return proc, routes
 
     def feed(self, now: float, lead: float) -> None:
-        """Add every chunk that starts before ``now + lead`` to the running simulation."""
+        """Add every chunk that starts before ``now + lead`` to the running simulation, in order
+        (the chunks' generators run side by side)."""
         import libsumo
         import sumolib
 
-        while self.next_chunk * self.config.traffic_chunk <= now + lead:
-            routes = self._generate(self.next_chunk)
+        due = []
+        while (self.next_chunk + len(due)) * self.config.traffic_chunk <= now + lead:
+            due.append(self.next_chunk + len(due))
+        if not due:
+            return
+        t = time.perf_counter()
+        started = [self._generate(chunk) for chunk in due]
+        try:
+            for proc, routes in started:
+                out, err = proc.communicate()
+                if proc.returncode != 0 or not routes.is_file():
+                    tail = (err or out).strip().splitlines()[-1:] or ["no output"]
+                    raise RuntimeError(f"randomTrips.py failed on {self.network_file}: {tail[0]}")
+        finally:
+            for proc, _ in started:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        t = WATCH.add("traffic_generation", t)
+        for _, routes in started:
             for veh in sumolib.output.parse(str(routes), "vehicle"):
                 rid = f"r_{veh.id}"
                 libsumo.route.add(rid, veh.route[0].edges.split())
                 libsumo.vehicle.add(veh.id, rid, typeID=_BACKGROUND_TYPE, depart=veh.depart)
             self.next_chunk += 1
+        WATCH.add("traffic_loading", t)
 
 
 class SumoWorld:
@@ -247,6 +271,7 @@ class SumoWorld:
 
         if libsumo.simulation.isLoaded():
             raise RuntimeError("a libsumo simulation is already running in this process")
+        t = time.perf_counter()
         cfg = self.cfg
         libsumo.start(
             [
@@ -276,8 +301,9 @@ class SumoWorld:
         vt.setSpeedFactor(_EGO_TYPE, av.speed_limit_tolerance)
         vt.setSpeedDeviation(_EGO_TYPE, 0.0)
         vt.setMaxSpeed(_EGO_TYPE, float(levels[-1]))
+        WATCH.add("startup", t)
         self.traffic.feed(0.0, cfg.traffic_chunk)
-        self._advance(cfg.warmup)
+        self._advance(cfg.warmup, "warmup")
 
     def close(self) -> None:
         import libsumo
@@ -293,11 +319,13 @@ class SumoWorld:
     def _feed(self) -> None:
         self.traffic.feed(self.now(), self.cfg.traffic_chunk / 4)
 
-    def _advance(self, seconds: float) -> None:
+    def _advance(self, seconds: float, phase: str = "stepping") -> None:
         import libsumo
 
+        t = time.perf_counter()
         for _ in range(int(round(seconds / self.cfg.step_length))):
             libsumo.simulation.step()
+        WATCH.add(phase, t)
         self._feed()
 
     # -- placing and routing --------------------------------------------------------------------------
@@ -311,6 +339,7 @@ class SumoWorld:
     def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
         import libsumo
 
+        t = time.perf_counter()
         cfg = self.cfg
         self.number += 1
         ego = self.ego = f"ego{self.number}"
@@ -324,13 +353,16 @@ class SumoWorld:
             ego, f"{ego}_r0", typeID=_EGO_TYPE, departLane="best", departPos=f"{depart:g}", departSpeed="0"
         )
         waited = 0.0
-        while ego not in libsumo.vehicle.getIDList():
+        while self._present_speed() is None:
             if waited >= cfg.insert_timeout:
                 libsumo.vehicle.remove(ego)
                 self.ego = ""
+                WATCH.add("setup", t)
                 self._feed()
                 return False
+            WATCH.add("setup", t)
             self._advance(cfg.step_length)
+            t = time.perf_counter()
             waited += cfg.step_length
         libsumo.vehicle.setSpeedMode(ego, cfg.ego_speed_mode)
         libsumo.vehicle.subscribeContext(
@@ -339,6 +371,7 @@ class SumoWorld:
             cfg.emergency_radius,
             [libsumo.constants.VAR_ACCELERATION],
         )
+        WATCH.add("setup", t)
         return True
 
     def route(self, approach: int, plan: list[int], crossing: bool = False) -> None:
@@ -360,12 +393,14 @@ class SumoWorld:
     def remove(self) -> None:
         import libsumo
 
-        if self.ego and self.ego in libsumo.vehicle.getIDList():
+        t = time.perf_counter()
+        if self.ego and self._present_speed() is not None:
             libsumo.vehicle.unsubscribeContext(
                 self.ego, libsumo.constants.CMD_GET_VEHICLE_VARIABLE, self.cfg.emergency_radius
             )
             libsumo.vehicle.remove(self.ego)
         self.ego = ""
+        WATCH.add("setup", t)
         self._feed()
 
     # -- reading ----------------------------------------------------------------------------------------
@@ -378,6 +413,18 @@ class SumoWorld:
         import libsumo
 
         return float(libsumo.vehicle.getSpeed(self.ego))
+
+    def _present_speed(self) -> float | None:
+        """The ego's speed [m/s], or None if it is not in the network (not inserted yet, arrived,
+        removed after a collision, or teleporting): exactly when ``vehicle.getIDList()``, which
+        lists every vehicle at each call, would not hold it."""
+        import libsumo
+
+        try:
+            speed = libsumo.vehicle.getSpeed(self.ego)
+        except libsumo.TraCIException:  # unknown: arrived or removed
+            return None
+        return None if speed == libsumo.constants.INVALID_DOUBLE_VALUE else float(speed)
 
     def _view(self, approach: int) -> _JunctionView:
         if approach not in self.views:
@@ -431,13 +478,16 @@ class SumoWorld:
     def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
         import libsumo
 
+        t = time.perf_counter()
         ego, dt = self.ego, self.substep_length
         if stop_line is not None:  # brake at the constant rate that stops at the line
             v = self.speed()
             rate = v * v / (2.0 * max(stop_line, STOP_FLOOR))
             command = min(command, max(v - min(rate, stop_decel) * dt, 0.0))
         libsumo.vehicle.setSpeed(ego, max(float(command), 0.0))
+        t = WATCH.add("substep_reads", t)
         libsumo.simulation.step()
+        t = WATCH.add("stepping", t)
         collision = fault = False
         for c in libsumo.simulation.getCollisions():
             if ego in (c.collider, c.victim):
@@ -446,7 +496,9 @@ class SumoWorld:
                 fault |= c.collider == ego
         if ego in libsumo.simulation.getStartingTeleportIDList():
             self.teleported = True
-        if ego not in libsumo.vehicle.getIDList():
+        speed = self._present_speed()
+        if speed is None:
+            WATCH.add("substep_reads", t)
             return Substep(0.0, collision, fault, True)
         for veh, values in libsumo.vehicle.getContextSubscriptionResults(ego).items():
             if veh == ego:
@@ -457,10 +509,114 @@ class SumoWorld:
                     self.emergency_brakes += 1
             else:
                 self._braking.discard(veh)
+        WATCH.add("substep_reads", t)
         self._count += 1
         if self._count % self.substeps == 0:
             self._feed()
-        return Substep(self.speed(), collision, fault, self.teleported)
+        return Substep(speed, collision, fault, self.teleported)
+
+
+TRIP_STREAM = 5
+"""Tag of the trip stream, ``default_rng([seed, TRIP_STREAM])``: episode i's trip is its i-th draw."""
+
+
+@dataclass(frozen=True)
+class SumoBlock:
+    """The episodes of one simulation, :attr:`SumoLoopConfig.episodes_per_simulation` of an
+    evaluation (the last block may be shorter); each block runs on its own (a worker process)."""
+
+    index: int
+    """Which simulation: its traffic and SUMO seeds derive from it."""
+    first: int
+    """Its first episode."""
+    count: int
+    """Its episodes [episodes]."""
+    trips: dict
+    """The trip stream's state (``bit_generator.state``) at its first episode."""
+
+
+@dataclass(frozen=True)
+class SumoEpisode:
+    """One ego episode in SUMO: the shared counts and SUMO's own."""
+
+    tally: Tally
+    emergency_brakes: int
+    """Vehicles near the ego that braked harder than :attr:`SumoLoopConfig.emergency_decel`."""
+    teleported: bool
+    """SUMO teleported the ego (the episode failed)."""
+
+
+def sumo_blocks(
+    env: Environment,
+    *,
+    episodes: int,
+    seed: int,
+    config: SumoLoopConfig | None = None,
+    grounding: GroundingConfig | None = None,
+) -> list[SumoBlock]:
+    """Split ``episodes`` into simulations. The trips are one stream over all episodes (as when
+    the simulations run one after another): a trip is an episode's only draw from it (SUMO's
+    randomness is its own, seeded per simulation; nobody intervenes), so each block's starting
+    state is found by drawing the trips of the blocks before it."""
+    config = config or SumoLoopConfig()
+    g = Grounding(env, grounding)
+    rng = np.random.default_rng([int(seed), TRIP_STREAM])
+    blocks = []
+    for index, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
+        count = min(config.episodes_per_simulation, episodes - first)
+        blocks.append(SumoBlock(index, first, count, rng.bit_generator.state))
+        for _ in range(count):
+            g.sample_trip(rng)
+    return blocks
+
+
+def sumo_block(
+    env: Environment,
+    policy: np.ndarray,
+    block: SumoBlock,
+    *,
+    seed: int,
+    config: SumoLoopConfig | None = None,
+    grounding: GroundingConfig | None = None,
+    loop: LoopConfig | None = None,
+    on_episode: Callable[[], None] | None = None,
+) -> list[SumoEpisode]:
+    """The episodes of one block in a fresh simulation (the arguments as for :func:`sumo_rollouts`);
+    ``on_episode`` is called after each."""
+    t = time.perf_counter()
+    config = config or SumoLoopConfig()
+    g = Grounding(env, grounding)
+    rng = np.random.default_rng()
+    rng.bit_generator.state = block.trips
+    WATCH.add("startup", t)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
+        world = SumoWorld(env, g, config, _seed(seed, 11, block.index), Path(folder))
+        driver = DecisionLoop(world, g, loop)
+        world.start()
+        try:
+            for _ in range(block.count):
+                tally = driver.episode(
+                    policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
+                )
+                tally.success = tally.success and not world.teleported
+                out.append(SumoEpisode(tally, world.emergency_brakes, world.teleported))
+                if on_episode is not None:
+                    on_episode()
+        finally:
+            world.close()
+    return out
+
+
+def summarize_sumo(episodes: list[SumoEpisode], decision_period: float) -> dict:
+    """:func:`~av_clpf.worlds.driving.summarize` of SUMO episodes, with ``emergency_brakes`` and
+    ``teleports`` per episode."""
+    return summarize(
+        [e.tally for e in episodes],
+        float(decision_period),
+        emergency_brakes=np.array([e.emergency_brakes for e in episodes], np.float64),
+        teleports=np.array([e.teleported for e in episodes], np.float64),
+    )
 
 
 def sumo_rollouts(
@@ -493,41 +649,28 @@ def sumo_rollouts(
         seconds, ...), plus ``emergency_brakes`` (other vehicles near the ego, per episode) and
         ``teleports``.
     """
+    t = time.perf_counter()
     from tqdm.auto import tqdm
 
     config = config or SumoLoopConfig()
-    g = Grounding(env, grounding)
-    rng = np.random.default_rng([int(seed), 5])
-    tallies: list[Tally] = []
-    brakes: list[int] = []
-    teleports: list[bool] = []
+    WATCH.add("startup", t)
     bar = tqdm(
         total=episodes,
         desc=f"SUMO {env.name}",
         disable=not (progress and sys.stderr.isatty()),
         dynamic_ncols=True,
     )
-    for block, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
-        with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
-            world = SumoWorld(env, g, config, _seed(seed, 11, block), Path(folder))
-            driver = DecisionLoop(world, g, loop)
-            world.start()
-            try:
-                for _ in range(first, min(first + config.episodes_per_simulation, episodes)):
-                    tally = driver.episode(
-                        policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
-                    )
-                    tally.success = tally.success and not world.teleported
-                    tallies.append(tally)
-                    brakes.append(world.emergency_brakes)
-                    teleports.append(world.teleported)
-                    bar.update()
-            finally:
-                world.close()
+    out: list[SumoEpisode] = []
+    for block in sumo_blocks(env, episodes=episodes, seed=seed, config=config, grounding=grounding):
+        out += sumo_block(
+            env,
+            policy,
+            block,
+            seed=seed,
+            config=config,
+            grounding=grounding,
+            loop=loop,
+            on_episode=bar.update,
+        )
     bar.close()
-    return summarize(
-        tallies,
-        float(g.av.decision_period),
-        emergency_brakes=np.asarray(brakes, np.float64),
-        teleports=np.asarray(teleports, np.float64),
-    )
+    return summarize_sumo(out, float(env.meta.config.decision_period))

@@ -28,6 +28,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from av_clpf.worlds.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
+from av_clpf.worlds.timing import WATCH
 
 GO_STATES = frozenset("MOG")
 """Link letters that never yield."""
@@ -137,8 +139,7 @@ def junction_occupancy(
         if conn is not None:
             out.setdefault(conn.junction, []).append((v, conn.link_index, True, 0.0))
             continue
-        lane = net.get_lane(key)
-        dist = lane.length - lane.local_coordinates(v.position)[0] - v.LENGTH / 2
+        dist = road.to_lane_end(v)
         if dist > config.foe_distance:
             continue
         conn = planned_connection(v)
@@ -219,14 +220,20 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         """IDM along the route (upstream's equations in scalar math), capped by yielding."""
         if self.crashed:
             return
+        timed = WATCH.on  # timed per vehicle only when profiling: this runs for every car and substep
+        t = time.perf_counter() if timed else 0.0
         self.follow_road()
         steering = self.steering_control(self.target_lane_index)
         front, gap = self.road.leader(self)
         acc = self.idm(front, gap)
+        if timed:
+            t = WATCH.add("traffic_driving", t)
         stop = self._yield_acceleration()
         if stop is not None:
             acc = min(acc, stop)
         self.action = {"steering": steering, "acceleration": max(-self.ACC_MAX, min(self.ACC_MAX, acc))}
+        if timed:
+            WATCH.add("traffic_yielding", t)
 
     def idm(self, front, gap: float | None) -> float:
         """IDM acceleration toward the target speed and behind ``front`` at distance ``gap`` [m/s^2]."""
@@ -251,8 +258,7 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
         key = tuple(self.lane_index)
         if key in net.connections:
             return None
-        lane = net.get_lane(key)
-        dist = lane.length - lane.local_coordinates(self.position)[0] - self.LENGTH / 2
+        dist = self.road.to_lane_end(self)
         if dist > cfg.yield_distance:
             return None
         conn = planned_connection(self)
@@ -376,11 +382,9 @@ JUNCTION_REACH = 2.0
 
 def _at_junction(vehicle, network: SumoRoadNetwork) -> bool:
     """Inside a junction, or at its stop line (front within :data:`JUNCTION_REACH`)."""
-    key = tuple(vehicle.lane_index)
-    if key in network.connections:
+    if tuple(vehicle.lane_index) in network.connections:
         return True
-    lane = network.get_lane(key)
-    return lane.length - lane.local_coordinates(vehicle.position)[0] - vehicle.LENGTH / 2 <= JUNCTION_REACH
+    return vehicle.road.to_lane_end(vehicle) <= JUNCTION_REACH
 
 
 def _entered(vehicle, conn: Connection | None) -> float:
@@ -389,6 +393,14 @@ def _entered(vehicle, conn: Connection | None) -> float:
     if conn is None or where is None or where[0] != conn.junction:
         return math.inf
     return where[1]
+
+
+def _distances(vehicles: list, point: np.ndarray) -> np.ndarray:
+    """Distance of each vehicle's position from ``point``, [n] [m] (numpy's hypot, as before)."""
+    if not vehicles:
+        return np.zeros(0)
+    d = np.array([v.position for v in vehicles]) - point
+    return np.hypot(d[:, 0], d[:, 1])
 
 
 class TrafficManager:
@@ -409,14 +421,15 @@ class TrafficManager:
         cfg = self.config
         net = self.road.network
         keep = []
-        for v in self.road.vehicles:
+        vehicles = self.road.vehicles
+        far = _distances(vehicles, ego.position) > cfg.despawn_radius
+        for v, v_far in zip(vehicles, far.tolist(), strict=True):
             if isinstance(v, TrafficVehicle):
                 key = tuple(v.lane_index)
                 lane = net.get_lane(key)
-                s_v = lane.local_coordinates(v.position)[0]
-                far = np.hypot(*(v.position - ego.position)) > cfg.despawn_radius
+                s_v = self.road.coordinates(v, key)[0]
                 done = not net.next_lanes.get(key) and s_v > lane.length - v.LENGTH
-                if far or done or not v.route or v.crashed:
+                if v_far or done or not v.route or v.crashed:
                     continue
             keep.append(v)
         self.road.vehicles = keep
@@ -444,7 +457,7 @@ class TrafficManager:
             d_ego = np.hypot(*(pos - ego.position))
             if d_ego < cfg.min_spawn_distance or d_ego > cfg.radius:
                 continue
-            if any(np.hypot(*(pos - v.position)) < cfg.spawn_clearance for v in self.road.vehicles):
+            if (_distances(self.road.vehicles, pos) < cfg.spawn_clearance).any():
                 continue
             speed = min(lane.speed_limit, cfg.max_speed)
             v = TrafficVehicle(
