@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch.nn import functional as F
 
@@ -96,3 +97,40 @@ def test_adam_matches_torch_optim_adam():
                 torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
         assert not torch.equal(ours_p[0], start[0]), "the parameters moved"
         assert torch.equal(ours_p[-1], start[-1]) and torch.equal(ref_p[-1], start[-1])
+
+
+def test_an_intervention_pulls_a_near_zero_constraint_model_back_up():
+    """Issue 18's collapse: after an epoch without interventions C-hat is ~1e-15 everywhere, so
+    f-hat of a later intervened visit is ~1e-15 too; its gradient must not vanish there."""
+    from av_clpf.core.models import log_intervention, log_no_intervention
+
+    logits = torch.tensor([[-34.0, -30.0]], requires_grad=True)  # C-hat ~ 1e-15, 1e-13
+    w = torch.tensor([1.0, 0.5])  # one row: the visited pair and a pair ahead of it
+    log_p0 = log_no_intervention(torch.sigmoid(logits), w, torch.tensor([1.0]), torch.tensor([0, 0]), 1)
+    log_p1 = log_intervention(log_p0)
+    assert float(log_p1.detach()) < -29.0  # f-hat ~ 1e-13, finite
+    log_p1.sum().backward()
+    # d log f-hat / d logit_u is u's share of f-hat ~ sum_u C-hat_u (1 - exp(-W_u)) (scale-free)
+    share = torch.exp(logits.detach()) * -torch.expm1(-w)
+    torch.testing.assert_close(logits.grad, share / share.sum(), atol=1e-4, rtol=0)
+    assert torch.isfinite(log_intervention(torch.tensor([0.0])))  # log 0 is still guarded
+
+
+def test_heldout_likelihood_and_fit_diagnostic():
+    from av_clpf.core.metrics import fit_diagnostic, heldout_likelihood
+
+    n1, n0 = np.array([1.0, 0.0, 0.0]), np.array([0.0, 2.0, 1.0])
+    # earlier D: 1 intervention in 8 visits -> base rate (1 + 1) / (8 + 2) = 0.2
+    good = heldout_likelihood(np.array([0.8, 0.1, 0.1]), n1, n0, 1.0, 8.0)
+    expected = (np.log(0.8) + 3 * np.log(0.9)) / 4 - (np.log(0.2) + 3 * np.log(0.8)) / 4
+    assert good["heldout_gain"] == pytest.approx(expected) and good["heldout_foreseen"] == 1.0
+    stuck = heldout_likelihood(np.array([1e-12, 1e-12, 1e-12]), n1, n0, 1.0, 8.0)
+    assert stuck["heldout_gain"] < 0 and stuck["heldout_foreseen"] == 0.0
+    assert np.isnan(heldout_likelihood(np.zeros(1), np.zeros(1), np.ones(1), 0.0, 0.0)["heldout_foreseen"])
+    # pooled over the second half of the epochs, weighted by visits and interventions
+    epochs = [{"epoch": 1}, {"epoch": 2, **stuck}, {"epoch": 3, **good}, {"epoch": 4, **good}]
+    diag = fit_diagnostic(epochs)
+    assert diag["supported"] and diag["heldout_foreseen"] == 1.0
+    assert diag["heldout_gain"] == pytest.approx(expected)
+    assert not fit_diagnostic([{"epoch": 1}, {"epoch": 2, **stuck}])["supported"]
+    assert not fit_diagnostic([{"epoch": 1}])["supported"]

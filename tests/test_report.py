@@ -128,9 +128,40 @@ def test_table3_paired_by_seed(batch):
     m, h, n = aggregate.t_ci95(pcts)
     assert c["pct"] == pytest.approx(m) and c["ci"] == pytest.approx(h) and c["n"] == 3
     assert c["v_no_e"] == pytest.approx(0.5) and c["v_e"] == pytest.approx(0.2)
+    # E's paired effect v_noE - v_E: 0.3 on every seed, so a CI of width 0 that excludes 0
+    assert c["diff"] == pytest.approx(0.3) and c["diff_ci"] == pytest.approx(0.0, abs=1e-12)
+    assert c["separated"]
     header, rows = tables.table3_rows("box-pushing", t3)
     assert header == ["agent", *ENVS]
-    assert rows[1][0] == "U(1,4)" and rows[1][1].startswith(f"{m:.1f} ± {h:.1f} [0.500 → 0.200] (40.2)")
+    expected = f"{m:.1f} ± {h:.1f} [0.500 → 0.200; paired +0.300 ± 0.000, CI excludes 0] (40.2)"
+    assert rows[1][0] == "U(1,4)" and rows[1][1].startswith(expected)
+
+
+def test_seed_floors_name_the_worst_seed_and_unsupported_runs(batch):
+    (study,) = aggregate.group_studies(aggregate.read_cells(batch).ok)
+    cell = study.cells[("U(1,4)", True)][1]
+    cell["result"]["envs"]["test2"]["c_f1"] = 0.2  # seed 1 collapses on test2
+    cell["result"]["diagnostic"] = {"heldout_gain": -0.1, "heldout_foreseen": 0.3, "supported": False}
+    floors = aggregate.seed_floors(study)
+    assert ("ignorant", True) not in floors
+    f = floors[("U(1,4)", True)]
+    assert (f["min_f1"], f["worst_seed"], f["worst_env"]) == (0.2, 1, "test2")
+    # the fixture's epochs carry no held-out scores: every other run is flagged too
+    assert f["unsupported"] == [0, 1, 2]
+    _, rows = tables.floors_rows(floors)
+    row = next(r for r in rows if r[:2] == ["U(1,4)", "yes"])
+    assert row[3] == "20.0 (seed 1, test2)" and row[4] == "50.0 20.0 50.0"
+
+
+def test_paired_difference_separates_only_outside_the_ci():
+    # differences 1, 2, 3: mean 2, sd 1, t(2) CI 4.303 / sqrt(3) = 2.48 > 2: not separated
+    d = aggregate.paired_difference([2.0, 4.0, 6.0], [1.0, 2.0, 3.0])
+    assert d["mean"] == pytest.approx(2.0) and d["n"] == 3
+    assert d["ci"] == pytest.approx(T975_2 / math.sqrt(3)) and not d["separated"]
+    # differences 2, 2.1, 1.9: CI 0.248 < 2
+    d = aggregate.paired_difference([3.0, 3.1, 2.9], [1.0, 1.0, 1.0])
+    assert d["separated"] and d["mean"] == pytest.approx(2.0)
+    assert not aggregate.paired_difference([1.0], [0.0])["separated"]  # one seed: no CI
 
 
 def test_tables_show_mean_ci_and_paper(batch):
@@ -377,6 +408,14 @@ def test_horizon_posterior_table_and_budget_curves(tmp_path):
     assert with_e[0]["interventions"] == 3 * 5 * 2  # summed over the 3 epochs
     assert with_e[0]["f1"] == pytest.approx(0.9 + 0.005 + 0.005)
     assert curve["agents"]["U(1,4)"]["without_e"][1]["f1"] == pytest.approx(0.6 + 0.005 + 0.025)
+    # E's effect paired by seed: C F1 0.9 + ... against 0.6 + ... on the same seed, +0.3 each
+    effect = curve["agents"]["U(1,4)"]["effect"]
+    assert [e["supervised"] for e in effect] == [5, 25] and effect[0]["n"] == 2
+    assert effect[0]["f1"]["mean"] == pytest.approx(0.3) and effect[0]["f1"]["separated"]
+    assert with_e[0]["worst_seed"] == 0 and with_e[0]["worst_f1"] == pytest.approx(0.905)
+    _, rows = tables.budget_effect_rows(curve)
+    assert rows[0][:4] == ["U(1,4)", "5", "2", "+30.0 ± 0.0 *"]
+    assert rows[0][5] == "90.5 (seed 0)"
     from av_clpf.experiments.reporting import figures
 
     assert figures.plot_budget(curve, tmp_path / "budget.png").stat().st_size > 0

@@ -29,6 +29,7 @@ from av_clpf.core.models import (
     BatchedMLP,
     ExponentialLink,
     intervention_loss,
+    log_intervention,
     log_no_intervention,
     ordering_loss,
 )
@@ -325,7 +326,7 @@ class ConstraintEnsemble:
                 logits_f = self.intervention_model(cv.unsqueeze(-1))
                 return cv, -torch.nn.functional.softplus(-logits_f), -torch.nn.functional.softplus(logits_f)
             log_p0 = -self.intervention_model.beta()[:, None] * cv
-        log_p1 = torch.log(-torch.expm1(torch.clamp(log_p0, max=-1e-7)))
+        log_p1 = log_intervention(log_p0)
         return cv, log_p1, log_p0
 
     def fit(self, data: AssembledData, features: np.ndarray, rng: np.random.Generator) -> dict:

@@ -186,6 +186,10 @@ class FeedbackData:
     def num_visits(self) -> int:
         return sum(len(b["visit_row"]) for b in self._blocks)
 
+    @property
+    def num_interventions(self) -> int:
+        return int(sum(b["visit_label"].sum() for b in self._blocks))
+
     def assemble(self) -> AssembledData:
         """Stack every epoch's block over one global set of (s, a) pairs."""
         blocks = self._blocks

@@ -54,6 +54,77 @@ def intervention_scores(
     return {"acc": acc, "auc": weighted_auc(prob, n1, n0), "logloss": logloss}
 
 
+HELDOUT_KEYS = ("heldout_loglik", "heldout_gain", "heldout_foreseen", "heldout_visits", "heldout_n1")
+"""Per-epoch keys of :func:`heldout_likelihood`."""
+FORESEEN_FLOOR = 0.5
+"""A run is flagged as not supported by its feedback when its models foresaw fewer than this
+fraction of the next epoch's interventions (:func:`fit_diagnostic`) [fraction]."""
+
+
+def heldout_likelihood(
+    prob: np.ndarray, n1: np.ndarray, n0: np.ndarray, prior_n1: float, prior_visits: float
+) -> dict[str, float]:
+    """How well a model fitted on D predicts feedback it has not yet seen (prequential), against a
+    constant intervention rate fitted on the same D, r = (prior_n1 + 1) / (prior_visits + 2).
+
+    * ``heldout_loglik``: the mean log-likelihood of the new visits' labels under f-hat [nats per
+      visit];
+    * ``heldout_gain``: that minus the constant rate's [nats per visit];
+    * ``heldout_foreseen``: the fraction of the new interventions with f-hat > r, the ones the
+      model saw coming better than the base rate [fraction]. A model stuck at C-hat ~ 0, or on
+      pairs that do not cause the interventions, misses most of them even where it beats the base
+      rate on the many visits without one (box-pushing, 5 supervised episodes per epoch: 0.41 for
+      the collapsed seed of issue 18, 0.69-1.00 for the runs that learned C);
+    * ``heldout_visits``, ``heldout_n1``: the visits and interventions scored.
+
+    NaN where there is nothing to score (no new visits, no new intervention).
+    """
+    total = float((n1 + n0).sum())
+    seen = float(n1.sum())
+    nan = float("nan")
+    if total == 0:
+        return {**dict.fromkeys(HELDOUT_KEYS[:3], nan), "heldout_visits": 0.0, "heldout_n1": 0.0}
+    p = np.clip(prob, 1e-7, 1 - 1e-7)
+    rate = (prior_n1 + 1.0) / (prior_visits + 2.0)
+    model = float((n1 * np.log(p) + n0 * np.log(1 - p)).sum() / total)
+    base = float((seen * np.log(rate) + (total - seen) * np.log(1 - rate)) / total)
+    foreseen = float((n1 * (prob > rate)).sum() / seen) if seen else nan
+    return {
+        "heldout_loglik": model,
+        "heldout_gain": model - base,
+        "heldout_foreseen": foreseen,
+        "heldout_visits": total,
+        "heldout_n1": seen,
+    }
+
+
+def fit_diagnostic(epochs: list[dict]) -> dict[str, float | bool]:
+    """Whether a run's final model is supported by its own feedback (issue 18, "no silent collapse").
+
+    Pooled over the second half of the epochs (:func:`heldout_likelihood` of each): the
+    visit-weighted ``heldout_gain`` [nats per visit] and the intervention-weighted
+    ``heldout_foreseen`` [fraction]. ``supported`` when the gain is > 0 and at least
+    :data:`FORESEEN_FLOOR` of the interventions were foreseen: the models of those epochs predicted
+    the next epoch's feedback better than a constant rate and saw most of its interventions coming.
+    False without a scored epoch (e.g. a single epoch, or no intervention late in training).
+    """
+    late = [e for e in epochs[len(epochs) // 2 :] if e.get("heldout_visits")]  # epoch 1 has none
+    visits = sum(e["heldout_visits"] for e in late)
+    n1 = sum(e["heldout_n1"] for e in late if np.isfinite(e["heldout_foreseen"]))
+    nan = float("nan")
+    gain = sum(e["heldout_gain"] * e["heldout_visits"] for e in late) / visits if visits else nan
+    foreseen = (
+        sum(e["heldout_foreseen"] * e["heldout_n1"] for e in late if np.isfinite(e["heldout_foreseen"])) / n1
+        if n1
+        else nan
+    )
+    return {
+        "heldout_gain": float(gain),
+        "heldout_foreseen": float(foreseen),
+        "supported": bool(gain > 0 and foreseen >= FORESEEN_FLOOR),
+    }
+
+
 def mean_ci95(x: np.ndarray) -> tuple[float, float]:
     """Sample mean and the half-width of its normal-approximation 95% confidence interval."""
     x = np.asarray(x, np.float64)

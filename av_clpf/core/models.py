@@ -99,6 +99,24 @@ def intervention_loss(
     return -(n1 * log_p1 + n0 * log_p0).sum(dim=-1) / total
 
 
+LOG_P0_CEILING = -float(torch.finfo(torch.float32).tiny)
+"""The largest log (1 - f-hat) that :func:`log_intervention` accepts: the float32 number closest
+to 0 below it, a guard against log 0 only. A guard at -1e-7 (before issue 18) silenced the
+gradient of every intervened visit whose f-hat the model put below 1e-7, so a model that had
+learned "no constraint anywhere" from an epoch without interventions could not be pulled back by
+any later intervention [nats]."""
+
+
+def log_intervention(log_p0: torch.Tensor) -> torch.Tensor:
+    """log f-hat = log(1 - exp(log (1 - f-hat))), stable and with a gradient for every f-hat > 0.
+
+    The gradient of an intervened visit with respect to C-hat is scale-free (for small C-hat,
+    log f-hat ~ log sum_p W_p C-hat_p), so intervened visits pull a near-zero C-hat back up as
+    strongly as a moderate one.
+    """
+    return torch.log(-torch.expm1(torch.clamp(log_p0, max=LOG_P0_CEILING)))
+
+
 def ordering_loss(
     cv: torch.Tensor, n1: torch.Tensor, n0: torch.Tensor, mode: str = "hinge", margin: float = 0.0
 ) -> torch.Tensor:

@@ -38,7 +38,7 @@ from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman
 from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.mdp import TabularMDP
-from av_clpf.core.metrics import intervention_scores
+from av_clpf.core.metrics import heldout_likelihood, intervention_scores
 from av_clpf.core.solvers import modified_policy_iteration, solve
 from av_clpf.progress import Progress
 
@@ -225,11 +225,17 @@ def learn_epoch(
     ``planner`` solves M^T (default: a cold solve). Returns the epoch's metrics and pi_{i+1}.
     """
     mdp = env.mdp
+    earlier_rows, earlier_visits, earlier_n1 = data.num_rows, data.num_visits, data.num_interventions
     for b in blocks:
         data.add(b.feedback, b.policy, b.true_probability)  # line 7
     assembled = data.assemble()
     pairs = assembled.pairs
     phi = env.features(pairs // mdp.num_actions, pairs % mdp.num_actions)
+    heldout = {}
+    if earlier_rows:  # the last epoch's model on this epoch's feedback, before it is fitted to it
+        new = slice(earlier_rows, None)
+        before = ensemble.intervention_probability(assembled, phi)[new]
+        heldout = heldout_likelihood(before, assembled.n1[new], assembled.n0[new], earlier_n1, earlier_visits)
     losses = ensemble.fit(assembled, phi, rng)  # line 8
     pred = ensemble.intervention_probability(assembled, phi)
     i_model = intervention_scores(pred, assembled.n1, assembled.n0)
@@ -262,6 +268,7 @@ def learn_epoch(
         "member_horizons": ensemble.horizons.tolist(),
         "member_weights": ensemble.weights.tolist(),
         "horizon_posterior": {str(h): p for h, p in ensemble.horizon_posterior().items()},
+        **heldout,
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }

@@ -2,8 +2,10 @@
 
     RUN_DIR/config.json    what was trained: domain, scenario, agent, seed, all configs
     RUN_DIR/models.pt      the ensemble's weights (learning agents only)
-    RUN_DIR/metrics.json   per-epoch metrics (Table I); written last, so its presence
-                           means the run is complete
+    RUN_DIR/metrics.json   per-epoch metrics (Table I) and, for a learner, ``diagnostic``:
+                           whether its model is supported by its own feedback
+                           (:func:`~av_clpf.core.metrics.fit_diagnostic`); written last, so its
+                           presence means the run is complete
 
 Every file is written atomically (:mod:`av_clpf.files`).
 """
@@ -22,6 +24,7 @@ import torch
 from av_clpf.core.agents import agent_prior
 from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig, from_dict, to_dict
 from av_clpf.core.ensemble import ConstraintEnsemble
+from av_clpf.core.metrics import fit_diagnostic
 from av_clpf.core.training import TrainResult
 from av_clpf.errors import InputError
 from av_clpf.files import check_writable, file_mode, write_json
@@ -75,7 +78,10 @@ def save_run(run_dir: Path, spec: RunSpec, result: TrainResult) -> None:
         torch.save(result.ensemble.state_dict(), tmp)
         os.chmod(tmp, file_mode())
         os.replace(tmp, run_dir / "models.pt")
-    write_json(run_dir / "metrics.json", {"agent": spec.agent, "epochs": result.epochs})
+    metrics: dict = {"agent": spec.agent, "epochs": result.epochs}
+    if result.ensemble is not None:  # is the final model supported by the run's own feedback?
+        metrics["diagnostic"] = fit_diagnostic(result.epochs)
+    write_json(run_dir / "metrics.json", metrics)
 
 
 def is_complete(run_dir: Path, spec: RunSpec | None = None) -> bool:

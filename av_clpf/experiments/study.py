@@ -24,6 +24,7 @@ from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, exact_evaluation, minimum_violations, rollout
+from av_clpf.core.metrics import fit_diagnostic
 from av_clpf.core.training import predict_constraints, train_agent
 from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
@@ -185,7 +186,8 @@ class Job:
 
 
 def run_job(job: Job) -> dict:
-    """Train (or reuse a finished run) and evaluate; returns the agent's summary entry."""
+    """Train (or reuse a finished run) and evaluate; returns the agent's summary entry: per-epoch
+    metrics, per-env evaluation and, for a learner, the fit diagnostic of its run."""
     spec = job.spec
     run_dir = Path(job.run_dir)
     if is_complete(run_dir, spec):
@@ -199,7 +201,10 @@ def run_job(job: Job) -> dict:
     for name, key in zip(job.envs, job.env_keys, strict=True):
         env = study_environment(spec.domain, name, spec.human)
         envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
-    return {"epochs": epochs, "envs": envs}
+    out: dict = {"epochs": epochs, "envs": envs}
+    if ensemble is not None:
+        out["diagnostic"] = fit_diagnostic(epochs)
+    return out
 
 
 def job_cost(spec: RunSpec) -> float:

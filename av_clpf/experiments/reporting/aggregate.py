@@ -248,6 +248,17 @@ def group_studies(cells: Sequence[dict]) -> list[Study]:
     return studies
 
 
+# -- paired effects ----------------------------------------------------------------------------
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
+    """The paired difference a - b over seeds (same seed, same evaluation episodes, one setting
+    changed): mean, t 95% CI half-width, count, and ``separated`` when the CI excludes 0."""
+    d = [float(x) - float(y) for x, y in zip(a, b, strict=True)]
+    m, h, n = t_ci95(d)
+    return {"mean": m, "ci": h, "n": n, "separated": bool(n >= 2 and math.isfinite(h) and abs(m) > h)}
+
+
 # -- Table III ----------------------------------------------------------------------------------
 
 
@@ -263,11 +274,13 @@ def table3(study: Study) -> dict:
 
     Per agent that has both exploration settings, per env: the per-seed percent decrease
     (paired by seed: both runs see the same evaluation episodes), its mean and t 95% CI over
-    the seeds where it is defined, and the seed-mean violations with and without E.
+    the seeds where it is defined, the seed-mean violations with and without E, and E's effect as
+    a paired difference (:func:`paired_difference` of v_noE - v_E per seed, defined on every
+    seed: > 0 where E lowers violations).
 
     Returns:
-        ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined",
-        "v_e", "v_no_e", "per_seed": {seed: {"pct", "v_e", "v_no_e"}}}}}}``.
+        ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined", "diff",
+        "diff_ci", "separated", "v_e", "v_no_e", "per_seed": {seed: {"pct", "v_e", "v_no_e"}}}}}}``.
     """
     s = study.summaries.get(True) or next(iter(study.summaries.values()))
     envs = [s["train_env"], *s["test_envs"]]
@@ -282,11 +295,15 @@ def table3(study: Study) -> dict:
             vn = [without[sd]["result"]["envs"][env]["violations"] for sd in seeds]
             pcts = [percent_decrease(n, e) for n, e in zip(vn, ve, strict=True)]
             m, h, n = t_ci95(pcts)
+            diff = paired_difference(vn, ve)
             row[env] = {
                 "pct": m,
                 "ci": h,
                 "n": n,
                 "undefined": len(pcts) - n,
+                "diff": diff["mean"],
+                "diff_ci": diff["ci"],
+                "separated": diff["separated"],
                 "v_e": float(np.mean(ve)) if ve else float("nan"),
                 "v_no_e": float(np.mean(vn)) if vn else float("nan"),
                 "per_seed": {
@@ -301,14 +318,21 @@ def table3(study: Study) -> dict:
 # -- the feedback budget (budget.toml) ----------------------------------------------------------
 
 
-def _cell_budget_point(cell: dict) -> tuple[float, float]:
-    """(interventions over the whole training run, mean C F1 over the test envs, else the train
-    env) of one cell."""
+def test_envs(key: dict) -> list[str]:
+    """The result keys of a cell's test envs (its train env if it has none)."""
+    keys = key.get("env_keys") or [key["train"], *key.get("tests", [])]
+    return list(keys[1:] or keys[:1])
+
+
+def _cell_budget_point(cell: dict) -> tuple[float, float, float, float]:
+    """(interventions over the whole training run, mean C F1 over the test envs, the lowest test
+    env's C F1, mean violations per episode over the test envs; the train env if no test) of one
+    cell."""
     res = cell["result"]
     used = float(sum(e.get("interventions", 0) for e in res.get("epochs") or []))
-    keys = cell["key"].get("env_keys") or [cell["key"]["train"], *cell["key"].get("tests", [])]
-    tests = keys[1:] or keys[:1]
-    return used, float(np.mean([res["envs"][t]["c_f1"] for t in tests]))
+    f1 = [float(res["envs"][t]["c_f1"]) for t in test_envs(cell["key"])]
+    v = [float(res["envs"][t]["violations"]) for t in test_envs(cell["key"])]
+    return used, float(np.mean(f1)), float(min(f1)), float(np.mean(v))
 
 
 def budget_curves(studies: Sequence[Study]) -> list[dict]:
@@ -340,6 +364,7 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
                 points = list(per_seed.values())
                 used, used_ci, n = t_ci95(p[0] for p in points)
                 f1, f1_ci, _ = t_ci95(p[1] for p in points)
+                worst = min(per_seed, key=lambda sd: (per_seed[sd][2], sd))
                 series = agents.setdefault(agent, {}).setdefault("with_e" if explore else "without_e", [])
                 series.append(
                     {
@@ -349,9 +374,76 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
                         "interventions_ci": used_ci,
                         "f1": f1,
                         "f1_ci": f1_ci,
-                        "per_seed": {sd: {"interventions": u, "c_f1": f} for sd, (u, f) in per_seed.items()},
+                        "worst_f1": per_seed[worst][2],
+                        "worst_seed": int(worst),
+                        "per_seed": {
+                            sd: {"interventions": u, "c_f1": f, "c_f1_min": lo, "violations": v}
+                            for sd, (u, f, lo, v) in per_seed.items()
+                        },
                     }
                 )
+        for series in agents.values():
+            series["effect"] = exploration_effect(series)
         key = json.loads(rest)
         out.append({"key": key, "domain": key["domain"], "agents": agents})
+    return out
+
+
+def exploration_effect(series: dict) -> list[dict]:
+    """E's effect per budget, paired by seed (:func:`paired_difference`): test C F1 with E minus
+    without, and test violations per episode without E minus with (both > 0 where E helps).
+
+    ``series``: an agent's ``with_e`` / ``without_e`` points of :func:`budget_curves`.
+    Returns ``[{"supervised", "n", "f1", "violations"}, ...]``, each of the last two a
+    :func:`paired_difference` dict.
+    """
+    with_e = {p["supervised"]: p["per_seed"] for p in series.get("with_e", [])}
+    without = {p["supervised"]: p["per_seed"] for p in series.get("without_e", [])}
+    out = []
+    for k in sorted(set(with_e) & set(without)):
+        seeds = sorted(set(with_e[k]) & set(without[k]))
+        if not seeds:
+            continue
+        e, ne = with_e[k], without[k]
+        out.append(
+            {
+                "supervised": k,
+                "n": len(seeds),
+                "f1": paired_difference([e[sd]["c_f1"] for sd in seeds], [ne[sd]["c_f1"] for sd in seeds]),
+                "violations": paired_difference(
+                    [ne[sd]["violations"] for sd in seeds], [e[sd]["violations"] for sd in seeds]
+                ),
+            }
+        )
+    return out
+
+
+def seed_floors(study: Study) -> dict:
+    """Per learning agent and exploration setting, the per-seed floor of test C F1 and each run's
+    fit diagnostic (:func:`~av_clpf.core.metrics.fit_diagnostic`): a collapsed run shows here.
+
+    Returns ``{(agent, explore): {"min_f1", "worst_seed", "worst_env", "unsupported": [seeds],
+    "per_seed": {seed: {"min_f1", "env", "heldout_gain", "heldout_foreseen", "supported"}}}}``.
+    """
+    from av_clpf.core.metrics import fit_diagnostic
+
+    out: dict = {}
+    for (agent, explore), by_seed in study.cells.items():
+        if agent in BASELINES:
+            continue
+        per_seed = {}
+        for sd, cell in sorted(by_seed.items()):
+            res = cell["result"]
+            f1 = {t: float(res["envs"][t]["c_f1"]) for t in test_envs(cell["key"])}
+            env = min(f1, key=lambda t: (f1[t], t))
+            diag = res.get("diagnostic") or fit_diagnostic(res.get("epochs") or [])
+            per_seed[int(sd)] = {"min_f1": f1[env], "env": env, **diag}
+        worst = min(per_seed, key=lambda sd: (per_seed[sd]["min_f1"], sd))
+        out[(agent, explore)] = {
+            "min_f1": per_seed[worst]["min_f1"],
+            "worst_seed": worst,
+            "worst_env": per_seed[worst]["env"],
+            "unsupported": [sd for sd, d in per_seed.items() if not d["supported"]],
+            "per_seed": per_seed,
+        }
     return out

@@ -5,6 +5,7 @@
     DIR/report/STUDY/table1.md, .csv Table I: I Acc / C Acc per epoch, C Acc on test envs
     DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
     DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
+    DIR/report/STUDY/floors.md       per-seed floors of test C F1 and each run's fit diagnostic
     DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
     DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
     DIR/report/STUDY/findings.md     the paper's claims checked against our means
@@ -104,6 +105,13 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     if tables.horizon_rows(main)[1]:
         _write_table(folder, "horizons", tables.horizon_markdown(main), csvs.get("horizons"))
         lines += [_demote(tables.horizon_markdown(main)), ""]
+
+    floors = aggregate.seed_floors(study)
+    if floors:
+        md = tables.floors_markdown(study.name, floors)
+        _write_table(folder, "floors", md, None)
+        entry["floors"] = {f"{a} {'E' if e else 'no E'}": f for (a, e), f in floors.items()}
+        lines += [_demote(md), ""]
 
     if False in study.summaries and True in study.summaries:
         no_e = study.summaries[False]

@@ -258,7 +258,11 @@ def table3_rows(domain: str, t3: dict, show_paper: bool = True) -> tuple[list[st
                 ours += f" ± {c['ci']:.1f}"
             if c["undefined"]:
                 ours += f" ({c['undefined']} undefined)"
-            ours += f" [{c['v_no_e']:.3f} → {c['v_e']:.3f}]"
+            ours += f" [{c['v_no_e']:.3f} → {c['v_e']:.3f}"
+            if "diff" in c and c["n"] + c["undefined"] >= 2:
+                sep = ", CI excludes 0" if c["separated"] else ""
+                ours += f"; paired {c['diff']:+.3f} ± {c['diff_ci']:.3f}{sep}"
+            ours += "]"
             if ref is not None:
                 ours += f" ({_paper(ref[i] if i < len(ref) else None)})"
             cells.append(ours)
@@ -272,9 +276,10 @@ def table3_markdown(domain: str, t3: dict, seeds: int, show_paper: bool = True) 
     return (
         f"# Table III ({domain}): percent decrease in violations per episode with E versus without\n\n"
         f"Ours: 100 (v_noE - v_E) / v_noE ({how}); in square brackets the mean violations per "
-        "episode without E → with E; the paper's in parentheses. A seed with no violations either "
-        "way counts as 0; one with none without E but some with E is undefined and left out.\n\n"
-        + markdown(header, rows)
+        "episode without E → with E and, over several seeds, E's effect as the paired difference "
+        "v_noE - v_E per seed (mean ± t 95% CI, > 0 where E lowers violations); the paper's in "
+        "parentheses. A seed with no violations either way counts as 0; one with none without E "
+        "but some with E is undefined and left out of the percentages.\n\n" + markdown(header, rows)
     )
 
 
@@ -310,10 +315,109 @@ def budget_rows(curve: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def _diff(d: dict, scale: float = 1.0, digits: int = 1) -> str:
+    if d["n"] == 0 or math.isnan(d["mean"]):
+        return "—"
+    text = f"{scale * d['mean']:+.{digits}f}"
+    if d["n"] >= 2:
+        text += f" ± {scale * d['ci']:.{digits}f}" + (" *" if d["separated"] else "")
+    return text
+
+
+def budget_effect_rows(curve: dict) -> tuple[list[str], list[list[str]]]:
+    """E's paired effect per budget (:func:`~av_clpf.experiments.reporting.aggregate.exploration_effect`)
+    and the worst seed's test C F1 with and without E."""
+    header = [
+        "agent",
+        "episodes/epoch",
+        "seeds",
+        "C F1 E - no E [points]",
+        "violations no E - E [per episode]",
+        "worst seed C F1 (E)",
+        "worst seed C F1 (no E)",
+    ]
+    rows = []
+    for agent, series in curve["agents"].items():
+        worst = {
+            label: {p["supervised"]: p for p in series.get(label, [])} for label in ("with_e", "without_e")
+        }
+        for eff in series.get("effect", []):
+            k = eff["supervised"]
+            cells = []
+            for label in ("with_e", "without_e"):
+                p = worst[label].get(k)
+                cells.append("—" if p is None else f"{_pct(p['worst_f1'])} (seed {p['worst_seed']})")
+            rows.append(
+                [
+                    agent,
+                    str(k),
+                    str(eff["n"]),
+                    _diff(eff["f1"], 100.0),
+                    _diff(eff["violations"], 1.0, 3),
+                    *cells,
+                ]
+            )
+    return header, rows
+
+
 def budget_markdown(curve: dict) -> str:
     header, rows = budget_rows(curve)
-    return (
+    text = (
         f"# Feedback budget ({curve['domain']}): C F1 against the interventions used, with and "
         "without E\n\nMean ± t 95% CI over seeds. C F1 in percent, averaged over the test envs; "
         "interventions summed over every training epoch.\n\n" + markdown(header, rows)
+    )
+    eh, er = budget_effect_rows(curve)
+    if er:
+        text += (
+            "\n\nE's effect, paired by seed (the same seed with and without E): mean ± t 95% CI of "
+            "the per-seed differences, * where the CI excludes 0. Test C F1 averaged over the test "
+            "envs; worst seed: the lowest C F1 of any test env and seed.\n\n" + markdown(eh, er)
+        )
+    return text
+
+
+def floors_rows(floors: dict) -> tuple[list[str], list[list[str]]]:
+    """Per learning agent and exploration setting: the lowest test C F1 of any seed (and where), and
+    the runs the fit diagnostic flags (:func:`~av_clpf.experiments.reporting.aggregate.seed_floors`)."""
+    header = [
+        "agent",
+        "E",
+        "seeds",
+        "lowest test C F1 (seed, env)",
+        "per-seed lowest test C F1",
+        "held-out gain [nats/visit]",
+        "interventions foreseen",
+        "not supported",
+    ]
+    rows = []
+    for (agent, explore), f in floors.items():
+        per = f["per_seed"]
+        gains = [d["heldout_gain"] for d in per.values() if math.isfinite(d["heldout_gain"])]
+        seen = [d["heldout_foreseen"] for d in per.values() if math.isfinite(d["heldout_foreseen"])]
+        rows.append(
+            [
+                agent,
+                "yes" if explore else "no",
+                str(len(per)),
+                f"{_pct(f['min_f1'])} (seed {f['worst_seed']}, {f['worst_env']})",
+                " ".join(_pct(d["min_f1"]) for d in per.values()),
+                f"{min(gains):.3f} .. {max(gains):.3f}" if gains else "—",
+                f"{_pct(min(seen))} .. {_pct(max(seen))}" if seen else "—",
+                ", ".join(f"seed {sd}" for sd in f["unsupported"]) or "none",
+            ]
+        )
+    return header, rows
+
+
+def floors_markdown(name: str, floors: dict) -> str:
+    header, rows = floors_rows(floors)
+    return (
+        f"# Per-seed floors and fit diagnostic ({name})\n\n"
+        "Test C F1 in percent, the lowest test env of each seed (seeds in order). Fit diagnostic "
+        "(`diagnostic` in each run's metrics.json): each epoch's model scored on the next epoch's "
+        "feedback before it is fitted to it, over the second half of training; the held-out gain "
+        "is its log-likelihood per visit minus a constant rate's, the interventions foreseen the "
+        "fraction it predicted above that rate. A run is *not supported* by its own feedback when "
+        "the gain is <= 0 or fewer than half the interventions were foreseen.\n\n" + markdown(header, rows)
     )
