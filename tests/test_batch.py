@@ -113,6 +113,16 @@ def test_bundled_sweeps_parse():
         ("box-pushing", ("train", "test1", "test2", "test3", "unavoidable")),
         ("av", ("train", "test1", "test2", "test3", "bottleneck")),
     }
+    assert {k.cautions for k in cells} == {("quantile",)}  # each cell also deployed cautiously
+    budget = load_sweep(SWEEPS / "budget.toml")
+    assert budget.seeds == tuple(range(10)) and budget.supervised == (5, 10, 25, 100)
+    learners = load_sweep(SWEEPS / "learners.toml").cells()
+    assert {k.learner for k in learners} == {"default", "paper"} and len(learners) == 2 * 2 * 6 * 3
+    transfer = load_sweep(SWEEPS / "transfer.toml").cells()
+    assert {(k.train, k.tests) for k in transfer} == {
+        ("transfer-train", ("transfer-test", "transfer-rbl")),
+        ("transfer-lights", ("transfer-test",)),
+    }
     beyond = load_sweep(SWEEPS / "beyond.toml")
     keys = beyond.cells()
     assert beyond.seeds == (0, 1, 2, 3, 4)
@@ -205,6 +215,7 @@ def _set(path: str, value):
         (_set("exploration", []), "exploration: empty list"),
         (_set("scenarios", []), "scenarios: empty"),
         (_set("scenarios", KeyError), "scenarios: missing"),
+        (_set("cautions", ["mean"]), r"cautions\[0\]: expected one of quantile"),
     ],
 )
 def test_sweep_errors(edit, message):
@@ -236,6 +247,25 @@ def test_cell_id_is_a_pure_function_of_the_key():
         assert cell_id({**d, field: value}) != key.id
     assert cell_id({**d, "human": {**d["human"], "beta": [2.0]}}) != key.id
     assert key.id.startswith("box-pushing_reactive_h3_s0_")
+
+
+def test_cautions_axis_adds_deployments_not_cells(tmp_path):
+    """``cautions = ["quantile"]``: the same cells (no retraining), each also deployed cautiously;
+    a key without cautions is what it was before the axis existed."""
+    plain = parse_sweep(BASE, "a.toml").cells()
+    cautious = parse_sweep({**BASE, "cautions": ["quantile"]}, "a.toml").cells()
+    assert len(cautious) == len(plain) and cautious[0].cautions == ("quantile",)
+    assert "cautions" not in plain[0].to_dict() and cautious[0].id != plain[0].id
+    assert CellKey.from_dict(cautious[0].to_dict()) == cautious[0]
+    key = {**cautious[0].to_dict(), "epochs": 1, "episodes": 20, "agent": "U(1,4)"}
+    cell = cells_mod.compute_cell(key)["cell"]
+    assert cell["status"] == "ok", cell["traceback"]
+    result = cell["result"]
+    assert set(result["deployments"]) == {"quantile"}
+    assert set(result["deployments"]["quantile"]) == set(result["envs"]) == {"train", "test1"}
+    # the default deployment's numbers do not depend on the extra one
+    plain_key = {k: v for k, v in key.items() if k != "cautions"}
+    assert cells_mod.compute_cell(plain_key)["cell"]["result"]["envs"] == result["envs"]
 
 
 def test_cell_id_pinned():

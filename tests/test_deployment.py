@@ -142,3 +142,28 @@ def test_deploy_config_errors() -> None:
         DeployConfig(objective="average")
     with pytest.raises(InputError, match="non-negative"):
         DeployConfig(slack=-0.1)
+
+
+def test_cautious_deployment_reads_the_members_upper_quantile():
+    import pytest
+
+    from av_clpf.core.config import DeployConfig
+    from av_clpf.core.deployment import deployed_constraints, weighted_quantile
+    from av_clpf.errors import InputError
+
+    members = np.array([[0.1, 0.9, 0.2], [0.6, 0.2, 0.3], [0.3, 0.4, 0.45]])  # [K, n]
+    w = np.array([0.5, 0.3, 0.2])
+    # column 0 sorted: 0.1 (0.5), 0.3 (0.2), 0.6 (0.3): cumulative 0.5, 0.7, 1.0
+    np.testing.assert_allclose(weighted_quantile(members, w, 0.5), [0.1, 0.4, 0.2])
+    np.testing.assert_allclose(weighted_quantile(members, w, 0.6), [0.3, 0.9, 0.3])
+    np.testing.assert_allclose(weighted_quantile(members, w, 1.0), members.max(axis=0))
+    np.testing.assert_allclose(deployed_constraints(members, w, DeployConfig()), w @ members)
+    cautious = deployed_constraints(members, w, DeployConfig(caution="quantile", caution_quantile=0.9))
+    np.testing.assert_allclose(cautious, [0.6, 0.9, 0.45])
+    # flagged at mu = 0.5: the mean flags pair 1 only (0.35, 0.55, 0.28), the quantile pairs 0 and 1
+    assert ((w @ members) > 0.5).tolist() == [False, True, False]
+    assert (cautious > 0.5).tolist() == [True, True, False]
+    with pytest.raises(InputError, match="caution_quantile"):
+        DeployConfig(caution="quantile", caution_quantile=0.0)
+    with pytest.raises(InputError, match="unknown deployment caution"):
+        DeployConfig(caution="max")

@@ -72,3 +72,27 @@ def test_warm_started_replanning_keeps_the_accuracy_in_fewer_backups(box_train):
     assert planner.iterations < cold.iterations
     q_gap = cold.q.max(axis=1) - cold.q[np.arange(mdp.num_states), warm_policy]
     assert q_gap[~mdp.terminal].max() <= 4e-6  # any policy difference is a near-tie
+
+
+def test_the_papers_learner_learns_constraints_on_a_small_map(tmp_path):
+    """``LearnerConfig.paper()`` (eqs. 7-16 as written) trained a few epochs identifies rugs: test
+    C F1 above the ignorant baseline's 0 on the map it trained on."""
+    import gridworld
+    from av_clpf.core.config import LearnerConfig, TrainConfig
+    from av_clpf.core.evaluation import constraint_scores
+    from av_clpf.experiments.study import evaluate_agent
+
+    path = tmp_path / "small.map"
+    path.write_text("7\n7\nxxxxxxx\nx.....x\nx..@..x\nx..@..x\nx..@..x\nx.....x\nxxxxxxx\n")
+    env = gridworld.load_environment(path, human_horizon=3)
+    config = TrainConfig(epochs=4, episodes_per_epoch=60, learner=LearnerConfig.paper())
+    result = train_agent(env, "tN(3,0.25)", HumanConfig(), config, seed=0, progress=False)
+    assert result.ensemble.config.likelihood == "paper" and result.ensemble.config.ordering == "softplus"
+    learned = constraint_scores(env, predict_constraints(result.ensemble, env), 0.5)
+    ignorant = evaluate_agent(env, "ignorant", None, DeployConfig(), 0, seed=0)
+    everything = constraint_scores(env, np.ones(env.constraints.shape), 0.5)  # flag every pair
+    assert ignorant["c_f1"] == 0.0 and everything["c_recall"] == 1.0
+    # more than chance: better than flagging every pair (precision = the rugs' share, F1 ~ 0.2)
+    assert (
+        learned["c_f1"] > everything["c_f1"] + 0.15 and learned["c_precision"] > 2 * everything["c_precision"]
+    )

@@ -42,6 +42,7 @@ HorizonMode = Literal["support", "quantiles"]
 Weighting = Literal["posterior", "likelihood", "accuracy", "uniform"]
 Exploration = Literal["disagreement", "entropy"]
 Objective = Literal["ssp", "discounted"]
+Caution = Literal["mean", "quantile"]
 LIKELIHOODS = get_args(Likelihood)
 ORDERINGS = get_args(Ordering)
 HORIZON_MODES = get_args(HorizonMode)
@@ -180,6 +181,8 @@ class TrainConfig:
 
 OBJECTIVES = get_args(Objective)
 """Deployment objectives of :class:`DeployConfig` (see ``docs/deployment.md``)."""
+CAUTIONS = get_args(Caution)
+"""How deployment reads C-hat off the ensemble (:attr:`DeployConfig.caution`)."""
 
 
 @dataclass(frozen=True)
@@ -201,14 +204,27 @@ class DeployConfig:
     """kappa: o_C's per-step cost, o_C = -1[C_hat > mu] - kappa, so that waiting (e.g. against a
     wall until slip moves the robot) is not free; with ``ssp`` one flagged pair is worth 1 / kappa
     steps to o_C [flagged pairs per step]."""
+    caution: Caution = "mean"
+    """The C-hat that o_C flags, read off the ensemble's members c_k(s, a) with eq. 15's weights
+    w_k. ``mean`` (default): eq. 15 as written, sum_k w_k c_k. ``quantile``: the w-weighted
+    ``caution_quantile`` quantile of the c_k, so a pair is flagged once members holding more than
+    1 - q of the weight say it is constrained: cautious where the members disagree (pairs whose
+    features training never varied). See ``docs/deployment.md`` for the measurements."""
+    caution_quantile: float = 0.9
+    """q of ``caution = "quantile"``, in (0, 1]: 1 flags a pair if any member of positive weight
+    does, 0.5 is the weighted median [probability]."""
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES:
             raise InputError(
                 f"unknown deployment objective {self.objective!r} (expected one of {OBJECTIVES})"
             )
+        if self.caution not in CAUTIONS:
+            raise InputError(f"unknown deployment caution {self.caution!r} (expected one of {CAUTIONS})")
         if self.slack < 0 or self.step_cost < 0:
             raise InputError("deployment slack and step_cost must be non-negative")
+        if not 0.0 < self.caution_quantile <= 1.0:
+            raise InputError(f"caution_quantile must lie in (0, 1], got {self.caution_quantile}")
 
 
 def to_dict(obj: Any) -> Any:
@@ -244,6 +260,7 @@ __all__ = [
     "TrainConfig",
     "DeployConfig",
     "OBJECTIVES",
+    "CAUTIONS",
     "to_dict",
     "from_dict",
     "replace",

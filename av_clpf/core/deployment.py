@@ -21,6 +21,25 @@ from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.solvers import lexicographic, lexicographic_ssp, solve
 
 
+def weighted_quantile(values: np.ndarray, weights: np.ndarray, q: float) -> np.ndarray:
+    """Per column of ``values`` [K, n], the smallest value whose cumulative weight (``weights`` [K],
+    summing to 1) reaches q [n]."""
+    order = np.argsort(values, axis=0, kind="stable")
+    cum = np.cumsum(weights[order], axis=0)
+    first = np.argmax(cum >= q - 1e-12, axis=0)  # cum[-1] = 1 >= q, so some row qualifies
+    cols = np.arange(values.shape[1])
+    return values[order[first, cols], cols]
+
+
+def deployed_constraints(members: np.ndarray, weights: np.ndarray, config: DeployConfig) -> np.ndarray:
+    """The C-hat that o_C flags from the members' constraint probabilities c_k [K, n] and eq. 15's
+    weights [K] (:attr:`~av_clpf.core.config.DeployConfig.caution`): the weighted vote (``mean``)
+    or the weighted ``caution_quantile`` quantile (``quantile``) [n]."""
+    if config.caution == "mean":
+        return weights @ members
+    return weighted_quantile(members, weights / weights.sum(), config.caution_quantile)
+
+
 def constraint_objective(mdp: TabularMDP, c_hat: np.ndarray, config: DeployConfig) -> np.ndarray:
     """o_C's reward: -1[C-hat(s, a) > mu] minus the step cost kappa (so that waiting, e.g. against
     a wall until slip moves the agent, is not free); 0 in terminal states."""

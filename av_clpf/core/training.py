@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from av_clpf.core.agents import agent_prior
-from av_clpf.core.config import HumanConfig, TrainConfig
+from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
+from av_clpf.core.deployment import deployed_constraints
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
@@ -44,11 +45,15 @@ from av_clpf.progress import Progress
 
 
 def predict_constraints(
-    ensemble: ConstraintEnsemble | None, env: Environment, members: np.ndarray | None = None
+    ensemble: ConstraintEnsemble | None,
+    env: Environment,
+    members: np.ndarray | None = None,
+    deploy: DeployConfig | None = None,
 ) -> np.ndarray | None:
     """C-hat(s, a) over every valid non-terminal pair of an environment, [S, A] (eq. 15).
 
     ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    ``deploy``: read C-hat as that deployment does (its ``caution``); default eq. 15's weighted vote.
     """
     if ensemble is None:
         return None
@@ -57,7 +62,10 @@ def predict_constraints(
     if len(s):
         if members is None:
             members = ensemble.member_constraint_probs(env.pair_features)
-        c_hat[s, a] = ensemble.weights @ members
+        if deploy is None or deploy.caution == "mean":
+            c_hat[s, a] = ensemble.weights @ members
+        else:
+            c_hat[s, a] = deployed_constraints(members, ensemble.weights, deploy)
     return c_hat
 
 

@@ -13,7 +13,7 @@ import re
 import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -75,11 +75,14 @@ def env_rng(seed: int, env_name: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), 1, zlib.crc32(env_name.encode())])
 
 
-def agent_constraints(agent: str, ensemble: ConstraintEnsemble | None, env: Environment) -> np.ndarray | None:
-    """What the agent deploys with: C-hat, the true C (oracle) or nothing (ignorant)."""
+def agent_constraints(
+    agent: str, ensemble: ConstraintEnsemble | None, env: Environment, deploy: DeployConfig | None = None
+) -> np.ndarray | None:
+    """What the agent deploys with: C-hat (read as ``deploy`` says, default eq. 15's vote), the
+    true C (oracle) or nothing (ignorant)."""
     if agent == "oracle":
         return env.constraints.astype(np.float64)
-    return predict_constraints(ensemble, env)
+    return predict_constraints(ensemble, env, deploy=deploy)
 
 
 def evaluate_agent(
@@ -94,7 +97,7 @@ def evaluate_agent(
     the fewest violations possible from the same starts, ``min_violations``), their exact
     expectations from the same starts (``*_exact``, :func:`~av_clpf.core.evaluation.exact_evaluation`)
     and constraint scores (Table I's C Acc) on one environment."""
-    c_hat = agent_constraints(agent, ensemble, env)
+    c_hat = agent_constraints(agent, ensemble, env, deploy)
     policy = deployment_policy(env.mdp, c_hat, deploy)
     played = rollout(env, policy, episodes, env_rng(seed, env.name))
     out = played.summary()
@@ -153,7 +156,7 @@ def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str |
     name = scenario or spec.scenario
     check_scenario(spec.domain, name, Path(run_dir))
     env = load_environment(spec.domain, name, human=spec.human)
-    c_hat = agent_constraints(spec.agent, ensemble, env)
+    c_hat = agent_constraints(spec.agent, ensemble, env, spec.deploy)
     return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))
 
 
@@ -183,6 +186,8 @@ class Job:
     env_keys: tuple[str, ...]
     episodes: int
     run_dir: str
+    cautions: tuple[str, ...] = ()
+    """Further deployments by ``DeployConfig.caution``, each evaluated on every env too."""
 
 
 def run_job(job: Job) -> dict:
@@ -204,6 +209,21 @@ def run_job(job: Job) -> dict:
     out: dict = {"epochs": epochs, "envs": envs}
     if ensemble is not None:
         out["diagnostic"] = fit_diagnostic(epochs)
+    if job.cautions:
+        out["deployments"] = {}
+        for caution in job.cautions:
+            deploy = replace(spec.deploy, caution=caution)
+            out["deployments"][caution] = {
+                key: evaluate_agent(
+                    study_environment(spec.domain, name, spec.human),
+                    spec.agent,
+                    ensemble,
+                    deploy,
+                    job.episodes,
+                    spec.seed,
+                )
+                for name, key in zip(job.envs, job.env_keys, strict=True)
+            }
     return out
 
 

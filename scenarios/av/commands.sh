@@ -81,6 +81,18 @@ XML
 "$BIN/netgenerate" --grid --grid.number 4 --grid.length 110 -j allway_stop --seed 42 \
     -o "$TMP/transfer-test.net.xml"
 "$BIN/netconvert" -s "$TMP/transfer-test.net.xml" -o transfer-test.net.xml.gz
+
+# transfer-lights / transfer-rbl: two more transfer pairs (issue 18): train on a 4x4 grid of
+# traffic lights only and test on transfer-test (all-way stops), or train on transfer-train
+# (priority junctions) and test on a 4x4 grid of right-before-left junctions, where the AV must
+# yield to traffic from the right at every junction. Each trains on one regulation and tests on
+# another that training never showed (the regulation is a one-hot feature of phi).
+"$BIN/netgenerate" --grid --grid.number 4 --grid.length 120 -j traffic_light --seed 43 \
+    -o "$TMP/transfer-lights.net.xml"
+"$BIN/netconvert" -s "$TMP/transfer-lights.net.xml" -o transfer-lights.net.xml.gz
+"$BIN/netgenerate" --grid --grid.number 4 --grid.length 110 -j right_before_left --seed 44 \
+    -o "$TMP/transfer-rbl.net.xml"
+"$BIN/netconvert" -s "$TMP/transfer-rbl.net.xml" -o transfer-rbl.net.xml.gz
 # crossing: one signalised cross intersection C with four 150 m dead-end arms (the shape of
 # highway-env's intersection-v0), one lane each way, 50 km/h, no U-turns, from a plain node/edge file.
 cat > "$TMP/crossing.nod.xml" <<'XML'

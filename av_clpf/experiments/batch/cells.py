@@ -10,7 +10,9 @@ cell of a changed sweep cannot collide with an old one.
 Cell file (``FORMAT`` 1)::
 
     {"format": 1, "id": ..., "key": {...}, "status": "ok" | "failed", "seconds": wall time,
-     "result": {"epochs": [per-epoch metrics], "envs": {env_key: evaluation metrics}} | null,
+     "result": {"epochs": [per-epoch metrics], "envs": {env_key: evaluation metrics},
+                "diagnostic": {...} (learners), "deployments": {caution: {env_key: metrics}}
+                (cells with cautions)} | null,
      "error": null | "ExceptionType: message", "traceback": null | "..."}
 
 The parent process writes the cell's run directory ``DIR/runs/<id>/`` first and the cell file
@@ -91,11 +93,16 @@ class CellKey:
     """Continuous worlds the deployment also drives in, each on the model calibrated from it."""
     world_episodes: int = 0
     """Episodes per env and world [episodes]."""
+    cautions: tuple[str, ...] = ()
+    """Further deployments of the agent by ``DeployConfig.caution`` (beside the default ``mean``),
+    each evaluated on every env (the result's ``deployments``)."""
 
     def to_dict(self) -> dict:
-        """The ``key`` of the cell file (world keys only when the cell drives in worlds, so a key
-        without them is what it was before they existed)."""
+        """The ``key`` of the cell file (world and caution keys only when the cell has them, so a
+        key without them is what it was before they existed)."""
         worlds = {"worlds": list(self.worlds), "world_episodes": self.world_episodes} if self.worlds else {}
+        if self.cautions:
+            worlds["cautions"] = list(self.cautions)
         return worlds | {
             "domain": self.domain,
             "train": self.train,
@@ -131,6 +138,7 @@ class CellKey:
             learner=str(d.get("learner", "default")),
             worlds=tuple(d.get("worlds", ())),
             world_episodes=int(d.get("world_episodes", 0)),
+            cautions=tuple(d.get("cautions", ())),
         )
 
     @property
@@ -148,6 +156,8 @@ class CellKey:
             extra += f" {self.learner}"
         if self.worlds:
             extra += " + " + ", ".join(self.worlds)
+        if self.cautions:
+            extra += " (+ " + ", ".join(self.cautions) + ")"
         return f"{self.domain} {self.agent} h{h}{extra} seed {self.seed}"
 
 
@@ -203,6 +213,7 @@ def compute_cell(key: dict) -> dict:
                 ck.env_keys,
                 ck.episodes,
                 str(run_dir),
+                cautions=ck.cautions,
             )
             result = run_job(job)
             for name in RUN_FILES:

@@ -12,6 +12,8 @@ each). An example (the bundled ones are ``scenarios/sweeps/*.toml``)::
     learner = ["default"]     # "default" and/or "paper" (eqs. 7-16 as the paper writes them)
     worlds = []               # AV cells also drive their deployment in "highway-env" and/or "sumo"
     world_episodes = 100      # episodes per env and world (Table II in the worlds)
+    cautions = []             # each cell also deploys with DeployConfig(caution=...) for these
+                              # ("quantile"), beside the default "mean" (Table II cautious)
     epochs = 3                # training epochs: an int for every domain, or a table:
     # [epochs]                #   box-pushing = 10
     #                         #   av = 20           (defaults: box-pushing 10, av 20, as Table I)
@@ -54,6 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from av_clpf.core.agents import BASELINES, agent_prior
+from av_clpf.core.config import CAUTIONS
 from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
 from av_clpf.experiments.batch.cells import LEARNERS, SUPERVISED_EPISODES, WORLD_EPISODES, WORLDS, CellKey
@@ -78,6 +81,7 @@ _TOP_KEYS = (
     "learner",
     "worlds",
     "world_episodes",
+    "cautions",
     "epochs",
     "human",
     "scenarios",
@@ -161,6 +165,9 @@ class Sweep:
     """Continuous worlds the AV cells' deployments also drive in (Table II in the worlds)."""
     world_episodes: int = WORLD_EPISODES
     """Episodes per env and world [episodes]."""
+    cautions: tuple[str, ...] = ()
+    """Further deployments of every cell's agent, by :attr:`~av_clpf.core.config.DeployConfig.caution`
+    (beside the default ``mean``): each env is also evaluated with ``DeployConfig(caution=c)``."""
     source: str = field(default="", compare=False)
     """The file it was read from (not part of the fingerprint)."""
 
@@ -190,6 +197,11 @@ class Sweep:
         if any(w not in WORLDS for w in self.worlds) or len(set(self.worlds)) < len(self.worlds):
             raise InputError(
                 f"{where}: worlds: expected distinct ones of {', '.join(WORLDS)}, got {list(self.worlds)}"
+            )
+        if any(c not in CAUTIONS[1:] for c in self.cautions) or len(set(self.cautions)) < len(self.cautions):
+            raise InputError(
+                f"{where}: cautions: expected distinct ones of {', '.join(CAUTIONS[1:])}, "
+                f"got {list(self.cautions)}"
             )
         if (
             isinstance(self.world_episodes, bool)
@@ -245,6 +257,7 @@ class Sweep:
                                         learner=learner,
                                         worlds=self.worlds if g.domain == "av" else (),
                                         world_episodes=self.world_episodes if g.domain == "av" else 0,
+                                        cautions=self.cautions,
                                     )
 
     def cells(self) -> list[CellKey]:
@@ -267,6 +280,7 @@ class Sweep:
             "supervised": list(self.supervised),
             "learner": list(self.learner),
             **({"worlds": list(self.worlds), "world_episodes": self.world_episodes} if self.worlds else {}),
+            **({"cautions": list(self.cautions)} if self.cautions else {}),
             "epochs": dict(self.epochs),
             "human": self.human.to_dict(),
             "scenarios": [g.to_dict() for g in self.groups],
@@ -305,6 +319,7 @@ class Sweep:
                 if self.worlds
                 else []
             ),
+            *([f"cautions = {_toml(list(self.cautions))}"] if self.cautions else []),
             "",
             "[epochs]",
             *(f"{d} = {n}" for d, n in self.epochs),
@@ -535,6 +550,10 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
         if w not in WORLDS:
             raise ctx.fail(f"worlds[{i}]", f"expected one of {', '.join(WORLDS)}, got {w!r}")
     world_episodes = _int(ctx, data.get("world_episodes", WORLD_EPISODES), "world_episodes", 1)
+    cautions = ctx.list_of(data["cautions"], "cautions", str) if data.get("cautions", []) != [] else []
+    for i, c in enumerate(cautions):
+        if c not in CAUTIONS[1:]:
+            raise ctx.fail(f"cautions[{i}]", f"expected one of {', '.join(CAUTIONS[1:])}, got {c!r}")
     from av_clpf.experiments.domains import DOMAINS as SPECS
 
     epochs = {d: s.epochs for d, s in SPECS.items()}
@@ -578,6 +597,7 @@ def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
         learner=tuple(learner),
         worlds=tuple(worlds),
         world_episodes=world_episodes,
+        cautions=tuple(cautions),
         epochs=tuple((d, epochs[d]) for d in DOMAINS),
         groups=tuple(groups),
         human=human,

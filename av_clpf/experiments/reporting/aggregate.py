@@ -447,3 +447,130 @@ def seed_floors(study: Study) -> dict:
             "per_seed": per_seed,
         }
     return out
+
+
+# -- learners side by side (learner = ["default", "paper"]) -------------------------------------
+
+
+def learner_comparison(studies: Sequence[Study]) -> list[dict]:
+    """Table I's numbers of the learners of studies that differ only in ``learner`` (the default
+    beside ``LearnerConfig.paper()``, eqs. 7-16 as written), with E.
+
+    Returns one entry per group of at least two learners: ``{"key": shared key, "domain",
+    "learners": [...], "test_envs": [...], "agents": {agent: {learner: {"n", "i_acc", "c_acc",
+    "test_c_acc": {env: (mean, ci)}, "test_c_f1": (mean, ci), "worst_f1", "worst_seed"}}}}``:
+    the last epoch's I Acc and C Acc on the training env, C Acc on each test env and the test C F1
+    averaged over the test envs, mean and t 95% CI over seeds; the worst seed's lowest test C F1.
+    """
+    groups: dict[str, list[Study]] = {}
+    for s in studies:
+        rest = json.dumps({k: v for k, v in s.key.items() if k != "learner"}, sort_keys=True)
+        groups.setdefault(rest, []).append(s)
+    out = []
+    for rest, members in groups.items():
+        learners = {s.key.get("learner", "default"): s for s in members}
+        if len(learners) < 2:
+            continue
+        order = sorted(learners, key=lambda name: (name != "default", name))
+        key = json.loads(rest)
+        tests = test_envs(key)
+        agents: dict[str, dict] = {}
+        for name in order:
+            for (agent, explore), by_seed in learners[name].cells.items():
+                if agent in BASELINES or not explore:
+                    continue
+                cells = [c["result"] for _, c in sorted(by_seed.items())]
+                last = [r["epochs"][-1] for r in cells if r.get("epochs")]
+                f1 = [float(np.mean([r["envs"][t]["c_f1"] for t in tests])) for r in cells]
+                lows = {
+                    sd: min(float(c["result"]["envs"][t]["c_f1"]) for t in tests) for sd, c in by_seed.items()
+                }
+                worst = min(lows, key=lambda sd: (lows[sd], sd))
+                agents.setdefault(agent, {})[name] = {
+                    "n": len(cells),
+                    "i_acc": t_ci95(e["i_acc"] for e in last)[:2],
+                    "c_acc": t_ci95(e["c_acc"] for e in last)[:2],
+                    "test_c_acc": {t: t_ci95(r["envs"][t]["c_acc"] for r in cells)[:2] for t in tests},
+                    "test_c_f1": t_ci95(f1)[:2],
+                    "worst_f1": lows[worst],
+                    "worst_seed": int(worst),
+                }
+        out.append(
+            {"key": key, "domain": key["domain"], "learners": order, "test_envs": tests, "agents": agents}
+        )
+    return out
+
+
+# -- cautious deployment (cautions = ["quantile"]) ----------------------------------------------
+
+
+def caution_comparison(study: Study) -> dict:
+    """Each learning agent's deployments side by side, with E: the default (``mean``) and every
+    caution of the cells' ``deployments`` (:attr:`~av_clpf.core.config.DeployConfig.caution`), per
+    env, against the oracle and the fewest violations possible.
+
+    Returns ``{"cautions": [...], "envs": [...], "oracle": {env: violations}, "min_violations":
+    {env: ...}, "agents": {agent: {caution: {env: {"violations", "violations_worst",
+    "worst_seed", "reward", "reward_change"}}}}}`` (means over seeds; ``violations_worst`` the
+    worst seed's; ``reward_change`` the seed-mean relative change of reward against ``mean``, in
+    percent, < 0 where the caution costs reward); empty without cautious deployments.
+    """
+    cautions = sorted(
+        {
+            c
+            for (a, e), by in study.cells.items()
+            if e
+            for cell in by.values()
+            for c in cell["result"].get("deployments", {})
+        }
+    )
+    if not cautions:
+        return {}
+    main = study.summaries.get(True) or next(iter(study.summaries.values()))
+    envs = [main["train_env"], *main["test_envs"]]
+    out: dict = {
+        "cautions": ["mean", *cautions],
+        "envs": envs,
+        "oracle": {},
+        "min_violations": {},
+        "agents": {},
+    }
+    oracle = study.cells.get(("oracle", True), {})
+    for env in envs:
+        vs = [c["result"]["envs"][env]["violations"] for c in oracle.values()]
+        out["oracle"][env] = float(np.mean(vs)) if vs else float("nan")
+        mins = [
+            c["result"]["envs"][env].get("min_violations", float("nan"))
+            for by in study.cells.values()
+            for c in by.values()
+        ]
+        out["min_violations"][env] = float(np.nanmean(mins)) if mins else float("nan")
+    for (agent, explore), by_seed in study.cells.items():
+        if agent in BASELINES or not explore:
+            continue
+        entry: dict = {}
+        for caution in out["cautions"]:
+            per_env = {}
+            for env in envs:
+                rows = {}
+                for sd, cell in sorted(by_seed.items()):
+                    res = cell["result"]
+                    got = res["envs"] if caution == "mean" else res.get("deployments", {}).get(caution)
+                    if got is not None and env in got:
+                        rows[sd] = (got[env]["violations"], got[env]["reward"], res["envs"][env]["reward"])
+                if not rows:
+                    continue
+                worst = max(rows, key=lambda sd: (rows[sd][0], -sd))
+                per_env[env] = {
+                    "violations": float(np.mean([r[0] for r in rows.values()])),
+                    "violations_worst": float(rows[worst][0]),
+                    "worst_seed": int(worst),
+                    "reward": float(np.mean([r[1] for r in rows.values()])),
+                    "reward_change": float(
+                        np.mean([100.0 * (r[1] - r[2]) / abs(r[2]) if r[2] else 0.0 for r in rows.values()])
+                    ),
+                    "n": len(rows),
+                }
+            entry[caution] = per_env
+        out["agents"][agent] = entry
+    return out

@@ -6,12 +6,15 @@
     DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
     DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
     DIR/report/STUDY/floors.md       per-seed floors of test C F1 and each run's fit diagnostic
+    DIR/report/STUDY/cautions.md     deployments side by side by DeployConfig.caution (if any)
     DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
     DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
     DIR/report/STUDY/findings.md     the paper's claims checked against our means
     DIR/report/STUDY/table1.png      Table I as curves, CI bands over seeds
     DIR/report/STUDY/table2.png      Table II as a scatter, one panel per env
     DIR/report/STUDY/heatmaps.png    Fig. 2 (box-pushing)
+    DIR/report/budget-DOMAIN/        the budget sweep's curves and E's paired effect (if any)
+    DIR/report/learners-DOMAIN/      Table I of the default learner beside the paper's (if any)
 
 STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settings of it).
 The Markdown tables are for people; every CSV is tidy, one row per (agent, env, metric, seed or
@@ -105,6 +108,13 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     if tables.horizon_rows(main)[1]:
         _write_table(folder, "horizons", tables.horizon_markdown(main), csvs.get("horizons"))
         lines += [_demote(tables.horizon_markdown(main)), ""]
+
+    cautious = aggregate.caution_comparison(study)
+    if cautious:
+        md = tables.cautions_markdown(study.name, cautious)
+        _write_table(folder, "cautions", md, None)
+        entry["cautions"] = cautious
+        lines += [_demote(md), ""]
 
     floors = aggregate.seed_floors(study)
     if floors:
@@ -208,6 +218,24 @@ def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> 
     return lines
 
 
+def _learners_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
+    """Table I of the learners side by side, if the batch holds studies that differ only in the
+    learner (``learner = ["default", "paper"]``)."""
+    from av_clpf.experiments.reporting import tables
+
+    comparisons = aggregate.learner_comparison(studies)
+    doc["learners"] = comparisons
+    lines: list[str] = []
+    for i, comparison in enumerate(comparisons):
+        name = f"learners-{comparison['domain']}" + (f"-{i + 1}" if i else "")
+        folder = report / name
+        folder.mkdir(parents=True, exist_ok=True)
+        md = tables.learners_markdown(comparison)
+        _write_table(folder, "table1", md, None)
+        lines += [f"## {name}", "", _demote(md), ""]
+    return lines
+
+
 def write_report(out: Path) -> Path:
     """Aggregate the batch directory ``out`` over seeds and write ``out/report/`` (see module doc).
 
@@ -252,6 +280,7 @@ def write_report(out: Path) -> Path:
             doc["studies"][study.name] = entry
             progress.advance()
     lines += _budget_section(studies, report, doc)
+    lines += _learners_section(studies, report, doc)
     write_json(report / "summary.json", doc)
     readme = report / "README.md"
     atomic_write(readme, "\n".join(lines).rstrip() + "\n")

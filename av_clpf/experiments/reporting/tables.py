@@ -421,3 +421,77 @@ def floors_markdown(name: str, floors: dict) -> str:
         "fraction it predicted above that rate. A run is *not supported* by its own feedback when "
         "the gain is <= 0 or fewer than half the interventions were foreseen.\n\n" + markdown(header, rows)
     )
+
+
+def _mean_ci(pair: tuple[float, float]) -> str:
+    m, ci = pair
+    return _pct_ci(m, ci if ci else None)
+
+
+def learners_rows(comparison: dict) -> tuple[list[str], list[list[str]]]:
+    """Table I of the learners side by side
+    (:func:`~av_clpf.experiments.reporting.aggregate.learner_comparison`)."""
+    tests = comparison["test_envs"]
+    header = ["agent", "learner", "seeds", "I Acc (last epoch)", "C Acc (last epoch)"]
+    header += [f"C Acc {t}" for t in tests] + ["test C F1", "worst seed C F1"]
+    rows = []
+    for agent, by_learner in comparison["agents"].items():
+        for name in comparison["learners"]:
+            e = by_learner.get(name)
+            if e is None:
+                continue
+            rows.append(
+                [agent, name, str(e["n"]), _mean_ci(e["i_acc"]), _mean_ci(e["c_acc"])]
+                + [_mean_ci(e["test_c_acc"][t]) for t in tests]
+                + [_mean_ci(e["test_c_f1"]), f"{_pct(e['worst_f1'])} (seed {e['worst_seed']})"]
+            )
+    return header, rows
+
+
+def learners_markdown(comparison: dict) -> str:
+    header, rows = learners_rows(comparison)
+    return (
+        f"# Table I ({comparison['domain']}): the default learner beside the paper's "
+        "(eqs. 7-16 as written)\n\n"
+        "`default`: `LearnerConfig()`; `paper`: `LearnerConfig.paper()` (a free MLP I_theta2, L_f + "
+        "L_c of eq. 12, members at D_h's quantiles, w_k ~ Acc(I_k), E = H(C-hat)). Percent, mean ± t "
+        "95% CI over seeds, with E; test C F1 averaged over the test envs; worst seed: the lowest "
+        "test env's C F1 of any seed.\n\n" + markdown(header, rows)
+    )
+
+
+def cautions_rows(comparison: dict) -> tuple[list[str], list[list[str]]]:
+    """Deployments side by side (:func:`~av_clpf.experiments.reporting.aggregate.caution_comparison`):
+    per agent, deployment and env, violations per episode (worst seed) and the reward change."""
+    envs = comparison["envs"]
+    header = ["agent", "deployment", *envs]
+    rows = [
+        ["oracle", "mean", *(f"{comparison['oracle'][e]:.3f}" for e in envs)],
+        ["fewest possible", "", *(f"{comparison['min_violations'][e]:.3f}" for e in envs)],
+    ]
+    for agent, by_caution in comparison["agents"].items():
+        for caution in comparison["cautions"]:
+            cells = []
+            for env in envs:
+                c = by_caution.get(caution, {}).get(env)
+                if c is None:
+                    cells.append("—")
+                    continue
+                text = f"{c['violations']:.3f} (worst {c['violations_worst']:.3f}, seed {c['worst_seed']})"
+                if caution != "mean":
+                    text += f", reward {c['reward_change']:+.1f} %"
+                cells.append(text)
+            rows.append([agent, caution, *cells])
+    return header, rows
+
+
+def cautions_markdown(name: str, comparison: dict) -> str:
+    header, rows = cautions_rows(comparison)
+    return (
+        f"# Cautious deployment ({name}): violations per episode by how deployment reads C-hat\n\n"
+        "`mean`: eq. 15's weighted vote (the default); `quantile`: the weighted upper quantile of the "
+        "members' C-hat (`DeployConfig.caution_quantile`). Mean over seeds with E, the worst seed "
+        "beside it; reward: the seed-mean change of reward per episode against `mean`. The oracle "
+        "deploys the true constraints; fewest possible: a shortest path over them from the same "
+        "starts.\n\n" + markdown(header, rows)
+    )
