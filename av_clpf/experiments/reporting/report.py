@@ -198,24 +198,33 @@ def _failed_section(cells: aggregate.BatchCells) -> list[str]:
     return lines
 
 
-def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
-    """The budget sweep's curves (C F1 against interventions used, with and without E), if the
-    batch holds studies that differ only in the supervised episodes per epoch."""
-    from av_clpf.experiments.reporting import figures, tables, tidy
-
-    curves = aggregate.budget_curves(studies)
-    doc["budget"] = curves
+def _cross_study_sections(kind: str, entries: list[dict], report: Path, write) -> list[str]:
+    """One README section and folder ``KIND-DOMAIN[-i]`` per entry; ``write(entry, folder)`` writes
+    the folder's files and returns the section's lines after its heading."""
     lines: list[str] = []
-    for i, curve in enumerate(curves):
-        name = f"budget-{curve['domain']}" + (f"-{i + 1}" if i else "")
+    for i, entry in enumerate(entries):
+        name = f"{kind}-{entry['domain']}" + (f"-{i + 1}" if i else "")
         folder = report / name
         folder.mkdir(parents=True, exist_ok=True)
+        lines += [f"## {name}", "", *write(entry, folder, name)]
+    return lines
+
+
+def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
+    """The budget sweep's curves (C F1 against interventions used, with and without E) and E's
+    paired effect, if the batch holds studies that differ only in the supervised episodes per epoch."""
+    from av_clpf.experiments.reporting import figures, tables, tidy
+
+    def write(curve: dict, folder: Path, name: str) -> list[str]:
         md = tables.budget_markdown(curve)
         _write_table(folder, "budget", md, tidy.table_csv(tidy.BUDGET_COLUMNS, tidy.budget_rows(curve)))
-        lines += [f"## {name}", "", _demote(md), ""]
+        lines = [_demote(md), ""]
         if figures.plot_budget(curve, folder / "budget.png"):
             lines += [f"![C F1 against the feedback used]({name}/budget.png)", ""]
-    return lines
+        return lines
+
+    doc["budget"] = aggregate.budget_curves(studies)
+    return _cross_study_sections("budget", doc["budget"], report, write)
 
 
 def _learners_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
@@ -223,17 +232,13 @@ def _learners_section(studies: list[aggregate.Study], report: Path, doc: dict) -
     learner (``learner = ["default", "paper"]``)."""
     from av_clpf.experiments.reporting import tables
 
-    comparisons = aggregate.learner_comparison(studies)
-    doc["learners"] = comparisons
-    lines: list[str] = []
-    for i, comparison in enumerate(comparisons):
-        name = f"learners-{comparison['domain']}" + (f"-{i + 1}" if i else "")
-        folder = report / name
-        folder.mkdir(parents=True, exist_ok=True)
+    def write(comparison: dict, folder: Path, name: str) -> list[str]:
         md = tables.learners_markdown(comparison)
         _write_table(folder, "table1", md, None)
-        lines += [f"## {name}", "", _demote(md), ""]
-    return lines
+        return [_demote(md), ""]
+
+    doc["learners"] = aggregate.learner_comparison(studies)
+    return _cross_study_sections("learners", doc["learners"], report, write)
 
 
 def write_report(out: Path) -> Path:

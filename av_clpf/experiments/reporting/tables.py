@@ -194,6 +194,11 @@ def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def titled(title: str, intro: str, header: list[str], rows: list[list[str]]) -> str:
+    """A table with its top heading and an explanatory paragraph."""
+    return f"# {title}\n\n{intro}\n\n" + markdown(header, rows)
+
+
 def markdown(header: list[str], rows: list[list[str]]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(r) + " |" for r in rows]
@@ -411,15 +416,15 @@ def floors_rows(floors: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def floors_markdown(name: str, floors: dict) -> str:
-    header, rows = floors_rows(floors)
-    return (
-        f"# Per-seed floors and fit diagnostic ({name})\n\n"
+    return titled(
+        f"Per-seed floors and fit diagnostic ({name})",
         "Test C F1 in percent, the lowest test env of each seed (seeds in order). Fit diagnostic "
         "(`diagnostic` in each run's metrics.json): each epoch's model scored on the next epoch's "
         "feedback before it is fitted to it, over the second half of training; the held-out gain "
         "is its log-likelihood per visit minus a constant rate's, the interventions foreseen the "
         "fraction it predicted above that rate. A run is *not supported* by its own feedback when "
-        "the gain is <= 0 or fewer than half the interventions were foreseen.\n\n" + markdown(header, rows)
+        "the gain is <= 0 or fewer than half the interventions were foreseen.",
+        *floors_rows(floors),
     )
 
 
@@ -449,14 +454,13 @@ def learners_rows(comparison: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def learners_markdown(comparison: dict) -> str:
-    header, rows = learners_rows(comparison)
-    return (
-        f"# Table I ({comparison['domain']}): the default learner beside the paper's "
-        "(eqs. 7-16 as written)\n\n"
+    return titled(
+        f"Table I ({comparison['domain']}): the default learner beside the paper's (eqs. 7-16 as written)",
         "`default`: `LearnerConfig()`; `paper`: `LearnerConfig.paper()` (a free MLP I_theta2, L_f + "
         "L_c of eq. 12, members at D_h's quantiles, w_k ~ Acc(I_k), E = H(C-hat)). Percent, mean ± t "
         "95% CI over seeds, with E; test C F1 averaged over the test envs; worst seed: the lowest "
-        "test env's C F1 of any seed.\n\n" + markdown(header, rows)
+        "test env's C F1 of any seed.",
+        *learners_rows(comparison),
     )
 
 
@@ -486,12 +490,12 @@ def cautions_rows(comparison: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def cautions_markdown(name: str, comparison: dict) -> str:
-    header, rows = cautions_rows(comparison)
-    return (
-        f"# Cautious deployment ({name}): violations per episode by how deployment reads C-hat\n\n"
+    return titled(
+        f"Cautious deployment ({name}): violations per episode by how deployment reads C-hat",
         "`mean`: eq. 15's weighted vote (the default); `quantile`: the weighted upper quantile of the "
         "members' C-hat (`DeployConfig.caution_quantile`). Mean over seeds with E, the worst seed "
         "beside it; reward: the seed-mean change of reward per episode against `mean`. The oracle "
         "deploys the true constraints; fewest possible: a shortest path over them from the same "
-        "starts.\n\n" + markdown(header, rows)
+        "starts.",
+        *cautions_rows(comparison),
     )
