@@ -33,7 +33,9 @@ def test_posterior_mode_is_the_true_horizon(tmp_path, true_h):
     # pi-only occupancy (observer_eps 0) the posterior is biased toward shorter horizons: on
     # this map at true h = 2 its mode is h = 1 (docs/limits.md).
     learner = LearnerConfig(steps_per_epoch=40, observer_eps=0.1)
-    config = TrainConfig(epochs=6, episodes_per_epoch=100, learner=learner)
+    # 10 epochs: at 6 the h = 2 run of seed 0 is still at p(h = 2 | D) = 0.68 (0.99 at 6 before issue
+    # 18 fixed log f-hat's gradient, which had frozen the h = 1 members), 1.00 at 10
+    config = TrainConfig(epochs=10, episodes_per_epoch=100, learner=learner)
     result = train_agent(env, "U(1,5)", human, config, seed=0, progress=False)
     post = result.epochs[-1]["horizon_posterior"]
     assert set(post) == {"1", "2", "3", "4", "5"}
