@@ -100,8 +100,9 @@ def test_bundled_sweeps_parse():
     assert {k.domain for k in smoke.cells()} == {"box-pushing", "av"} and len(smoke.cells()) == 8
     paper = load_sweep(SWEEPS / "paper.toml")
     cells = paper.cells()
-    # per domain: 6 learners with and without E, 2 baselines once (exploration axis collapsed)
-    assert len(cells) == 28
+    # per domain: 6 learning agents with and without E, by both learners, 2 baselines once
+    # (exploration and learner axes collapsed)
+    assert len(cells) == 52 and {k.learner for k in cells} == {"default", "paper"}
     assert {(k.agent, k.exploration) for k in cells if k.agent in ("ignorant", "oracle")} == {
         ("ignorant", True),
         ("oracle", True),
@@ -116,8 +117,6 @@ def test_bundled_sweeps_parse():
     assert {k.cautions for k in cells} == {("quantile",)}  # each cell also deployed cautiously
     budget = load_sweep(SWEEPS / "budget.toml")
     assert budget.seeds == tuple(range(10)) and budget.supervised == (5, 10, 25, 100)
-    learners = load_sweep(SWEEPS / "learners.toml").cells()
-    assert {k.learner for k in learners} == {"default", "paper"} and len(learners) == 2 * 2 * 6 * 3
     transfer = load_sweep(SWEEPS / "transfer.toml").cells()
     assert {(k.train, k.tests) for k in transfer} == {
         ("transfer-train", ("transfer-test", "transfer-rbl")),
