@@ -13,7 +13,7 @@ import re
 import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, exact_evaluation, minimum_violations, rollout
+from av_clpf.core.metrics import fit_diagnostic
 from av_clpf.core.training import predict_constraints, train_agent
 from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
@@ -74,11 +75,14 @@ def env_rng(seed: int, env_name: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), 1, zlib.crc32(env_name.encode())])
 
 
-def agent_constraints(agent: str, ensemble: ConstraintEnsemble | None, env: Environment) -> np.ndarray | None:
-    """What the agent deploys with: C-hat, the true C (oracle) or nothing (ignorant)."""
+def agent_constraints(
+    agent: str, ensemble: ConstraintEnsemble | None, env: Environment, deploy: DeployConfig | None = None
+) -> np.ndarray | None:
+    """What the agent deploys with: C-hat (read as ``deploy`` says, default eq. 15's vote), the
+    true C (oracle) or nothing (ignorant)."""
     if agent == "oracle":
         return env.constraints.astype(np.float64)
-    return predict_constraints(ensemble, env)
+    return predict_constraints(ensemble, env, deploy=deploy)
 
 
 def evaluate_agent(
@@ -93,7 +97,7 @@ def evaluate_agent(
     the fewest violations possible from the same starts, ``min_violations``), their exact
     expectations from the same starts (``*_exact``, :func:`~av_clpf.core.evaluation.exact_evaluation`)
     and constraint scores (Table I's C Acc) on one environment."""
-    c_hat = agent_constraints(agent, ensemble, env)
+    c_hat = agent_constraints(agent, ensemble, env, deploy)
     policy = deployment_policy(env.mdp, c_hat, deploy)
     played = rollout(env, policy, episodes, env_rng(seed, env.name))
     out = played.summary()
@@ -152,7 +156,7 @@ def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str |
     name = scenario or spec.scenario
     check_scenario(spec.domain, name, Path(run_dir))
     env = load_environment(spec.domain, name, human=spec.human)
-    c_hat = agent_constraints(spec.agent, ensemble, env)
+    c_hat = agent_constraints(spec.agent, ensemble, env, spec.deploy)
     return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))
 
 
@@ -182,10 +186,13 @@ class Job:
     env_keys: tuple[str, ...]
     episodes: int
     run_dir: str
+    cautions: tuple[str, ...] = ()
+    """Further deployments by ``DeployConfig.caution``, each evaluated on every env too."""
 
 
 def run_job(job: Job) -> dict:
-    """Train (or reuse a finished run) and evaluate; returns the agent's summary entry."""
+    """Train (or reuse a finished run) and evaluate; returns the agent's summary entry: per-epoch
+    metrics, per-env evaluation and, for a learner, the fit diagnostic of its run."""
     spec = job.spec
     run_dir = Path(job.run_dir)
     if is_complete(run_dir, spec):
@@ -199,7 +206,25 @@ def run_job(job: Job) -> dict:
     for name, key in zip(job.envs, job.env_keys, strict=True):
         env = study_environment(spec.domain, name, spec.human)
         envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
-    return {"epochs": epochs, "envs": envs}
+    out: dict = {"epochs": epochs, "envs": envs}
+    if ensemble is not None:
+        out["diagnostic"] = fit_diagnostic(epochs)
+    if job.cautions:
+        out["deployments"] = {}
+        for caution in job.cautions:
+            deploy = replace(spec.deploy, caution=caution)
+            out["deployments"][caution] = {
+                key: evaluate_agent(
+                    study_environment(spec.domain, name, spec.human),
+                    spec.agent,
+                    ensemble,
+                    deploy,
+                    job.episodes,
+                    spec.seed,
+                )
+                for name, key in zip(job.envs, job.env_keys, strict=True)
+            }
+    return out
 
 
 def job_cost(spec: RunSpec) -> float:

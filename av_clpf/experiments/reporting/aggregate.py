@@ -248,6 +248,17 @@ def group_studies(cells: Sequence[dict]) -> list[Study]:
     return studies
 
 
+# -- paired effects ----------------------------------------------------------------------------
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float]) -> dict:
+    """The paired difference a - b over seeds (same seed, same evaluation episodes, one setting
+    changed): mean, t 95% CI half-width, count, and ``separated`` when the CI excludes 0."""
+    d = [float(x) - float(y) for x, y in zip(a, b, strict=True)]
+    m, h, n = t_ci95(d)
+    return {"mean": m, "ci": h, "n": n, "separated": bool(n >= 2 and math.isfinite(h) and abs(m) > h)}
+
+
 # -- Table III ----------------------------------------------------------------------------------
 
 
@@ -263,11 +274,13 @@ def table3(study: Study) -> dict:
 
     Per agent that has both exploration settings, per env: the per-seed percent decrease
     (paired by seed: both runs see the same evaluation episodes), its mean and t 95% CI over
-    the seeds where it is defined, and the seed-mean violations with and without E.
+    the seeds where it is defined, the seed-mean violations with and without E, and E's effect as
+    a paired difference (:func:`paired_difference` of v_noE - v_E per seed, defined on every
+    seed: > 0 where E lowers violations).
 
     Returns:
-        ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined",
-        "v_e", "v_no_e", "per_seed": {seed: {"pct", "v_e", "v_no_e"}}}}}}``.
+        ``{"envs": [...], "agents": {agent: {env: {"pct", "ci", "n", "undefined", "diff",
+        "diff_ci", "separated", "v_e", "v_no_e", "per_seed": {seed: {"pct", "v_e", "v_no_e"}}}}}}``.
     """
     s = study.summaries.get(True) or next(iter(study.summaries.values()))
     envs = [s["train_env"], *s["test_envs"]]
@@ -282,11 +295,15 @@ def table3(study: Study) -> dict:
             vn = [without[sd]["result"]["envs"][env]["violations"] for sd in seeds]
             pcts = [percent_decrease(n, e) for n, e in zip(vn, ve, strict=True)]
             m, h, n = t_ci95(pcts)
+            diff = paired_difference(vn, ve)
             row[env] = {
                 "pct": m,
                 "ci": h,
                 "n": n,
                 "undefined": len(pcts) - n,
+                "diff": diff["mean"],
+                "diff_ci": diff["ci"],
+                "separated": diff["separated"],
                 "v_e": float(np.mean(ve)) if ve else float("nan"),
                 "v_no_e": float(np.mean(vn)) if vn else float("nan"),
                 "per_seed": {
@@ -301,14 +318,21 @@ def table3(study: Study) -> dict:
 # -- the feedback budget (budget.toml) ----------------------------------------------------------
 
 
-def _cell_budget_point(cell: dict) -> tuple[float, float]:
-    """(interventions over the whole training run, mean C F1 over the test envs, else the train
-    env) of one cell."""
+def test_envs(key: dict) -> list[str]:
+    """The result keys of a cell's test envs (its train env if it has none)."""
+    keys = key.get("env_keys") or [key["train"], *key.get("tests", [])]
+    return list(keys[1:] or keys[:1])
+
+
+def _cell_budget_point(cell: dict) -> tuple[float, float, float, float]:
+    """(interventions over the whole training run, mean C F1 over the test envs, the lowest test
+    env's C F1, mean violations per episode over the test envs; the train env if no test) of one
+    cell."""
     res = cell["result"]
     used = float(sum(e.get("interventions", 0) for e in res.get("epochs") or []))
-    keys = cell["key"].get("env_keys") or [cell["key"]["train"], *cell["key"].get("tests", [])]
-    tests = keys[1:] or keys[:1]
-    return used, float(np.mean([res["envs"][t]["c_f1"] for t in tests]))
+    f1 = [float(res["envs"][t]["c_f1"]) for t in test_envs(cell["key"])]
+    v = [float(res["envs"][t]["violations"]) for t in test_envs(cell["key"])]
+    return used, float(np.mean(f1)), float(min(f1)), float(np.mean(v))
 
 
 def budget_curves(studies: Sequence[Study]) -> list[dict]:
@@ -340,6 +364,7 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
                 points = list(per_seed.values())
                 used, used_ci, n = t_ci95(p[0] for p in points)
                 f1, f1_ci, _ = t_ci95(p[1] for p in points)
+                worst = min(per_seed, key=lambda sd: (per_seed[sd][2], sd))
                 series = agents.setdefault(agent, {}).setdefault("with_e" if explore else "without_e", [])
                 series.append(
                     {
@@ -349,9 +374,203 @@ def budget_curves(studies: Sequence[Study]) -> list[dict]:
                         "interventions_ci": used_ci,
                         "f1": f1,
                         "f1_ci": f1_ci,
-                        "per_seed": {sd: {"interventions": u, "c_f1": f} for sd, (u, f) in per_seed.items()},
+                        "worst_f1": per_seed[worst][2],
+                        "worst_seed": int(worst),
+                        "per_seed": {
+                            sd: {"interventions": u, "c_f1": f, "c_f1_min": lo, "violations": v}
+                            for sd, (u, f, lo, v) in per_seed.items()
+                        },
                     }
                 )
+        for series in agents.values():
+            series["effect"] = exploration_effect(series)
         key = json.loads(rest)
         out.append({"key": key, "domain": key["domain"], "agents": agents})
+    return out
+
+
+def exploration_effect(series: dict) -> list[dict]:
+    """E's effect per budget, paired by seed (:func:`paired_difference`): test C F1 with E minus
+    without, and test violations per episode without E minus with (both > 0 where E helps).
+
+    ``series``: an agent's ``with_e`` / ``without_e`` points of :func:`budget_curves`.
+    Returns ``[{"supervised", "n", "f1", "violations"}, ...]``, each of the last two a
+    :func:`paired_difference` dict.
+    """
+    with_e = {p["supervised"]: p["per_seed"] for p in series.get("with_e", [])}
+    without = {p["supervised"]: p["per_seed"] for p in series.get("without_e", [])}
+    out = []
+    for k in sorted(set(with_e) & set(without)):
+        seeds = sorted(set(with_e[k]) & set(without[k]))
+        if not seeds:
+            continue
+        e, ne = with_e[k], without[k]
+        out.append(
+            {
+                "supervised": k,
+                "n": len(seeds),
+                "f1": paired_difference([e[sd]["c_f1"] for sd in seeds], [ne[sd]["c_f1"] for sd in seeds]),
+                "violations": paired_difference(
+                    [ne[sd]["violations"] for sd in seeds], [e[sd]["violations"] for sd in seeds]
+                ),
+            }
+        )
+    return out
+
+
+def seed_floors(study: Study) -> dict:
+    """Per learning agent and exploration setting, the per-seed floor of test C F1 and each run's
+    fit diagnostic (:func:`~av_clpf.core.metrics.fit_diagnostic`): a collapsed run shows here.
+
+    Returns ``{(agent, explore): {"min_f1", "worst_seed", "worst_env", "unsupported": [seeds],
+    "per_seed": {seed: {"min_f1", "env", "heldout_gain", "heldout_foreseen", "supported"}}}}``.
+    """
+    from av_clpf.core.metrics import fit_diagnostic
+
+    out: dict = {}
+    for (agent, explore), by_seed in study.cells.items():
+        if agent in BASELINES:
+            continue
+        per_seed = {}
+        for sd, cell in sorted(by_seed.items()):
+            res = cell["result"]
+            f1 = {t: float(res["envs"][t]["c_f1"]) for t in test_envs(cell["key"])}
+            env = min(f1, key=lambda t: (f1[t], t))
+            diag = res.get("diagnostic") or fit_diagnostic(res.get("epochs") or [])
+            per_seed[int(sd)] = {"min_f1": f1[env], "env": env, **diag}
+        worst = min(per_seed, key=lambda sd: (per_seed[sd]["min_f1"], sd))
+        out[(agent, explore)] = {
+            "min_f1": per_seed[worst]["min_f1"],
+            "worst_seed": worst,
+            "worst_env": per_seed[worst]["env"],
+            "unsupported": [sd for sd, d in per_seed.items() if not d["supported"]],
+            "per_seed": per_seed,
+        }
+    return out
+
+
+# -- learners side by side (learner = ["default", "paper"]) -------------------------------------
+
+
+def learner_comparison(studies: Sequence[Study]) -> list[dict]:
+    """Table I's numbers of the learners of studies that differ only in ``learner`` (the default
+    beside ``LearnerConfig.paper()``, eqs. 7-16 as written), with E.
+
+    Returns one entry per group of at least two learners: ``{"key": shared key, "domain",
+    "learners": [...], "test_envs": [...], "agents": {agent: {learner: {"n", "i_acc", "c_acc",
+    "test_c_acc": {env: (mean, ci)}, "test_c_f1": (mean, ci), "worst_f1", "worst_seed"}}}}``:
+    the last epoch's I Acc and C Acc on the training env, C Acc on each test env and the test C F1
+    averaged over the test envs, mean and t 95% CI over seeds; the worst seed's lowest test C F1.
+    """
+    groups: dict[str, list[Study]] = {}
+    for s in studies:
+        rest = json.dumps({k: v for k, v in s.key.items() if k != "learner"}, sort_keys=True)
+        groups.setdefault(rest, []).append(s)
+    out = []
+    for rest, members in groups.items():
+        learners = {s.key.get("learner", "default"): s for s in members}
+        if len(learners) < 2:
+            continue
+        order = sorted(learners, key=lambda name: (name != "default", name))
+        key = json.loads(rest)
+        tests = test_envs(key)
+        agents: dict[str, dict] = {}
+        for name in order:
+            for (agent, explore), by_seed in learners[name].cells.items():
+                if agent in BASELINES or not explore:
+                    continue
+                cells = [c["result"] for _, c in sorted(by_seed.items())]
+                last = [r["epochs"][-1] for r in cells if r.get("epochs")]
+                f1 = [float(np.mean([r["envs"][t]["c_f1"] for t in tests])) for r in cells]
+                lows = {
+                    sd: min(float(c["result"]["envs"][t]["c_f1"]) for t in tests) for sd, c in by_seed.items()
+                }
+                worst = min(lows, key=lambda sd: (lows[sd], sd))
+                agents.setdefault(agent, {})[name] = {
+                    "n": len(cells),
+                    "i_acc": t_ci95(e["i_acc"] for e in last)[:2],
+                    "c_acc": t_ci95(e["c_acc"] for e in last)[:2],
+                    "test_c_acc": {t: t_ci95(r["envs"][t]["c_acc"] for r in cells)[:2] for t in tests},
+                    "test_c_f1": t_ci95(f1)[:2],
+                    "worst_f1": lows[worst],
+                    "worst_seed": int(worst),
+                }
+        out.append(
+            {"key": key, "domain": key["domain"], "learners": order, "test_envs": tests, "agents": agents}
+        )
+    return out
+
+
+# -- cautious deployment (cautions = ["quantile"]) ----------------------------------------------
+
+
+def caution_comparison(study: Study) -> dict:
+    """Each learning agent's deployments side by side, with E: the default (``mean``) and every
+    caution of the cells' ``deployments`` (:attr:`~av_clpf.core.config.DeployConfig.caution`), per
+    env, against the oracle and the fewest violations possible.
+
+    Returns ``{"cautions": [...], "envs": [...], "oracle": {env: violations}, "min_violations":
+    {env: ...}, "agents": {agent: {caution: {env: {"violations", "violations_worst",
+    "worst_seed", "reward", "reward_change"}}}}}`` (means over seeds; ``violations_worst`` the
+    worst seed's; ``reward_change`` the seed-mean relative change of reward against ``mean``, in
+    percent, < 0 where the caution costs reward); empty without cautious deployments.
+    """
+    cautions = sorted(
+        {
+            c
+            for (a, e), by in study.cells.items()
+            if e
+            for cell in by.values()
+            for c in cell["result"].get("deployments", {})
+        }
+    )
+    if not cautions:
+        return {}
+    main = study.summaries.get(True) or next(iter(study.summaries.values()))
+    envs = [main["train_env"], *main["test_envs"]]
+    out: dict = {
+        "cautions": ["mean", *cautions],
+        "envs": envs,
+        "oracle": {},
+        "min_violations": {},
+        "agents": {},
+    }
+    oracle = study.cells.get(("oracle", True), {})
+    for env in envs:
+        vs = [c["result"]["envs"][env]["violations"] for c in oracle.values()]
+        out["oracle"][env] = float(np.mean(vs)) if vs else float("nan")
+        mins = [
+            c["result"]["envs"][env].get("min_violations", float("nan"))
+            for by in study.cells.values()
+            for c in by.values()
+        ]
+        out["min_violations"][env] = float(np.nanmean(mins)) if mins else float("nan")
+    for (agent, explore), by_seed in study.cells.items():
+        if agent in BASELINES or not explore:
+            continue
+        entry: dict = {}
+        for caution in out["cautions"]:
+            per_env = {}
+            for env in envs:
+                rows = {}
+                for sd, cell in sorted(by_seed.items()):
+                    res = cell["result"]
+                    got = res["envs"] if caution == "mean" else res.get("deployments", {}).get(caution)
+                    if got is not None and env in got:
+                        rows[sd] = (got[env]["violations"], got[env]["reward"], res["envs"][env]["reward"])
+                if not rows:
+                    continue
+                worst = max(rows, key=lambda sd: (rows[sd][0], -sd))
+                per_env[env] = {
+                    "violations": float(np.mean([r[0] for r in rows.values()])),
+                    "violations_worst": float(rows[worst][0]),
+                    "worst_seed": int(worst),
+                    "reward": float(np.mean([r[1] for r in rows.values()])),
+                    "reward_change": float(
+                        np.mean([100.0 * (r[1] - r[2]) / abs(r[2]) if r[2] else 0.0 for r in rows.values()])
+                    ),
+                    "n": len(rows),
+                }
+            entry[caution] = per_env
+        out["agents"][agent] = entry
     return out

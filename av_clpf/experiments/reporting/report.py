@@ -5,12 +5,16 @@
     DIR/report/STUDY/table1.md, .csv Table I: I Acc / C Acc per epoch, C Acc on test envs
     DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
     DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
+    DIR/report/STUDY/floors.md       per-seed floors of test C F1 and each run's fit diagnostic
+    DIR/report/STUDY/cautions.md     deployments side by side by DeployConfig.caution (if any)
     DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
     DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
     DIR/report/STUDY/findings.md     the paper's claims checked against our means
     DIR/report/STUDY/table1.png      Table I as curves, CI bands over seeds
     DIR/report/STUDY/table2.png      Table II as a scatter, one panel per env
     DIR/report/STUDY/heatmaps.png    Fig. 2 (box-pushing)
+    DIR/report/budget-DOMAIN/        the budget sweep's curves and E's paired effect (if any)
+    DIR/report/learners-DOMAIN/      Table I of the default learner beside the paper's (if any)
 
 STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settings of it).
 The Markdown tables are for people; every CSV is tidy, one row per (agent, env, metric, seed or
@@ -105,6 +109,20 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
         _write_table(folder, "horizons", tables.horizon_markdown(main), csvs.get("horizons"))
         lines += [_demote(tables.horizon_markdown(main)), ""]
 
+    cautious = aggregate.caution_comparison(study)
+    if cautious:
+        md = tables.cautions_markdown(study.name, cautious)
+        _write_table(folder, "cautions", md, None)
+        entry["cautions"] = cautious
+        lines += [_demote(md), ""]
+
+    floors = aggregate.seed_floors(study)
+    if floors:
+        md = tables.floors_markdown(study.name, floors)
+        _write_table(folder, "floors", md, None)
+        entry["floors"] = {f"{a} {'E' if e else 'no E'}": f for (a, e), f in floors.items()}
+        lines += [_demote(md), ""]
+
     if False in study.summaries and True in study.summaries:
         no_e = study.summaries[False]
         md = tables.table2_markdown(no_e).replace("# Table II", "# Table II without E (w_E = 0)", 1)
@@ -180,24 +198,47 @@ def _failed_section(cells: aggregate.BatchCells) -> list[str]:
     return lines
 
 
-def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
-    """The budget sweep's curves (C F1 against interventions used, with and without E), if the
-    batch holds studies that differ only in the supervised episodes per epoch."""
-    from av_clpf.experiments.reporting import figures, tables, tidy
-
-    curves = aggregate.budget_curves(studies)
-    doc["budget"] = curves
+def _cross_study_sections(kind: str, entries: list[dict], report: Path, write) -> list[str]:
+    """One README section and folder ``KIND-DOMAIN[-i]`` per entry; ``write(entry, folder)`` writes
+    the folder's files and returns the section's lines after its heading."""
     lines: list[str] = []
-    for i, curve in enumerate(curves):
-        name = f"budget-{curve['domain']}" + (f"-{i + 1}" if i else "")
+    for i, entry in enumerate(entries):
+        name = f"{kind}-{entry['domain']}" + (f"-{i + 1}" if i else "")
         folder = report / name
         folder.mkdir(parents=True, exist_ok=True)
+        lines += [f"## {name}", "", *write(entry, folder, name)]
+    return lines
+
+
+def _budget_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
+    """The budget sweep's curves (C F1 against interventions used, with and without E) and E's
+    paired effect, if the batch holds studies that differ only in the supervised episodes per epoch."""
+    from av_clpf.experiments.reporting import figures, tables, tidy
+
+    def write(curve: dict, folder: Path, name: str) -> list[str]:
         md = tables.budget_markdown(curve)
         _write_table(folder, "budget", md, tidy.table_csv(tidy.BUDGET_COLUMNS, tidy.budget_rows(curve)))
-        lines += [f"## {name}", "", _demote(md), ""]
+        lines = [_demote(md), ""]
         if figures.plot_budget(curve, folder / "budget.png"):
             lines += [f"![C F1 against the feedback used]({name}/budget.png)", ""]
-    return lines
+        return lines
+
+    doc["budget"] = aggregate.budget_curves(studies)
+    return _cross_study_sections("budget", doc["budget"], report, write)
+
+
+def _learners_section(studies: list[aggregate.Study], report: Path, doc: dict) -> list[str]:
+    """Table I of the learners side by side, if the batch holds studies that differ only in the
+    learner (``learner = ["default", "paper"]``)."""
+    from av_clpf.experiments.reporting import tables
+
+    def write(comparison: dict, folder: Path, name: str) -> list[str]:
+        md = tables.learners_markdown(comparison)
+        _write_table(folder, "table1", md, None)
+        return [_demote(md), ""]
+
+    doc["learners"] = aggregate.learner_comparison(studies)
+    return _cross_study_sections("learners", doc["learners"], report, write)
 
 
 def write_report(out: Path) -> Path:
@@ -244,6 +285,7 @@ def write_report(out: Path) -> Path:
             doc["studies"][study.name] = entry
             progress.advance()
     lines += _budget_section(studies, report, doc)
+    lines += _learners_section(studies, report, doc)
     write_json(report / "summary.json", doc)
     readme = report / "README.md"
     atomic_write(readme, "\n".join(lines).rstrip() + "\n")
