@@ -100,9 +100,8 @@ def test_bundled_sweeps_parse():
     assert {k.domain for k in smoke.cells()} == {"box-pushing", "av"} and len(smoke.cells()) == 8
     paper = load_sweep(SWEEPS / "paper.toml")
     cells = paper.cells()
-    # per domain: 6 learning agents with and without E, by both learners, 2 baselines once
-    # (exploration and learner axes collapsed)
-    assert len(cells) == 52 and {k.learner for k in cells} == {"default", "paper"}
+    # per domain: 6 learning agents with and without E, 2 baselines once (exploration collapsed)
+    assert len(cells) == 28 and {k.learner for k in cells} == {"default"}
     assert {(k.agent, k.exploration) for k in cells if k.agent in ("ignorant", "oracle")} == {
         ("ignorant", True),
         ("oracle", True),
@@ -114,7 +113,12 @@ def test_bundled_sweeps_parse():
         ("box-pushing", ("train", "test1", "test2", "test3", "unavoidable")),
         ("av", ("train", "test1", "test2", "test3", "bottleneck")),
     }
-    assert {k.cautions for k in cells} == {("quantile",)}  # each cell also deployed cautiously
+    assert {k.cautions for k in cells} == {()} and {k.worlds for k in cells} == {()}
+    learners = load_sweep(SWEEPS / "learners.toml").cells()
+    assert {k.learner for k in learners} == {"default", "paper"}
+    assert {k.cautions for k in learners} == {("quantile",)}  # each cell also deployed cautiously
+    worlds = load_sweep(SWEEPS / "worlds.toml").cells()
+    assert {k.worlds for k in worlds} == {("highway-env", "sumo")} and {k.world_episodes for k in worlds} == {100}
     budget = load_sweep(SWEEPS / "budget.toml")
     assert budget.seeds == tuple(range(10)) and budget.supervised == (5, 10, 25, 100)
     transfer = load_sweep(SWEEPS / "transfer.toml").cells()

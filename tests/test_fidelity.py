@@ -145,6 +145,8 @@ def test_cli_fidelity_on_two_workers(tmp_path):
     assert done.returncode == 0, done.stderr
     result = json.loads(out.read_text())
     assert set(result["worlds"]) == {"tabular", "highway-env", "sumo"}
+    assert set(result["models"]) == {"highway-env", "sumo"}  # each world's calibrated model predicts it
+    assert result["models"]["sumo"]["episodes"] == 50
     assert result["worlds"]["highway-env"]["episodes"] == 2 and result["worlds"]["sumo"]["episodes"] == 2
     profile = result["profile"]
     assert profile["workers"] == 2 and profile["wall"] > 0

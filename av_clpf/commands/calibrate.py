@@ -31,6 +31,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=0, help="seeds the trips, the traffic and the exploring policies"
     )
     p.add_argument(
+        "--workers",
+        type=_args.nonnegative(int),
+        default=None,
+        help="processes (default: all cores; the calibration does not depend on it)",
+    )
+    p.add_argument(
         "--out",
         default=None,
         help="calibration file to write (default: the user's cache, where every command finds it by the "
@@ -43,13 +49,12 @@ def run(args: argparse.Namespace) -> int:
     from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
 
     out = None if args.out is None else _args.output_file(args.out)
-    if args.periods < 1:
+    if args.periods < 1 or args.workers == 0:
         from av_clpf.errors import InputError
 
-        raise InputError(f"--periods must be >= 1, got {args.periods}")
-    path, cal = calibrate_network(
-        args.network, args.world, seed=args.seed, config=CalibrateConfig(periods=args.periods), out=out
-    )
+        raise InputError("--periods and --workers must be >= 1")
+    explore = CalibrateConfig(periods=args.periods, workers=args.workers)
+    path, cal = calibrate_network(args.network, args.world, seed=args.seed, config=explore, out=out)
     run = cal.run
     print(
         f"calibrated {args.network} in {args.world}: {run['episodes']} episodes, {run['decision_periods']} "

@@ -23,6 +23,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     _args.add_epochs(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--agent", action="append", default=None, help="restrict to these agents (repeatable)")
+    from av_clpf.experiments.batch.cells import WORLD_EPISODES, WORLDS
+
+    p.add_argument(
+        "--worlds",
+        nargs="*",
+        choices=WORLDS,
+        default=None,
+        help=f"av only: also drive every deployment in these worlds (none named: {' and '.join(WORLDS)}) "
+        "for Table II in the worlds and the fidelity table; the bundled sweep 'worlds' does it for "
+        "'all' (default: off, it is slow)",
+    )
+    p.add_argument(
+        "--world-episodes",
+        type=_args.nonnegative(int),
+        default=WORLD_EPISODES,
+        help=f"episodes per agent, env and world with --worlds (default {WORLD_EPISODES})",
+    )
     p.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default 1)")
     p.add_argument(
         "--executor",
@@ -33,8 +50,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from av_clpf.experiments.batch.cells import WORLDS
     from av_clpf.experiments.reproduce import reproduce, reproduce_all
 
+    worlds = () if args.worlds is None else tuple(args.worlds) or WORLDS
+    if worlds and args.domain != "av":
+        from av_clpf.errors import InputError
+
+        raise InputError(
+            "--worlds is for 'reproduce av' (for 'all', run the bundled sweep: av-clpf batch worlds)"
+        )
     if args.domain == "all":
         reproduce_all(Path(args.out), seeds=args.seeds, executor=args.executor, workers=args.workers)
         return 0
@@ -46,5 +71,7 @@ def run(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         workers=args.workers,
         agents=args.agent,
+        worlds=worlds,
+        world_episodes=args.world_episodes,
     )
     return 0

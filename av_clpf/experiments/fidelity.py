@@ -1,8 +1,10 @@
 """``av-clpf fidelity``: the tabular model's predictions beside highway-env and SUMO closed loop.
 
-The deployed policy pi (lexicographic, Section V-D) is scored three times on the same network:
+The deployed policy pi (lexicographic, Section V-D) is scored on the same network:
 
-* **tabular**: randomized episodes of the AV MDP itself (what Table II reports);
+* **tabular**: randomized episodes of the AV MDP itself (what Table II reports), on the run's
+  own model, and for each continuous world W on the model calibrated from W (``models``), with
+  the run's C-hat deployed there: the tabular prediction of what W does;
 * **highway-env**: :func:`av_clpf.worlds.replay.highway_rollouts`, the policy driving an ego
   vehicle among IDM traffic on the network's geometry, state read off the world each decision
   period (:mod:`av_clpf.worlds.grounding`);
@@ -95,21 +97,30 @@ class WorldTask:
     """tabular: the number of episodes; highway-env: which episodes."""
     block: Any = None
     """SUMO: the :class:`~av_clpf.worlds.sumo_loop.SumoBlock` to run."""
+    model: str | None = None
+    """The world whose calibration the worker's environment uses (None: the scenario's own)."""
     stream: np.random.Generator | None = None
     """tabular: the evaluation stream (:func:`~av_clpf.experiments.study.env_rng`, made in the
     parent, so that a worker never imports the learning side and torch)."""
 
 
-_ENVIRONMENTS: dict[str, Environment] = {}
-"""Environments by scenario file, loaded once per process (the parent registers its own)."""
+_ENVIRONMENTS: dict[tuple[str, str | None], Environment] = {}
+"""Environments by (scenario file, calibration world), loaded once per process (the parent
+registers its own)."""
 
 
-def _environment(scenario: str) -> Environment:
-    env = _ENVIRONMENTS.get(scenario)
+def _environment(scenario: str, model: str | None = None) -> Environment:
+    env = _ENVIRONMENTS.get((scenario, model))
     if env is None:
-        from av_clpf.experiments.domains import load_environment
+        if model is None:
+            from av_clpf.experiments.domains import load_environment
 
-        env = _ENVIRONMENTS[scenario] = load_environment("av", scenario)
+            env = load_environment("av", scenario)
+        else:
+            from av_clpf.experiments.calibration import world_environment
+
+            env = world_environment(scenario, model)
+        _ENVIRONMENTS[scenario, model] = env
     return env
 
 
@@ -120,7 +131,7 @@ def run_world_task(task: WorldTask) -> tuple[Any, dict[str, float], float]:
 
     t0 = time.perf_counter()
     with profiling() as phases:
-        env = _environment(task.scenario)
+        env = _environment(task.scenario, task.model)
         WATCH.add("startup", t0)
         if task.world == "tabular":
             value: Any = _tabular(env, task.policy, int(task.episodes), task.stream)
@@ -136,8 +147,7 @@ def run_world_task(task: WorldTask) -> tuple[Any, dict[str, float], float]:
 
 
 def world_tasks(
-    env: Environment,
-    policy: np.ndarray,
+    policies: dict[str | None, np.ndarray],
     scenario: str,
     *,
     episodes: int,
@@ -145,24 +155,34 @@ def world_tasks(
     tabular_episodes: int,
     worlds: tuple[str, ...],
     config: FidelityConfig,
+    shared: set[str] = frozenset(),
 ) -> list[WorldTask]:
     """The tasks of one evaluation, longest first: SUMO's simulations, the tabular episodes,
-    then blocks of highway-env episodes."""
+    then blocks of highway-env episodes. ``policies``: the deployment policy on the run's own
+    model (key None) and on each continuous world's calibrated model (key: the world); a world
+    is driven with its model's policy, and that model's tabular episodes predict it."""
+    from av_clpf.experiments.study import env_rng
+
     tasks = []
     if "sumo" in worlds:
         from av_clpf.worlds.sumo_loop import sumo_blocks
 
+        env = _environment(scenario, "sumo")
         for block in sumo_blocks(env, episodes=episodes, seed=seed):
-            tasks.append(WorldTask("sumo", scenario, policy, seed, block.count, block))
-    if "tabular" in worlds:
-        from av_clpf.experiments.study import env_rng
-
-        stream = env_rng(seed, env.name)
-        tasks.append(WorldTask("tabular", scenario, policy, seed, tabular_episodes, stream=stream))
+            tasks.append(WorldTask("sumo", scenario, policies["sumo"], seed, block.count, block, "sumo"))
+    for model, policy in policies.items():
+        if (model is None and "tabular" not in worlds) or model in shared:
+            continue
+        stream = env_rng(seed, _environment(scenario, model).name)
+        tasks.append(
+            WorldTask("tabular", scenario, policy, seed, tabular_episodes, stream=stream, model=model)
+        )
     if "highway-env" in worlds:
         for first in range(0, episodes, config.highway_block):
             block = tuple(range(first, min(first + config.highway_block, episodes)))
-            tasks.append(WorldTask("highway-env", scenario, policy, seed, block))
+            tasks.append(
+                WorldTask("highway-env", scenario, policies["highway-env"], seed, block, model="highway-env")
+            )
     return tasks
 
 
@@ -177,7 +197,13 @@ def fidelity(
     config: FidelityConfig | None = None,
     profile: dict | None = None,
 ) -> dict:
-    """Score one deployment in the tabular MDP, highway-env and SUMO; returns {world: metrics}.
+    """Score one deployment in the tabular MDP, highway-env and SUMO.
+
+    Each continuous world W is driven by the deployment on the model calibrated from W
+    (:func:`~av_clpf.experiments.calibration.world_environment`; the run's C-hat, deployed there
+    by :func:`~av_clpf.experiments.study.deploy`), and that model's tabular episodes are its
+    prediction. Returns ``{"worlds": {world: metrics}, "models": {W: tabular metrics of W's
+    model}}``; ``worlds["tabular"]`` is the run's own model.
 
     The work is split into :class:`WorldTask` s run on ``config.workers`` processes, which load
     the environment from ``scenario`` (default: the deployment's bundled scenario of that name).
@@ -187,21 +213,33 @@ def fidelity(
     evaluation and the number of ``workers``.
     """
     from av_clpf.experiments.pool import make_pool, run_tasks
+    from av_clpf.experiments.study import deploy
 
     t0 = time.perf_counter()
     config = config or FidelityConfig()
-    env, policy = deployment.env, np.asarray(deployment.policy)
+    env = deployment.env
     scenario = scenario or env.name
-    _ENVIRONMENTS.setdefault(scenario, env)
+    _ENVIRONMENTS.setdefault((scenario, None), env)
+    policies: dict[str | None, np.ndarray] = {None: np.asarray(deployment.policy)}
+    shared = set()  # worlds whose calibrated model is the run's own: scored once
+    for w in worlds:
+        if w == "tabular":
+            continue
+        model = _environment(scenario, w)
+        if "tabular" in worlds and model.meta.calibration_file == env.meta.calibration_file is not None:
+            policies[w] = policies[None]
+            shared.add(w)
+        else:
+            policies[w] = np.asarray(deploy(deployment.spec, deployment.ensemble, model).policy)
     tasks = world_tasks(
-        env,
-        policy,
+        policies,
         scenario,
         episodes=episodes,
         seed=seed,
         tabular_episodes=tabular_episodes,
         worlds=worlds,
         config=config,
+        shared=shared,
     )
     pool = make_pool(run_world_task, "local", config.workers, None, len(tasks))
     results: dict[int, tuple[Any, dict[str, float], float]] = {}
@@ -218,9 +256,12 @@ def fidelity(
     finally:
         pool.close()
     out = _merge(env, tasks, results)
+    out["models"].update({w: out["worlds"]["tabular"] for w in shared})
     if profile is not None:
-        for world in out:
+        for world in WORLDS:
             parts = [results[i] for i, task in enumerate(tasks) if task.world == world]
+            if not parts:
+                continue
             phases: dict[str, float] = {}
             for _, p, _ in parts:
                 for k, v in p.items():
@@ -232,21 +273,21 @@ def fidelity(
 
 
 def _merge(env: Environment, tasks: list[WorldTask], results: dict[int, tuple]) -> dict[str, dict]:
-    """Each world's metrics from its tasks' results (in episode order)."""
+    """Each world's metrics from its tasks' results (in episode order), and each model's."""
     from av_clpf.worlds.driving import summarize
     from av_clpf.worlds.sumo_loop import summarize_sumo
 
     period = float(env.meta.config.decision_period)
-    out: dict[str, dict] = {}
-    for world in WORLDS:
+    worlds: dict[str, dict] = {}
+    models: dict[str, dict] = {}
+    for i, task in enumerate(tasks):
+        if task.world == "tabular":
+            (worlds if task.model is None else models)[task.model or "tabular"] = results[i][0]
+    for world, merge in (("highway-env", summarize), ("sumo", summarize_sumo)):
         values = [results[i][0] for i, task in enumerate(tasks) if task.world == world]
-        if world == "tabular" and values:
-            out[world] = values[0]
-        elif world == "highway-env" and values:
-            out[world] = summarize([t for v in values for t in v], period)
-        elif world == "sumo" and values:
-            out[world] = summarize_sumo([e for v in values for e in v], period)
-    return out
+        if values:
+            worlds[world] = merge([t for v in values for t in v], period)
+    return {"worlds": {w: worlds[w] for w in WORLDS if w in worlds}, "models": models}
 
 
 def profile_block(phases: dict[str, float], total: float) -> dict[str, float]:
@@ -275,23 +316,35 @@ def format_profile(profile: dict) -> str:
     return "\n".join(lines + ([""] + [", ".join(tail)] if tail else []))
 
 
+def _columns(result: dict) -> list[tuple[str, dict]]:
+    """(heading, metrics) of the table's columns: the run's model, then each world beside the
+    model calibrated from it."""
+    cols = []
+    if "tabular" in result["worlds"]:
+        cols.append(("tabular", result["worlds"]["tabular"]))
+    for w in WORLDS[1:]:
+        if w in result["worlds"]:
+            if w in result.get("models", {}):
+                cols.append((f"{w} model", result["models"][w]))
+            cols.append((w, result["worlds"][w]))
+    return cols
+
+
 def format_table(result: dict, title: str) -> str:
-    """Markdown: one row per metric, one column per world, and the gap to the tabular prediction."""
-    worlds = [w for w in WORLDS if w in result["worlds"]]
-    head = ["metric", *worlds] + [f"{w} - tabular" for w in worlds if w != "tabular" and "tabular" in worlds]
+    """Markdown: one row per metric; the run's model, then each world beside its calibrated
+    model's prediction and the gap (world - model)."""
+    cols = _columns(result)
+    gaps = [w for w in WORLDS[1:] if w in result["worlds"] and w in result.get("models", {})]
+    head = ["metric", *(h for h, _ in cols), *(f"{w} - model" for w in gaps)]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m in METRICS:
-        vals = [result["worlds"][w].get(m) for w in worlds]
-        cis = [result["worlds"][w].get(f"{m}_ci95") for w in worlds]
-        cells = [m] + [
-            "—" if v is None else f"{v:.3f}" + ("" if ci is None else f" ± {ci:.3f}")
-            for v, ci in zip(vals, cis, strict=True)
-        ]
-        if "tabular" in worlds:
-            base = result["worlds"]["tabular"].get(m)
-            for w, v in zip(worlds, vals, strict=True):
-                if w != "tabular":
-                    cells.append("—" if v is None or base is None else f"{v - base:+.3f}")
+        cells = [m]
+        for _, metrics in cols:
+            v, ci = metrics.get(m), metrics.get(f"{m}_ci95")
+            cells.append("—" if v is None else f"{v:.3f}" + ("" if ci is None else f" ± {ci:.3f}"))
+        for w in gaps:
+            v, base = result["worlds"][w].get(m), result["models"][w].get(m)
+            cells.append("—" if v is None or base is None else f"{v - base:+.3f}")
         lines.append("| " + " | ".join(cells) + " |")
     extra = [
         f"{w}: "
@@ -300,8 +353,8 @@ def format_table(result: dict, title: str) -> str:
             for k in ("model_violations", "emergency_brakes", "travel_time")
             if k in result["worlds"][w]
         )
-        for w in worlds
-        if w != "tabular"
+        for w in WORLDS[1:]
+        if w in result["worlds"]
     ]
     return "\n".join(lines + [""] + [e for e in extra if not e.endswith(": ")])
 
@@ -329,7 +382,7 @@ def run_fidelity(
     dep = load_deployment(run_dir, scenario, domain="av")
     seed = dep.spec.seed if seed is None else seed
     phases: dict | None = {"deploy": round(time.perf_counter() - t0, 3)} if profile else None
-    worlds = fidelity(
+    scored = fidelity(
         dep,
         episodes=episodes,
         seed=seed,
@@ -344,7 +397,7 @@ def run_fidelity(
         "seed": seed,
         "episodes": episodes,
         "tabular_episodes": tabular_episodes,
-        "worlds": worlds,
+        **scored,
     }
     if phases is not None:
         out["profile"] = phases

@@ -10,6 +10,9 @@ OUT/table1.md, table1.csv   Table I: I Acc / C Acc per epoch and on the test env
                             tidy: one row per agent, env, metric and seed, :mod:`.reporting.tidy`)
 OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% CIs, goal-reach
                             rate and steps, and the fewest violations possible
+OUT/table2_worlds.md, .csv  with --worlds (AV): Table II as driven in highway-env and SUMO, each
+                            beside the model calibrated from it
+OUT/fidelity.md             with --worlds: each calibrated model against its world, c1 and c2 apart
 OUT/findings.md             the paper's claims and arrival, checked against our numbers
 OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
 OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
@@ -21,6 +24,7 @@ import time
 from pathlib import Path
 
 from av_clpf.core.config import DeployConfig, TrainConfig
+from av_clpf.experiments.batch.cells import WORLD_EPISODES
 from av_clpf.experiments.domains import EVAL_EPISODES, spec
 from av_clpf.experiments.reporting import tables, tidy
 from av_clpf.experiments.reporting.findings import best_proactive, findings
@@ -53,8 +57,11 @@ def reproduce(
     epochs: int | None = None,
     workers: int | None = None,
     agents: list[str] | None = None,
+    worlds: tuple[str, ...] = (),
+    world_episodes: int = WORLD_EPISODES,
 ) -> dict:
-    """Train all agents of ``domain`` on its training scenario and score them everywhere.
+    """Train all agents of ``domain`` on its training scenario and score them everywhere (AV, with
+    ``worlds``: also Table II as driven in those worlds, ``world_episodes`` per agent and env).
 
     Raises:
         InputError: Bad settings, or ``out`` in use by another process (named in the message).
@@ -75,6 +82,8 @@ def reproduce(
             train_config=cfg,
             deploy=DeployConfig(),
             workers=workers,
+            worlds=worlds if domain == "av" else (),
+            world_episodes=world_episodes,
         )
         summary["seconds"] = time.perf_counter() - t0
         write_outputs(summary, out)
@@ -97,15 +106,24 @@ def write_outputs(summary: dict, out: Path) -> None:
         atomic_write(out / f"{n}.md", md(summary))
         if n in csvs:
             atomic_write(out / f"{n}.csv", csvs[n])
+    if tables.table_worlds(summary):
+        atomic_write(out / "table2_worlds.md", tables.worlds_markdown(summary))
+        atomic_write(out / "table2_worlds.csv", csvs["table2_worlds"])
+        atomic_write(out / "fidelity.md", tables.fidelity_markdown(summary))
     lines = [f"# Findings ({summary['domain']})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]
     atomic_write(out / "findings.md", "\n".join(lines) + "\n")
     written = ["summary.json", "table1.md", "table2.md", "horizons.md", "findings.md"]
+    if tables.table_worlds(summary):
+        written += ["table2_worlds.md", "fidelity.md"]
     if summary["domain"] == "box-pushing":
         heatmaps(summary, out)
         written.append("heatmaps.png")
     print(tables.table1_markdown(summary))
     print(tables.table2_markdown(summary))
     print(tables.horizon_markdown(summary))
+    if tables.table_worlds(summary):
+        print(tables.worlds_markdown(summary))
+        print(tables.fidelity_markdown(summary))
     print("\n".join(lines))
     took = f" in {summary['seconds']:.0f} s" if "seconds" in summary else ""
     print(f"\nwrote {', '.join(written)} to {out}{took}")

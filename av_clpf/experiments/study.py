@@ -156,8 +156,42 @@ def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str |
     name = scenario or spec.scenario
     check_scenario(spec.domain, name, Path(run_dir))
     env = load_environment(spec.domain, name, human=spec.human)
+    return deploy(spec, ensemble, env)
+
+
+def deploy(spec: RunSpec, ensemble: ConstraintEnsemble | None, env: Environment) -> Deployment:
+    """A run deployed on an environment of its domain (its own, a test network, or a network's
+    model calibrated from another world): C-hat predicted there, eq. 15's policy solved there."""
     c_hat = agent_constraints(spec.agent, ensemble, env, spec.deploy)
     return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))
+
+
+def world_scores(
+    spec: RunSpec,
+    ensemble: ConstraintEnsemble | None,
+    scenario: str,
+    worlds: Sequence[str],
+    episodes: int,
+    tabular_episodes: int,
+) -> dict:
+    """Table II in the continuous worlds for one AV env: ``{W: {"world": W's metrics over
+    ``episodes`` episodes, "model": the tabular metrics of the network's model calibrated from
+    W}}``, the run deployed on that model (:func:`~av_clpf.experiments.fidelity.fidelity`, in
+    this process)."""
+    from av_clpf.experiments.fidelity import FidelityConfig, fidelity
+    from av_clpf.scenarios import resolve
+
+    env = study_environment(spec.domain, scenario, spec.human)
+    scored = fidelity(
+        deploy(spec, ensemble, env),
+        episodes=episodes,
+        seed=spec.seed,
+        tabular_episodes=tabular_episodes,
+        worlds=tuple(worlds),
+        scenario=str(resolve("av", scenario).resolve()),
+        config=FidelityConfig(workers=1),
+    )
+    return {w: {"world": scored["worlds"][w], "model": scored["models"][w]} for w in worlds}
 
 
 def env_keys(domain: str, scenarios: Sequence[str]) -> tuple[str, ...]:
@@ -188,6 +222,10 @@ class Job:
     run_dir: str
     cautions: tuple[str, ...] = ()
     """Further deployments by ``DeployConfig.caution``, each evaluated on every env too."""
+    worlds: tuple[str, ...] = ()
+    """AV: continuous worlds the deployment also drives in on every env (:func:`world_scores`)."""
+    world_episodes: int = 0
+    """Episodes per env and world [episodes]."""
 
 
 def run_job(job: Job) -> dict:
@@ -206,6 +244,10 @@ def run_job(job: Job) -> dict:
     for name, key in zip(job.envs, job.env_keys, strict=True):
         env = study_environment(spec.domain, name, spec.human)
         envs[key] = evaluate_agent(env, spec.agent, ensemble, spec.deploy, job.episodes, spec.seed)
+        if job.worlds:
+            envs[key]["worlds"] = world_scores(
+                spec, ensemble, name, job.worlds, job.world_episodes, job.episodes
+            )
     out: dict = {"epochs": epochs, "envs": envs}
     if ensemble is not None:
         out["diagnostic"] = fit_diagnostic(epochs)
@@ -278,8 +320,11 @@ def study(
     train_config: TrainConfig,
     deploy: DeployConfig,
     workers: int | None = None,
+    worlds: Sequence[str] = (),
+    world_episodes: int = 0,
 ) -> dict:
-    """Train every agent on ``train`` and evaluate it on ``train`` and each test scenario.
+    """Train every agent on ``train`` and evaluate it on ``train`` and each test scenario (AV:
+    also driven in each of ``worlds``, ``world_episodes`` episodes per env, :func:`world_scores`).
 
     Returns the ``summary.json`` dict. Agent keys are validated before any work starts.
     """
@@ -294,6 +339,8 @@ def study(
             keys,
             episodes,
             str(Path(out) / "runs" / slug(a)),
+            worlds=tuple(worlds),
+            world_episodes=world_episodes,
         )
         for a in agents
     ]

@@ -12,10 +12,8 @@ a :class:`~av_clpf.road.calibration.Calibration` whose rates the MDP then uses.
 
 from __future__ import annotations
 
-import itertools
 import tempfile
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -43,15 +41,22 @@ from av_clpf.road.mdp import new_speed
 class CalibrateConfig:
     """How much and how the exploring ego drives."""
 
-    periods: int = 20_000
+    periods: int = 10_000
     """Decision periods to drive (the episode under way is finished) [periods]."""
     nominal_share: float = 0.5
     """Probability that the exploring policy takes the nominal action in a state (else a random
     valid one) [probability]."""
 
+    highway_block: int = 10
+    """highway-env episodes per task (a SUMO task is one simulation's episodes) [episodes]."""
+    workers: int | None = None
+    """Worker processes (default: every core); the result does not depend on it [processes]."""
+
     def __post_init__(self) -> None:
-        if self.periods < 1 or not 0.0 <= self.nominal_share <= 1.0:
-            raise ValueError("periods must be >= 1 and nominal_share in [0, 1]")
+        if self.periods < 1 or not 0.0 <= self.nominal_share <= 1.0 or self.highway_block < 1:
+            raise ValueError("periods and highway_block must be >= 1 and nominal_share in [0, 1]")
+        if self.workers is not None and self.workers < 1:
+            raise ValueError("workers must be >= 1")
 
 
 def exploring_policy(
@@ -64,48 +69,69 @@ def exploring_policy(
     return np.where(rng.random(len(nominal)) < share, nominal, random)
 
 
-def _loops(env: Environment, world: str, seed: int) -> Iterator:
-    """Decision loops of a world, one after another: one highway-env loop; a SUMO simulation per
-    ``SumoLoopConfig.episodes_per_simulation`` episodes (yielded with that many), as ``fidelity``
-    runs them."""
-    if world == "highway-env":
+CALIBRATE_STREAM = 23
+"""Tag of the exploring episodes' streams: episode j of block b draws its exploring policy, its
+trip and (highway-env) its traffic from ``default_rng([seed, CALIBRATE_STREAM, b, j])``."""
+SUMO_STREAM = 29
+"""Tag of a calibration block's SUMO simulation seed (its traffic and SUMO's own randomness)."""
+
+
+@dataclass(frozen=True)
+class ExploreBlock:
+    """One piece of a calibration, run in a worker by :func:`explore_block`: the episodes of one
+    SUMO simulation, or a block of highway-env episodes."""
+
+    world: str
+    scenario: str
+    """The scenario the worker loads (uncalibrated: the exploring ego needs no calibration)."""
+    seed: int
+    index: int
+    """Which block: its streams derive from it."""
+    episodes: int
+    nominal_share: float
+
+
+_ENVIRONMENTS: dict[str, tuple[Environment, np.ndarray]] = {}
+"""(uncalibrated environment, nominal policy) by scenario, loaded once per process."""
+
+
+def _explored(scenario: str) -> tuple[Environment, np.ndarray]:
+    if scenario not in _ENVIRONMENTS:
+        from av_clpf.road import load_environment
+
+        env = load_environment(scenario, calibration=NONE)
+        _ENVIRONMENTS[scenario] = env, solve(env.mdp).policy
+    return _ENVIRONMENTS[scenario]
+
+
+def _loop(env: Environment, block: ExploreBlock, folder: str):
+    """The decision loop of the block's world (SUMO: a fresh simulation, started)."""
+    if block.world == "highway-env":
         from av_clpf.worlds.replay import highway_loop
 
-        yield highway_loop(env), None
-        return
+        return highway_loop(env), None
     from av_clpf.worlds.driving import DecisionLoop
     from av_clpf.worlds.grounding import Grounding
     from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld, _seed
 
-    cfg = SumoLoopConfig()
     g = Grounding(env)
-    for block in itertools.count():
-        with tempfile.TemporaryDirectory(prefix="av-clpf-calibrate-") as folder:
-            sim = SumoWorld(env, g, cfg, _seed(seed, 29, block), Path(folder))
-            sim.start()
-            try:
-                yield DecisionLoop(sim, g), cfg.episodes_per_simulation
-            finally:
-                sim.close()
+    sim = SumoWorld(env, g, SumoLoopConfig(), _seed(block.seed, SUMO_STREAM, block.index), Path(folder))
+    sim.start()
+    return DecisionLoop(sim, g), sim
 
 
-def drive_exploring(
-    env: Environment, world: str, config: CalibrateConfig, seed: int, progress: bool | None = None
-) -> tuple[np.ndarray, int]:
+def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
     """(rows [n, 4] of (state read, commanded speed level, first period of an episode, state read
-    after), episodes driven): exploring episodes until ``config.periods`` periods are driven."""
+    after), episodes driven) of one block of exploring episodes (module docstring)."""
+    env, nominal = _explored(block.scenario)
     layout, av = env.meta.layout, env.meta.config
-    rng = np.random.default_rng([int(seed), 23])
-    nominal = solve(env.mdp).policy
     rows: list[tuple[int, int, bool, int]] = []
-    episodes = 0
-    with Progress(config.periods, f"calibrate {env.name} in {world}", show=progress) as bar:
-        for loop, per_loop in _loops(env, world, seed):
-            for _ in itertools.count() if per_loop is None else range(per_loop):
-                if len(rows) >= config.periods:
-                    break
-                before = len(rows)
-                policy = exploring_policy(env, nominal, config.nominal_share, rng)
+    with tempfile.TemporaryDirectory(prefix="av-clpf-calibrate-") as folder:
+        loop, sim = _loop(env, block, folder)
+        try:
+            for j in range(block.episodes):
+                rng = np.random.default_rng([int(block.seed), CALIBRATE_STREAM, block.index, j])
+                policy = exploring_policy(env, nominal, block.nominal_share, rng)
                 prev = None
                 for d in loop.drive(policy, rng, env.max_steps):
                     if prev is not None:
@@ -115,15 +141,74 @@ def drive_exploring(
                     prev = (d.state, cmd, prev is None)
                 if prev is not None and not loop.tally.collision:
                     rows.append((*prev, loop.state))
-                episodes += 1
-                bar.advance(min(len(rows), config.periods) - min(before, config.periods))
-            if len(rows) >= config.periods:
+        finally:
+            if sim is not None:
+                sim.close()
+    return np.array(rows, np.int64).reshape(-1, 4), block.episodes
+
+
+def drive_exploring(
+    scenario: str,
+    world: str,
+    config: CalibrateConfig,
+    seed: int,
+    progress: bool | None = None,
+    label: str = "",
+) -> tuple[np.ndarray, int]:
+    """(rows as :func:`explore_block`, episodes driven): blocks of exploring episodes, run on
+    ``config.workers`` processes, until the blocks 0..k together hold ``config.periods`` periods.
+    The blocks used are that prefix whatever finished first, so the result does not depend on
+    the number of workers."""
+    from av_clpf.experiments.pool import make_pool
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig
+
+    per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
+    pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
+    done: dict[int, tuple[np.ndarray, int]] = {}
+    submitted = shown = 0
+
+    def prefix() -> tuple[int, int]:
+        """(blocks in the finished prefix that reach the target, or 0; its periods)."""
+        total = 0
+        for i in range(len(done)):
+            if i not in done:
                 break
-    return np.array(rows, np.int64).reshape(-1, 4), episodes
+            total += len(done[i][0])
+            if total >= config.periods:
+                return i + 1, total
+        return 0, total
+
+    try:
+        with Progress(config.periods, f"calibrate {label} in {world}", show=progress) as bar:
+            while True:
+                used, periods = prefix()
+                if used:
+                    break
+                mean = sum(len(r) for r, _ in done.values()) / max(len(done), 1) or 1.0
+                expected = sum(len(r) for r, _ in done.values()) + mean * pool.running
+                while pool.running < pool.slots and (not done or expected < config.periods):
+                    share = config.nominal_share
+                    task = ExploreBlock(world, scenario, int(seed), submitted, per_block, share)
+                    pool.submit(submitted, task)
+                    submitted += 1
+                    expected += mean
+                for d in pool.next_done(1.0):
+                    if d.error is not None:
+                        raise d.error
+                    done[d.tag] = d.value
+                now = min(prefix()[1], config.periods)
+                bar.advance(now - shown)
+                shown = now
+    except BaseException:
+        pool.stop()
+        raise
+    pool.stop()
+    blocks = [done[i] for i in range(used)]
+    return np.concatenate([r for r, _ in blocks]), sum(n for _, n in blocks)
 
 
 def calibrate(
-    env: Environment,
+    scenario: str,
     world: str,
     *,
     seed: int = 0,
@@ -132,13 +217,16 @@ def calibrate(
     progress: bool | None = None,
 ) -> Calibration:
     """Drive exploring episodes in ``world`` (``highway-env`` or ``sumo``) on the network of an AV
-    environment and return the calibration of its dynamics (module docstring). Same seed, same
-    calibration."""
+    scenario (a bundled name, a scenario TOML or a network file) and return the calibration of
+    its dynamics (module docstring). Same seed, same calibration, on any number of workers."""
     if world not in WORLDS:
         raise ValueError(f"unknown world {world!r}")
     cfg = config or CalibrateConfig()
+    if Path(scenario).exists():
+        scenario = str(Path(scenario).resolve())  # the workers may run elsewhere
     t0 = time.perf_counter()
-    arr, episodes = drive_exploring(env, world, cfg, seed, progress)
+    env = _explored(scenario)[0]
+    arr, episodes = drive_exploring(scenario, world, cfg, seed, progress, env.name)
     meta = env.meta
     counts = count_transitions(
         meta.graph, meta.config, meta.layout, arr[:, 0], arr[:, 1], arr[:, 3], arr[:, 2].astype(bool)
@@ -148,7 +236,7 @@ def calibrate(
         "episodes": int(episodes),
         "decision_periods": int(len(arr)),
         "seconds": round(time.perf_counter() - t0, 3),
-        "explore": asdict(cfg),
+        "explore": {k: v for k, v in asdict(cfg).items() if k != "workers"},
     }
     return Calibration(
         world=world,
@@ -173,11 +261,10 @@ def calibrate_network(
     """Calibrate a scenario's network (a bundled name, a scenario TOML or a network file) and write
     the file to ``out``, or to the user's cache (:func:`~av_clpf.road.calibration.cache_dir`)
     where every command finds it by the network's content; returns (file, calibration)."""
-    from av_clpf.road import load_environment
     from av_clpf.scenarios import scenario_name
 
-    env = load_environment(scenario, calibration=NONE)  # the exploring ego needs no calibration
-    cal = calibrate(env, world, seed=seed, config=config, progress=progress)
+    cal = calibrate(scenario, world, seed=seed, config=config, progress=progress)
+    env = _explored(str(Path(scenario).resolve()) if Path(scenario).exists() else scenario)[0]
     if out is None:
         label = scenario_name(Path(env.meta.network_file))
         out = cache_dir() / calibration_name(cal.network_sha256, world, label)
@@ -185,4 +272,12 @@ def calibrate_network(
     return out, cal
 
 
-__all__ = ["CalibrateConfig", "calibrate", "calibrate_network", "drive_exploring", "exploring_policy"]
+__all__ = [
+    "CalibrateConfig",
+    "ExploreBlock",
+    "calibrate",
+    "calibrate_network",
+    "drive_exploring",
+    "explore_block",
+    "exploring_policy",
+]

@@ -214,6 +214,8 @@ def compute_cell(key: dict) -> dict:
                 ck.episodes,
                 str(run_dir),
                 cautions=ck.cautions,
+                worlds=ck.worlds,
+                world_episodes=ck.world_episodes,
             )
             result = run_job(job)
             for name in RUN_FILES:

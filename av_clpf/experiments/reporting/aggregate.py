@@ -170,6 +170,14 @@ def _agent_entry(cells: list[dict]) -> dict:
     for env in env_names:
         m, h = mean_dicts([c["result"]["envs"][env] for c in cells if env in c["result"]["envs"]])
         envs[env], envs_ci[env] = m, h
+        worlds = [c["result"]["envs"][env].get("worlds") for c in cells if env in c["result"]["envs"]]
+        if worlds and all(worlds):  # Table II in the worlds: each world and its model, over seeds
+            envs[env]["worlds"], envs_ci[env]["worlds"] = {}, {}
+            for w in worlds[0]:
+                for side in ("world", "model"):
+                    m, h = mean_dicts([x[w][side] for x in worlds if w in x])
+                    envs[env]["worlds"].setdefault(w, {})[side] = m
+                    envs_ci[env]["worlds"].setdefault(w, {})[side] = h
     posts = [e[-1].get("horizon_posterior") for e in epochs_by_seed if e and e[-1].get("horizon_posterior")]
     posterior = {
         h: float(np.mean([p.get(h, 0.0) for p in posts])) for h in sorted({h for p in posts for h in p})

@@ -4,6 +4,8 @@
     DIR/report/summary.json          the seed-aggregated studies and Table III, machine-readable
     DIR/report/STUDY/table1.md, .csv Table I: I Acc / C Acc per epoch, C Acc on test envs
     DIR/report/STUDY/table2.md, .csv Table II: [violations, reward] per episode
+    DIR/report/STUDY/table2_worlds.md, .csv  Table II in highway-env and SUMO (sweeps with worlds)
+    DIR/report/STUDY/fidelity.md     each world's calibrated model against the world, c1 and c2
     DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
     DIR/report/STUDY/floors.md       per-seed floors of test C F1 and each run's fit diagnostic
     DIR/report/STUDY/cautions.md     deployments side by side by DeployConfig.caution (if any)
@@ -105,6 +107,10 @@ def _study_section(study: aggregate.Study, out: Path, report: Path) -> tuple[lis
     lines += [_demote(tables.table2_markdown(main)), ""]
     figures.plot_table2(main, folder / "table2.png")
     lines += [f"![Table II as a scatter]({study.name}/table2.png)", ""]
+    if tables.table_worlds(main):
+        _write_table(folder, "table2_worlds", tables.worlds_markdown(main), csvs.get("table2_worlds"))
+        _write_table(folder, "fidelity", tables.fidelity_markdown(main), None)
+        lines += [_demote(tables.worlds_markdown(main)), "", _demote(tables.fidelity_markdown(main)), ""]
     if tables.horizon_rows(main)[1]:
         _write_table(folder, "horizons", tables.horizon_markdown(main), csvs.get("horizons"))
         lines += [_demote(tables.horizon_markdown(main)), ""]

@@ -194,6 +194,130 @@ def table2_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+WORLD_NAMES = {"highway-env": "highway-env", "sumo": "SUMO"}
+"""How the continuous worlds are named in the tables."""
+FIDELITY_ABSOLUTE = 0.1
+"""The model predicts a world's violations per episode when it is within this of the world's ..."""
+FIDELITY_RELATIVE = 0.25
+"""... or within this fraction of the world's value, whichever is larger (the faithful-model issue)."""
+
+
+def table_worlds(summary: dict) -> list[str]:
+    """The continuous worlds a summary's agents were also scored in (Table II in the worlds)."""
+    for entry in summary["agents"].values():
+        for m in entry["envs"].values():
+            if m.get("worlds"):
+                return [w for w in WORLD_NAMES if w in m["worlds"]]
+    return []
+
+
+def _world_value(entry: dict, env: str, world: str, side: str, key: str) -> tuple[float, float | None]:
+    """(mean, 95% CI half-width) of a world's (``side="world"``) or its model's metric: over seeds
+    when there are several, else over the episodes."""
+    m = entry["envs"][env]["worlds"][world][side]
+    ci = None
+    if _seeds(entry) >= 2:
+        ci = entry.get("envs_ci", {}).get(env, {}).get("worlds", {}).get(world, {}).get(side, {}).get(key)
+    elif f"{key}_ci95" in m:
+        ci = m[f"{key}_ci95"]
+    return float(m.get(key, float("nan"))), ci
+
+
+def _with_ci(value: float, ci: float | None) -> str:
+    return f"{value:.3f}" + ("" if ci is None or math.isnan(ci) else f" ± {ci:.3f}")
+
+
+def agrees(model: float, world: float) -> bool:
+    """The model's violations per episode predict the world's: within max(0.1, 25% of the world's)."""
+    return abs(model - world) <= max(FIDELITY_ABSOLUTE, FIDELITY_RELATIVE * abs(world))
+
+
+def worlds_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """Table II in the worlds: per agent and env, violations per episode in each continuous world
+    with its CI, the model calibrated from that world in brackets."""
+    envs = [summary["train_env"], *summary["test_envs"]]
+    worlds = table_worlds(summary)
+    rows = []
+    for agent, entry in summary["agents"].items():
+        cells = []
+        for env in envs:
+            if not entry["envs"][env].get("worlds"):
+                cells.append("—")
+                continue
+            parts = []
+            for w in worlds:
+                v, ci = _world_value(entry, env, w, "world", "violations")
+                mv, _ = _world_value(entry, env, w, "model", "violations")
+                parts.append(f"{WORLD_NAMES[w]} {_with_ci(v, ci)} [{mv:.3f}]")
+            cells.append("; ".join(parts))
+        rows.append([agent, *cells])
+    return ["agent", *envs], rows
+
+
+def worlds_markdown(summary: dict) -> str:
+    header, rows = worlds_rows(summary)
+    worlds = table_worlds(summary)
+    n = _seeds(next(iter(summary["agents"].values())))
+    how = f"mean ± t 95% CI over {n} seeds" if n >= 2 else "mean ± 95% CI over the world's episodes"
+    episodes = next(
+        (
+            int(m["worlds"][w]["world"].get("episodes", 0))
+            for e in summary["agents"].values()
+            for m in e["envs"].values()
+            if m.get("worlds")
+            for w in m["worlds"]
+        ),
+        0,
+    )
+    return titled(
+        f"Table II in the worlds ({summary['domain']}): violations per episode",
+        f"Each agent's deployment driven in {' and '.join(WORLD_NAMES[w] for w in worlds)} ({how}; "
+        f"{episodes} episodes per agent, env and world and seed), on the network's model calibrated "
+        "from that world; in brackets that model's tabular prediction for the same deployment.",
+        header,
+        rows,
+    )
+
+
+def fidelity_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """The fidelity table: per (env, agent) and world, the calibrated model's c1 and c2 per episode
+    beside the world's, and whether the violations agree (:func:`agrees`)."""
+    worlds = table_worlds(summary)
+    header = ["env", "agent"]
+    for w in worlds:
+        name = WORLD_NAMES[w]
+        header += [f"violations model / {name}", f"c1 model / {name}", f"c2 model / {name}", "agree"]
+    rows = []
+    for env in [summary["train_env"], *summary["test_envs"]]:
+        for agent, entry in summary["agents"].items():
+            if not entry["envs"][env].get("worlds"):
+                continue
+            cells = [env, agent]
+            for w in worlds:
+                pair = {}
+                for key in ("violations", "c1", "c2"):
+                    mv, _ = _world_value(entry, env, w, "model", key)
+                    v, ci = _world_value(entry, env, w, "world", key)
+                    pair[key] = (mv, v)
+                    cells.append(f"{mv:.3f} / {_with_ci(v, ci)}")
+                cells.append("yes" if agrees(*pair["violations"]) else "no")
+            rows.append(cells)
+    return header, rows
+
+
+def fidelity_markdown(summary: dict) -> str:
+    header, rows = fidelity_rows(summary)
+    return titled(
+        f"Fidelity ({summary['domain']}): the calibrated model against each world",
+        "Violations per episode of constraint 1 (c1: too fast where an obstruction is possible) "
+        "and constraint 2 (c2: a hard brake at the stop line), the model calibrated from the world "
+        f"beside the world itself. `agree`: within max({FIDELITY_ABSOLUTE:g}, "
+        f"{FIDELITY_RELATIVE:.0%} of the world's value).",
+        header,
+        rows,
+    )
+
+
 def titled(title: str, intro: str, header: list[str], rows: list[list[str]]) -> str:
     """A table with its top heading and an explanatory paragraph."""
     return f"# {title}\n\n{intro}\n\n" + markdown(header, rows)

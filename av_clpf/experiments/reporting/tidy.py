@@ -186,6 +186,31 @@ def budget_rows(curve: dict) -> list[dict]:
     return rows
 
 
+WORLD_METRICS = ("violations", "c1", "c2", "reward", "success", "collisions", "at_fault")
+"""Table II in the worlds: each world's metrics and its calibrated model's, per episode."""
+WORLDS_COLUMNS = ("agent", "env", "world", "source", "metric", "seed", "value", "ci95", "n_seeds", "episodes")
+
+
+def worlds_rows(seeds: SeedEntries) -> list[dict]:
+    """Table II in the worlds per seed: ``source`` ``world`` (driven there) or ``model`` (the
+    tabular model calibrated from that world); CIs over episodes."""
+    rows = []
+    for agent, by_seed in seeds.items():
+        for seed, entry in sorted(by_seed.items()):
+            for env, m in entry["envs"].items():
+                for world, sides in (m.get("worlds") or {}).items():
+                    for source in ("world", "model"):
+                        side = sides[source]
+                        for metric in WORLD_METRICS:
+                            value = _number(side.get(metric))
+                            if value is None:
+                                continue
+                            row = _row(agent, env, metric, seed, value, _number(side.get(f"{metric}_ci95")))
+                            row.update(world=world, source=source, episodes=side.get("episodes"))
+                            rows.append(row)
+    return rows
+
+
 def study_csvs(summary: dict, seeds: SeedEntries, over_seeds: bool) -> dict[str, str]:
     """The CSV text of Table I, Table II and (for learners) the horizon posterior of one study,
     by file stem; ``over_seeds`` adds the aggregate rows."""
@@ -193,6 +218,9 @@ def study_csvs(summary: dict, seeds: SeedEntries, over_seeds: bool) -> dict[str,
         "table1": table_csv(TABLE1_COLUMNS, table1_rows(summary, seeds), over_seeds),
         "table2": table_csv(TABLE2_COLUMNS, table2_rows(summary, seeds), over_seeds),
     }
+    worlds = worlds_rows(seeds)
+    if worlds:
+        out["table2_worlds"] = table_csv(WORLDS_COLUMNS, worlds, over_seeds)
     horizons = horizon_rows(seeds)
     if horizons:
         out["horizons"] = table_csv(HORIZON_COLUMNS, horizons, over_seeds)
@@ -258,6 +286,7 @@ __all__ = [
     "TABLE1_COLUMNS",
     "TABLE2_COLUMNS",
     "TABLE3_COLUMNS",
+    "WORLDS_COLUMNS",
     "SeedEntries",
     "budget_rows",
     "csv_text",
@@ -268,4 +297,5 @@ __all__ = [
     "table2_rows",
     "table3_rows",
     "with_aggregates",
+    "worlds_rows",
 ]
