@@ -118,7 +118,7 @@ def test_bundled_sweeps_parse():
     assert {k.learner for k in learners} == {"default", "paper"}
     assert {k.cautions for k in learners} == {("quantile",)}  # each cell also deployed cautiously
     worlds = load_sweep(SWEEPS / "worlds.toml").cells()
-    assert {k.worlds for k in worlds} == {("highway-env", "sumo")} and {k.world_episodes for k in worlds} == {100}
+    assert {(k.worlds, k.world_episodes) for k in worlds} == {(("highway-env", "sumo"), 100)}
     budget = load_sweep(SWEEPS / "budget.toml")
     assert budget.seeds == tuple(range(10)) and budget.supervised == (5, 10, 25, 100)
     transfer = load_sweep(SWEEPS / "transfer.toml").cells()

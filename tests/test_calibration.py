@@ -264,3 +264,16 @@ def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
     assert copy.read_bytes() == files[0].read_bytes()
     env = load_environment(str(pinned))
     assert env.meta.calibration_file == copy.resolve() and env.meta.road.dynamics.source.startswith("sumo")
+
+
+def test_a_calibration_does_not_depend_on_the_number_of_workers():
+    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate
+
+    explore = {"periods": 60, "highway_block": 1}  # a few one-episode blocks
+    one = calibrate(NET, "highway-env", seed=3, config=CalibrateConfig(**explore, workers=1), progress=False)
+    two = calibrate(NET, "highway-env", seed=3, config=CalibrateConfig(**explore, workers=2), progress=False)
+    assert one.run["decision_periods"] >= 60 and one.run["episodes"] >= 1
+    for name in ("decision_periods", "episodes", "explore", "seed"):
+        assert one.run[name] == two.run[name]
+    for f in fields(one.counts):
+        assert np.array_equal(getattr(one.counts, f.name), getattr(two.counts, f.name)), f.name

@@ -6,12 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("sumolib")
-
-from av_clpf.core.solvers import solve  # noqa: E402
-from av_clpf.road import AVConfig, load_environment  # noqa: E402
-from av_clpf.road.actions import action_index, direction_of  # noqa: E402
-from av_clpf.road.mdp import (  # noqa: E402
+from av_clpf.core.solvers import solve
+from av_clpf.road import AVConfig, load_environment
+from av_clpf.road.actions import action_index, direction_of
+from av_clpf.road.mdp import (
     ACCELERATE,
     HARD_BRAKE,
     NOTHING,

@@ -42,6 +42,7 @@ from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.metrics import heldout_likelihood, intervention_scores
 from av_clpf.core.solvers import modified_policy_iteration, solve
 from av_clpf.progress import Progress
+from av_clpf.streams import Stream, stream
 
 
 def predict_constraints(
@@ -124,22 +125,18 @@ class TrainResult:
     policy: np.ndarray | None = None
 
 
-COLLECTION_STREAM = 2
-"""Key of the collection stream: ``default_rng([seed, COLLECTION_STREAM, ...])``."""
-LEARNING_STREAM = 3
-"""Key of the learning stream (bootstrap resamples of eq. 15's members)."""
-
 T = TypeVar("T")
 
 
 def collection_rng(seed: int, *key: int) -> np.random.Generator:
     """The collection stream of a run (``key``: e.g. epoch and episode, for per-episode streams)."""
-    return np.random.default_rng([int(seed), COLLECTION_STREAM, *map(int, key)])
+    return stream(seed, Stream.COLLECTION, *key)
 
 
 def learning_rng(seed: int) -> np.random.Generator:
-    """The learning stream of a run: independent of how the feedback was collected."""
-    return np.random.default_rng([int(seed), LEARNING_STREAM])
+    """The learning stream of a run (bootstrap resamples of eq. 15's members): independent of how
+    the feedback was collected."""
+    return stream(seed, Stream.LEARNING)
 
 
 @dataclass(frozen=True)

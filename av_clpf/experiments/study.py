@@ -30,6 +30,7 @@ from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
 from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
 from av_clpf.progress import Progress
+from av_clpf.streams import Stream, stream
 
 ENV_CACHE_SIZE = 12
 """Environments one process keeps loaded, with their fewest-violations map: a pool worker runs
@@ -72,7 +73,7 @@ def fewest_violations(env: Environment) -> np.ndarray:
 
 def env_rng(seed: int, env_name: str) -> np.random.Generator:
     """The evaluation stream of one environment: the same episodes for every agent."""
-    return np.random.default_rng([int(seed), 1, zlib.crc32(env_name.encode())])
+    return stream(seed, Stream.EVALUATION, zlib.crc32(env_name.encode()))
 
 
 def agent_constraints(

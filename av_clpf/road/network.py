@@ -71,7 +71,7 @@ PROTECTED_STATES = frozenset("MO")
 """Link states of protected movements (major link; uncontrolled link without a signal)."""
 GREEN_SIGNALS = frozenset("Gg")
 """Signal letters that let a car proceed (protected green; permitted green, yielding)."""
-STOP_STATES = frozenset("sw")
+STOP_SIGN_STATES = frozenset("sw")
 """Link states of stop signs: ``s`` (priority_stop minor link), ``w`` (allway_stop)."""
 MAX_SIGNAL_PHASE = 60.0
 """Longest traffic-light phase of :func:`signal_plan` [s]: the wheel's game networks hold one
@@ -507,7 +507,7 @@ def _movements(pg: _PassengerGraph, chains: list[list[int]], links: _LinkTable) 
             out.protection[k, d] = sum(i.protection for i in infos) / len(infos)
             letters.extend(i.state for i in infos)
             foe_counts.extend(i.foes for i in infos)
-            out.stop[k] |= any(i.state in STOP_STATES for i in infos)
+            out.stop[k] |= any(i.state in STOP_SIGN_STATES for i in infos)
             out.tls[k] |= any(i.signal for i in infos)
             signal_rates.extend(i.rates for i in infos if i.signal)
         out.letters.append(tuple(letters))
@@ -641,7 +641,7 @@ __all__ = [
     "MAX_SIGNAL_PHASE",
     "PROTECTED_STATES",
     "REGULATED_TYPES",
-    "STOP_STATES",
+    "STOP_SIGN_STATES",
     "RoadGraph",
     "approaches_into",
     "junction_link_indices",

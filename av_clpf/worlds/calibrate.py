@@ -35,6 +35,7 @@ from av_clpf.road.calibration import (
 )
 from av_clpf.road.domain import NONE
 from av_clpf.road.mdp import new_speed
+from av_clpf.streams import Stream, derived_seed, stream
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,6 @@ def exploring_policy(
     mask = env.mdp.action_mask
     random = np.where(mask, rng.random(mask.shape), -1.0).argmax(axis=1)
     return np.where(rng.random(len(nominal)) < share, nominal, random)
-
-
-CALIBRATE_STREAM = 23
-"""Tag of the exploring episodes' streams: episode j of block b draws its exploring policy, its
-trip and (highway-env) its traffic from ``default_rng([seed, CALIBRATE_STREAM, b, j])``."""
-SUMO_STREAM = 29
-"""Tag of a calibration block's SUMO simulation seed (its traffic and SUMO's own randomness)."""
 
 
 @dataclass(frozen=True)
@@ -112,10 +106,16 @@ def _loop(env: Environment, block: ExploreBlock, folder: str):
         return highway_loop(env), None
     from av_clpf.worlds.driving import DecisionLoop
     from av_clpf.worlds.grounding import Grounding
-    from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld, _seed
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld
 
     g = Grounding(env)
-    sim = SumoWorld(env, g, SumoLoopConfig(), _seed(block.seed, SUMO_STREAM, block.index), Path(folder))
+    sim = SumoWorld(
+        env,
+        g,
+        SumoLoopConfig(),
+        derived_seed(block.seed, Stream.CALIBRATION_SIMULATION, block.index),
+        Path(folder),
+    )
     sim.start()
     return DecisionLoop(sim, g), sim
 
@@ -130,7 +130,7 @@ def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
         loop, sim = _loop(env, block, folder)
         try:
             for j in range(block.episodes):
-                rng = np.random.default_rng([int(block.seed), CALIBRATE_STREAM, block.index, j])
+                rng = stream(block.seed, Stream.CALIBRATION_EPISODE, block.index, j)
                 policy = exploring_policy(env, nominal, block.nominal_share, rng)
                 prev = None
                 for d in loop.drive(policy, rng, env.max_steps):

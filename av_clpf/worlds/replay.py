@@ -25,6 +25,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.human import SimulatedHuman
+from av_clpf.streams import Stream, stream
 from av_clpf.worlds.driving import DecisionLoop, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
 from av_clpf.worlds.timing import WATCH
@@ -37,15 +38,13 @@ FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""
 INTERVENTION_THRESHOLD = 0.5
 """The overlay marks states where the simulated human's P(f = 1 | s) exceeds this [probability]."""
-EPISODE_STREAM = 17
-"""Tag of the episode streams: episode i draws its trip, its traffic and the human's choices from
-``default_rng([seed, EPISODE_STREAM, i])``, so any split of the episodes (worker processes)
-gives the same numbers."""
 
 
 def episode_rng(seed: int, episode: int) -> np.random.Generator:
-    """The random stream of one highway-env episode (:data:`EPISODE_STREAM`)."""
-    return np.random.default_rng([int(seed), EPISODE_STREAM, int(episode)])
+    """The random stream of one highway-env episode (:attr:`~av_clpf.streams.Stream.HIGHWAY_EPISODE`):
+    its trip, its traffic and the human's choices, so any split of the episodes over worker
+    processes gives the same numbers."""
+    return stream(seed, Stream.HIGHWAY_EPISODE, episode)
 
 
 def highway_loop(env: Environment, config: dict | None = None) -> DecisionLoop:
@@ -177,7 +176,6 @@ def av_frames(
 
 
 __all__ = [
-    "EPISODE_STREAM",
     "FRAMES_PER_DECISION",
     "INTERVENTION_THRESHOLD",
     "av_frames",

@@ -36,6 +36,7 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.road.network import junction_link_indices, protected_now, signal_plan, sumo_net
+from av_clpf.streams import SimulationStream, Stream, derived_seed, stream
 from av_clpf.worlds.driving import STOP_FLOOR, DecisionLoop, LoopConfig, Substep, Tally, summarize
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
 from av_clpf.worlds.timing import WATCH
@@ -154,11 +155,6 @@ def _install_signal_plans(network_file: str, max_phase: float) -> None:
         tl.setProgram(tls, PLAN_PROGRAM)
 
 
-def _seed(seed: int, *tags: int) -> int:
-    """A derived 31-bit seed for a SUMO tool (randomTrips, sumo itself)."""
-    return int(np.random.SeedSequence([int(seed), *tags]).generate_state(1)[0] % (2**31 - 1))
-
-
 class _Traffic:
     """Background trips from randomTrips.py + duarouter, generated chunk by chunk into a temp dir."""
 
@@ -181,7 +177,7 @@ class _Traffic:
             sys.executable,
             os.path.join(sumo.SUMO_HOME, "tools", "randomTrips.py"),
             "-n", self.network_file,
-            "--seed", str(_seed(self.seed, 7, chunk)),
+            "--seed", str(derived_seed(self.seed, SimulationStream.TRAFFIC_CHUNK, chunk)),
             "-b", f"{begin:g}", "-e", f"{end:g}",
             "--insertion-density", f"{cfg.insertion_density:g}",
             "--vehicle-class", "passenger",
@@ -278,7 +274,7 @@ class SumoWorld:
                 "sumo",
                 "-n", self.network_file,
                 "--step-length", f"{cfg.step_length:g}",
-                "--seed", str(_seed(self.seed, 3)),
+                "--seed", str(derived_seed(self.seed, SimulationStream.SUMO)),
                 "--collision.check-junctions", "true",
                 "--collision.action", "remove",
                 "--time-to-teleport", f"{cfg.time_to_teleport:g}",
@@ -516,10 +512,6 @@ class SumoWorld:
         return Substep(speed, collision, fault, self.teleported)
 
 
-TRIP_STREAM = 5
-"""Tag of the trip stream, ``default_rng([seed, TRIP_STREAM])``: episode i's trip is its i-th draw."""
-
-
 @dataclass(frozen=True)
 class SumoBlock:
     """The episodes of one simulation, :attr:`SumoLoopConfig.episodes_per_simulation` of an
@@ -560,7 +552,7 @@ def sumo_blocks(
     state is found by drawing the trips of the blocks before it."""
     config = config or SumoLoopConfig()
     g = Grounding(env, grounding)
-    rng = np.random.default_rng([int(seed), TRIP_STREAM])
+    rng = stream(seed, Stream.SUMO_TRIPS)
     blocks = []
     for index, first in enumerate(range(0, episodes, config.episodes_per_simulation)):
         count = min(config.episodes_per_simulation, episodes - first)
@@ -591,7 +583,9 @@ def sumo_block(
     WATCH.add("startup", t)
     out = []
     with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
-        world = SumoWorld(env, g, config, _seed(seed, 11, block.index), Path(folder))
+        world = SumoWorld(
+            env, g, config, derived_seed(seed, Stream.SUMO_SIMULATION, block.index), Path(folder)
+        )
         driver = DecisionLoop(world, g, loop)
         world.start()
         try:

@@ -35,15 +35,15 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
+from av_clpf.road.network import STOP_SIGN_STATES
 from av_clpf.worlds.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
 from av_clpf.worlds.timing import WATCH
 
 GO_STATES = frozenset("MOG")
 """Link letters that never yield."""
-STOP_STATES = frozenset("ryu")
-"""Traffic-light letters that stop at the line (red, yellow, red-yellow)."""
-SIGN_STATES = frozenset("sw")
-"""Stop signs: stop at the line first (priority_stop, allway_stop)."""
+RED_STATES = frozenset("ryu")
+"""Traffic-light letters that stop at the line (red, yellow, red-yellow); stop signs are
+:data:`~av_clpf.road.network.STOP_SIGN_STATES`."""
 
 
 @dataclass(frozen=True)
@@ -270,18 +270,18 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
             must_wait = has_priority_foe(self.road, self, conn, cfg)
             if not must_wait:
                 return None
-        if letter in STOP_STATES:
+        if letter in RED_STATES:
             # stop unless it is too late to stop comfortably
             must_wait = dist > self.speed**2 / (2 * -self.COMFORT_ACC_MIN)
         else:
-            if letter in SIGN_STATES and self.stopped_at != conn.junction:
+            if letter in STOP_SIGN_STATES and self.stopped_at != conn.junction:
                 if self.speed < cfg.stop_speed and dist < cfg.stop_zone:
                     self.stopped_at = conn.junction
                 else:
                     must_wait = True
             if not must_wait:
                 must_wait = has_priority_foe(self.road, self, conn, cfg)
-        if must_wait and self.wait > cfg.patience and letter not in STOP_STATES:
+        if must_wait and self.wait > cfg.patience and letter not in RED_STATES:
             must_wait = False
         if not must_wait:
             return None
