@@ -77,6 +77,20 @@ _CREATED: list[Path] = []
 :func:`removing_new_directories`)."""
 
 
+def toml_value(value: Any) -> str:
+    """A TOML literal of a bool, number, string or list of them (sweeps and scenario files the
+    kit writes)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
 def make_directory(path: Path) -> Path:
     """``path.mkdir(parents=True, exist_ok=True)``, noting each folder it creates."""
     path = Path(path)

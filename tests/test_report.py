@@ -472,3 +472,36 @@ def test_a_study_directory_writes_seed_rows_only(tmp_path):
     assert lines[0] == ",".join(tidy.TABLE2_COLUMNS)
     assert lines[1] == "reactive,train,violations,4,0.2,0.01,1,100,"  # no paper number off its setting
     assert len(lines) == 1 + 2 * 4 and all(",4," in line for line in lines[1:])
+
+
+def _worlds(v_world: float, v_model: float) -> dict:
+    side = lambda v: {**_env(v, -20.0), "c1": v / 2, "c2": v / 2, "collisions": 0.0, "at_fault": 0.0}  # noqa: E731
+    return {w: {"world": side(v_world), "model": side(v_model)} for w in ("highway-env", "sumo")}
+
+
+def test_table2_in_the_worlds_and_the_fidelity_table(tmp_path):
+    import pandas as pd
+
+    cells = []
+    for seed in (0, 1):
+        for agent, v_world, v_model in (("ignorant", 2.0, 1.0), ("reactive", 0.2 + 0.1 * seed, 0.25)):
+            c = _cell(agent, seed, True, v_world)
+            for env in ENVS:
+                c["result"]["envs"][env]["worlds"] = _worlds(v_world, v_model)
+            cells.append(c)
+    out = write_batch(tmp_path / "batch", cells)
+    write_report(out)
+    folder = out / "report" / "box-pushing"
+    md = (folder / "table2_worlds.md").read_text()
+    assert "highway-env 0.250 ± " in md and "[0.250]" in md  # reactive: mean of 0.2, 0.3; its model
+    fidelity = (folder / "fidelity.md").read_text()
+    # ignorant: model 1.0 against world 2.0 misses max(0.1, 25 % of 2.0); reactive agrees
+    rows = [r for r in fidelity.splitlines() if r.startswith("| train |")]
+    assert rows[0].startswith("| train | ignorant | 1.000 / 2.000") and rows[0].endswith("| no |")
+    assert rows[1].startswith("| train | reactive | 0.250 / 0.250") and rows[1].endswith("| yes |")
+    df = pd.read_csv(folder / "table2_worlds.csv")
+    assert set(df.world) == {"highway-env", "sumo"} and set(df.source) == {"world", "model"}
+    agg = df[(df.agent == "reactive") & (df.env == "test1") & (df.world == "sumo") & (df.source == "world")]
+    agg = agg[(agg.metric == "violations") & agg.seed.isna()].iloc[0]
+    assert agg.value == pytest.approx(0.25) and agg.n_seeds == 2
+    assert tables.agrees(0.0, 0.1) and not tables.agrees(0.0, 0.11) and tables.agrees(1.5, 2.0)

@@ -18,7 +18,7 @@ import tomllib
 from pathlib import Path
 
 from av_clpf.errors import InputError
-from av_clpf.files import atomic_write
+from av_clpf.files import atomic_write, toml_value
 from av_clpf.road.calibration import WORLDS, find_calibration, network_digest
 from av_clpf.road.discretize import AVConfig
 from av_clpf.road.domain import AUTO, NONE
@@ -28,23 +28,11 @@ SCENARIO_DIR = "scenarios"
 """Folder of ``OUT`` holding the pinned scenario TOMLs."""
 
 
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to a scenario TOML")
-
-
 def write_scenario(path: Path, data: dict) -> None:
     """A scenario TOML (top-level keys, then a ``[config]`` table), atomically."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if k != "config"]
+    lines = [f"{k} = {toml_value(v)}" for k, v in data.items() if k != "config"]
     if data.get("config"):
-        lines += ["", "[config]", *(f"{k} = {_toml_value(v)}" for k, v in data["config"].items())]
+        lines += ["", "[config]", *(f"{k} = {toml_value(v)}" for k, v in data["config"].items())]
     atomic_write(path, "\n".join(lines) + "\n")
 
 

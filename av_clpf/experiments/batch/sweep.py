@@ -61,6 +61,7 @@ from av_clpf.core.priors import parse_prior
 from av_clpf.errors import InputError
 from av_clpf.experiments.batch.cells import LEARNERS, SUPERVISED_EPISODES, WORLD_EPISODES, WORLDS, CellKey
 from av_clpf.experiments.domains import EVAL_EPISODES
+from av_clpf.files import toml_value
 from av_clpf.scenarios import DOMAINS, looks_like_path, resolve
 
 FORMAT = 1
@@ -308,18 +309,18 @@ class Sweep:
     def to_toml(self) -> str:
         """The normalized sweep as a sweep file (used when the original text is not at hand)."""
         lines = [
-            f"name = {_toml(self.name)}",
-            f"seeds = {_toml(list(self.seeds))}",
+            f"name = {toml_value(self.name)}",
+            f"seeds = {toml_value(list(self.seeds))}",
             f"episodes = {self.episodes}",
-            f"exploration = {_toml(list(self.exploration))}",
-            f"supervised = {_toml(list(self.supervised))}",
-            f"learner = {_toml(list(self.learner))}",
+            f"exploration = {toml_value(list(self.exploration))}",
+            f"supervised = {toml_value(list(self.supervised))}",
+            f"learner = {toml_value(list(self.learner))}",
             *(
-                [f"worlds = {_toml(list(self.worlds))}", f"world_episodes = {self.world_episodes}"]
+                [f"worlds = {toml_value(list(self.worlds))}", f"world_episodes = {self.world_episodes}"]
                 if self.worlds
                 else []
             ),
-            *([f"cautions = {_toml(list(self.cautions))}"] if self.cautions else []),
+            *([f"cautions = {toml_value(list(self.cautions))}"] if self.cautions else []),
             "",
             "[epochs]",
             *(f"{d} = {n}" for d, n in self.epochs),
@@ -331,10 +332,10 @@ class Sweep:
             lines += [
                 "",
                 "[[scenarios]]",
-                f"domain = {_toml(g.domain)}",
-                f"train = {_toml(g.train)}",
-                f"tests = {_toml(list(g.tests))}",
-                f"agents = {_toml(list(g.agents))}",
+                f"domain = {toml_value(g.domain)}",
+                f"train = {toml_value(g.train)}",
+                f"tests = {toml_value(list(g.tests))}",
+                f"agents = {toml_value(list(g.agents))}",
             ]
             if g.epochs is not None:
                 lines.append(f"epochs = {g.epochs}")
@@ -343,18 +344,12 @@ class Sweep:
         return "\n".join(lines) + "\n"
 
 
-def _toml(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value)
-
-
 def _human_toml(h: HumanGrid) -> list[str]:
-    return [f"eps = {_toml(list(h.eps))}", f"horizon = {_toml(list(h.horizon))}", f"beta = {_toml(h.beta)}"]
+    return [
+        f"eps = {toml_value(list(h.eps))}",
+        f"horizon = {toml_value(list(h.horizon))}",
+        f"beta = {toml_value(h.beta)}",
+    ]
 
 
 # --- parsing ------------------------------------------------------------------------------------
@@ -613,10 +608,10 @@ def load_sweep(path: str | os.PathLike[str]) -> Sweep:
         text = path.read_text()
     except OSError as err:
         raise InputError(f"{path}: cannot read the sweep file ({err.strerror or err})") from None
-    return parse_sweep(read_toml(text, str(path)), str(path), base=path.resolve().parent)
+    return parse_sweep(readtoml_value(text, str(path)), str(path), base=path.resolve().parent)
 
 
-def read_toml(text: str, source: str) -> dict:
+def readtoml_value(text: str, source: str) -> dict:
     """Parse TOML text; InputError naming the file, line and column."""
     try:
         return tomllib.loads(text)
