@@ -22,7 +22,7 @@ class Stream(IntEnum):
 
     EVALUATION = 1
     """Deployment episodes of one env (key: the crc32 of its name,
-    :func:`~av_clpf.experiments.study.env_rng`)."""
+    :func:`~av_clpf.experiments.deploying.env_rng`)."""
     COLLECTION = 2
     """Supervised episodes of one epoch and the human's choices (keys: the epoch ...), eq. 4."""
     LEARNING = 3

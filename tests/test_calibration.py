@@ -243,8 +243,11 @@ def test_a_damaged_calibration_file_exits_2_with_one_line(base, tmp_path):
 
 
 def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
-    net = tmp_path / "mine.net.xml.gz"
-    shutil.copy(resolve("av", NET).with_name(f"{NET}.net.xml.gz"), net)
+    import gzip
+
+    net = tmp_path / "mine.net.xml.gz"  # a bundled network with a comment: content no calibration has
+    xml = gzip.decompress(resolve("av", NET).with_name(f"{NET}.net.xml.gz").read_bytes())
+    net.write_bytes(gzip.compress(xml + b"<!-- mine -->\n"))
     cache = tmp_path / "cache"
     args = ["--agent", "ignorant", "--epochs", "0", "--episodes", "50", "--calibration-world", "sumo"]
     args += ["--calibration-periods", "300"]
@@ -267,7 +270,8 @@ def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
 
 
 def test_a_calibration_does_not_depend_on_the_number_of_workers():
-    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate
+    from av_clpf.experiments.calibration import calibrate
+    from av_clpf.worlds.calibrate import CalibrateConfig
 
     explore = {"periods": 60, "highway_block": 1}  # a few one-episode blocks
     one = calibrate(NET, "highway-env", seed=3, config=CalibrateConfig(**explore, workers=1), progress=False)
@@ -277,3 +281,15 @@ def test_a_calibration_does_not_depend_on_the_number_of_workers():
         assert one.run[name] == two.run[name]
     for f in fields(one.counts):
         assert np.array_equal(getattr(one.counts, f.name), getattr(two.counts, f.name)), f.name
+
+
+def test_every_bundled_network_ships_calibrated_from_both_worlds():
+    from av_clpf.road.calibration import WORLDS, bundled_dir, find_calibration
+    from av_clpf.scenarios import bundled
+
+    for name in bundled("av"):
+        toml = resolve("av", name)
+        digest = network_digest(toml.with_name(f"{name}.net.xml.gz"))
+        for world in WORLDS:
+            found = find_calibration(digest, world)
+            assert found is not None and found.parent == bundled_dir(), (name, world)

@@ -12,8 +12,8 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.evaluation import exact_evaluation, rollout
 from av_clpf.core.mdp import from_dense
 from av_clpf.core.metrics import mean_ci95
+from av_clpf.experiments.deploying import env_rng
 from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
-from av_clpf.experiments.study import env_rng
 
 
 def _coin_chain(max_steps: int) -> Environment:

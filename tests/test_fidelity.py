@@ -8,8 +8,8 @@ import pytest
 from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
 from av_clpf.core.training import TrainResult
 from av_clpf.errors import InputError
+from av_clpf.experiments.deploying import load_deployment
 from av_clpf.experiments.runs import RunSpec, save_run
-from av_clpf.experiments.study import load_deployment
 
 
 @pytest.fixture(scope="module")

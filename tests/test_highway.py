@@ -323,9 +323,9 @@ def test_too_narrow_lanes_are_an_input_error(tmp_path):
 def test_render_smoke_frames_the_ego_at_a_visible_size_with_a_legend():
     from av_clpf.core.config import DeployConfig, HumanConfig, TrainConfig
     from av_clpf.core.deployment import deployment_policy
+    from av_clpf.experiments.deploying import Deployment
     from av_clpf.experiments.domains import load_environment
     from av_clpf.experiments.runs import RunSpec
-    from av_clpf.experiments.study import Deployment
     from av_clpf.worlds.replay import av_frames
 
     env = load_environment("av", "train")

@@ -16,9 +16,9 @@ from av_clpf.core.config import DeployConfig, HumanConfig
 from av_clpf.core.deployment import deployment_policy
 from av_clpf.core.evaluation import rollout
 from av_clpf.core.training import train_agent
+from av_clpf.experiments.deploying import agent_constraints, env_rng
 from av_clpf.experiments.domains import load_environment
 from av_clpf.experiments.runs import RunSpec, load_run, save_run
-from av_clpf.experiments.study import agent_constraints, env_rng
 from av_clpf.scenarios import scenarios_root
 from av_clpf.video import MACRO_BLOCK
 from gridworld.replay import HOLD_SECONDS, deployment_frames

@@ -29,6 +29,13 @@ def train():
 
 
 @pytest.fixture(scope="module")
+def uncalibrated():
+    """train with the uncalibrated dynamics: every commanded speed is reached, so the motion
+    model's own structure (no standstill short of the line, the brake's exact outcome) shows."""
+    return load_environment("train", calibration="none")
+
+
+@pytest.fixture(scope="module")
 def train_policy(train):
     return solve(train.mdp).policy
 
@@ -39,8 +46,8 @@ def decode(env, states):
 
 def test_sizes(train):
     layout = train.meta.layout
-    # 2 position x 2 obstruction x 2 signal outcomes (the training grid has traffic lights)
-    assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 8
+    # 3 speed levels reached x 2 positions x 2 obstruction x 2 signal outcomes
+    assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 3 * 8
     assert (layout.num_speeds, layout.num_positions) == (3, 8)
     assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
 
@@ -67,7 +74,8 @@ def test_valid_actions_stay_viable(train):
     assert viable[train.sample_starts(np.random.default_rng(0), 500)].all()
 
 
-def test_masks(train):
+def test_masks(uncalibrated):
+    train = uncalibrated
     g, road, mdp = train.meta.graph, train.meta.road, train.mdp
     nx = train.meta.layout.num_positions
     states = np.flatnonzero(~mdp.terminal)
@@ -195,11 +203,12 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
     assert violations(careful) == 0.0
 
 
-def test_intervention_target_is_reachable_by_braking(train):
+def test_intervention_target_is_reachable_by_braking(uncalibrated):
     """The human's intervention is one decision period of braking: the AV is handed back on the
     same approach, in the same or the next position bin, at a lower speed (held at or below the
     crawl before the stop line), with the MDP's own motion -- exactly the successors of the brake
-    action there."""
+    action there (uncalibrated: a calibration may also hold the car below the speed it brakes to)."""
+    train = uncalibrated
     road, layout, cfg = train.meta.road, train.meta.layout, train.meta.config
     nx = layout.num_positions
     mdp = train.mdp

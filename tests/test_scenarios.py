@@ -34,6 +34,8 @@ def test_bundled_scenarios_are_the_checkouts_top_level_folder():
         "test2",
         "test3",
         "train",
+        "transfer-lights",
+        "transfer-rbl",
         "transfer-test",
         "transfer-train",
     ]

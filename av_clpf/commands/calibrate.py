@@ -45,8 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from av_clpf.experiments.calibration import calibrate_network
     from av_clpf.road.calibration import cache_dir
-    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
+    from av_clpf.worlds.calibrate import CalibrateConfig
 
     out = None if args.out is None else _args.output_file(args.out)
     if args.periods < 1 or args.workers == 0:

@@ -1,6 +1,6 @@
 """``av-clpf render``: a video of a run's deployment policy (Section V-D) on one scenario.
 
-The policy is the one ``av-clpf evaluate`` scores (:func:`~av_clpf.experiments.study.load_deployment`),
+The policy is the one ``av-clpf evaluate`` scores (:func:`~av_clpf.experiments.deploying.load_deployment`),
 and episode i of ``render --episodes N --seed S`` is episode i of ``evaluate --episodes N --seed S``
 (box-pushing). Frames come from :func:`gridworld.replay.deployment_frames` (box-pushing) and
 :func:`av_clpf.worlds.replay.av_frames` (AV: the highway-env scene centred on the ego);
@@ -70,7 +70,7 @@ def render_run(
     Returns:
         ``{"path", "frames", "seconds", "fps", "domain", "scenario", "agent", "episodes", "seed"}``.
     """
-    from av_clpf.experiments.study import load_deployment
+    from av_clpf.experiments.deploying import load_deployment
     from av_clpf.video import check_output, write_video
 
     if int(episodes) != episodes or episodes < 1:
@@ -91,7 +91,7 @@ def render_run(
             raise InputError(f"AV rendering is not available ({err})") from None
         frames = av_frames(dep, episodes=episodes, seed=seed, supervised=supervised)
     else:
-        from av_clpf.experiments.study import env_rng
+        from av_clpf.experiments.deploying import env_rng
         from gridworld.replay import deployment_frames
 
         frames = deployment_frames(

@@ -49,7 +49,7 @@ def sumo_eval(
 
     Every input is checked before the simulation starts; bad input raises :class:`InputError`.
     """
-    from av_clpf.experiments.study import load_deployment
+    from av_clpf.experiments.deploying import load_deployment
 
     json_file = _args.output_file(None if json_path is None else str(json_path))
     dep = load_deployment(Path(run_dir), scenario, domain="av")

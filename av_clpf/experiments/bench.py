@@ -350,8 +350,8 @@ def time_domain(domain: str, agent: str, cfg: TrainConfig, *, episodes: int, see
     from av_clpf.core.evaluation import rollout
     from av_clpf.core.solvers import solve
     from av_clpf.core.training import predict_constraints, train_agent
+    from av_clpf.experiments.deploying import env_rng
     from av_clpf.experiments.domains import load_environment, spec
-    from av_clpf.experiments.study import env_rng
 
     d = spec(domain)
     human = d.human()

@@ -14,15 +14,25 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from av_clpf.errors import InputError
+from av_clpf.experiments.pool import make_pool
 from av_clpf.files import atomic_write, toml_value
+from av_clpf.progress import Progress
 from av_clpf.road.calibration import WORLDS, find_calibration, network_digest
 from av_clpf.road.discretize import AVConfig
 from av_clpf.road.domain import AUTO, NONE
 from av_clpf.scenarios import looks_like_path, resolve
+
+if TYPE_CHECKING:
+    from av_clpf.road.calibration import Calibration, CalibrationConfig
+    from av_clpf.worlds.calibrate import CalibrateConfig
 
 SCENARIO_DIR = "scenarios"
 """Folder of ``OUT`` holding the pinned scenario TOMLs."""
@@ -129,9 +139,122 @@ def world_environment(scenario: str, world: str, *, seed: int = 0, periods: int 
     return load_environment(scenario, calibration=found)
 
 
+def drive_exploring(
+    scenario: str,
+    world: str,
+    config: CalibrateConfig,
+    seed: int,
+    progress: bool | None = None,
+    label: str = "",
+) -> tuple[np.ndarray, int]:
+    """(rows as :func:`explore_block`, episodes driven): blocks of exploring episodes, run on
+    ``config.workers`` processes, until the blocks 0..k together hold ``config.periods`` periods.
+    The blocks used are that prefix whatever finished first, so the result does not depend on
+    the number of workers."""
+    from av_clpf.worlds.calibrate import ExploreBlock, explore_block
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig
+
+    per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
+    pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
+    done: dict[int, tuple[np.ndarray, int]] = {}
+    submitted = shown = 0
+
+    def prefix() -> tuple[int, int]:
+        """(blocks in the finished prefix that reach the target, or 0; its periods)."""
+        total = 0
+        for i in range(len(done)):
+            if i not in done:
+                break
+            total += len(done[i][0])
+            if total >= config.periods:
+                return i + 1, total
+        return 0, total
+
+    try:
+        with Progress(config.periods, f"calibrate {label} in {world}", show=progress) as bar:
+            while True:
+                used, periods = prefix()
+                if used:
+                    break
+                mean = sum(len(r) for r, _ in done.values()) / max(len(done), 1) or 1.0
+                expected = sum(len(r) for r, _ in done.values()) + mean * pool.running
+                while pool.running < pool.slots and (not done or expected < config.periods):
+                    share = config.nominal_share
+                    task = ExploreBlock(world, scenario, int(seed), submitted, per_block, share)
+                    pool.submit(submitted, task)
+                    submitted += 1
+                    expected += mean
+                for d in pool.next_done(1.0):
+                    if d.error is not None:
+                        raise d.error
+                    done[d.tag] = d.value
+                now = min(prefix()[1], config.periods)
+                bar.advance(now - shown)
+                shown = now
+    except BaseException:
+        pool.stop()
+        raise
+    pool.stop()
+    blocks = [done[i] for i in range(used)]
+    return np.concatenate([r for r, _ in blocks]), sum(n for _, n in blocks)
+
+
+def calibrate(
+    scenario: str,
+    world: str,
+    *,
+    seed: int = 0,
+    config: CalibrateConfig | None = None,
+    estimator: CalibrationConfig | None = None,
+    progress: bool | None = None,
+) -> Calibration:
+    """Drive exploring episodes in ``world`` (``highway-env`` or ``sumo``) on the network of an AV
+    scenario (a bundled name, a scenario TOML or a network file) and return the calibration of
+    its dynamics (module docstring). Same seed, same calibration, on any number of workers."""
+    from av_clpf.worlds.calibrate import CalibrateConfig, calibration_of, explored_environment
+
+    if world not in WORLDS:
+        raise ValueError(f"unknown world {world!r}")
+    cfg = config or CalibrateConfig()
+    if Path(scenario).exists():
+        scenario = str(Path(scenario).resolve())  # the workers may run elsewhere
+    t0 = time.perf_counter()
+    env = explored_environment(scenario)
+    rows, episodes = drive_exploring(scenario, world, cfg, seed, progress, env.name)
+    seconds = time.perf_counter() - t0
+    return calibration_of(
+        scenario, world, rows, episodes, seed=seed, config=cfg, seconds=seconds, estimator=estimator
+    )
+
+
+def calibrate_network(
+    scenario: str,
+    world: str,
+    *,
+    seed: int = 0,
+    config: CalibrateConfig | None = None,
+    out: Path | None = None,
+    progress: bool | None = None,
+) -> tuple[Path, Calibration]:
+    """Calibrate a scenario's network (a bundled name, a scenario TOML or a network file) and write
+    the file to ``out``, or to the user's cache (:func:`~av_clpf.road.calibration.cache_dir`)
+    where every command finds it by the network's content; returns (file, calibration)."""
+    from av_clpf.road.calibration import cache_dir, calibration_name
+    from av_clpf.scenarios import scenario_name
+    from av_clpf.worlds.calibrate import explored_environment
+
+    cal = calibrate(scenario, world, seed=seed, config=config, progress=progress)
+    env = explored_environment(str(Path(scenario).resolve()) if Path(scenario).exists() else scenario)
+    if out is None:
+        label = scenario_name(Path(env.meta.network_file))
+        out = cache_dir() / calibration_name(cal.network_sha256, world, label)
+    cal.save(out, env.meta.graph)
+    return out, cal
+
+
 def calibrate_once(scenario: str, label: str, world: str, seed: int, periods: int | None) -> Path:
     """Calibrate a network that has no calibration from ``world`` into the user's cache, saying so."""
-    from av_clpf.worlds.calibrate import CalibrateConfig, calibrate_network
+    from av_clpf.worlds.calibrate import CalibrateConfig
 
     explore = CalibrateConfig() if periods is None else CalibrateConfig(periods=periods)
     print(
@@ -153,4 +276,13 @@ def _file_digest(path: Path) -> str:
         raise InputError(f"{path}: not a readable calibration file") from None
 
 
-__all__ = ["SCENARIO_DIR", "calibrate_once", "pin_calibrations", "world_environment", "write_scenario"]
+__all__ = [
+    "SCENARIO_DIR",
+    "calibrate",
+    "calibrate_network",
+    "calibrate_once",
+    "drive_exploring",
+    "pin_calibrations",
+    "world_environment",
+    "write_scenario",
+]

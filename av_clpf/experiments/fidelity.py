@@ -33,7 +33,7 @@ from av_clpf.core.evaluation import rollout
 from av_clpf.experiments.domains import EVAL_EPISODES
 
 if TYPE_CHECKING:
-    from av_clpf.experiments.study import Deployment
+    from av_clpf.experiments.deploying import Deployment
 
 METRICS = ("violations", "c1", "c2", "reward", "success", "steps", "collisions", "at_fault")
 """Rows of the side-by-side table, all per episode except ``success`` (a fraction);
@@ -54,7 +54,7 @@ def tabular_parts(env: Environment) -> tuple[np.ndarray, np.ndarray]:
 
 def tabular_rollouts(env: Environment, policy: np.ndarray, *, episodes: int, seed: int) -> dict:
     """The MDP's own prediction for ``policy``: Table II's numbers plus the c1/c2 split."""
-    from av_clpf.experiments.study import env_rng
+    from av_clpf.experiments.deploying import env_rng
 
     return _tabular(env, policy, episodes, env_rng(seed, env.name))
 
@@ -100,7 +100,7 @@ class WorldTask:
     model: str | None = None
     """The world whose calibration the worker's environment uses (None: the scenario's own)."""
     stream: np.random.Generator | None = None
-    """tabular: the evaluation stream (:func:`~av_clpf.experiments.study.env_rng`, made in the
+    """tabular: the evaluation stream (:func:`~av_clpf.experiments.deploying.env_rng`, made in the
     parent, so that a worker never imports the learning side and torch)."""
 
 
@@ -161,7 +161,7 @@ def world_tasks(
     then blocks of highway-env episodes. ``policies``: the deployment policy on the run's own
     model (key None) and on each continuous world's calibrated model (key: the world); a world
     is driven with its model's policy, and that model's tabular episodes predict it."""
-    from av_clpf.experiments.study import env_rng
+    from av_clpf.experiments.deploying import env_rng
 
     tasks = []
     if "sumo" in worlds:
@@ -201,7 +201,7 @@ def fidelity(
 
     Each continuous world W is driven by the deployment on the model calibrated from W
     (:func:`~av_clpf.experiments.calibration.world_environment`; the run's C-hat, deployed there
-    by :func:`~av_clpf.experiments.study.deploy`), and that model's tabular episodes are its
+    by :func:`~av_clpf.experiments.deploying.deploy`), and that model's tabular episodes are its
     prediction. Returns ``{"worlds": {world: metrics}, "models": {W: tabular metrics of W's
     model}}``; ``worlds["tabular"]`` is the run's own model.
 
@@ -212,8 +212,8 @@ def fidelity(
     task seconds) are stored in it under the world's name, with the ``wall`` seconds of the whole
     evaluation and the number of ``workers``.
     """
+    from av_clpf.experiments.deploying import deploy
     from av_clpf.experiments.pool import make_pool, run_tasks
-    from av_clpf.experiments.study import deploy
 
     t0 = time.perf_counter()
     config = config or FidelityConfig()
@@ -376,7 +376,7 @@ def run_fidelity(
     from av_clpf.scenarios import resolve
 
     check_executor("local", workers, None)
-    from av_clpf.experiments.study import load_deployment
+    from av_clpf.experiments.deploying import load_deployment
 
     t0 = time.perf_counter()
     dep = load_deployment(run_dir, scenario, domain="av")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import re
-import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -25,12 +24,12 @@ from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores, exact_evaluation, minimum_violations, rollout
 from av_clpf.core.metrics import fit_diagnostic
-from av_clpf.core.training import predict_constraints, train_agent
+from av_clpf.core.training import train_agent
+from av_clpf.experiments.deploying import agent_constraints, deploy, env_rng
 from av_clpf.experiments.domains import EVAL_EPISODES, load_environment
 from av_clpf.experiments.pool import make_pool, run_tasks
 from av_clpf.experiments.runs import RunSpec, is_complete, load_run, save_run
 from av_clpf.progress import Progress
-from av_clpf.streams import Stream, stream
 
 ENV_CACHE_SIZE = 12
 """Environments one process keeps loaded, with their fewest-violations map: a pool worker runs
@@ -71,21 +70,6 @@ def fewest_violations(env: Environment) -> np.ndarray:
     return minimum_violations(env)
 
 
-def env_rng(seed: int, env_name: str) -> np.random.Generator:
-    """The evaluation stream of one environment: the same episodes for every agent."""
-    return stream(seed, Stream.EVALUATION, zlib.crc32(env_name.encode()))
-
-
-def agent_constraints(
-    agent: str, ensemble: ConstraintEnsemble | None, env: Environment, deploy: DeployConfig | None = None
-) -> np.ndarray | None:
-    """What the agent deploys with: C-hat (read as ``deploy`` says, default eq. 15's vote), the
-    true C (oracle) or nothing (ignorant)."""
-    if agent == "oracle":
-        return env.constraints.astype(np.float64)
-    return predict_constraints(ensemble, env, deploy=deploy)
-
-
 def evaluate_agent(
     env: Environment,
     agent: str,
@@ -107,64 +91,6 @@ def evaluate_agent(
     scored = np.zeros(env.constraints.shape) if c_hat is None else c_hat
     out.update(constraint_scores(env, scored, deploy.threshold))
     return out
-
-
-@dataclass(frozen=True)
-class Deployment:
-    """A trained run deployed on one scenario of its domain (what render, sumo-eval, fidelity play)."""
-
-    spec: RunSpec
-    ensemble: ConstraintEnsemble | None
-    env: Environment
-    c_hat: np.ndarray | None
-    """C-hat [S, A] the agent deploys with (None: ignorant)."""
-    policy: np.ndarray
-    """The lexicographic deployment policy pi [S] (Section V-D)."""
-
-
-def check_scenario(domain: str, scenario: str, run_dir: Path) -> None:
-    """The scenario must belong to the run's domain; name a mismatch in one line (InputError)."""
-    from av_clpf.errors import InputError
-    from av_clpf.scenarios import DOMAINS, resolve
-
-    try:
-        resolve(domain, scenario)
-    except InputError as err:
-        for other in DOMAINS:
-            if other == domain:
-                continue
-            try:
-                resolve(other, scenario)
-            except InputError:
-                continue
-            raise InputError(
-                f"{scenario}: a scenario of the {other} domain, but {run_dir} is a run of the {domain} domain"
-            ) from None
-        raise err from None
-
-
-def load_deployment(run_dir: Path, scenario: str | None = None, *, domain: str | None = None) -> Deployment:
-    """Load a run and deploy it on ``scenario`` (default: its training scenario).
-
-    Raises InputError for a missing or foreign run directory, a run of another domain than
-    ``domain`` (if given), or a scenario of the other domain.
-    """
-    from av_clpf.errors import InputError
-
-    spec, ensemble, _ = load_run(Path(run_dir))
-    if domain is not None and spec.domain != domain:
-        raise InputError(f"{run_dir}: a {spec.domain} run; this command needs a {domain} run")
-    name = scenario or spec.scenario
-    check_scenario(spec.domain, name, Path(run_dir))
-    env = load_environment(spec.domain, name, human=spec.human)
-    return deploy(spec, ensemble, env)
-
-
-def deploy(spec: RunSpec, ensemble: ConstraintEnsemble | None, env: Environment) -> Deployment:
-    """A run deployed on an environment of its domain (its own, a test network, or a network's
-    model calibrated from another world): C-hat predicted there, eq. 15's policy solved there."""
-    c_hat = agent_constraints(spec.agent, ensemble, env, spec.deploy)
-    return Deployment(spec, ensemble, env, c_hat, deployment_policy(env.mdp, c_hat, spec.deploy))
 
 
 def world_scores(

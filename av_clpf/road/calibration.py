@@ -53,7 +53,7 @@ from typing import Literal
 import numpy as np
 
 from av_clpf.errors import InputError
-from av_clpf.road.discretize import CALIBRATION_WORLDS, AVConfig
+from av_clpf.road.discretize import CALIBRATION_WORLDS, AVConfig, speed_context, zone_start
 from av_clpf.road.network import REGULATIONS, RoadGraph, regulation
 
 WORLDS = CALIBRATION_WORLDS
@@ -212,7 +212,6 @@ def count_transitions(
     on the same approach or, after a crossing, at x = 0 of the next; the hold compares the bins
     advanced from x = 0 with those the MDP's motion predicts at the same speeds.
     """
-    from av_clpf.road.mdp import speed_context, zone_start  # the one definition of the zone
 
     states, nxt = np.asarray(states, np.int64), np.asarray(next_states, np.int64)
     _, e, o, pr, s, x = layout.decode(states)

@@ -25,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+import numpy as np
+
 from av_clpf.errors import InputError
 from av_clpf.road.actions import DIRECTIONS, MODULATIONS, SUMO_DIRECTION
 from av_clpf.road.network import MAX_SIGNAL_PHASE
@@ -35,8 +37,6 @@ HIGHWAY_ENV_TARGET_SPEEDS = (0.0, 4.5, 9.0)
 """``IntersectionEnv.default_config()['action']['target_speeds']`` in highway-env 1.12 [m/s]."""
 HIGHWAY_ENV_TAU_ACC = 0.6
 """``ControlledVehicle.TAU_ACC`` in highway-env 1.12 [s]."""
-
-__all__ = ["DIRECTIONS", "MODULATIONS", "SUMO_DIRECTION", "AVConfig"]
 
 
 CALIBRATION_WORLDS = ("highway-env", "sumo")
@@ -168,3 +168,21 @@ class AVConfig:
             return replace(self, **clean)
         except ValueError as exc:
             raise InputError(f"{source}: bad AV config: {exc}") from None
+
+
+def speed_context(x, o, o_next, config: AVConfig):
+    """Index into :data:`~av_clpf.road.calibration.SPEED_CONTEXTS` of a period: before the near
+    zone; in it, by the obstruction at its start and at its end (an obstruction that appears is
+    what makes a world's car brake for the yield rule); at the stop line, clear or obstructed."""
+    x, o, o_next = np.asarray(x), np.asarray(o), np.asarray(o_next)
+    line = config.position_bins - 1
+    zone = 1 + 2 * (o == 1) + (o_next == 1)
+    return np.where(x < zone_start(config), 0, np.where(x < line, zone, 5 + (o == 1)))
+
+
+def zone_start(config: AVConfig) -> int:
+    """First bin of the near zone, where the junction (and an obstruction) is seen [bin]."""
+    return config.position_bins - config.near_bins
+
+
+__all__ = ["speed_context", "zone_start", "DIRECTIONS", "MODULATIONS", "SUMO_DIRECTION", "AVConfig"]

@@ -80,7 +80,7 @@ from av_clpf.road.actions import (
     modulation_of,
 )
 from av_clpf.road.calibration import MOVING, STANDING, Dynamics, default_dynamics
-from av_clpf.road.discretize import AVConfig
+from av_clpf.road.discretize import AVConfig, speed_context, zone_start
 from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
 ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = (int(m) for m in Modulation)
@@ -199,21 +199,6 @@ def _grid(num_e: int, ns: int, nx: int) -> tuple[np.ndarray, ...]:
     """Broadcastable index arrays over (e, o, pr, s, x, a)."""
     shape = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
     return tuple(np.arange(n).reshape([-1 if i == k else 1 for i in range(6)]) for k, n in enumerate(shape))
-
-
-def speed_context(x, o, o_next, config: AVConfig):
-    """Index into :data:`~av_clpf.road.calibration.SPEED_CONTEXTS` of a period: before the near
-    zone; in it, by the obstruction at its start and at its end (an obstruction that appears is
-    what makes a world's car brake for the yield rule); at the stop line, clear or obstructed."""
-    x, o, o_next = np.asarray(x), np.asarray(o), np.asarray(o_next)
-    line = config.position_bins - 1
-    zone = 1 + 2 * (o == 1) + (o_next == 1)
-    return np.where(x < zone_start(config), 0, np.where(x < line, zone, 5 + (o == 1)))
-
-
-def zone_start(config: AVConfig) -> int:
-    """First bin of the near zone, where the junction (and an obstruction) is seen [bin]."""
-    return config.position_bins - config.near_bins
 
 
 def new_speed(s: np.ndarray, m: np.ndarray, config: AVConfig) -> np.ndarray:

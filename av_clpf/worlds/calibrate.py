@@ -13,7 +13,6 @@ a :class:`~av_clpf.road.calibration.Calibration` whose rates the MDP then uses.
 from __future__ import annotations
 
 import tempfile
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -21,14 +20,10 @@ import numpy as np
 
 from av_clpf.core.domain import Environment
 from av_clpf.core.solvers import solve
-from av_clpf.progress import Progress
 from av_clpf.road.actions import modulation_of
 from av_clpf.road.calibration import (
-    WORLDS,
     Calibration,
     CalibrationConfig,
-    cache_dir,
-    calibration_name,
     count_transitions,
     discretization,
     network_digest,
@@ -147,96 +142,29 @@ def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
     return np.array(rows, np.int64).reshape(-1, 4), block.episodes
 
 
-def drive_exploring(
+def calibration_of(
     scenario: str,
     world: str,
-    config: CalibrateConfig,
-    seed: int,
-    progress: bool | None = None,
-    label: str = "",
-) -> tuple[np.ndarray, int]:
-    """(rows as :func:`explore_block`, episodes driven): blocks of exploring episodes, run on
-    ``config.workers`` processes, until the blocks 0..k together hold ``config.periods`` periods.
-    The blocks used are that prefix whatever finished first, so the result does not depend on
-    the number of workers."""
-    from av_clpf.experiments.pool import make_pool
-    from av_clpf.worlds.sumo_loop import SumoLoopConfig
-
-    per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
-    pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
-    done: dict[int, tuple[np.ndarray, int]] = {}
-    submitted = shown = 0
-
-    def prefix() -> tuple[int, int]:
-        """(blocks in the finished prefix that reach the target, or 0; its periods)."""
-        total = 0
-        for i in range(len(done)):
-            if i not in done:
-                break
-            total += len(done[i][0])
-            if total >= config.periods:
-                return i + 1, total
-        return 0, total
-
-    try:
-        with Progress(config.periods, f"calibrate {label} in {world}", show=progress) as bar:
-            while True:
-                used, periods = prefix()
-                if used:
-                    break
-                mean = sum(len(r) for r, _ in done.values()) / max(len(done), 1) or 1.0
-                expected = sum(len(r) for r, _ in done.values()) + mean * pool.running
-                while pool.running < pool.slots and (not done or expected < config.periods):
-                    share = config.nominal_share
-                    task = ExploreBlock(world, scenario, int(seed), submitted, per_block, share)
-                    pool.submit(submitted, task)
-                    submitted += 1
-                    expected += mean
-                for d in pool.next_done(1.0):
-                    if d.error is not None:
-                        raise d.error
-                    done[d.tag] = d.value
-                now = min(prefix()[1], config.periods)
-                bar.advance(now - shown)
-                shown = now
-    except BaseException:
-        pool.stop()
-        raise
-    pool.stop()
-    blocks = [done[i] for i in range(used)]
-    return np.concatenate([r for r, _ in blocks]), sum(n for _, n in blocks)
-
-
-def calibrate(
-    scenario: str,
-    world: str,
+    rows: np.ndarray,
+    episodes: int,
     *,
-    seed: int = 0,
-    config: CalibrateConfig | None = None,
+    seed: int,
+    config: CalibrateConfig,
+    seconds: float,
     estimator: CalibrationConfig | None = None,
-    progress: bool | None = None,
 ) -> Calibration:
-    """Drive exploring episodes in ``world`` (``highway-env`` or ``sumo``) on the network of an AV
-    scenario (a bundled name, a scenario TOML or a network file) and return the calibration of
-    its dynamics (module docstring). Same seed, same calibration, on any number of workers."""
-    if world not in WORLDS:
-        raise ValueError(f"unknown world {world!r}")
-    cfg = config or CalibrateConfig()
-    if Path(scenario).exists():
-        scenario = str(Path(scenario).resolve())  # the workers may run elsewhere
-    t0 = time.perf_counter()
-    env = _explored(scenario)[0]
-    arr, episodes = drive_exploring(scenario, world, cfg, seed, progress, env.name)
-    meta = env.meta
+    """The :class:`~av_clpf.road.calibration.Calibration` of a scenario's network from the rows of
+    its exploring blocks (:func:`explore_block`, in block order)."""
+    meta = _explored(scenario)[0].meta
     counts = count_transitions(
-        meta.graph, meta.config, meta.layout, arr[:, 0], arr[:, 1], arr[:, 3], arr[:, 2].astype(bool)
+        meta.graph, meta.config, meta.layout, rows[:, 0], rows[:, 1], rows[:, 3], rows[:, 2].astype(bool)
     )
     run = {
         "seed": int(seed),
         "episodes": int(episodes),
-        "decision_periods": int(len(arr)),
-        "seconds": round(time.perf_counter() - t0, 3),
-        "explore": {k: v for k, v in asdict(cfg).items() if k != "workers"},
+        "decision_periods": int(len(rows)),
+        "seconds": round(seconds, 3),
+        "explore": {k: v for k, v in asdict(config).items() if k != "workers"},
     }
     return Calibration(
         world=world,
@@ -249,35 +177,16 @@ def calibrate(
     )
 
 
-def calibrate_network(
-    scenario: str,
-    world: str,
-    *,
-    seed: int = 0,
-    config: CalibrateConfig | None = None,
-    out: Path | None = None,
-    progress: bool | None = None,
-) -> tuple[Path, Calibration]:
-    """Calibrate a scenario's network (a bundled name, a scenario TOML or a network file) and write
-    the file to ``out``, or to the user's cache (:func:`~av_clpf.road.calibration.cache_dir`)
-    where every command finds it by the network's content; returns (file, calibration)."""
-    from av_clpf.scenarios import scenario_name
-
-    cal = calibrate(scenario, world, seed=seed, config=config, progress=progress)
-    env = _explored(str(Path(scenario).resolve()) if Path(scenario).exists() else scenario)[0]
-    if out is None:
-        label = scenario_name(Path(env.meta.network_file))
-        out = cache_dir() / calibration_name(cal.network_sha256, world, label)
-    cal.save(out, env.meta.graph)
-    return out, cal
+def explored_environment(scenario: str) -> Environment:
+    """The uncalibrated environment the exploring ego drives (loaded once per process)."""
+    return _explored(scenario)[0]
 
 
 __all__ = [
     "CalibrateConfig",
     "ExploreBlock",
-    "calibrate",
-    "calibrate_network",
-    "drive_exploring",
+    "calibration_of",
     "explore_block",
+    "explored_environment",
     "exploring_policy",
 ]

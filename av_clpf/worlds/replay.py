@@ -1,7 +1,7 @@
 """Replaying deployed MB-CLPF policies in the highway-env AV world (paper Section VI-A-2).
 
 The deployment policy is the one :func:`av_clpf.experiments.study.evaluate_agent` scores (as
-:func:`~av_clpf.experiments.study.load_deployment` builds it), driven by the decision loop of
+:func:`~av_clpf.experiments.deploying.load_deployment` builds it), driven by the decision loop of
 :mod:`av_clpf.worlds.driving` in the highway-env world (:mod:`av_clpf.worlds.highway_world`): each
 decision period reads the discrete state off the world, takes the policy's action there (or in
 the nearest state the MDP acts in, :meth:`~av_clpf.worlds.grounding.Grounding.act`) and simulates
@@ -32,7 +32,7 @@ from av_clpf.worlds.timing import WATCH
 
 if TYPE_CHECKING:
     from av_clpf.core.config import HumanConfig
-    from av_clpf.experiments.study import Deployment
+    from av_clpf.experiments.deploying import Deployment
 
 FRAMES_PER_DECISION = 5
 """Frames drawn per decision period by :func:`av_frames` (the last one after the period) [frames]."""
@@ -119,7 +119,7 @@ def av_frames(
     size: tuple[int, int] = (600, 600),
     supervised: bool = False,
 ) -> Iterator[np.ndarray]:
-    """Rendered rollouts of a deployed run (:func:`av_clpf.experiments.study.load_deployment`):
+    """Rendered rollouts of a deployed run (:func:`av_clpf.experiments.deploying.load_deployment`):
     H x W x 3 uint8 frames centred on the ego.
 
     :data:`FRAMES_PER_DECISION` frames per decision period, each with the overlay of that

@@ -143,8 +143,8 @@ def plot_fig2(summary: dict, scenarios: list[str], models: dict[str, list], path
     if summary["domain"] != "box-pushing":
         return None
     from av_clpf.core.config import MU
+    from av_clpf.experiments.deploying import agent_constraints
     from av_clpf.experiments.domains import load_environment
-    from av_clpf.experiments.study import agent_constraints
     from gridworld.graphics import constraint_grid, plot_heatmaps
 
     rows = []
