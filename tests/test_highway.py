@@ -566,3 +566,44 @@ def test_traffic_drives_on_the_ego_lanes():
             env.step(int(np.flatnonzero(env.mdp.action_mask[env.grounding.nearest_live_state(env.state)])[0]))
             seen += sum(1 for v in env.road.vehicles if v is not env.ego and tuple(v.lane_index) in route)
     assert seen > 0
+
+
+def _leader_as_before(road, vehicle):
+    """The leader search as it was: the own lane and the next two of the route, all listed first."""
+    key = tuple(vehicle.lane_index)
+    s = road.coordinates(vehicle, key)[0]
+    path = [(key, 0.0)]
+    route = vehicle.route or ()
+    at = route.index(key) if key in route else None
+    if at is not None:
+        offset = road.network.get_lane(key).length
+        for entry in route[at + 1 : at + 3]:
+            path.append((tuple(entry), offset))
+            offset += road.network.get_lane(tuple(entry)).length
+    groups = road.vehicles_by_lane()
+    for k, off in path:
+        best, best_s = None, None
+        for v, s_v in groups.get(k, ()):
+            if v is vehicle:
+                continue
+            s_v += off
+            if s_v >= s and (best_s is None or s_v < best_s):
+                best, best_s = v, s_v
+        if best is not None:
+            return best, best_s - s
+    return None, None
+
+
+def test_leader_search_as_before():
+    """The lazy leader search finds the same car at the same distance, bit for bit."""
+    env = SumoIntersectionEnv("train")
+    found = 0
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(12):
+            env.step(int(np.flatnonzero(env.mdp.action_mask[env.grounding.nearest_live_state(env.state)])[0]))
+            for v in env.road.vehicles:
+                expected = _leader_as_before(env.road, v)
+                assert env.road.leader(v) == expected
+                found += expected[0] is not None
+    assert found > 20

@@ -190,7 +190,8 @@ class SumoLane(AbstractLane):
         self._p00 = self._p0[0]
 
     def _segment(self, longitudinal: float) -> int:
-        return min(max(bisect.bisect_right(self._s0, float(longitudinal)) - 1, 0), len(self._s0) - 1)
+        i = bisect.bisect_right(self._s0, float(longitudinal)) - 1  # at most the last segment
+        return i if i > 0 else 0
 
     def position(self, longitudinal: float, lateral: float) -> np.ndarray:
         return np.array(self.position_xy(longitudinal, lateral), dtype=np.float64)
@@ -703,6 +704,19 @@ def network_for_file(
     return build_road_network(sumo_net(network_file), config, str(Path(network_file)), max_signal_phase)
 
 
+def _ahead(group, vehicle, s: float, offset: float) -> tuple[object | None, float | None]:
+    """The nearest of ``group`` [(vehicle, longitudinal [m])] at or ahead of ``s`` once ``offset``
+    is added (not ``vehicle`` itself; the first on a tie), and its shifted coordinate [m]."""
+    best, best_s = None, None
+    for v, s_v in group:
+        if v is vehicle:
+            continue
+        s_v += offset
+        if s_v >= s and (best_s is None or s_v < best_s):
+            best, best_s = v, s_v
+    return best, best_s
+
+
 class SumoRoad(Road):
     """highway-env's ``Road`` on a :class:`SumoRoadNetwork`: neighbour search over the lane
     topology (this lane, two lanes ahead, one behind) instead of every vehicle x every lane."""
@@ -720,27 +734,35 @@ class SumoRoad(Road):
     def vehicles_by_lane(self) -> dict[LaneIndex, list[tuple[object, float]]]:
         """lane index -> [(vehicle on it, its longitudinal coordinate there [m])], in the order of
         ``vehicles`` (cached until the next step; set ``_by_lane = None`` after moving one)."""
-        if self._by_lane is None:
-            groups: dict[LaneIndex, list] = {}
+        groups = self._by_lane
+        if groups is None:
+            groups = self._by_lane = {}
+            coordinates = self.coordinates
             for v in self.vehicles:
                 if v.lane_index is not None:
                     key = tuple(v.lane_index)
-                    groups.setdefault(key, []).append((v, self.coordinates(v, key)[0]))
-            self._by_lane = groups
-        return self._by_lane
+                    group = groups.get(key)
+                    if group is None:
+                        group = groups[key] = []
+                    group.append((v, coordinates(v, key)[0]))
+        return groups
 
     def coordinates(self, vehicle, key: LaneIndex | None = None) -> tuple[float, float]:
         """(longitudinal, lateral) of a vehicle's position on lane ``key`` (default: its own) [m],
         computed once per position and lane: a substep asks for the same ones many times (lane
         tracking, following the road, steering, the leader search, right of way)."""
-        key = tuple(vehicle.lane_index if key is None else key)
+        if key is None:
+            key = vehicle.lane_index
+        if type(key) is not tuple:
+            key = tuple(key)
         position = vehicle.position
-        memo = vehicle.__dict__.get("_lane_coordinates")
+        memo = getattr(vehicle, "_lane_coordinates", None)
         if memo is None or memo[0] is not position:  # every move assigns a new position array
             memo = vehicle._lane_coordinates = (position, {})
-        out = memo[1].get(key)
+        found = memo[1]
+        out = found.get(key)
         if out is None:
-            out = memo[1][key] = self.network.get_lane(key).local_coordinates(position)
+            out = found[key] = self.network.get_lane(key).local_coordinates(position)
         return out
 
     def to_lane_end(self, vehicle) -> float:
@@ -752,35 +774,31 @@ class SumoRoad(Road):
         """(nearest vehicle ahead, its centre distance along the lanes [m]) on the vehicle's own
         lane and the next two lanes of its route: the car it follows. Unlike
         :meth:`neighbours_with_distance`, lanes it will not take (a U-turn into the opposite
-        edge, another connection) are not searched."""
+        edge, another connection) are not searched; a lane further on only when the nearer
+        ones hold nobody ahead."""
         if vehicle.lane_index is None:
             return None, None
         net = self.network
         key = tuple(vehicle.lane_index)
-        lane = net.get_lane(key)
         s = self.coordinates(vehicle, key)[0]
-        path = [(key, 0.0)]
-        route = vehicle.route or ()
+        groups = self.vehicles_by_lane()
+        best, best_s = _ahead(groups.get(key, ()), vehicle, s, 0.0)
+        if best is not None:
+            return best, best_s - s
+        route = vehicle.route
+        if not route:
+            return None, None
         try:
             at = route.index(key)  # route entries are lane-index tuples
         except ValueError:
-            at = None
-        if at is not None:
-            offset = lane.length
-            for entry in route[at + 1 : at + 3]:
-                path.append((tuple(entry), offset))
-                offset += net.get_lane(tuple(entry)).length
-        groups = self.vehicles_by_lane()
-        for k, off in path:
-            best, best_s = None, None
-            for v, s_v in groups.get(k, ()):
-                if v is vehicle:
-                    continue
-                s_v += off
-                if s_v >= s and (best_s is None or s_v < best_s):
-                    best, best_s = v, s_v
+            return None, None
+        offset = net.get_lane(key).length
+        for entry in route[at + 1 : at + 3]:
+            entry = tuple(entry)
+            best, best_s = _ahead(groups.get(entry, ()), vehicle, s, offset)
             if best is not None:
                 return best, best_s - s
+            offset += net.get_lane(entry).length
         return None, None
 
     def neighbour_vehicles(self, vehicle, lane_index: LaneIndex | None = None):
