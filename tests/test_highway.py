@@ -15,7 +15,8 @@ import sumo
 from av_clpf.errors import InputError
 from av_clpf.scenarios import scenarios_root
 from av_clpf.worlds.grounding import sumo_net
-from av_clpf.worlds.highway import SumoLane, build_road_network, end_node, start_node
+from av_clpf.worlds.lane import SumoLane
+from av_clpf.worlds.road_network import build_road_network, end_node, start_node
 from av_clpf.worlds.sumo_intersection import EGO_COLOR, SumoIntersectionEnv
 
 BIN = Path(sumo.SUMO_HOME) / "bin"
@@ -190,7 +191,7 @@ def test_projection_kernel_is_numpy_bit_for_bit():
 def test_closest_lane_and_signal_letters_as_before():
     """The closest-lane kernel picks numpy's lane; the kept phase ends give signal_letter's letters."""
     from av_clpf.road.network import signal_letter
-    from av_clpf.worlds.highway import _wrap
+    from av_clpf.worlds.lane import _wrap
 
     rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
     grid, rng = rn.grid, np.random.default_rng(3)
@@ -228,7 +229,7 @@ def test_collision_candidates_keep_every_pair_highway_env_would_touch():
     from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.kinematics import Vehicle
 
-    from av_clpf.worlds.highway import COLLISION_RANGE, SEPARATION_MARGIN, _collision_candidates
+    from av_clpf.worlds.road import COLLISION_RANGE, SEPARATION_MARGIN, _collision_candidates
 
     road = Road(RoadNetwork.straight_road_network(1))
     rng = np.random.default_rng(2)

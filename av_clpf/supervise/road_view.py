@@ -21,7 +21,8 @@ from highway_env.vehicle.kinematics import Vehicle
 from av_clpf.core.domain import Environment
 from av_clpf.road.mdp import ACTION_NAMES
 from av_clpf.worlds.graphics import CameraConfig, SceneRenderer
-from av_clpf.worlds.highway import SumoRoad, start_node
+from av_clpf.worlds.road import SumoRoad
+from av_clpf.worlds.road_network import start_node
 
 EGO_COLOUR = (50, 200, 0)
 """The ego, highway-env's ego green [RGB]."""

@@ -4,8 +4,12 @@ Pipeline, in module order:
 
 - :mod:`~av_clpf.worlds.grounding`: continuous driving state <-> the discrete AV MDP, and the
   constraints measured in metres and m/s^2 (shared by both worlds);
-- :mod:`~av_clpf.worlds.highway`, :mod:`~av_clpf.worlds.traffic`: a SUMO network lifted to
-  highway-env, with IDM traffic that yields by SUMO's link states;
+- :mod:`~av_clpf.worlds.lane`, :mod:`~av_clpf.worlds.road_network`,
+  :mod:`~av_clpf.worlds.road`, :mod:`~av_clpf.worlds.kinematics`,
+  :mod:`~av_clpf.worlds.tracking`: a SUMO network lifted to highway-env (lanes, the road
+  network, the road vehicles drive on, their kinematics and steering, lane tracking; split as
+  highway-env's ``road/lane.py``, ``road/road.py``, ``vehicle/kinematics.py``);
+- :mod:`~av_clpf.worlds.traffic`: IDM traffic on it that yields by SUMO's link states;
 - :mod:`~av_clpf.worlds.sumo_intersection`: that world as the gymnasium env
   ``av_clpf/SumoIntersection-v0``;
 - :mod:`~av_clpf.worlds.replay`: a deployed policy driven in it (rollouts, video frames);

@@ -29,7 +29,7 @@ import pygame  # noqa: E402
 from highway_env.road.graphics import WorldSurface  # noqa: E402
 from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
 
-from av_clpf.worlds.highway import HighwayConfig, SumoRoadNetwork  # noqa: E402
+from av_clpf.worlds.road_network import HighwayConfig, SumoRoadNetwork  # noqa: E402
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Continuous driving worlds <-> the discrete AV MDP (paper Section VI-A-2).
 
-Both continuous worlds of this kit -- highway-env on SUMO geometry (:mod:`av_clpf.worlds.highway`)
+Both continuous worlds of this kit -- highway-env on SUMO geometry (:mod:`av_clpf.worlds.road_network`)
 and SUMO itself in closed loop (:mod:`av_clpf.worlds.sumo_loop`) -- use this one module to
 
 * read the discrete state ``(goal, approach, o, pr, s, x)`` off a vehicle: which approach it is

@@ -1,9 +1,11 @@
 """highway-env on a SUMO network as a :class:`~av_clpf.worlds.driving.World` (paper Section VI-A-2).
 
-The network is lifted by :mod:`av_clpf.worlds.highway`, background IDM traffic that yields by
-SUMO's link states comes from :mod:`av_clpf.worlds.traffic`; this module adds the ego and what
-the decision loop asks of a world: place the ego, locate it on the AV graph, read o and pr,
-route it along the plan, and advance one substep.
+The network is lifted by :mod:`av_clpf.worlds.road_network` (lanes :mod:`av_clpf.worlds.lane`,
+the road :mod:`av_clpf.worlds.road`, motion :mod:`av_clpf.worlds.kinematics`, lane tracking
+:mod:`av_clpf.worlds.tracking`), background IDM traffic that yields by SUMO's link states comes
+from :mod:`av_clpf.worlds.traffic`; this module adds the ego and what the decision loop asks of
+a world: place the ego, locate it on the AV graph, read o and pr, route it along the plan, and
+advance one substep.
 
 The ego (:class:`EgoVehicle`) follows the decision loop's speed command as a ceiling, with the
 same layer beneath it that SUMO's speed mode gives the ego there:
@@ -32,17 +34,17 @@ from av_clpf.errors import InputError
 from av_clpf.road.network import protected_now
 from av_clpf.worlds.driving import STOP_FLOOR, LoopConfig, Substep
 from av_clpf.worlds.grounding import Grounding, GroundingConfig
-from av_clpf.worlds.highway import (
-    FastKinematics,
+from av_clpf.worlds.kinematics import FastKinematics
+from av_clpf.worlds.road import SumoRoad
+from av_clpf.worlds.road_network import (
     HighwayConfig,
-    SumoRoad,
     SumoRoadNetwork,
     edge_of_lane,
     network_for_file,
-    on_route_lane_update,
     start_node,
 )
 from av_clpf.worlds.timing import WATCH
+from av_clpf.worlds.tracking import on_route_lane_update
 from av_clpf.worlds.traffic import TrafficConfig, TrafficManager, collision_fault, junction_occupancy
 
 EGO_COLOR = (50, 200, 0)

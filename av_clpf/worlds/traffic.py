@@ -21,7 +21,7 @@
   Waiting longer than :attr:`TrafficConfig.patience` ends the wait (breaks right-before-left
   and all-way-stop deadlocks). The ego counts as a foe like any vehicle.
 * **Collisions** are highway-env's (vehicle rectangles), checked only between vehicles closer
-  than :data:`~av_clpf.worlds.highway.COLLISION_RANGE`; :func:`collision_fault` says who caused
+  than :data:`~av_clpf.worlds.road.COLLISION_RANGE`; :func:`collision_fault` says who caused
   one (the follower of a rear-end, else the one that had to give way).
 """
 
@@ -36,8 +36,11 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from av_clpf.road.network import STOP_SIGN_STATES
-from av_clpf.worlds.highway import Connection, FastKinematics, SumoRoad, SumoRoadNetwork, on_route_lane_update
+from av_clpf.worlds.kinematics import FastKinematics
+from av_clpf.worlds.road import SumoRoad
+from av_clpf.worlds.road_network import Connection, SumoRoadNetwork
 from av_clpf.worlds.timing import WATCH
+from av_clpf.worlds.tracking import on_route_lane_update
 
 GO_STATES = frozenset("MOG")
 """Link letters that never yield."""

@@ -1,0 +1,88 @@
+"""Kinematics with the controller: :class:`FastKinematics`, the mixin that moves and steers the
+ego and the traffic cars of the highway-env world.
+
+Mirrors highway-env's ``Vehicle.step`` (the kinematic bicycle model,
+``highway_env/vehicle/kinematics.py``) and ``ControlledVehicle.steering_control`` /
+``follow_road`` (``highway_env/vehicle/controller.py``): the bicycle model in scalar math, with a
+car's wheelbase (:data:`WHEELBASE`), steered by pure pursuit instead of upstream's cascaded
+lateral controller.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from highway_env.road.road import LaneIndex
+
+PURSUIT_TIME = 0.5
+"""Lookahead time of the pure-pursuit lateral controller along the lane [s]."""
+PURSUIT_MIN = 3.0
+"""Shortest lookahead distance of the lateral controller [m]."""
+WHEELBASE = 2.7
+"""Axle distance of the kinematic bicycle model, a mid-size passenger car's [m]. Upstream uses
+the body length (5 m): in SUMO's tight junction corners (radius ~5 m) such a car's body turns
+30 degrees off the path and its corner sweeps over the lane edge into the oncoming lane, where
+it struck cars waiting at their stop line (5 of 100 highway-env episodes of the best agent on
+test1 ended in an ego-at-fault collision with 5 m, none with 2.7 m)."""
+
+
+class FastKinematics:
+    """Mixin: highway-env's kinematic bicycle model in scalar math (upstream's numpy-on-scalars
+    dominates the simulation time on city networks), steered by pure pursuit: upstream's
+    cascaded lateral controller (0.1 s lookahead) lags in SUMO's tight junction curves at urban
+    speeds and swings into the oncoming lane."""
+
+    pursuit_time = PURSUIT_TIME
+    pursuit_min = PURSUIT_MIN
+    wheelbase = WHEELBASE
+
+    def steering_control(self, target_lane_index: LaneIndex) -> float:
+        """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
+        :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
+        lane = self.road.network.get_lane(target_lane_index)
+        lon, _ = self.road.coordinates(self, target_lane_index)
+        lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
+        tx, ty = lane.position_xy(lon + lookahead, 0.0)
+        px, py = self.position.tolist()
+        dx, dy = tx - px, ty - py
+        dist = max(math.hypot(dx, dy), 1e-6)
+        alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
+        beta = math.asin(max(-1.0, min(1.0, self.wheelbase * math.sin(alpha) / dist)))
+        steer = math.atan(2 * math.tan(beta))
+        return max(-self.MAX_STEERING_ANGLE, min(self.MAX_STEERING_ANGLE, steer))
+
+    def follow_road(self) -> None:
+        """Upstream's: at the end of the target lane (``AbstractLane.after_end``), switch to the next."""
+        net = self.road.network
+        lane = net.get_lane(self.target_lane_index)
+        if self.road.coordinates(self, self.target_lane_index)[0] > lane.length - lane.VEHICLE_LENGTH / 2:
+            self.target_lane_index = net.next_lane(
+                self.target_lane_index,
+                route=self.route,
+                position=self.position,
+                np_random=self.road.np_random,
+            )
+
+    def step(self, dt: float) -> None:
+        if self.crashed:
+            self.action["steering"] = 0.0
+            self.action["acceleration"] = -1.0 * self.speed
+        delta_f = float(self.action["steering"])
+        acc = float(self.action["acceleration"])
+        beta = math.atan(0.5 * math.tan(delta_f))
+        h = self.heading + beta
+        ds = self.speed * dt
+        x, y = self.position.tolist()
+        self.position = np.array([x + ds * math.cos(h), y + ds * math.sin(h)])
+        if self.impact is not None:
+            self.position = self.position + self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += self.speed * math.sin(beta) / (self.wheelbase / 2) * dt
+        # braking never reverses (upstream lets a car brake past 0 into reverse, MIN_SPEED = -40)
+        self.speed = max(self.speed + acc * dt, 0.0)
+        self.on_state_update()
+
+
+__all__ = ["PURSUIT_MIN", "PURSUIT_TIME", "WHEELBASE", "FastKinematics"]
