@@ -219,3 +219,19 @@ def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
         assert done.returncode == 2, (needle, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (needle, done.stderr)
+
+
+def test_an_unregulated_junction_has_no_foes():
+    """netgenerate makes the centre of a many-armed spider ``unregulated``: no request table,
+    which sumolib's areFoes answers with a KeyError; SUMO lets nobody yield there."""
+    from av_clpf.worlds.sumo_loop import _are_foes
+
+    class Node:
+        def __init__(self, foes):
+            self._foes = foes
+
+        def areFoes(self, i, j):  # sumolib's Node.areFoes
+            return self._foes[i][len(self._foes[i]) - j - 1] == "1"
+
+    assert not _are_foes(Node({}), 0, 1)
+    assert _are_foes(Node({0: "10"}), 0, 1) and not _are_foes(Node({0: "10"}), 0, 0)

@@ -115,6 +115,16 @@ def _via_chain(net, via: str) -> list[str]:
     return out
 
 
+def _are_foes(node, i: int, j: int) -> bool:
+    """Whether links i and j of a junction are foes in its request table; an unregulated junction
+    (netgenerate makes the centre of a many-armed spider one) has no table, and SUMO lets nobody
+    yield there, so no link is anyone's foe."""
+    try:
+        return bool(node.areFoes(i, j))
+    except KeyError:
+        return False
+
+
 def junction_view(grounding: Grounding, approach: int) -> _JunctionView:
     """Foe links of every movement out of an approach, from the junction's request table."""
     net = sumo_net(grounding._network_file)
@@ -131,7 +141,7 @@ def junction_view(grounding: Grounding, approach: int) -> _JunctionView:
     foe_approach: dict[str, set[str]] = {}
     internal: list[str] = []
     for j, c in conns.items():
-        if j in mine or not any(node.areFoes(i, j) for i in mine):
+        if j in mine or not any(_are_foes(node, i, j) for i in mine):
             continue
         foe_approach.setdefault(c.getFromLane().getID(), set()).add(c.getTo().getID())
         internal.extend(_via_chain(net, c.getViaLaneID() or ""))
