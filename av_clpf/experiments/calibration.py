@@ -46,6 +46,11 @@ def write_scenario(path: Path, data: dict) -> None:
     atomic_write(path, "\n".join(lines) + "\n")
 
 
+def _absolute(scenario: str) -> str:
+    """A scenario file as an absolute path (the workers may run elsewhere); a bundled name as is."""
+    return str(Path(scenario).resolve()) if Path(scenario).exists() else scenario
+
+
 def _scenario_data(path: Path) -> dict:
     """The TOML's keys with ``network`` (and a file ``calibration``) as absolute paths; a bare
     network file as ``{"network": ...}``."""
@@ -216,8 +221,7 @@ def calibrate(
     if world not in WORLDS:
         raise ValueError(f"unknown world {world!r}")
     cfg = config or CalibrateConfig()
-    if Path(scenario).exists():
-        scenario = str(Path(scenario).resolve())  # the workers may run elsewhere
+    scenario = _absolute(scenario)
     t0 = time.perf_counter()
     env = explored_environment(scenario)
     rows, episodes = drive_exploring(scenario, world, cfg, seed, progress, env.name)
@@ -244,7 +248,7 @@ def calibrate_network(
     from av_clpf.worlds.calibrate import explored_environment
 
     cal = calibrate(scenario, world, seed=seed, config=config, progress=progress)
-    env = explored_environment(str(Path(scenario).resolve()) if Path(scenario).exists() else scenario)
+    env = explored_environment(_absolute(scenario))
     if out is None:
         label = scenario_name(Path(env.meta.network_file))
         out = cache_dir() / calibration_name(cal.network_sha256, world, label)
