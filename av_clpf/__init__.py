@@ -7,7 +7,8 @@ layers below it (``tests/test_layout.py`` checks this and that there are no impo
 
 - leaf modules: ``errors`` (one-line input errors), ``progress`` (the one progress display),
   ``files`` (atomic writes, the output-directory lock), ``scenarios`` (bundled scenarios,
-  name and file resolution), ``video`` (frames -> mp4/gif); ``data/`` holds the package data;
+  name and file resolution), ``video`` (frames -> mp4/gif); in a wheel, ``data/scenarios``
+  holds the checkout's top-level ``scenarios/`` (the build's force-include);
 - ``core/``: the MB-CLPF core (MDPs, solvers, the human, models, training, deployment,
   evaluation); it knows no domain;
 - the domains, each lowered to :class:`~av_clpf.core.domain.Environment`: ``gridworld``

@@ -81,6 +81,13 @@ def looks_like_path(text: str, base: Path | None = None) -> bool:
 
 def sniff(path: Path) -> str | None:
     """The domain whose scenario format a file's content is in, or None if it is neither."""
+    kind = content_kind(path)
+    return None if kind is None else "box-pushing" if kind == "map" else "av"
+
+
+def content_kind(path: Path) -> str | None:
+    """What a file's content is, whatever its name: ``network`` (a SUMO network, XML or gzip),
+    ``map`` (a box-pushing ASCII map), ``toml`` (an AV scenario TOML), or None."""
     try:
         with open(path, "rb") as f:
             head = f.read(SNIFF_BYTES)
@@ -88,20 +95,20 @@ def sniff(path: Path) -> str | None:
     except OSError:
         return None
     if head[:2] == b"\x1f\x8b":  # gzip: a compressed SUMO network
-        return "av"
+        return "network"
     text = head.decode("utf-8-sig", errors="replace")
     if text.lstrip().startswith("<"):  # XML: a SUMO network
-        return "av"
+        return "network"
     lines = text.splitlines()
     if len(lines) >= 2 and all(line.strip().isdigit() for line in lines[:2]):
-        return "box-pushing"  # height and width header lines of an ASCII map
+        return "map"  # height and width header lines of an ASCII map
     if size > TOML_LIMIT:
         return None
     try:
         data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
         return None
-    return "av" if "network" in data else None
+    return "toml" if "network" in data else None
 
 
 def _by_suffix(text: str) -> str | None:

@@ -6,7 +6,8 @@ seed handed to a tool outside numpy (SUMO, randomTrips) is :func:`derived_seed` 
 list. The tags are unique (:class:`enum.unique`), so two streams cannot collide; the tests check
 that no module builds a seeded generator from a literal list instead. Keys below a tag (an
 episode, a block, an env's name) make per-item streams, so work can be split over processes
-without changing a number.
+without changing a number. A tag is always used with the same number of keys: numpy pads short
+entropy with zeros, so ``[seed, TAG, k]`` and ``[seed, TAG, k, 0]`` would be one stream.
 """
 
 from __future__ import annotations

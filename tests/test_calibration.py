@@ -293,3 +293,20 @@ def test_every_bundled_network_ships_calibrated_from_both_worlds():
         for world in WORLDS:
             found = find_calibration(digest, world)
             assert found is not None and found.parent == bundled_dir(), (name, world)
+
+
+def test_a_network_generated_twice_has_one_digest(tmp_path):
+    """netconvert stamps the time into a comment; the digest (the cache key) is the content."""
+    import gzip
+    import re
+
+    bundled = resolve("av", "train").with_name("train.net.xml.gz")
+    xml = gzip.decompress(bundled.read_bytes())
+    stamp = re.compile(rb"generated on [^ ]+")
+    assert stamp.search(xml), "the bundled network has netconvert's header"
+    again = tmp_path / "again.net.xml"
+    again.write_bytes(stamp.sub(b"generated on 2031-01-01T00:00:00", xml, count=1))
+    edited = tmp_path / "edited.net.xml"
+    edited.write_bytes(xml.replace(b'speed="13.89"', b'speed="13.90"', 1))
+    assert network_digest(again) == network_digest(bundled)
+    assert network_digest(edited) != network_digest(bundled)

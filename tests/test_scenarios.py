@@ -71,6 +71,23 @@ def test_sniff_tells_maps_from_networks(tmp_path):
     assert sniff(other) is None
 
 
+def test_a_scenario_toml_loads_under_any_name(tmp_path):
+    """A scenario TOML named .txt or without an extension is read as the TOML it is."""
+    from av_clpf.road import load_environment
+
+    toml = resolve("av", "test1")
+    shutil.copy(toml.with_name("test1.net.xml.gz"), tmp_path / "test1.net.xml.gz")
+    want = load_environment(toml)
+    for name in ("scenario.txt", "scenario"):
+        copy = tmp_path / name
+        copy.write_text(toml.read_text())
+        assert sniff(copy) == "av"
+        env = load_environment(copy)
+        assert env.meta.network_file == (tmp_path / "test1.net.xml.gz").resolve()
+        assert env.mdp.num_states == want.mdp.num_states
+        assert env.meta.road.dynamics.source == want.meta.road.dynamics.source
+
+
 def test_path_or_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert not looks_like_path("train")

@@ -22,10 +22,13 @@ def nonnegative(kind: type) -> Any:
     return parse
 
 
-def per_domain(field: str) -> str:
-    """``10 box-pushing, 20 av``: a registry field of every domain, for help texts."""
+def per_domain(field: str, domain: str | None = None) -> str:
+    """``10 box-pushing, 20 av``: a registry field of every domain (or of ``domain`` only: ``20``),
+    for help texts."""
     from av_clpf.experiments.domains import DOMAINS
 
+    if domain is not None:
+        return str(getattr(DOMAINS[domain], field))
     return ", ".join(f"{getattr(d, field)} {name}" for name, d in DOMAINS.items())
 
 
@@ -63,14 +66,16 @@ def add_domain(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", choices=DOMAINS, default=DOMAINS[0], help=f"domain (default {DOMAINS[0]})")
 
 
-def add_epochs(p: argparse.ArgumentParser) -> None:
+def add_epochs(p: argparse.ArgumentParser, domain: str | None = None) -> None:
+    """``--epochs``: by default the domain's (``domain``: a verb of one domain only)."""
     p.add_argument(
-        "--epochs", type=int, default=None, help=f"training epochs (default {per_domain('epochs')})"
+        "--epochs", type=int, default=None, help=f"training epochs (default {per_domain('epochs', domain)})"
     )
 
 
-def add_human(p: argparse.ArgumentParser) -> None:
-    """``--human-eps``, ``--human-horizon``, ``--human-beta``: the simulated human (eqs. 3-5)."""
+def add_human(p: argparse.ArgumentParser, domain: str | None = None) -> None:
+    """``--human-eps``, ``--human-horizon``, ``--human-beta``: the simulated human (eqs. 3-5)
+    (``domain``: a verb of one domain only shows that domain's default horizon)."""
     from av_clpf.core.config import HumanConfig
 
     base = HumanConfig()
@@ -81,7 +86,8 @@ def add_human(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--human-horizon",
         default=None,
-        help=f"true horizon h, or a prior string such as U(2,4) (default {per_domain('true_horizon')})",
+        help="true horizon h, or a prior string such as U(2,4) "
+        f"(default {per_domain('true_horizon', domain)})",
     )
     g.add_argument(
         "--human-beta",

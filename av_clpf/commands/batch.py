@@ -9,8 +9,9 @@ HELP = "run a sweep (agents x human x seeds ...) into DIR, resumably"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from av_clpf.experiments.pool import EXECUTORS
+    from av_clpf.scenarios import SWEEPS, bundled
 
-    p.add_argument("sweep", help="a bundled sweep (smoke, paper, beyond) or a sweep file (.toml)")
+    p.add_argument("sweep", help=f"a bundled sweep ({', '.join(bundled(SWEEPS))}) or a sweep file (.toml)")
     p.add_argument("--out", required=True, help="batch directory (one file per finished cell)")
     p.add_argument(
         "--executor",

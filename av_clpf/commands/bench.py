@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--section",
         choices=("solvers", "e2e", "all"),
         default="all",
-        help="solvers, end-to-end cost, or both (default all)",
+        help="solvers, end-to-end cost, or both (default %(default)s)",
     )
     p.add_argument(
         "--e2e-epochs",

@@ -27,9 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=CalibrateConfig().periods,
         help="decision periods to drive (default %(default)s)",
     )
-    p.add_argument(
-        "--seed", type=int, default=0, help="seeds the trips, the traffic and the exploring policies"
-    )
+    _args.add_seed(p, "seeds the trips, the traffic and the exploring policies")
     p.add_argument(
         "--workers",
         type=_args.nonnegative(int),

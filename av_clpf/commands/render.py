@@ -18,16 +18,28 @@ from av_clpf.errors import InputError
 HELP = "a video of a run's deployment policy, with the human's view overlaid"
 DEFAULT_EPISODES = 3
 """Episodes a video plays when ``--episodes`` is not given [episodes]."""
-DEFAULT_FPS = {"box-pushing": 4.0, "av": 5.0}
-"""Video frame rate per domain when ``--fps`` is not given [Hz]; AV: real time, i.e. the replay's
-frames per decision (``av_clpf.worlds.replay.FRAMES_PER_DECISION``) per 1 s decision period."""
+BOX_PUSHING_FPS = 4.0
+"""Box-pushing's video frame rate when ``--fps`` is not given: four grid steps a second [Hz]."""
+
+
+def default_fps(domain: str) -> float:
+    """The frame rate when ``--fps`` is not given [Hz]. AV: real time, the replay's
+    :data:`~av_clpf.worlds.replay.FRAMES_PER_DECISION` frames per decision period."""
+    if domain == "av":
+        from av_clpf.road.discretize import AVConfig
+        from av_clpf.worlds.replay import FRAMES_PER_DECISION
+
+        return FRAMES_PER_DECISION / AVConfig().decision_period
+    return BOX_PUSHING_FPS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     _args.add_run(p)
     _args.add_episodes(p, "episodes to play", default=DEFAULT_EPISODES)
     _args.add_seed(p, "episode seed", default=None)
-    fps = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_FPS.items())
+    from av_clpf.scenarios import DOMAINS
+
+    fps = ", ".join(f"{default_fps(d):g} {d}" for d in DOMAINS)
     p.add_argument("--fps", type=float, default=None, help=f"frame rate [Hz] (default {fps})")
     p.add_argument("--out", required=True, help="video file to write (.mp4 or .gif)")
     p.add_argument(
@@ -63,7 +75,7 @@ def render_run(
         episodes: Episodes to play (>= 1).
         seed: Episode seed (None: the run's seed, as ``evaluate`` uses).
         out: ``.mp4`` (H.264) or ``.gif`` file to write.
-        fps: Frame rate [Hz] (None: :data:`DEFAULT_FPS` of the domain).
+        fps: Frame rate [Hz] (None: :func:`default_fps` of the domain).
         supervised: AV only: the run's simulated human acts, intervening with P(f = 1 | s) by
             braking (:func:`av_clpf.worlds.replay.av_frames`).
 
@@ -81,7 +93,7 @@ def render_run(
     dep = load_deployment(Path(run_dir), scenario)
     spec, env = dep.spec, dep.env
     seed = spec.seed if seed is None else int(seed)
-    fps = DEFAULT_FPS[spec.domain] if fps is None else float(fps)
+    fps = default_fps(spec.domain) if fps is None else float(fps)
     if supervised and spec.domain != "av":
         raise InputError("--supervised: only AV runs have a human who brakes in the video")
     if spec.domain == "av":

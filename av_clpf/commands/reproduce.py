@@ -40,7 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=WORLD_EPISODES,
         help=f"episodes per agent, env and world with --worlds (default {WORLD_EPISODES})",
     )
-    p.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default 1)")
+    p.add_argument("--seeds", type=int, default=1, help="'all' only: seeds 0..N-1 (default %(default)s)")
     p.add_argument(
         "--executor",
         choices=EXECUTORS,

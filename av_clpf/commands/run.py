@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--agent", action="append", default=None, help=f"agent key (repeatable; default: {', '.join(AGENTS)})"
     )
-    _args.add_epochs(p)
+    _args.add_epochs(p, "av")
     _args.add_episodes(p, "evaluation episodes per network")
     _args.add_seed(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=CalibrateConfig().periods,
         help="decision periods a missing calibration drives (default %(default)s)",
     )
-    _args.add_human(p)
+    _args.add_human(p, "av")
 
 
 def run(args: argparse.Namespace) -> int:

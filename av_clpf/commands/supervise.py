@@ -28,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help=f"supervised episodes per epoch (default {session.episodes})",
     )
-    p.add_argument("--participant", default="anonymous", help="participant id written into the log")
+    p.add_argument(
+        "--participant", default="anonymous", help="participant id written into the log (default %(default)s)"
+    )
     _args.add_seed(p)
     p.add_argument("--show-model", action="store_true", help="show the learned C-hat (biases the person)")
     p.add_argument(

@@ -13,6 +13,7 @@ OUT/table2.md, table2.csv   Table II: [violations, reward] per episode with 95% 
 OUT/table2_worlds.md, .csv  with --worlds (AV): Table II as driven in highway-env and SUMO, each
                             beside the model calibrated from it
 OUT/fidelity.md             with --worlds: each calibrated model against its world, c1 and c2 apart
+OUT/horizons.md, .csv       the learners' posterior over the human's horizon
 OUT/findings.md             the paper's claims and arrival, checked against our numbers
 OUT/heatmaps.png            Fig. 2: true vs learned constraint maps (box-pushing)
 OUT/runs/AGENT/             each trained agent (reused when the command is rerun)
@@ -98,23 +99,26 @@ def write_outputs(summary: dict, out: Path) -> None:
     write_json(out / "summary.json", summary)
     seeds = {agent: {int(summary["seed"]): entry} for agent, entry in summary["agents"].items()}
     csvs = tidy.study_csvs(summary, seeds, over_seeds=False)
+    written = ["summary.json"]
+
+    def write(name: str, text: str) -> None:
+        atomic_write(out / name, text)
+        written.append(name)
+
     for n, md in {
         "table1": tables.table1_markdown,
         "table2": tables.table2_markdown,
         "horizons": tables.horizon_markdown,
     }.items():
-        atomic_write(out / f"{n}.md", md(summary))
+        write(f"{n}.md", md(summary))
         if n in csvs:
-            atomic_write(out / f"{n}.csv", csvs[n])
+            write(f"{n}.csv", csvs[n])
     if tables.table_worlds(summary):
-        atomic_write(out / "table2_worlds.md", tables.worlds_markdown(summary))
-        atomic_write(out / "table2_worlds.csv", csvs["table2_worlds"])
-        atomic_write(out / "fidelity.md", tables.fidelity_markdown(summary))
+        write("table2_worlds.md", tables.worlds_markdown(summary))
+        write("table2_worlds.csv", csvs["table2_worlds"])
+        write("fidelity.md", tables.fidelity_markdown(summary))
     lines = [f"# Findings ({summary['domain']})", ""] + [f"- [{'x' if ok else ' '}] {c}" for c, ok in checks]
-    atomic_write(out / "findings.md", "\n".join(lines) + "\n")
-    written = ["summary.json", "table1.md", "table2.md", "horizons.md", "findings.md"]
-    if tables.table_worlds(summary):
-        written += ["table2_worlds.md", "fidelity.md"]
+    write("findings.md", "\n".join(lines) + "\n")
     if summary["domain"] == "box-pushing":
         heatmaps(summary, out)
         written.append("heatmaps.png")

@@ -46,6 +46,7 @@ import gzip
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
@@ -340,15 +341,18 @@ def discretization(config: AVConfig) -> dict:
 
 
 def network_digest(path: str | os.PathLike[str]) -> str:
-    """SHA-256 of a network's XML (decompressed, so a .net.xml and its .gz share it)."""
+    """SHA-256 of a network's XML without its comments (decompressed, so a .net.xml and its .gz
+    share it). netconvert and netgenerate open every file with a comment holding the time it was
+    generated and the options, so the same network generated twice would otherwise be two."""
     path = Path(path)
     with open(path, "rb") as fh:
         gz = fh.read(2) == b"\x1f\x8b"
-    digest = hashlib.sha256()
     with (gzip.open if gz else open)(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+        xml = fh.read()
+    return hashlib.sha256(_XML_COMMENT.sub(b"", xml)).hexdigest()
+
+
+_XML_COMMENT = re.compile(rb"<!--.*?-->", re.DOTALL)
 
 
 @dataclass(frozen=True)

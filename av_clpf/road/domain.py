@@ -75,7 +75,7 @@ from av_clpf.road.mdp import (
 )
 from av_clpf.road.metadata import AVMeta
 from av_clpf.road.network import REGULATIONS, RoadGraph, read_network, regulation
-from av_clpf.scenarios import resolve, scenario_name
+from av_clpf.scenarios import content_kind, resolve, scenario_name
 
 COMPACT_FEATURE_NAMES = ("obstructed", "at_stop_line", "new_speed", "hard_brake")
 """Columns of the ``compact`` diagnostic feature map (the two constraints' own predicates)."""
@@ -326,7 +326,7 @@ def load_environment(
     path = resolve("av", name_or_path)
     base = config if config is not None else AVConfig()
     info: dict = {}
-    if path.name.endswith(".toml"):
+    if path.name.endswith(".toml") or content_kind(path) == "toml":  # by content, whatever its name
         net_path, base, info = read_scenario(path, base)
     else:
         net_path = path

@@ -9,13 +9,13 @@
     DIR/report/STUDY/horizons.md, .csv  the learners' posterior over the human's horizon
     DIR/report/STUDY/floors.md       per-seed floors of test C F1 and each run's fit diagnostic
     DIR/report/STUDY/cautions.md     deployments side by side by DeployConfig.caution (if any)
-    DIR/report/STUDY/table2_no_e.md  Table II of the ablation runs without E (if any)
+    DIR/report/STUDY/table2_no_e.md, .csv  Table II of the ablation runs without E (if any)
     DIR/report/STUDY/table3.md, .csv Table III: percent decrease in violations with E (if any)
     DIR/report/STUDY/findings.md     the paper's claims checked against our means
     DIR/report/STUDY/table1.png      Table I as curves, CI bands over seeds
     DIR/report/STUDY/table2.png      Table II as a scatter, one panel per env
     DIR/report/STUDY/heatmaps.png    Fig. 2 (box-pushing)
-    DIR/report/budget-DOMAIN/        the budget sweep's curves and E's paired effect (if any)
+    DIR/report/budget-DOMAIN/        the budget sweep's curves and E's paired effect, budget.csv (if any)
     DIR/report/learners-DOMAIN/      Table I of the default learner beside the paper's (if any)
 
 STUDY is the domain (suffixed ``-2``, ``-3`` ... if a sweep holds several settings of it).
