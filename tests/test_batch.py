@@ -350,6 +350,26 @@ def test_changed_sweep_is_refused(reference, tiny, tmp_path):
     assert numbers(out) == numbers(reference)
 
 
+def test_more_or_fewer_seeds_reuse_the_finished_cells(reference, tiny, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    sweep = load_sweep(tiny)
+    calls = []
+    real = runner_mod.compute_cell
+    monkeypatch.setattr(runner_mod, "compute_cell", lambda k: calls.append(k) or real(k))
+    fewer = dataclasses.replace(sweep, seeds=sweep.seeds[:1])
+    assert fewer.family == sweep.family and fewer.fingerprint != sweep.fingerprint
+    r = run_batch(fewer, out, workers=1)
+    assert (r.done, r.skipped) == (0, len(fewer.cells())) and calls == []
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["cells"] == [k.id for k in fewer.cells()] and meta["fingerprint"] == fewer.fingerprint
+    more = dataclasses.replace(sweep, seeds=(*sweep.seeds, max(sweep.seeds) + 1))
+    r = run_batch(more, out, workers=1)
+    per_seed = len(sweep.cells()) // len(sweep.seeds)
+    assert (r.done, r.skipped) == (per_seed, N_TINY) and len(calls) == per_seed
+    assert {k["seed"] for k in calls} == {max(sweep.seeds) + 1}
+
+
 def test_failing_cell_is_recorded_and_retried(tmp_path, monkeypatch, capsys):
     path = tmp_path / "s.toml"
     path.write_text(TINY.replace("seeds = [0, 1, 2]", "seeds = [0]").replace('"U(1,4)"', '"oracle"'))

@@ -5,8 +5,9 @@
     DIR/cells/<id>.json   one finished cell (ok or failed), written atomically
     DIR/runs/<id>/        the cell's run directory (``av_clpf.experiments.runs``), written before its cell
 
-A rerun with the same sweep skips the cells whose file says ``ok`` and retries failed ones; a
-DIR of a different sweep (another fingerprint) is refused, never mixed.
+A rerun with the same sweep skips the cells whose file says ``ok`` and retries failed ones; the
+same sweep with other seeds keeps the finished cells and lists its own (the report reads the
+listed ones); a DIR of a different sweep (another fingerprint, seeds aside) is refused, never mixed.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from av_clpf.experiments.batch.cells import (
     read_cell,
     write_cell,
 )
-from av_clpf.experiments.batch.sweep import Sweep
+from av_clpf.experiments.batch.sweep import Sweep, family_of
 from av_clpf.experiments.pool import Done, check_executor, make_pool, run_tasks
 from av_clpf.files import atomic_write, hold_directory, write_json
 from av_clpf.progress import Progress
@@ -65,22 +66,26 @@ class BatchResult:
 
 
 def _claim(sweep: Sweep, out: Path, ids: list[str], sweep_text: str | None) -> None:
-    """Write DIR/sweep.json (or check that DIR holds this very sweep)."""
+    """Write DIR/sweep.json (or check that DIR holds this sweep). A sweep that differs only in
+    its seeds is the same study: the directory takes it, keeps every finished cell (cells are
+    per seed) and lists the new seeds' cells, so ``--seeds 5`` after ``--seeds 3`` runs two."""
     meta = out / "sweep.json"
-    fingerprint = sweep.fingerprint
     if meta.is_file():
         try:
-            old = json.loads(meta.read_text())["fingerprint"]
-        except (OSError, ValueError, KeyError, TypeError) as err:
+            old = json.loads(meta.read_text())
+            same = old["fingerprint"] == sweep.fingerprint or family_of(old["sweep"]) == sweep.family
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
             raise InputError(f"{meta}: unreadable ({err}); use a new --out") from None
-        if old != fingerprint:
+        if not same:
             raise InputError(
-                f"{out} holds cells of a different sweep (fingerprint {old[:12]}, this sweep "
-                f"{fingerprint[:12]}); use a new --out"
+                f"{out} holds cells of a different sweep (fingerprint {old['fingerprint'][:12]}, this "
+                f"sweep {sweep.fingerprint[:12]}; only the seeds may differ); use a new --out"
             )
     elif (out / "cells").is_dir() and any((out / "cells").glob("*.json")):
         raise InputError(f"{out} holds cells but no sweep.json; use a new --out")
-    write_json(meta, {"format": FORMAT, "fingerprint": fingerprint, "sweep": sweep.to_dict(), "cells": ids})
+    write_json(
+        meta, {"format": FORMAT, "fingerprint": sweep.fingerprint, "sweep": sweep.to_dict(), "cells": ids}
+    )
     atomic_write(out / "sweep.toml", sweep_text if sweep_text is not None else sweep.to_toml())
 
 

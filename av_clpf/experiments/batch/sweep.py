@@ -303,8 +303,13 @@ class Sweep:
     @property
     def fingerprint(self) -> str:
         """sha256 of the canonical JSON of :meth:`to_dict`."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()
+        return _digest(self.to_dict())
+
+    @property
+    def family(self) -> str:
+        """:meth:`fingerprint` without the seeds: sweeps that differ only in their seeds share it
+        (a batch directory takes more seeds, or fewer, and keeps its finished cells)."""
+        return family_of(self.to_dict())
 
     def to_toml(self) -> str:
         """The normalized sweep as a sweep file (used when the original text is not at hand)."""
@@ -500,6 +505,17 @@ def _group(ctx: _Ctx, data: Any, i: int, base: Path | None) -> ScenarioGroup:
         raise ctx.fail(key, str(err)) from None
     epochs = _int(ctx, data["epochs"], f"{key}.epochs", 0) if "epochs" in data else None
     return ScenarioGroup(domain, train, tests, keys, tuple(agents), epochs, None)
+
+
+def _digest(data: dict) -> str:
+    """sha256 of a dict's canonical JSON."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def family_of(sweep: dict) -> str:
+    """:attr:`Sweep.family` of a normalized sweep dict (:meth:`Sweep.to_dict`, e.g. the one a
+    batch directory's ``sweep.json`` holds)."""
+    return _digest({k: v for k, v in sweep.items() if k != "seeds"})
 
 
 def parse_sweep(data: dict, source: str, *, base: Path | None = None) -> Sweep:
