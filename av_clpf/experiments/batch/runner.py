@@ -73,7 +73,7 @@ def _claim(sweep: Sweep, out: Path, ids: list[str], sweep_text: str | None) -> N
     if meta.is_file():
         try:
             old = json.loads(meta.read_text())
-            same = old["fingerprint"] == sweep.fingerprint or family_of(old["sweep"]) == sweep.family
+            same = family_of(old["sweep"]) == sweep.family  # equal fingerprints: equal families
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
             raise InputError(f"{meta}: unreadable ({err}); use a new --out") from None
         if not same:
