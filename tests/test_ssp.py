@@ -272,3 +272,31 @@ def test_lexicographic_ssp_is_deterministic() -> None:
     y = lexicographic_ssp(mdp, [r1, mdp.rewards], [0.1])
     assert x.policy.tobytes() == y.policy.tobytes()
     assert x.solutions[1].values.tobytes() == y.solutions[1].values.tobytes()
+
+
+@SETTINGS
+@given(goal_mdps(), st.integers(0, 2**32 - 1))
+def test_a_closed_set_solves_alone(mdp: TabularMDP, seed: int) -> None:
+    """What a set of states can reach (``closure``) depends on nothing else: its restricted MDP has
+    the full MDP's optimal values there (the deployment solves W's complement this way)."""
+    rng = np.random.default_rng(seed)
+    start = rng.random(mdp.num_states) < 0.4
+    closed = mdp.closure(start)
+    assert (closed >= start).all()
+    valid = mdp.action_mask[closed][..., None] & (mdp.transitions.probabilities[closed] > 0)
+    assert closed[mdp.transitions.successors[closed][valid]].all()
+    if not closed.any():
+        return
+    sub = mdp.restricted(closed)
+    assert sub.num_states == int(closed.sum())
+    full = solvers.solve(mdp, tol=1e-10)
+    np.testing.assert_allclose(solvers.solve(sub, tol=1e-10).values, full.values[closed], atol=1e-8)
+
+
+def test_a_set_that_is_not_closed_is_refused() -> None:
+    t = np.zeros((3, 1, 3))
+    t[0, 0, 1] = t[1, 0, 2] = t[2, 0, 2] = 1.0  # 0 -> 1 -> 2 (absorbing)
+    mdp = from_dense(t, -np.ones((3, 1)), terminal=np.array([False, False, True]))
+    assert mdp.closure(np.array([False, True, False])).tolist() == [False, True, True]
+    with pytest.raises(ValueError, match="not closed"):
+        mdp.restricted(np.array([True, True, False]))

@@ -63,4 +63,10 @@ def deployment_policy(mdp: TabularMDP, c_hat: np.ndarray | None, config: DeployC
     outside = ~np.isfinite(lex.solutions[0].values)
     if not outside.any():
         return lex.policy
-    return np.where(outside, _discounted_policy(mdp, c_hat, config), lex.policy)
+    # The discounted policy of the states outside W is solved on what they can reach only (on the
+    # bundled networks that is W's complement itself, 16-120 of 36,864-52,224 states).
+    closed = mdp.closure(outside)
+    sub = mdp.restricted(closed)
+    policy = lex.policy.copy()
+    policy[closed] = _discounted_policy(sub, None if c_hat is None else c_hat[closed], config)
+    return np.where(outside, policy, lex.policy)

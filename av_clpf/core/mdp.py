@@ -143,6 +143,38 @@ class TabularMDP:
         """The same MDP with a restricted action set (transitions shared)."""
         return replace(self, action_mask=action_mask)
 
+    def closure(self, states: np.ndarray) -> np.ndarray:
+        """The states reachable from ``states`` (bool [S]) under any valid action, themselves
+        included, bool [S]: a set whose values depend on nothing outside it."""
+        t = self.transitions
+        seen = np.asarray(states, dtype=bool).copy()
+        frontier = np.flatnonzero(seen)
+        while len(frontier):
+            valid = self.action_mask[frontier]
+            succ = t.successors[frontier][valid][t.probabilities[frontier][valid] > 0]
+            frontier = np.unique(succ[~seen[succ]])
+            seen[frontier] = True
+        return seen
+
+    def restricted(self, states: np.ndarray) -> TabularMDP:
+        """The MDP on a closed set of states (bool [S], e.g. a :meth:`closure`), renumbered in
+        order; every valid successor of a kept state must be kept."""
+        keep = np.flatnonzero(states)
+        index = np.full(self.num_states, -1, dtype=np.int64)
+        index[keep] = np.arange(len(keep))
+        succ = index[self.transitions.successors[keep]]
+        prob = self.transitions.probabilities[keep]
+        mask = self.action_mask[keep]
+        if ((succ < 0) & (prob > 0) & mask[..., None]).any():
+            raise ValueError("restricted: the states are not closed under the valid actions")
+        return replace(
+            self,
+            transitions=Transitions(np.maximum(succ, 0), np.where(succ >= 0, prob, 0.0)),
+            rewards=self.rewards[keep],
+            terminal=self.terminal[keep],
+            action_mask=mask,
+        )
+
     def check(self, atol: float = 1e-9) -> None:
         """Raise ValueError unless every valid (s, a) row is a probability distribution."""
         p = self.transitions.probabilities
