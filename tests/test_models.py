@@ -134,3 +134,7 @@ def test_heldout_likelihood_and_fit_diagnostic():
     assert diag["heldout_gain"] == pytest.approx(expected)
     assert not fit_diagnostic([{"epoch": 1}, {"epoch": 2, **stuck}])["supported"]
     assert not fit_diagnostic([{"epoch": 1}])["supported"]
+    # the share of flagged feature rows no feedback reached is reported beside the held-out scores
+    reported = fit_diagnostic([*epochs[:-1], {**epochs[-1], "c_unsupported": 0.45}])
+    assert reported["unsupported"] == 0.45 and reported["supported"]
+    assert np.isnan(diag["unsupported"])  # not recorded (an older run)

@@ -96,3 +96,50 @@ def test_the_papers_learner_learns_constraints_on_a_small_map(tmp_path):
     assert (
         learned["c_f1"] > everything["c_f1"] + 0.15 and learned["c_precision"] > 2 * everything["c_precision"]
     )
+
+
+def test_a_flagged_pair_no_feedback_reached_is_explored_and_reported(box_train, tiny_train_config):
+    """Issue 18: a constraint C-hat claims on a feature row D never reached gets E >= b / (1 + n)
+    (``unsupported_bonus``), and ``c_unsupported`` reports the share of such rows."""
+    from dataclasses import replace
+
+    from av_clpf.core.training import phi_support, training_reward, unsupported_share
+
+    r = train_agent(box_train, "U(1,4)", HumanConfig(), tiny_train_config, seed=0, progress=False)
+    env, ens = box_train, r.ensemble
+    e = r.epochs[-1]
+    assert 0.0 <= e["c_unsupported"] <= 1.0 and e["c_flagged_rows"] >= 0
+    s, a = env.all_pairs()
+    members = ens.member_constraint_probs(env.pair_features)
+    c_hat = ens.weights @ members
+    full = np.zeros(env.mdp.action_mask.shape)
+    full[s, a] = c_hat
+    none = np.zeros(len(s))  # no feedback anywhere: every flagged row is unseen
+    share = unsupported_share(full, env, none, 0.5)["c_unsupported"]
+    assert share == (1.0 if (c_hat > 0.5).any() else 0.0)
+    if (c_hat > 0.5).any():  # one expected visit per row is support
+        assert unsupported_share(full, env, np.ones(len(s)), 0.5)["c_unsupported"] == 0.0
+    # E: at least b on flagged pairs without support, unchanged elsewhere and with b = 0
+    plain = ens.exploration_bonus(env.pair_features, members)
+    bonus = ens.exploration_bonus(env.pair_features, members, none, 0.5)
+    flagged = c_hat > 0.5
+    np.testing.assert_array_equal(bonus[~flagged], plain[~flagged])
+    assert (bonus[flagged] >= ens.config.unsupported_bonus).all()
+    much = np.full(len(s), 1e9)  # well-supported everywhere: the bonus vanishes
+    np.testing.assert_allclose(ens.exploration_bonus(env.pair_features, members, much, 0.5), plain, atol=1e-8)
+    ens.config = replace(ens.config, unsupported_bonus=0.0)
+    np.testing.assert_array_equal(ens.exploration_bonus(env.pair_features, members, none, 0.5), plain)
+    reward = training_reward(env, ens, r.policy, tiny_train_config, members, none)
+    assert reward.shape == env.mdp.rewards.shape
+    # phi_support: every visited (s, pi(s)) has at least its visits; a pair no window reaches 0
+    from av_clpf.core.feedback import FeedbackData
+
+    policy = solve(env.mdp).policy
+    fb = collect_feedback(env, policy, np.zeros(env.mdp.num_states), 20, np.random.default_rng(0))
+    data = FeedbackData(env.mdp, 3)
+    data.add(fb, policy)
+    support = phi_support(env, data.assemble())
+    index = {int(p): i for i, p in enumerate(s * env.mdp.num_actions + a)}
+    taken = np.array([index[int(x) * env.mdp.num_actions + int(policy[x])] for x in fb.states])
+    counts = np.bincount(taken, minlength=len(s))
+    assert (support[taken] >= counts[taken] - 1e-9).all() and (support == 0).any()

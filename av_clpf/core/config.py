@@ -107,6 +107,14 @@ class LearnerConfig:
     """E(s, a) [bits]. ``disagreement`` (default): the members' mutual information within each
     horizon, averaged under eq. 15's weights (does not vanish when they become winner-take-all).
     ``entropy``: eq. 16 as written, the entropy of the weighted C-hat."""
+    unsupported_bonus: float = 1.0
+    """b: E(s, a) (eq. 16) is at least b / (1 + n(s, a)) on every pair that C-hat flags (eq. 15,
+    C-hat > mu), n the expected visits D's h-step windows (eq. 8's W_h) put on the pair's
+    feature row phi(s, a). Members that agree on an input no feedback ever reached are not
+    evidence: without it a constraint claimed by extrapolation there is never tested (AV,
+    tN(4,0.5) seed 0: 14 never-visited feature rows, soft brake while obstructed at speed 2,
+    flagged from epoch 4 on, C F1 stuck at 0.80). 1 bit is the entropy of an uninformed
+    Bernoulli(1/2); 0 turns it off (eq. 16 as written) [bits]."""
     bootstrap: bool = True
     """Train each member on a bootstrap resample of D (Section V-C)."""
 
@@ -121,6 +129,8 @@ class LearnerConfig:
             if getattr(self, name) not in allowed:
                 value = getattr(self, name)
                 raise InputError(f"unknown {name} {value!r} (expected one of {', '.join(allowed)})")
+        if self.unsupported_bonus < 0:
+            raise InputError(f"unsupported_bonus must be >= 0, got {self.unsupported_bonus}")
         if self.ensemble_size < 1 or self.members_per_horizon < 1 or self.steps_per_epoch < 0:
             raise InputError("ensemble_size and members_per_horizon must be >= 1, steps_per_epoch >= 0")
         if not 0.0 <= self.observer_eps <= 1.0 or self.beta_init <= 0 or self.weight_temperature <= 0:
@@ -129,7 +139,8 @@ class LearnerConfig:
     @classmethod
     def paper(cls, **overrides: Any) -> LearnerConfig:
         """Eqs. 7-16 as the paper writes them: a free MLP I_theta2, L_f + L_c (eq. 12), CV under
-        pi_i, horizons sampled from D_h, w_k ~ Accuracy(I_k), E the entropy of C-hat."""
+        pi_i, horizons sampled from D_h, w_k ~ Accuracy(I_k), E the entropy of C-hat (no bonus
+        on unsupported pairs)."""
         base = dict(
             likelihood="paper",
             ordering="softplus",
@@ -137,6 +148,7 @@ class LearnerConfig:
             horizons="quantiles",
             member_weighting="accuracy",
             exploration="entropy",
+            unsupported_bonus=0.0,
         )
         return cls(**{**base, **overrides})
 

@@ -69,6 +69,13 @@ class Environment:
         return self.features(*self.all_pairs())
 
     @cached_property
+    def pair_phi_index(self) -> np.ndarray:
+        """The distinct row of :attr:`pair_features` each pair has, int64 [n] (pairs sharing it
+        are one input to C-hat)."""
+        return unique_rows(self.pair_features)[1]
+
+    @cached_property
     def phi_rows(self) -> int:
         """The number of distinct rows of :attr:`pair_features` (how many inputs C-hat sees)."""
-        return len(unique_rows(self.pair_features)[0])
+        index = self.pair_phi_index
+        return int(index.max()) + 1 if len(index) else 0

@@ -412,25 +412,42 @@ class ConstraintEnsemble:
         """C-hat = sum_k w_k sigmoid(C^k(phi)) / sum_k w_k (eq. 15), [n]."""
         return self.weights @ self.member_constraint_probs(features)
 
-    def exploration_bonus(self, features: np.ndarray, members: np.ndarray | None = None) -> np.ndarray:
+    def exploration_bonus(
+        self,
+        features: np.ndarray,
+        members: np.ndarray | None = None,
+        support: np.ndarray | None = None,
+        threshold: float = MU,
+    ) -> np.ndarray:
         """E(s, a) in bits, [n] (eq. 16).
 
         ``entropy``: H(C-hat), the paper's eq. 16 on the weighted vote. ``disagreement``: the
         members' mutual information H(mean_k c_k) - mean_k H(c_k) within each horizon, averaged
         under the weights -- epistemic uncertainty that stays when the weights of eq. 15 become
         winner-take-all (a sharp posterior over h leaves the replicates of that h to disagree).
+
+        ``support``: D's expected visits of each pair's feature row [n]
+        (:func:`~av_clpf.core.training.phi_support`). Where C-hat > ``threshold`` flags a pair, E is
+        at least b / (1 + support), b = :attr:`LearnerConfig.unsupported_bonus`: members that
+        agree on an input no feedback reached are not evidence, so a constraint claimed there is
+        explored until the feedback confirms or refutes it.
         """
         probs = self.member_constraint_probs(features) if members is None else members
         if self.config.exploration == "entropy":
-            return binary_entropy(self.weights @ probs)
-        out = np.zeros(probs.shape[1])
-        for h in np.unique(self.horizons):
-            m = self.horizons == h
-            w = self.weights[m].sum()
-            if w <= 0:
-                continue
-            group = probs[m]
-            out += w * (binary_entropy(group.mean(axis=0)) - binary_entropy(group).mean(axis=0))
+            out = binary_entropy(self.weights @ probs)
+        else:
+            out = np.zeros(probs.shape[1])
+            for h in np.unique(self.horizons):
+                m = self.horizons == h
+                w = self.weights[m].sum()
+                if w <= 0:
+                    continue
+                group = probs[m]
+                out += w * (binary_entropy(group.mean(axis=0)) - binary_entropy(group).mean(axis=0))
+        bonus = self.config.unsupported_bonus
+        if bonus > 0 and support is not None:
+            flagged = self.weights @ probs > threshold
+            out = np.where(flagged, np.maximum(out, bonus / (1.0 + np.asarray(support))), out)
         return out
 
     # -- persistence -----------------------------------------------------------------------

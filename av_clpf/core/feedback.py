@@ -236,6 +236,12 @@ class AssembledData:
     true_probability: np.ndarray | None = None
     """The simulated human's P(f=1|s) per row, for scoring only [N]."""
 
+    def pair_visits(self) -> np.ndarray:
+        """Expected visits of each pair of :attr:`pairs` in D's h-step windows, [M]: sum_j
+        (n1_j + n0_j) W_hmax[j, p] (eq. 8's weights of the largest horizon), the evidence D holds
+        about C(p) [expected visits]."""
+        return np.asarray(self.weights[-1].T @ (self.n1 + self.n0), np.float64).reshape(-1)
+
     def bootstrap_counts(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(n1, n0) of one bootstrap resample of the raw visits."""
         n = len(self.visit_row)

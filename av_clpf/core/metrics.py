@@ -107,6 +107,13 @@ def fit_diagnostic(epochs: list[dict]) -> dict[str, float | bool]:
     :data:`FORESEEN_FLOOR` of the interventions were foreseen: the models of those epochs predicted
     the next epoch's feedback better than a constant rate and saw most of its interventions coming.
     False without a scored epoch (e.g. a single epoch, or no intervention late in training).
+
+    ``unsupported``, of the last epoch: the fraction of the feature rows C-hat flags that no
+    feedback reached (``c_unsupported``, :func:`~av_clpf.core.training.unsupported_share`; NaN if
+    not recorded, 0 if nothing is flagged) -- what the held-out scores cannot see, since no feedback
+    is collected there. It is reported, not folded into ``supported``: it does not tell a wrong
+    extrapolation from a right one (AV, tN(4,0.5) seed 0 stuck at C F1 0.80: 0.45; the same
+    prior and seeds 0-2 at C F1 1.00: 0.11; box-pushing at C F1 1.00: 0.58-0.60).
     """
     late = [e for e in epochs[len(epochs) // 2 :] if e.get("heldout_visits")]  # epoch 1 has none
     visits = sum(e["heldout_visits"] for e in late)
@@ -118,9 +125,11 @@ def fit_diagnostic(epochs: list[dict]) -> dict[str, float | bool]:
         if n1
         else nan
     )
+    unsupported = float(epochs[-1].get("c_unsupported", nan)) if epochs else nan
     return {
         "heldout_gain": float(gain),
         "heldout_foreseen": float(foreseen),
+        "unsupported": unsupported,
         "supported": bool(gain > 0 and foreseen >= FORESEEN_FLOOR),
     }
 

@@ -35,7 +35,7 @@ from av_clpf.core.deployment import deployed_constraints
 from av_clpf.core.domain import Environment
 from av_clpf.core.ensemble import ConstraintEnsemble
 from av_clpf.core.evaluation import constraint_scores
-from av_clpf.core.feedback import Feedback, FeedbackData, collect_feedback
+from av_clpf.core.feedback import AssembledData, Feedback, FeedbackData, collect_feedback
 from av_clpf.core.human import SimulatedHuman
 from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.mdp import TabularMDP
@@ -70,6 +70,48 @@ def predict_constraints(
     return c_hat
 
 
+def phi_support(env: Environment, data: AssembledData) -> np.ndarray:
+    """The evidence D holds about C-hat at every valid pair of ``env``, [n] in
+    :meth:`~av_clpf.core.domain.Environment.all_pairs` order: the expected visits D's h-step
+    windows put on the pair's feature row phi(s, a) (:meth:`AssembledData.pair_visits`, summed over
+    the pairs that share the row; C_theta1 sees a pair only through phi, eq. 7) [expected visits].
+    0 where no feedback ever spoke to that input of C-hat: its C-hat there is extrapolation."""
+    s, a = env.all_pairs()
+    flat = s * env.mdp.num_actions + a  # sorted: all_pairs is row-major
+    index = env.pair_phi_index
+    mass = np.zeros(env.phi_rows)
+    if len(flat) and len(data.pairs):
+        pos = np.clip(np.searchsorted(flat, data.pairs), 0, len(flat) - 1)
+        ok = flat[pos] == data.pairs
+        np.add.at(mass, index[pos[ok]], data.pair_visits()[ok])
+    return mass[index]
+
+
+def unsupported_share(
+    c_hat: np.ndarray, env: Environment, support: np.ndarray, threshold: float
+) -> dict[str, float]:
+    """How much of C-hat's claim "constrained" no feedback supports: of the distinct feature rows
+    phi that C-hat flags (> mu) on ``env``, the ``c_unsupported`` fraction with less than
+    :data:`SUPPORT_VISITS` expected visits in D (:func:`phi_support`) [fraction, 0 if none is
+    flagged], and ``c_flagged_rows``, how many rows are flagged."""
+    s, a = env.all_pairs()
+    index = env.pair_phi_index
+    flagged = np.zeros(env.phi_rows, bool)
+    flagged[index[c_hat[s, a] > threshold]] = True
+    thin = np.zeros(env.phi_rows, bool)
+    thin[index[support < SUPPORT_VISITS]] = True
+    n = int(flagged.sum())
+    return {
+        "c_unsupported": float((flagged & thin).sum() / n) if n else 0.0,
+        "c_flagged_rows": n,
+    }
+
+
+SUPPORT_VISITS = 1.0
+"""A feature row with fewer expected visits than this in D (:func:`phi_support`) counts as unseen by
+:func:`unsupported_share` [expected visits]."""
+
+
 def intervention_penalty(
     ensemble: ConstraintEnsemble, c_hat_members: np.ndarray, env: Environment, policy: np.ndarray, mu: float
 ) -> np.ndarray:
@@ -88,10 +130,13 @@ def training_reward(
     policy: np.ndarray,
     config: TrainConfig,
     members: np.ndarray | None = None,
+    support: np.ndarray | None = None,
 ) -> np.ndarray:
     """R^T = w_R R + w_I I-hat + w_E E, the linear-scalarized training MOMDP M^T (Section IV-A-1).
 
     ``members``: the members' sigmoid(C^k(phi)) on ``env.pair_features`` [K, n], if already at hand.
+    ``support``: D's evidence per pair (:func:`phi_support`), for E's bonus on what D never saw
+    (:attr:`~av_clpf.core.config.LearnerConfig.unsupported_bonus`); None: no such bonus.
     """
     mdp = env.mdp
     reward = config.w_reward * mdp.rewards
@@ -103,7 +148,7 @@ def training_reward(
         members = ensemble.member_constraint_probs(phi)
     if config.w_exploration:
         bonus = np.zeros(mdp.action_mask.shape)
-        bonus[s, a] = ensemble.exploration_bonus(phi, members)
+        bonus[s, a] = ensemble.exploration_bonus(phi, members, support, config.threshold)
         reward = reward + config.w_exploration * bonus
     if config.w_intervention:
         full = np.zeros((len(members),) + mdp.action_mask.shape)
@@ -252,6 +297,7 @@ def learn_epoch(
     )
     members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
     c_hat = predict_constraints(ensemble, env, members)
+    support = phi_support(env, assembled)
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
@@ -265,6 +311,7 @@ def learn_epoch(
         "i_auc_true": i_true["auc"],
         "i_logloss_true": i_true["logloss"],
         **constraint_scores(env, c_hat, config.threshold),
+        **unsupported_share(c_hat, env, support, config.threshold),
         "interventions": interventions,
         "intervention_rate": float(labels.mean()) if len(labels) else 0.0,
         "interventions_per_episode": interventions / episodes,
@@ -277,7 +324,7 @@ def learn_epoch(
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }
-    reward = training_reward(env, ensemble, policy, config, members)
+    reward = training_reward(env, ensemble, policy, config, members, support)
     policy = (planner or TrainingPlanner(warm_start=False)).policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 

@@ -517,6 +517,7 @@ def floors_rows(floors: dict) -> tuple[list[str], list[list[str]]]:
         "per-seed lowest test C F1",
         "held-out gain [nats/visit]",
         "interventions foreseen",
+        "flagged rows unseen",
         "not supported",
     ]
     rows = []
@@ -524,6 +525,7 @@ def floors_rows(floors: dict) -> tuple[list[str], list[list[str]]]:
         per = f["per_seed"]
         gains = [d["heldout_gain"] for d in per.values() if math.isfinite(d["heldout_gain"])]
         seen = [d["heldout_foreseen"] for d in per.values() if math.isfinite(d["heldout_foreseen"])]
+        unseen = [d["unsupported"] for d in per.values() if math.isfinite(d.get("unsupported", math.nan))]
         rows.append(
             [
                 agent,
@@ -533,6 +535,7 @@ def floors_rows(floors: dict) -> tuple[list[str], list[list[str]]]:
                 " ".join(_pct(d["min_f1"]) for d in per.values()),
                 f"{min(gains):.3f} .. {max(gains):.3f}" if gains else "—",
                 f"{_pct(min(seen))} .. {_pct(max(seen))}" if seen else "—",
+                f"{_pct(min(unseen))} .. {_pct(max(unseen))}" if unseen else "—",
                 ", ".join(f"seed {sd}" for sd in f["unsupported"]) or "none",
             ]
         )
@@ -547,7 +550,9 @@ def floors_markdown(name: str, floors: dict) -> str:
         "feedback before it is fitted to it, over the second half of training; the held-out gain "
         "is its log-likelihood per visit minus a constant rate's, the interventions foreseen the "
         "fraction it predicted above that rate. A run is *not supported* by its own feedback when "
-        "the gain is <= 0 or fewer than half the interventions were foreseen.",
+        "the gain is <= 0 or fewer than half the interventions were foreseen. Flagged rows unseen: "
+        "the fraction of the feature rows the final C-hat flags that no feedback reached "
+        "(extrapolation the held-out scores cannot check; right or wrong).",
         *floors_rows(floors),
     )
 
