@@ -32,10 +32,7 @@ def test_posterior_mode_is_the_true_horizon(tmp_path, true_h):
     # The learner's observer is the human's (eps 0.1): a well-specified model. With the default
     # pi-only occupancy (observer_eps 0) the posterior is biased toward shorter horizons: on
     # this map at true h = 2 its mode is h = 1 (docs/limits.md).
-    # unsupported_bonus 0: the data the posterior is checked on. With the default b = 1 bit the
-    # exploration of flagged, never-visited pairs biases this map's h = 2 run to p(h = 1 | D) = 1.00
-    # (C F1 0.71, against 1.00 at b = 0): an open regression of issue 18's bonus, see docs/learning.md.
-    learner = LearnerConfig(steps_per_epoch=40, observer_eps=0.1, unsupported_bonus=0.0)
+    learner = LearnerConfig(steps_per_epoch=40, observer_eps=0.1)
     # 10 epochs: at 6 the h = 2 run of seed 0 is still at p(h = 2 | D) = 0.68 (0.99 at 6 before issue
     # 18 fixed log f-hat's gradient, which had frozen the h = 1 members), 1.00 at 10
     config = TrainConfig(epochs=10, episodes_per_epoch=100, learner=learner)

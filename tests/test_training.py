@@ -143,3 +143,8 @@ def test_a_flagged_pair_no_feedback_reached_is_explored_and_reported(box_train, 
     taken = np.array([index[int(x) * env.mdp.num_actions + int(policy[x])] for x in fb.states])
     counts = np.bincount(taken, minlength=len(s))
     assert (support[taken] >= counts[taken] - 1e-9).all() and (support == 0).any()
+    # the default scope: pairs of states D never visited carry no bonus (support +inf)
+    scoped = phi_support(env, data.assemble(), visited_only=True)
+    visited = np.isin(s, fb.states)
+    assert np.isinf(scoped[~visited]).all() and (scoped[visited] == support[visited]).all()
+    assert (~visited).any() and visited.any()

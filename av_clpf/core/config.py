@@ -43,11 +43,13 @@ Weighting = Literal["posterior", "likelihood", "accuracy", "uniform"]
 Exploration = Literal["disagreement", "entropy"]
 Objective = Literal["ssp", "discounted"]
 Caution = Literal["mean", "quantile"]
+SupportScope = Literal["visited", "all"]
 LIKELIHOODS = get_args(Likelihood)
 ORDERINGS = get_args(Ordering)
 HORIZON_MODES = get_args(HorizonMode)
 WEIGHTINGS = get_args(Weighting)
 EXPLORATIONS = get_args(Exploration)
+SUPPORT_SCOPES = get_args(SupportScope)
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,13 @@ class LearnerConfig:
     tN(4,0.5) seed 0: 14 never-visited feature rows, soft brake while obstructed at speed 2,
     flagged from epoch 4 on, C F1 stuck at 0.80). 1 bit is the entropy of an uninformed
     Bernoulli(1/2); 0 turns it off (eq. 16 as written) [bits]."""
+    unsupported_scope: SupportScope = "visited"
+    """Where ``unsupported_bonus`` applies. ``visited`` (default): the pairs of states D visited,
+    i.e. the untried actions of states the agent has been in. ``all``: every flagged pair. With
+    ``all``, box-pushing's rug cells (a feature row per pair, so most flagged rows are unseen
+    even where C-hat generalises correctly) pull the policy onto the rug: the 7x7 map's h = 2
+    run ends at p(h = 1 | D) = 1.00 and C F1 0.71 (1.00 with ``visited``); the AV runs that
+    ``all`` fixes (seed 0 tN(4,0.5), seed 2 U(1,4) and U(1,5)) reach C F1 1.00 with either."""
     bootstrap: bool = True
     """Train each member on a bootstrap resample of D (Section V-C)."""
 
@@ -125,6 +134,7 @@ class LearnerConfig:
             ("horizons", HORIZON_MODES),
             ("member_weighting", WEIGHTINGS),
             ("exploration", EXPLORATIONS),
+            ("unsupported_scope", SUPPORT_SCOPES),
         ):
             if getattr(self, name) not in allowed:
                 value = getattr(self, name)

@@ -70,12 +70,16 @@ def predict_constraints(
     return c_hat
 
 
-def phi_support(env: Environment, data: AssembledData) -> np.ndarray:
+def phi_support(env: Environment, data: AssembledData, visited_only: bool = False) -> np.ndarray:
     """The evidence D holds about C-hat at every valid pair of ``env``, [n] in
     :meth:`~av_clpf.core.domain.Environment.all_pairs` order: the expected visits D's h-step
     windows put on the pair's feature row phi(s, a) (:meth:`AssembledData.pair_visits`, summed over
     the pairs that share the row; C_theta1 sees a pair only through phi, eq. 7) [expected visits].
-    0 where no feedback ever spoke to that input of C-hat: its C-hat there is extrapolation."""
+    0 where no feedback ever spoke to that input of C-hat: its C-hat there is extrapolation.
+
+    With ``visited_only``, +inf at the pairs of states D never visited: the bonus of
+    :attr:`~av_clpf.core.config.LearnerConfig.unsupported_bonus` is for the untried actions of
+    states the agent has been in, not for every input C-hat generalises to."""
     s, a = env.all_pairs()
     flat = s * env.mdp.num_actions + a  # sorted: all_pairs is row-major
     index = env.pair_phi_index
@@ -84,7 +88,12 @@ def phi_support(env: Environment, data: AssembledData) -> np.ndarray:
         pos = np.clip(np.searchsorted(flat, data.pairs), 0, len(flat) - 1)
         ok = flat[pos] == data.pairs
         np.add.at(mass, index[pos[ok]], data.pair_visits()[ok])
-    return mass[index]
+    support = mass[index]
+    if visited_only:
+        seen = np.zeros(env.mdp.num_states, bool)
+        seen[data.states] = True
+        support = np.where(seen[s], support, np.inf)
+    return support
 
 
 def unsupported_share(
@@ -297,7 +306,7 @@ def learn_epoch(
     )
     members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
     c_hat = predict_constraints(ensemble, env, members)
-    support = phi_support(env, assembled)
+    support = phi_support(env, assembled, visited_only=config.learner.unsupported_scope == "visited")
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
