@@ -96,6 +96,11 @@ def phi_support(env: Environment, data: AssembledData, visited_only: bool = Fals
     return support
 
 
+SUPPORT_VISITS = 1.0
+"""A feature row with fewer expected visits than this in D (:func:`phi_support`) counts as unseen by
+:func:`unsupported_share` [expected visits]."""
+
+
 def unsupported_share(
     c_hat: np.ndarray, env: Environment, support: np.ndarray, threshold: float
 ) -> dict[str, float]:
@@ -114,11 +119,6 @@ def unsupported_share(
         "c_unsupported": float((flagged & thin).sum() / n) if n else 0.0,
         "c_flagged_rows": n,
     }
-
-
-SUPPORT_VISITS = 1.0
-"""A feature row with fewer expected visits than this in D (:func:`phi_support`) counts as unseen by
-:func:`unsupported_share` [expected visits]."""
 
 
 def intervention_penalty(
