@@ -279,12 +279,23 @@ def test_lexicographic_ssp_is_deterministic() -> None:
 def test_a_closed_set_solves_alone(mdp: TabularMDP, seed: int) -> None:
     """What a set of states can reach (``closure``) depends on nothing else: its restricted MDP has
     the full MDP's optimal values there (the deployment solves W's complement this way)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
     rng = np.random.default_rng(seed)
     start = rng.random(mdp.num_states) < 0.4
     closed = mdp.closure(start)
-    assert (closed >= start).all()
-    valid = mdp.action_mask[closed][..., None] & (mdp.transitions.probabilities[closed] > 0)
-    assert closed[mdp.transitions.successors[closed][valid]].all()
+    # reference: breadth-first search from a virtual source joined to the start states, over the
+    # edges of valid actions with positive probability
+    n, t = mdp.num_states, mdp.transitions
+    edge = mdp.action_mask[..., None] & (t.probabilities > 0)
+    src = np.broadcast_to(np.arange(n)[:, None, None], edge.shape)[edge]
+    dst = t.successors[edge]
+    src, dst = np.concatenate([src, np.full(start.sum(), n)]), np.concatenate([dst, np.flatnonzero(start)])
+    graph = csr_matrix((np.ones(len(src)), (src, dst)), shape=(n + 1, n + 1))
+    expected = np.zeros(n + 1, bool)
+    expected[breadth_first_order(graph, n, return_predecessors=False)] = True
+    np.testing.assert_array_equal(closed, expected[:n])
     if not closed.any():
         return
     sub = mdp.restricted(closed)
@@ -300,3 +311,39 @@ def test_a_set_that_is_not_closed_is_refused() -> None:
     assert mdp.closure(np.array([False, True, False])).tolist() == [False, True, True]
     with pytest.raises(ValueError, match="not closed"):
         mdp.restricted(np.array([True, True, False]))
+
+
+def test_masked_actions_and_empty_slots_do_not_leave_a_closed_set() -> None:
+    """State 1 loops on its valid action; its masked action and a zero-probability slot lead to 0."""
+    succ = np.array([[[1, 1]], [[1, 0]], [[2, 2]]]).repeat(2, axis=1)
+    succ[1, 1] = [0, 0]  # the masked action of state 1
+    prob = np.array([[[1.0, 0.0]], [[1.0, 0.0]], [[1.0, 0.0]]]).repeat(2, axis=1)
+    mask = np.array([[True, True], [True, False], [True, True]])
+    mdp = TabularMDP(Transitions(succ, prob), -np.ones((3, 2)), np.array([False, False, True]), mask, 0.9)
+    assert mdp.closure(np.array([False, True, False])).tolist() == [False, True, False]
+    sub = mdp.restricted(np.array([False, True, False]))
+    assert sub.num_states == 1 and (sub.transitions.successors == 0).all()  # its own index
+    np.testing.assert_allclose(solvers.solve(sub).values, [-10.0], atol=1e-5)
+
+
+def test_a_state_outside_w_that_can_reach_the_goal_takes_the_discounted_policy() -> None:
+    """s0 gambles (goal or trap, w.p. 1/2 each) or waits: it is outside W, and its closure holds the
+    goal (in W) and the trap; its deployed action is the discounted policy's on the whole MDP."""
+    from av_clpf.core.config import DeployConfig
+    from av_clpf.core.deployment import _discounted_policy, deployment_policy
+
+    t = np.zeros((3, 2, 3))
+    t[0, 0, [1, 2]] = 0.5  # gamble
+    t[0, 1, 0] = 1.0  # wait
+    t[1, :, 1] = 1.0  # goal
+    t[2, :, 2] = 1.0  # trap
+    r = np.array([[-1.0, -0.5], [0.0, 0.0], [-1.0, -1.0]])
+    mdp = from_dense(t, r, terminal=np.array([False, True, False]))
+    assert goal_reach(mdp).reach.tolist() == [False, True, False]
+    assert mdp.closure(np.array([True, False, False])).tolist() == [True, True, True]
+    c = np.zeros((3, 2))
+    c[0, 1] = 1.0  # waiting is flagged
+    cfg = DeployConfig()
+    policy = deployment_policy(mdp, c, cfg)
+    np.testing.assert_array_equal(policy[[0, 2]], _discounted_policy(mdp, c, cfg)[[0, 2]])
+    assert policy[0] == 0  # the flagged wait loses under constraints first

@@ -7,6 +7,7 @@ the defaults are in ``docs/learning.md``, ``docs/deployment.md`` and ``docs/desi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal, get_args
 
@@ -110,16 +111,18 @@ class LearnerConfig:
     horizon, averaged under eq. 15's weights (does not vanish when they become winner-take-all).
     ``entropy``: eq. 16 as written, the entropy of the weighted C-hat."""
     unsupported_bonus: float = 1.0
-    """b: E(s, a) (eq. 16) is at least b / (1 + n(s, a)) on every pair that C-hat flags (eq. 15,
-    C-hat > mu), n the expected visits D's h-step windows (eq. 8's W_h) put on the pair's
-    feature row phi(s, a). Members that agree on an input no feedback ever reached are not
+    """b (default 1 bit): E(s, a) (eq. 16) is at least b / (1 + n(s, a)) on the pairs that C-hat
+    flags (eq. 15, C-hat > mu) within ``unsupported_scope`` (default: at states D visited), n the
+    expected visits D's h-step windows (eq. 8's W_h) put on the pair's feature row phi(s, a).
+    Members that agree on an input no feedback ever reached are not
     evidence: without it a constraint claimed by extrapolation there is never tested (AV,
     tN(4,0.5) seed 0: 14 never-visited feature rows, soft brake while obstructed at speed 2,
     flagged from epoch 4 on, C F1 stuck at 0.80). 1 bit is the entropy of an uninformed
     Bernoulli(1/2); 0 turns it off (eq. 16 as written) [bits]."""
     unsupported_scope: SupportScope = "visited"
-    """Where ``unsupported_bonus`` applies. ``visited`` (default): the pairs of states D visited,
-    i.e. the untried actions of states the agent has been in. ``all``: every flagged pair. With
+    """Where ``unsupported_bonus`` applies (not the ``c_unsupported`` diagnostic, which counts
+    every flagged row). ``visited`` (default): the pairs of states D visited, i.e. the untried
+    actions of states the agent has been in. ``all``: every flagged pair. With
     ``all``, box-pushing's rug cells (a feature row per pair, so most flagged rows are unseen
     even where C-hat generalises correctly) pull the policy onto the rug: the 7x7 map's h = 2
     run ends at p(h = 1 | D) = 1.00 and C F1 0.71 (1.00 with ``visited``); the AV runs that
@@ -139,8 +142,8 @@ class LearnerConfig:
             if getattr(self, name) not in allowed:
                 value = getattr(self, name)
                 raise InputError(f"unknown {name} {value!r} (expected one of {', '.join(allowed)})")
-        if self.unsupported_bonus < 0:
-            raise InputError(f"unsupported_bonus must be >= 0, got {self.unsupported_bonus}")
+        if not (math.isfinite(self.unsupported_bonus) and self.unsupported_bonus >= 0):
+            raise InputError(f"unsupported_bonus must be finite and >= 0, got {self.unsupported_bonus}")
         if self.ensemble_size < 1 or self.members_per_horizon < 1 or self.steps_per_epoch < 0:
             raise InputError("ensemble_size and members_per_horizon must be >= 1, steps_per_epoch >= 0")
         if not 0.0 <= self.observer_eps <= 1.0 or self.beta_init <= 0 or self.weight_temperature <= 0:

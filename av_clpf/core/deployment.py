@@ -64,9 +64,10 @@ def deployment_policy(mdp: TabularMDP, c_hat: np.ndarray | None, config: DeployC
     if not outside.any():
         return lex.policy
     # The discounted policy of the states outside W is solved on what they can reach only (on the
-    # bundled networks that is W's complement itself, 16-120 of 36,864-52,224 states).
+    # bundled networks that is W's complement itself, 16-174 of 30,720-52,224 states). The same
+    # policy as a solve of the whole MDP, up to ties within the solver's tolerance.
     closed = mdp.closure(outside)
-    sub = mdp.restricted(closed)
+    sub = _discounted_policy(mdp.restricted(closed), None if c_hat is None else c_hat[closed], config)
     policy = lex.policy.copy()
-    policy[closed] = _discounted_policy(sub, None if c_hat is None else c_hat[closed], config)
-    return np.where(outside, policy, lex.policy)
+    policy[outside] = sub[outside[closed]]
+    return policy

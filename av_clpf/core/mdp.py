@@ -167,9 +167,10 @@ class TabularMDP:
         mask = self.action_mask[keep]
         if ((succ < 0) & (prob > 0) & mask[..., None]).any():
             raise ValueError("restricted: the states are not closed under the valid actions")
+        own = np.arange(len(keep))[:, None, None]  # a dropped slot points back at its state
         return replace(
             self,
-            transitions=Transitions(np.maximum(succ, 0), np.where(succ >= 0, prob, 0.0)),
+            transitions=Transitions(np.where(succ >= 0, succ, own), np.where(succ >= 0, prob, 0.0)),
             rewards=self.rewards[keep],
             terminal=self.terminal[keep],
             action_mask=mask,

@@ -306,7 +306,8 @@ def learn_epoch(
     )
     members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
     c_hat = predict_constraints(ensemble, env, members)
-    support = phi_support(env, assembled, visited_only=config.learner.unsupported_scope == "visited")
+    support = phi_support(env, assembled)  # the diagnostic's, over every pair
+    scoped = phi_support(env, assembled, visited_only=True) if config.learner.unsupported_scope == "visited" else support
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
@@ -333,7 +334,7 @@ def learn_epoch(
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
     }
-    reward = training_reward(env, ensemble, policy, config, members, support)
+    reward = training_reward(env, ensemble, policy, config, members, scoped)
     policy = (planner or TrainingPlanner(warm_start=False)).policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 
