@@ -307,7 +307,10 @@ def learn_epoch(
     members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
     c_hat = predict_constraints(ensemble, env, members)
     support = phi_support(env, assembled)  # the diagnostic's, over every pair
-    scoped = phi_support(env, assembled, visited_only=True) if config.learner.unsupported_scope == "visited" else support
+    if config.learner.unsupported_scope == "visited":  # the bonus's
+        scoped = phi_support(env, assembled, visited_only=True)
+    else:
+        scoped = support
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
