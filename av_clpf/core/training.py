@@ -89,11 +89,15 @@ def phi_support(env: Environment, data: AssembledData, visited_only: bool = Fals
         ok = flat[pos] == data.pairs
         np.add.at(mass, index[pos[ok]], data.pair_visits()[ok])
     support = mass[index]
-    if visited_only:
-        seen = np.zeros(env.mdp.num_states, bool)
-        seen[data.states] = True
-        support = np.where(seen[s], support, np.inf)
-    return support
+    return at_visited_states(env, data, support) if visited_only else support
+
+
+def at_visited_states(env: Environment, data: AssembledData, support: np.ndarray) -> np.ndarray:
+    """``support`` (:func:`phi_support`) with +inf at the pairs of states D never visited, the
+    scope ``visited`` of :attr:`~av_clpf.core.config.LearnerConfig.unsupported_scope`."""
+    seen = np.zeros(env.mdp.num_states, bool)
+    seen[data.states] = True
+    return np.where(seen[env.all_pairs()[0]], support, np.inf)
 
 
 SUPPORT_VISITS = 1.0
@@ -306,11 +310,9 @@ def learn_epoch(
     )
     members = ensemble.member_constraint_probs(env.pair_features)  # once per epoch: C-hat and R^T
     c_hat = predict_constraints(ensemble, env, members)
-    support = phi_support(env, assembled)  # the diagnostic's, over every pair
-    if config.learner.unsupported_scope == "visited":  # the bonus's
-        scoped = phi_support(env, assembled, visited_only=True)
-    else:
-        scoped = support
+    support = phi_support(env, assembled)  # the diagnostic's, over every pair; the bonus's is scoped
+    visited = config.learner.unsupported_scope == "visited"
+    scoped = at_visited_states(env, assembled, support) if visited else support
     labels = np.concatenate([b.feedback.labels for b in blocks])
     episodes = sum(b.feedback.episodes for b in blocks)
     interventions = int(labels.sum())
