@@ -50,3 +50,31 @@ def test_av_training_is_deterministic_and_matches_full_rows(monkeypatch, tiny_tr
     full = run()
     for e_fast, e_full in zip(a, full, strict=True):
         assert e_fast["loss_f"] == pytest.approx(e_full["loss_f"], rel=1e-3)
+
+
+def test_noisy_or_by_sparse_products_equals_the_gather_and_index_add():
+    """The ensemble's noisy-or likelihood (gather and row sums as sparse products) gives the
+    same value and gradients, bit for bit, as the triplet form of ``models.log_no_intervention``."""
+    import scipy.sparse as sp
+
+    from av_clpf.core.models import log_no_intervention
+
+    w = sp.random(60, 9, density=0.3, random_state=2, format="csr")
+    occupancy = ens._Occupancy([w, w], np.array([2, 2]))
+    coo = occupancy.forward[2].to_dense().numpy()
+    row, col = (torch.from_numpy(i.astype(np.int64)) for i in np.nonzero(coo))
+    weights = torch.from_numpy(coo[np.nonzero(coo)])
+    gen = torch.Generator().manual_seed(4)
+    logits = torch.randn(3, 9, generator=gen, requires_grad=True)
+    raw = torch.randn(3, generator=gen, requires_grad=True)
+    grad = torch.randn(3, occupancy.rows, generator=gen)
+    outs = []
+    for fn in (
+        lambda c, b: occupancy.log_no_intervention(2, c.T.contiguous(), b).T,
+        lambda c, b: log_no_intervention(c[:, col], weights, b, row, occupancy.rows),
+    ):
+        value = fn(torch.sigmoid(logits), torch.nn.functional.softplus(raw))
+        outs.append((value.detach(), *torch.autograd.grad((value * grad).sum(), (logits, raw))))
+    for ours, ref in zip(*outs, strict=True):
+        assert torch.equal(ours, ref)
+    assert (outs[0][0] < 0).any()

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from av_clpf.core.config import DeployConfig, HumanConfig
 from av_clpf.core.deployment import deployment_policy
@@ -63,15 +64,22 @@ def test_warm_started_replanning_keeps_the_accuracy_in_fewer_backups(box_train):
     rng = np.random.default_rng(0)
     bonus = np.where(mdp.terminal[:, None], 0.0, 0.05 * rng.random(mdp.rewards.shape))
     first, second = 0.5 * mdp.rewards + bonus, 0.5 * mdp.rewards + 1.1 * bonus  # R^T of two epochs
-    planner = TrainingPlanner(warm_start=True)
+    tol = 1e-6
+    planner = TrainingPlanner(warm_start=True, tol=tol)
     planner.policy(mdp.with_rewards(first))
     warm_policy = planner.policy(mdp.with_rewards(second))
-    cold = solve(mdp.with_rewards(second))
-    # Both within tol = 1e-6 of V*; the warm start from the first epoch's values needs fewer backups.
-    assert np.abs(planner.values - cold.values).max() <= 2e-6
+    cold = solve(mdp.with_rewards(second), tol=tol)
+    # Both within tol of V*; the warm start from the first epoch's values needs fewer backups.
+    assert np.abs(planner.values - cold.values).max() <= 2 * tol
     assert planner.iterations < cold.iterations
     q_gap = cold.q.max(axis=1) - cold.q[np.arange(mdp.num_states), warm_policy]
-    assert q_gap[~mdp.terminal].max() <= 4e-6  # any policy difference is a near-tie
+    assert q_gap[~mdp.terminal].max() <= 4 * tol  # any policy difference is a near-tie
+    # The default training tolerance: the same guarantee at its own scale.
+    loose = TrainingPlanner(warm_start=False)
+    loose_policy = loose.policy(mdp.with_rewards(second))
+    assert np.abs(loose.values - cold.values).max() <= loose.tol + tol
+    q_gap = cold.q.max(axis=1) - cold.q[np.arange(mdp.num_states), loose_policy]
+    assert q_gap[~mdp.terminal].max() <= 4 * loose.tol + 4 * tol
 
 
 def test_the_papers_learner_learns_constraints_on_a_small_map(tmp_path):
@@ -148,3 +156,33 @@ def test_a_flagged_pair_no_feedback_reached_is_explored_and_reported(box_train, 
     visited = np.isin(s, fb.states)
     assert np.isinf(scoped[~visited]).all() and (scoped[visited] == support[visited]).all()
     assert (~visited).any() and visited.any()
+
+
+def test_a_fit_stops_early_once_every_members_loss_has_settled(box_train):
+    """``LearnerConfig.fit_tolerance``: 0 takes every step; a loose tolerance stops at the first
+    check after ``fit_window`` steps; a rise of any member's loss is not convergence."""
+    import dataclasses
+
+    import torch
+
+    from av_clpf.core.config import LearnerConfig, TrainConfig
+    from av_clpf.core.ensemble import settled
+
+    assert settled(torch.tensor([1.0, 2.0]), torch.tensor([0.9995, 1.9999]), 1e-3)
+    assert not settled(torch.tensor([1.0, 2.0]), torch.tensor([0.99, 1.9999]), 1e-3)  # still falling
+    assert not settled(torch.tensor([1.0, 2.0]), torch.tensor([1.0001, 1.9999]), 1e-3)  # a rise
+    assert not settled(torch.tensor([1.0]), torch.tensor([1.0]), 0.0)
+
+    def steps(**learner) -> list[int]:
+        learner = LearnerConfig(steps_per_epoch=30, ensemble_size=3, **learner)
+        config = TrainConfig(epochs=2, episodes_per_epoch=20, learner=learner)
+        run = train_agent(box_train, "U(1,4)", HumanConfig(), config, seed=1, progress=False)
+        return [e["fit_steps"] for e in run.epochs]
+
+    assert steps(fit_tolerance=0.0) == [30, 30]
+    assert steps(fit_tolerance=10.0, fit_window=5) == [5, 5]
+    from av_clpf.errors import InputError
+
+    for bad in ({"fit_tolerance": -1.0}, {"fit_tolerance": float("nan")}, {"fit_window": 0}):
+        with pytest.raises(InputError):
+            dataclasses.replace(LearnerConfig(), **bad)

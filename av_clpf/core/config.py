@@ -99,7 +99,17 @@ class LearnerConfig:
     learning_rate: float = 0.01
     """Adam step size [parameter units per step]."""
     steps_per_epoch: int = 50
-    """Full-batch gradient steps per training epoch (models are warm-started across epochs)."""
+    """Full-batch gradient steps per training epoch at most (models are warm-started across
+    epochs); fewer once the loss has settled (``fit_tolerance``)."""
+    fit_tolerance: float = 1e-3
+    """Early stop of an epoch's fit (Algorithm 1, line 8): every ``fit_window`` steps, stop once
+    every member's loss fell by less than this fraction of its value over the last window (and
+    did not rise: a rise is Adam overshooting, not convergence). 0 always takes
+    ``steps_per_epoch``. 1e-3: warm-started AV fits reach it from about epoch 6 of 20 (relative
+    drops of 1-5e-4 per 10 steps, seed 0), box-pushing's keep falling by 2-8e-3 and run nearly
+    all 50 steps (docs/profile.md) [-]."""
+    fit_window: int = 10
+    """Steps between ``fit_tolerance`` checks (and the fewest steps of a fit that takes any)."""
     member_weighting: Weighting = "posterior"
     """eq. 15's weights. ``posterior`` (default): the posterior over h, w_k ~ p(h_k) P(D | k)^(1/T).
     ``likelihood``: w_k ~ exp(-(L_k - min L) / T) on the per-visit log-loss. ``accuracy``: eq. 15
@@ -146,6 +156,8 @@ class LearnerConfig:
             raise InputError(f"unsupported_bonus must be finite and >= 0, got {self.unsupported_bonus}")
         if self.ensemble_size < 1 or self.members_per_horizon < 1 or self.steps_per_epoch < 0:
             raise InputError("ensemble_size and members_per_horizon must be >= 1, steps_per_epoch >= 0")
+        if not (math.isfinite(self.fit_tolerance) and self.fit_tolerance >= 0) or self.fit_window < 1:
+            raise InputError("fit_tolerance must be finite and >= 0, fit_window >= 1")
         if not 0.0 <= self.observer_eps <= 1.0 or self.beta_init <= 0 or self.weight_temperature <= 0:
             raise InputError("observer_eps must lie in [0, 1]; beta_init and weight_temperature must be > 0")
 
@@ -191,8 +203,14 @@ class TrainConfig:
     warm_start: bool = True
     """Start each epoch's solve of M^T (Algorithm 1, line 10) from the previous epoch's values
     (R^T changes little between epochs: about half the backups and sweeps); the same accuracy
-    ||V - V*|| <= 1e-6 either way, so the policy can differ only where two actions' Q are within
+    ``training_tol`` either way, so the policy can differ only where two actions' Q are within
     that of each other. False: every solve from the lower bound on V*."""
+    training_tol: float = 1e-3
+    """||V - V*||_inf bound of the training solve of M^T (Algorithm 1, line 10); only its greedy
+    policy is used, which can differ from the exact one only where two actions' Q are within
+    2 ``training_tol`` (R^T's step reward is >= w_R in magnitude). On AV train (U(1,4), seed 0,
+    20 epochs) 1e-3, 1e-4 and 1e-2 gave the 1e-6 solve's policy in every epoch, at 0.52x, 0.69x
+    and 0.36x its time (docs/profile.md). Deployment solves keep 1e-6 [reward units]."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
     def __post_init__(self) -> None:
@@ -200,6 +218,8 @@ class TrainConfig:
             raise InputError(f"epochs must be >= 0, got {self.epochs}")
         if self.episodes_per_epoch < 1:
             raise InputError("episodes_per_epoch must be >= 1")
+        if not (math.isfinite(self.training_tol) and self.training_tol > 0):
+            raise InputError(f"training_tol must be finite and > 0, got {self.training_tol}")
         if min(self.w_reward, self.w_intervention, self.w_exploration) < 0:
             raise InputError("MOMDP weights must be non-negative")
 

@@ -30,7 +30,7 @@ from av_clpf.core.models import (
     ExponentialLink,
     intervention_loss,
     log_intervention,
-    log_no_intervention,
+    no_intervention_terms,
     ordering_loss,
 )
 from av_clpf.core.priors import HorizonPrior
@@ -71,7 +71,8 @@ def _merge_rows(mats: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Occupancy:
-    """D's W_h (eq. 8) as torch CSR tensors (and transposes, for the gradient) and COO triplets.
+    """D's W_h (eq. 8) as torch CSR tensors (and transposes, for the gradient) and as triplets
+    (row j, pair p, W_jp) for the ``noisy-or`` likelihood.
 
     Two exact reductions keep the loss cheap. Columns: the distinct feature rows u of D's pairs
     when ``inverse`` (pair -> u) is given -- C-hat is a function of phi, so the pairs sharing a phi
@@ -82,7 +83,7 @@ class _Occupancy:
     def __init__(self, weights, horizons: np.ndarray, inverse: np.ndarray | None = None) -> None:
         self.forward: dict[int, torch.Tensor] = {}
         self.backward: dict[int, torch.Tensor] = {}
-        self.triplets: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self.triplet_weights: dict[int, torch.Tensor] = {}
         used = np.unique(horizons).tolist()
         mats = {h: weights[h - 1].tocsr() for h in used}
         if inverse is not None:
@@ -92,16 +93,21 @@ class _Occupancy:
         first, self.group = _merge_rows(list(mats.values()))
         self.rows = len(first)
         self._group_t = torch.from_numpy(self.group.astype(np.int64))
+        self.gather: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.row_sum: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         for h, w in mats.items():
             w = w[first]
             self.forward[h] = _csr(w)
             self.backward[h] = _csr(w.T)
             coo = w.tocoo()
-            self.triplets[h] = (
-                torch.from_numpy(coo.row.astype(np.int64)),
-                torch.from_numpy(coo.col.astype(np.int64)),
-                torch.from_numpy(coo.data.astype(np.float32)),
-            )
+            self.triplet_weights[h] = torch.from_numpy(coo.data.astype(np.float32))
+            # 0/1 incidences of the triplets: pair -> triplet (a gather) and triplet -> row (a
+            # segment sum), as sparse products whose backward is the transposed product.
+            nnz, ones, at = coo.nnz, np.ones(coo.nnz), np.arange(coo.nnz)
+            gather = sp.csr_matrix((ones, (at, coo.col)), shape=(nnz, w.shape[1]))
+            row_sum = sp.csr_matrix((ones, (coo.row, at)), shape=(w.shape[0], nnz))
+            self.gather[h] = (_csr(gather), _csr(gather.T))
+            self.row_sum[h] = (_csr(row_sum), _csr(row_sum.T))
 
     def counts(self, n: np.ndarray) -> torch.Tensor:
         """Visit counts per row of D [..., N] summed onto the merged rows, float32 [..., rows]."""
@@ -118,6 +124,13 @@ class _Occupancy:
     def matmul(self, h: int, c: torch.Tensor) -> torch.Tensor:
         """W_h @ c for c [M, n] (eq. 8)."""
         return _SparseProduct.apply(c, self.forward[h], self.backward[h])
+
+    def log_no_intervention(self, h: int, c: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+        """:func:`~av_clpf.core.models.log_no_intervention` over W_h's triplets for c [M, n] and
+        beta [n] -> [rows, n]: the gather and the row sums as sparse products (no scatter)."""
+        per_triplet = _SparseProduct.apply(c, *self.gather[h])
+        terms = no_intervention_terms(per_triplet, self.triplet_weights[h], beta)
+        return _SparseProduct.apply(terms, *self.row_sum[h])
 
 
 class _SparseProduct(torch.autograd.Function):
@@ -149,6 +162,13 @@ def distinct_rows(features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
 
 DISTINCT_CACHE = 2
 """Feature arrays whose distinct rows are remembered: D's rows and all pairs of the env."""
+
+
+def settled(before: torch.Tensor, now: torch.Tensor, tolerance: float) -> bool:
+    """Whether every member's loss fell by less than ``tolerance`` of its value since the last
+    check, and none rose (``LearnerConfig.fit_tolerance``)."""
+    drop = before - now
+    return bool(((drop >= 0) & (drop < tolerance * now.abs())).all())
 
 
 def binary_entropy(p: np.ndarray) -> np.ndarray:
@@ -306,8 +326,7 @@ class ConstraintEnsemble:
         beta = self.intervention_model.beta()
 
         def part(h: int, m: torch.Tensor) -> torch.Tensor:
-            row, col, w = occupancy.triplets[h]
-            return log_no_intervention(c[m][:, col], w, beta[m], row, occupancy.rows)
+            return occupancy.log_no_intervention(h, c[m].T.contiguous(), beta[m]).T
 
         return self._by_horizon(part, occupancy.rows)
 
@@ -344,7 +363,9 @@ class ConstraintEnsemble:
             n1 = w.counts(np.tile(data.n1, (k, 1)))
             n0 = w.counts(np.tile(data.n0, (k, 1)))
         loss_f = loss_c = torch.zeros(k)
-        for _ in range(cfg.steps_per_epoch):
+        checkpoint = None  # each member's loss at the last fit_tolerance check
+        steps = 0
+        while steps < cfg.steps_per_epoch:
             self.optimizer.zero_grad()
             cv, log_p1, log_p0 = self._log_probs(self.constraint_model(x), w)
             loss_f = intervention_loss(log_p1, log_p0, n1, n0)
@@ -352,8 +373,15 @@ class ConstraintEnsemble:
             if cv is not None and cfg.ordering != "none":
                 loss_c = ordering_loss(cv, n1, n0, cfg.ordering, cfg.ordering_margin)
                 loss = loss + cfg.ordering_weight * loss_c
+            if steps % cfg.fit_window == 0:
+                now = loss.detach()
+                if checkpoint is not None and settled(checkpoint, now, cfg.fit_tolerance):
+                    break
+                checkpoint = now
             loss.sum().backward()
             self.optimizer.step()
+            steps += 1
+        self.fit_steps = steps
         probs = self.member_intervention_probs(data, features)
         self.log_likelihood = visit_log_likelihood(probs, data.n1, data.n0)
         self.weights = member_weights(
@@ -365,7 +393,11 @@ class ConstraintEnsemble:
             self.prior_mass,
             self.horizons,
         )
-        return {"loss_f": loss_f.detach().numpy().tolist(), "loss_c": loss_c.detach().numpy().tolist()}
+        return {
+            "loss_f": loss_f.detach().numpy().tolist(),
+            "loss_c": loss_c.detach().numpy().tolist(),
+            "fit_steps": steps,
+        }
 
     # -- prediction ------------------------------------------------------------------------
     @torch.no_grad()

@@ -157,6 +157,13 @@ class ExponentialLink(nn.Module):
         return F.softplus(self.raw_beta)
 
 
+def no_intervention_terms(c: torch.Tensor, w: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+    """log(1 - c_p (1 - exp(-beta_k W_jp))) per occupancy triplet and member: the factor of one
+    pair ahead in :func:`log_no_intervention`. c [nnz, K] (C-hat of each triplet's pair), w [nnz],
+    beta [K] -> [nnz, K]."""
+    return torch.log1p(-c * (-torch.expm1(-w[:, None] * beta[None, :])).clamp(max=1.0 - 1e-7))
+
+
 def log_no_intervention(
     c: torch.Tensor, w: torch.Tensor, beta: torch.Tensor, row: torch.Tensor, rows: int
 ) -> torch.Tensor:
@@ -165,7 +172,8 @@ def log_no_intervention(
     The human does not intervene w.p. exp(-beta CV) with CV = sum_p W_jp C(p) (eqs. 4, 6). With
     C(p) ~ Bernoulli(c_p) independently, E[exp(-beta sum_p W_jp C(p))] =
     prod_p (1 - c_p (1 - exp(-beta W_jp))). c [K, nnz], w [nnz], beta [K], row [nnz] -> [K, rows].
+    (The ensemble sums the same terms with sparse products, ``ensemble._Occupancy.log_no_intervention``.)
     """
-    terms = torch.log1p(-c * (-torch.expm1(-beta[:, None] * w[None, :])).clamp(max=1.0 - 1e-7))
+    terms = no_intervention_terms(c.T, w, beta).T
     out = torch.zeros(c.shape[0], rows)
     return out.index_add(1, row, terms)

@@ -254,11 +254,13 @@ class SimulatedSource(FeedbackSource):
 
 class TrainingPlanner:
     """CalculatePolicy(D, R^T) (Algorithm 1, line 10): the training MOMDP M^T solved by modified
-    policy iteration (:func:`~av_clpf.core.solvers.solve`, ||V - V*|| <= 1e-6), warm-started
-    from the previous epoch's values when ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
+    policy iteration (:func:`~av_clpf.core.solvers.modified_policy_iteration`, ||V - V*|| <= ``tol``,
+    :attr:`TrainConfig.training_tol`), warm-started from the previous epoch's values when
+    ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
 
-    def __init__(self, warm_start: bool = True) -> None:
+    def __init__(self, warm_start: bool = True, tol: float = 1e-3) -> None:
         self.warm_start = warm_start
+        self.tol = tol
         self.values: np.ndarray | None = None
         """V of the last solve [S] (the next solve's start when warm-starting)."""
         self.iterations = 0
@@ -267,7 +269,7 @@ class TrainingPlanner:
     def policy(self, mdp: TabularMDP) -> np.ndarray:
         """The greedy policy of M^T with ``mdp``'s rewards R^T [S]."""
         start = self.values if self.warm_start else None
-        solution = modified_policy_iteration(mdp, initial_values=start)
+        solution = modified_policy_iteration(mdp, tol=self.tol, initial_values=start)
         self.values, self.iterations = solution.values, solution.iterations
         return solution.policy
 
@@ -338,9 +340,11 @@ def learn_epoch(
         **heldout,
         "loss_f": losses["loss_f"],
         "loss_c": losses["loss_c"],
+        "fit_steps": losses["fit_steps"],
     }
     reward = training_reward(env, ensemble, policy, config, members, scoped)
-    policy = (planner or TrainingPlanner(warm_start=False)).policy(mdp.with_rewards(reward))  # lines 9-10
+    planner = planner or TrainingPlanner(False, config.training_tol)
+    policy = planner.policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 
 
@@ -371,7 +375,7 @@ def train_agent(
     lc = config.learner
     data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
     policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
-    planner = TrainingPlanner(config.warm_start)
+    planner = TrainingPlanner(config.warm_start, config.training_tol)
     result = TrainResult(agent, ensemble, policy=policy)
     with Progress(config.epochs, f"train {agent}", show=progress, leave=False) as bar:
         for epoch in range(1, config.epochs + 1):
