@@ -271,6 +271,17 @@ def test_cautions_axis_adds_deployments_not_cells(tmp_path):
     assert cells_mod.compute_cell(plain_key)["cell"]["result"]["envs"] == result["envs"]
 
 
+def test_a_changed_default_gives_new_cell_ids():
+    """A batch directory's cells from before a default changed are not reused after it."""
+    from av_clpf.core.config import LearnerConfig, TrainConfig
+
+    key = parse_sweep(BASE, "a.toml").cells()[0]
+    assert key.to_dict()["defaults"] == cells_mod.defaults_digest()
+    changed = cells_mod.defaults_digest(TrainConfig(learner=LearnerConfig(fit_tolerance=0.0)))
+    assert changed != cells_mod.defaults_digest()
+    assert cell_id({**key.to_dict(), "defaults": changed}) != key.id
+
+
 def test_cell_id_pinned():
     key = {
         "domain": "box-pushing",

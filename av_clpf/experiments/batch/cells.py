@@ -1,10 +1,10 @@
 """Cells: one trained and evaluated agent of a sweep, and its file ``DIR/cells/<id>.json``.
 
 A cell's key (domain, scenarios, agent, human, seed, exploration, epochs, supervised episodes,
-learner, evaluation episodes) fixes its
-computation: the numbers depend on the key only, never on the executor, the worker count or
-the order. The cell id is a pure function of the key (a readable slug and the first hex digits
-of the sha256 of the key's canonical JSON), so a rerun finds finished cells by content, and a
+learner, evaluation episodes, and a digest of the default configs) fixes its computation: the
+numbers depend on the key only, never on the executor, the worker count or the order. The cell
+id is a pure function of the key (a readable slug and the first hex digits of the sha256 of the
+key's canonical JSON), so a rerun finds finished cells by content, and a
 cell of a changed sweep cannot collide with an old one.
 
 Cell file (``FORMAT`` 1)::
@@ -104,6 +104,7 @@ class CellKey:
         if self.cautions:
             worlds["cautions"] = list(self.cautions)
         return worlds | {
+            "defaults": defaults_digest(),
             "domain": self.domain,
             "train": self.train,
             "tests": list(self.tests),
@@ -159,6 +160,21 @@ class CellKey:
         if self.cautions:
             extra += " (+ " + ", ".join(self.cautions) + ")"
         return f"{self.domain} {self.agent} h{h}{extra} seed {self.seed}"
+
+
+def defaults_digest(train: TrainConfig | None = None, deploy=None, human=None) -> str:
+    """The first ``ID_HEX`` hex digits of sha256 of the default configs a cell runs with (the
+    learner, the training MOMDP, the deployment and the human, :mod:`av_clpf.core.config`): part
+    of every key, so a cell computed before a default changed is not taken for one after it
+    (a rerun computes it anew). The arguments stand in for the defaults (tests)."""
+    from av_clpf.core.config import DeployConfig, HumanConfig, to_dict
+
+    configs = {
+        "train": to_dict(train or TrainConfig()),
+        "deploy": to_dict(deploy or DeployConfig()),
+        "human": to_dict(human or HumanConfig()),
+    }
+    return hashlib.sha256(canonical_json(configs).encode()).hexdigest()[:ID_HEX]
 
 
 def canonical_json(obj: Any) -> str:
