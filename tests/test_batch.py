@@ -460,9 +460,15 @@ def test_interrupt_and_kill_then_resume(reference, tiny, tmp_path):
 def test_ray_executor_matches_local(reference, tiny, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", env()["PYTHONPATH"])  # Ray's workers find this checkout
     out = tmp_path / "ray"
-    r = run_batch(load_sweep(tiny), out, executor="ray", workers=2)
-    assert (r.total, r.done, r.failed) == (N_TINY, N_TINY, 0)
-    assert numbers(out) == numbers(reference)
+    # The tiny sweep's first seed: its 3 cells (a baseline and two learners) on 2 Ray workers,
+    # the same cell ids as the reference's (a seed subset reuses cells: see the test above).
+    sweep = dataclasses.replace(load_sweep(tiny), seeds=load_sweep(tiny).seeds[:1])
+    n = len(sweep.cells())
+    assert n == N_TINY // 3
+    r = run_batch(sweep, out, executor="ray", workers=2)
+    assert (r.total, r.done, r.failed) == (n, n, 0)
+    ours, local = numbers(out), numbers(reference)
+    assert len(ours) == n and ours == {k: local[k] for k in ours}
     import ray
 
     assert not ray.is_initialized()  # the instance it started is shut down

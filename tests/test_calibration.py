@@ -227,22 +227,23 @@ def av_clpf(*args: str, cache: Path, cwd: Path | None = None) -> subprocess.Comp
     )
 
 
-def test_a_damaged_calibration_file_exits_2_with_one_line(base, tmp_path):
+def test_a_damaged_calibration_file_exits_2_with_one_line(base, tmp_path, cli_inline, monkeypatch):
     m = base.meta
     path = tmp_path / "c.json"
     calibration_of(base, random_counts(np.random.default_rng(4), m.graph.num_approaches)).save(path, m.graph)
     damage(path, "rate")
     net = tmp_path / "mine.net.xml.gz"
     shutil.copy(m.network_file, net)
-    done = av_clpf(
-        "run", str(net), "--calibration", str(path), "--out", str(tmp_path / "out"), cache=tmp_path
-    )
+    monkeypatch.setenv("AV_CLPF_CACHE", str(tmp_path))
+    done = cli_inline("run", str(net), "--calibration", str(path), "--out", str(tmp_path / "out"))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "damaged" in lines[0] and str(path) in lines[0]
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "out").exists()
 
 
-def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
+def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path, cli_inline, monkeypatch):
     import gzip
 
     net = tmp_path / "mine.net.xml.gz"  # a bundled network with a comment: content no calibration has
@@ -256,7 +257,10 @@ def test_run_on_a_user_network_calibrates_once_and_reuses_the_cache(tmp_path):
     files = sorted((cache / "calibration").glob("mine.*.sumo.json"))
     assert len(files) == 1 and "calibrating" in first.stderr
     stamp = files[0].stat().st_mtime_ns
-    second = av_clpf("run", str(net), *args, "--out", str(tmp_path / "b"), cache=cache)
+    # The rerun through main() in this process (no calibration, so no SUMO here): one interpreter
+    # start-up less, and the cache is found by content whatever the process.
+    monkeypatch.setenv("AV_CLPF_CACHE", str(cache))
+    second = cli_inline("run", str(net), *args, "--out", str(tmp_path / "b"))
     assert second.returncode == 0, second.stderr
     assert "calibrating" not in second.stderr
     assert files[0].stat().st_mtime_ns == stamp

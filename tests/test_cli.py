@@ -120,9 +120,11 @@ def test_reproduce_tiny(tmp_path):
         (["evaluate", "no-such-run"], "no such run directory"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(tmp_path, args, message):
+def test_bad_input_exits_2_with_one_line(tmp_path, args, message, cli_inline):
+    # In this process (main(), as `python -m av_clpf` calls it): a subprocess per refusal was
+    # seconds of torch import each. The subprocess's own wiring: test_malformed_map_names_file_line_column.
     args = [str(tmp_path / "new" / a) if a == "X" else a for a in args]
-    p = av_clpf(*args, cwd=tmp_path)
+    p = cli_inline(*args, cwd=tmp_path)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in p.stderr
@@ -135,6 +137,7 @@ def test_malformed_map_names_file_line_column(tmp_path):
     p = av_clpf("train", "--agent", "reactive", "--scenario", str(bad), "--out", str(tmp_path / "r"))
     assert p.returncode == 2
     assert f"{bad}:4:2" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in p.stderr and not (tmp_path / "r").exists()
 
 
 def run_ignorant_and_tn(out: Path, *networks: str, episodes: int) -> dict:
@@ -167,10 +170,10 @@ def test_run_on_sumo_networks(tmp_path):
         (b"", ".net.xml", "no element found"),
     ],
 )
-def test_bad_networks_exit_2(tmp_path, content, suffix, message):
+def test_bad_networks_exit_2(tmp_path, content, suffix, message, cli_inline):
     bad = tmp_path / f"bad{suffix}"
     bad.write_bytes(content)
-    p = av_clpf("run", str(bad), "--epochs", "1", "--episodes", "10", "--out", str(tmp_path / "o"))
+    p = cli_inline("run", str(bad), "--epochs", "1", "--episodes", "10", "--out", str(tmp_path / "o"))
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and message in lines[0] and "Traceback" not in p.stderr
@@ -178,12 +181,12 @@ def test_bad_networks_exit_2(tmp_path, content, suffix, message):
     assert not (tmp_path / "o").exists()  # refused: the output folder it created is gone
 
 
-def test_an_error_in_an_existing_directory_leaves_it_without_a_lock(tmp_path):
+def test_an_error_in_an_existing_directory_leaves_it_without_a_lock(tmp_path, cli_inline):
     out = tmp_path / "existing"
     out.mkdir()
     bad = tmp_path / "notes.txt"
     bad.write_text("not a network\n")
-    p = av_clpf("run", "train", "--test", str(bad), "--epochs", "1", "--out", str(out))
+    p = cli_inline("run", "train", "--test", str(bad), "--epochs", "1", "--out", str(out))
     assert p.returncode == 2 and "SUMO network" in p.stderr, p.stderr
     assert out.is_dir() and list(out.iterdir()) == []  # the folder was the user's: kept, and no lock
 

@@ -148,16 +148,15 @@ def test_truncated_last_line_is_skipped_with_a_warning(box_train, tmp_path, caps
         read_log(mid, box_train, "box-pushing", state_decoder(box_train))
 
 
-def test_cli_train_from_logs_and_errors(box_train, tmp_path):
+def test_cli_train_from_logs_and_errors(box_train, tmp_path, cli_inline):
     run = tmp_path / "on"
     base = [sys.executable, "-m", "av_clpf", "train", "--agent", "U(1,4)", "--epochs", "2"]
     subprocess.run([*base, "--log-feedback", "--out", str(run)], check=True, capture_output=True)
+    # The replay and the refusals through main() in this process (a subprocess each was seconds
+    # of torch import): the replay's models match the logging subprocess's, whatever the process.
+    inline = base[3:-2]  # ["train", "--agent", "U(1,4)"]
     off = tmp_path / "off"
-    r = subprocess.run(
-        [*base[:-2], "--feedback", str(run / "feedback.jsonl"), "--out", str(off)],
-        capture_output=True,
-        text=True,
-    )
+    r = cli_inline(*inline, "--feedback", str(run / "feedback.jsonl"), "--out", str(off))
     assert r.returncode == 0, r.stderr
     a, b = (json.loads((d / "metrics.json").read_text())["epochs"] for d in (run, off))
     assert _strip(a) == _strip(b)
@@ -165,22 +164,9 @@ def test_cli_train_from_logs_and_errors(box_train, tmp_path):
     recs = _lines(run / "feedback.jsonl")
     recs[0]["env"] = "elsewhere"
     bad = _write(tmp_path / "bad.jsonl", recs)
-    r = subprocess.run(
-        [*base[:-2], "--feedback", str(bad), "--out", str(tmp_path / "x")], capture_output=True, text=True
-    )
+    r = cli_inline(*inline, "--feedback", str(bad), "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and f"{bad}:1: unknown environment 'elsewhere'" in r.stderr
     assert not (tmp_path / "x" / "metrics.json").exists()  # nothing trained on a bad log
-    r = subprocess.run(
-        [
-            *base[:-2],
-            "--epochs",
-            "3",
-            "--feedback",
-            str(run / "feedback.jsonl"),
-            "--out",
-            str(tmp_path / "y"),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    log = str(run / "feedback.jsonl")
+    r = cli_inline(*inline, "--epochs", "3", "--feedback", log, "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "hold 2 epoch(s)" in r.stderr

@@ -326,20 +326,28 @@ def test_batch_then_report_end_to_end(tmp_path):
     assert (out / "report" / "box-pushing" / "heatmaps.png").stat().st_size > 5000
 
 
-def test_bench_e2e_tiny():
+def test_bench_e2e_tiny(monkeypatch):
+    import av_clpf.scenarios
     from av_clpf.experiments import bench
 
+    # Two of the bundled AV networks, a small and a large one, stand in for all of them: the
+    # largest is still picked by its state count, and solved once, not 1 + 3 times on 52k states.
+    real = av_clpf.scenarios.bundled
+    two = lambda domain: ["crossing", "transfer-train"] if domain == "av" else real(domain)  # noqa: E731
+    monkeypatch.setattr(av_clpf.scenarios, "bundled", two)
     result = bench.run_e2e_bench(
         domains=("box-pushing",),
         epochs=1,
         episodes=500,
         train_config=bench.tiny_train_config(),
+        repeats=1,
         cells=False,  # the per-phase cell profile: tests/test_bench.py
     )
     bp = result["domains"]["box-pushing"]
     assert bp["train_seconds_per_epoch"] > 0 and set(bp["eval_seconds_per_10k"]) == set(ENVS)
     assert all(v > 0 for v in bp["eval_seconds_per_10k"].values())
     net = result["network"]
+    assert set(net["states"]) == {"crossing", "transfer-train"} and net["scenario"] == "transfer-train"
     assert net["states"][net["scenario"]] == max(net["states"].values()) and net["solve_seconds"] > 0
     assert "box-pushing" in bench.format_e2e_bench(result) and "largest AV network" in bench.format_e2e_bench(
         result

@@ -98,7 +98,7 @@ def test_path_or_name(tmp_path, monkeypatch):
     assert not looks_like_path("smoke") and resolve_sweep("smoke").parent.name == "sweeps"
 
 
-def test_wrong_domain_is_one_line(tmp_path):
+def test_wrong_domain_is_one_line(tmp_path, cli_inline):
     shutil.copy(resolve("box-pushing", "test1"), tmp_path / "grid.txt")
     with pytest.raises(
         InputError, match=r"grid.txt: its content is a box-pushing map, not a scenario of the av"
@@ -109,7 +109,7 @@ def test_wrong_domain_is_one_line(tmp_path):
         InputError, match="its content is a SUMO network or AV scenario, not a scenario of the box"
     ):
         resolve("box-pushing", str(net))
-    p = av_clpf(
+    p = cli_inline(
         "train",
         "--domain",
         "av",
@@ -123,8 +123,12 @@ def test_wrong_domain_is_one_line(tmp_path):
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "box-pushing map" in p.stderr
 
 
-def test_a_map_trains_and_evaluates_under_any_name(tmp_path):
-    """The same map as .map, .txt and without an extension: the same training and scores."""
+def test_a_map_trains_and_evaluates_under_any_name(tmp_path, cli_inline):
+    """The same map as .map, .txt and without an extension: the same training and scores.
+
+    ``mine.map`` as a user runs it (``python -m av_clpf`` in a subprocess); the other names
+    through the same ``main()`` in this process, which saves four interpreter start-ups and also
+    checks that a run does not depend on the process it is in."""
     source = resolve("box-pushing", "test2")
     (tmp_path / "maps").mkdir()
     names = ("mine.map", "mine.txt", "mine")
@@ -134,13 +138,14 @@ def test_a_map_trains_and_evaluates_under_any_name(tmp_path):
     for name in names:
         run = tmp_path / f"run-{name}"
         train = ["train", "--agent", "U(1,4)", "--scenario", name, "--epochs", "1", "--out", str(run)]
-        p = av_clpf(*train, cwd=tmp_path / "maps")  # a bare file name, relative to the cwd
+        cli = av_clpf if name == "mine.map" else cli_inline
+        p = cli(*train, cwd=tmp_path / "maps")  # a bare file name, relative to the cwd
         assert p.returncode == 0, p.stderr
         assert json.loads((run / "config.json").read_text())["scenario"] == str(
             (tmp_path / "maps" / name).resolve()
         )
         out = tmp_path / f"eval-{name}.json"
-        p = av_clpf("evaluate", str(run), "--episodes", "300", "--json", str(out), cwd=tmp_path)  # elsewhere
+        p = cli("evaluate", str(run), "--episodes", "300", "--json", str(out), cwd=tmp_path)  # elsewhere
         assert p.returncode == 0, p.stderr
         result = json.loads(out.read_text())
         assert result["env"] == "mine" and result["episodes"] == 300

@@ -169,11 +169,10 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def av_run(tmp_path_factory) -> Path:
+def av_run(tmp_path_factory, cli_inline) -> Path:
     out = tmp_path_factory.mktemp("runs") / "ignorant"
-    done = _cli(
-        "train", "--domain", "av", "--agent", "ignorant", "--epochs", "0", "--out", str(out), cwd=ROOT
-    )
+    # In this process (no SUMO: an MDP run); the sumo-eval below is a subprocess, as a user runs it.
+    done = cli_inline("train", "--domain", "av", "--agent", "ignorant", "--epochs", "0", "--out", str(out))
     assert done.returncode == 0, done.stderr
     return out
 
@@ -187,9 +186,11 @@ def test_cli_sumo_eval_smoke(av_run, tmp_path):
     assert "(SUMO)" in done.stdout
 
 
-def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
+def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path, cli_inline):
+    # In this process (main()): a subprocess per refusal was seconds of torch import each;
+    # test_cli_sumo_eval_smoke runs `python -m av_clpf sumo-eval` itself.
     bp_run = tmp_path / "bp"
-    done = _cli(
+    done = cli_inline(
         "train",
         "--domain",
         "box-pushing",
@@ -215,10 +216,11 @@ def test_cli_bad_input_exits_2_with_one_line(av_run, tmp_path):
         "cannot write": [str(av_run), "--json", str(blocker / "out.json")],
     }
     for needle, args in cases.items():
-        done = _cli("sumo-eval", *args, "--episodes", "1", cwd=tmp_path)
+        done = cli_inline("sumo-eval", *args, "--episodes", "1", cwd=tmp_path)
         assert done.returncode == 2, (needle, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (needle, done.stderr)
+        assert "Traceback" not in done.stderr
 
 
 def test_an_unregulated_junction_has_no_foes():
