@@ -209,8 +209,8 @@ class TrainConfig:
     """||V - V*||_inf bound of the training solve of M^T (Algorithm 1, line 10); only its greedy
     policy is used, which can differ from the exact one only where two actions' Q are within
     2 ``training_tol`` (R^T's step reward is >= w_R in magnitude). On AV train (U(1,4), seed 0,
-    20 epochs) 1e-3, 1e-4 and 1e-2 gave the 1e-6 solve's policy in every epoch, at 0.52x, 0.69x
-    and 0.36x its time (docs/profile.md). Deployment solves keep 1e-6 [reward units]."""
+    20 epochs) 1e-4, 1e-3 and 1e-2 gave the 1e-6 solve's policy in every epoch, at 0.60x, 0.45x
+    and 0.32x its time (docs/profile.md). Deployment solves keep 1e-6 [reward units]."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
     def __post_init__(self) -> None:
