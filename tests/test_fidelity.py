@@ -149,6 +149,6 @@ def test_cli_fidelity_on_two_workers(tmp_path):
     assert result["models"]["sumo"]["episodes"] == 50
     assert result["worlds"]["highway-env"]["episodes"] == 2 and result["worlds"]["sumo"]["episodes"] == 2
     profile = result["profile"]
-    assert profile["workers"] == 2 and profile["wall"] > 0
+    assert profile["workers"] == 2 and profile["wall"] > 0 and profile["preload"] > 0  # workers loaded early
     assert profile["sumo"]["stepping"] > 0 and profile["highway-env"]["motion"] > 0
     assert "| phase [s] |" in done.stdout

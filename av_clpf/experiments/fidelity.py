@@ -88,7 +88,7 @@ class WorldTask:
     """One piece of a fidelity evaluation, run in a worker by :func:`run_world_task`."""
 
     world: str
-    """One of :data:`WORLDS`."""
+    """One of :data:`WORLDS`, or ``preload`` (:func:`start_pool`)."""
     scenario: str
     """The scenario file the worker loads the environment from."""
     policy: np.ndarray
@@ -131,6 +131,10 @@ def run_world_task(task: WorldTask) -> tuple[Any, dict[str, float], float]:
 
     t0 = time.perf_counter()
     with profiling() as phases:
+        if task.world == "preload":
+            _preload(task.scenario)
+            WATCH.add("startup", t0)
+            return None, phases, time.perf_counter() - t0
         env = _environment(task.scenario, task.model)
         WATCH.add("startup", t0)
         if task.world == "tabular":
@@ -144,6 +148,44 @@ def run_world_task(task: WorldTask) -> tuple[Any, dict[str, float], float]:
 
             value = sumo_block(env, task.policy, task.block, seed=task.seed)
     return value, phases, time.perf_counter() - t0
+
+
+def _preload(scenario: str) -> None:
+    """What every worker's tasks load, loaded now: the environments calibrated from the two
+    worlds and the highway-env network (built once per process,
+    :func:`~av_clpf.worlds.road_network.network_for_file`); the scenario's own environment is
+    left to the one tabular task that uses it."""
+    from av_clpf.worlds.replay import highway_loop
+
+    _environment(scenario, "sumo")
+    highway_loop(_environment(scenario, "highway-env"))
+    import libsumo  # noqa: F401
+
+
+def task_count(episodes: int, worlds: tuple[str, ...], config: FidelityConfig) -> int:
+    """At most how many :class:`WorldTask` s :func:`world_tasks` makes (sizes the pool)."""
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig
+
+    count = len(WORLDS)
+    if "sumo" in worlds:
+        count += -(-episodes // SumoLoopConfig().episodes_per_simulation)
+    if "highway-env" in worlds:
+        count += -(-episodes // config.highway_block)
+    return count
+
+
+def start_pool(scenario: str, *, episodes: int, worlds: tuple[str, ...] = WORLDS, config: FidelityConfig):
+    """The process pool of one evaluation, its workers already loading what their tasks need
+    (imports, the environments, the lifted network: :func:`_preload`) while this process loads
+    and deploys the run, which otherwise leaves a core idle for as long. The numbers do not
+    change: a worker loads the same things, only sooner."""
+    from av_clpf.experiments.pool import make_pool
+
+    pool = make_pool(run_world_task, "local", config.workers, None, task_count(episodes, worlds, config))
+    if pool.slots > 1:
+        for i in range(pool.slots):
+            pool.submit(("preload", i), WorldTask("preload", scenario, None, 0, 0))
+    return pool
 
 
 def world_tasks(
@@ -196,6 +238,7 @@ def fidelity(
     scenario: str | None = None,
     config: FidelityConfig | None = None,
     profile: dict | None = None,
+    pool: Any = None,
 ) -> dict:
     """Score one deployment in the tabular MDP, highway-env and SUMO.
 
@@ -210,45 +253,52 @@ def fidelity(
     With ``profile`` (a dict) each world's seconds per phase summed over its tasks
     (:data:`~av_clpf.worlds.timing.PHASES`; ``other``: what no phase claims; ``total``: the
     task seconds) are stored in it under the world's name, with the ``wall`` seconds of the whole
-    evaluation and the number of ``workers``.
+    evaluation, the number of ``workers`` and their ``preload`` seconds (:func:`start_pool`).
+    ``pool``: one :func:`start_pool` made for this evaluation (it is closed here); default: one
+    started now.
     """
     from av_clpf.experiments.deploying import deploy
-    from av_clpf.experiments.pool import make_pool, run_tasks
+    from av_clpf.experiments.pool import run_tasks
 
     t0 = time.perf_counter()
     config = config or FidelityConfig()
     env = deployment.env
     scenario = scenario or env.name
-    _ENVIRONMENTS.setdefault((scenario, None), env)
-    policies: dict[str | None, np.ndarray] = {None: np.asarray(deployment.policy)}
-    shared = set()  # worlds whose calibrated model is the run's own: scored once
-    for w in worlds:
-        if w == "tabular":
-            continue
-        model = _environment(scenario, w)
-        if "tabular" in worlds and model.meta.calibration_file == env.meta.calibration_file is not None:
-            policies[w] = policies[None]
-            shared.add(w)
-        else:
-            policies[w] = np.asarray(deploy(deployment.spec, deployment.ensemble, model).policy)
-    tasks = world_tasks(
-        policies,
-        scenario,
-        episodes=episodes,
-        seed=seed,
-        tabular_episodes=tabular_episodes,
-        worlds=worlds,
-        config=config,
-        shared=shared,
-    )
-    pool = make_pool(run_world_task, "local", config.workers, None, len(tasks))
+    if pool is None:
+        pool = start_pool(scenario, episodes=episodes, worlds=worlds, config=config)
     results: dict[int, tuple[Any, dict[str, float], float]] = {}
+    preload = 0.0
     try:
+        _ENVIRONMENTS.setdefault((scenario, None), env)
+        policies: dict[str | None, np.ndarray] = {None: np.asarray(deployment.policy)}
+        shared = set()  # worlds whose calibrated model is the run's own: scored once
+        for w in worlds:
+            if w == "tabular":
+                continue
+            model = _environment(scenario, w)
+            if "tabular" in worlds and model.meta.calibration_file == env.meta.calibration_file is not None:
+                policies[w] = policies[None]
+                shared.add(w)
+            else:
+                policies[w] = np.asarray(deploy(deployment.spec, deployment.ensemble, model).policy)
+        tasks = world_tasks(
+            policies,
+            scenario,
+            episodes=episodes,
+            seed=seed,
+            tabular_episodes=tabular_episodes,
+            worlds=worlds,
+            config=config,
+            shared=shared,
+        )
         for done in run_tasks(pool, list(enumerate(tasks))):
             if done is None:
                 continue
             if done.error is not None:
                 raise done.error
+            if isinstance(done.tag, tuple):  # a preload
+                preload += done.value[2]
+                continue
             results[done.tag] = done.value
     except BaseException:
         pool.stop()
@@ -267,6 +317,7 @@ def fidelity(
                 for k, v in p.items():
                     phases[k] = phases.get(k, 0.0) + v
             profile[world] = profile_block(phases, sum(seconds for _, _, seconds in parts))
+        profile["preload"] = round(preload, 3)
         profile["wall"] = round(time.perf_counter() - t0, 3)
         profile["workers"] = pool.slots
     return out
@@ -310,7 +361,7 @@ def format_profile(profile: dict) -> str:
     for p in [*rows, "other", "total"]:
         cells = [f"{profile[w][p]:.2f}" if p in profile[w] else "—" for w in worlds]
         lines.append("| " + " | ".join([p, *cells]) + " |")
-    tail = [f"{k} {profile[k]:.2f} s" for k in ("deploy", "wall") if k in profile]
+    tail = [f"{k} {profile[k]:.2f} s" for k in ("deploy", "preload", "wall") if k in profile]
     if "workers" in profile:
         tail.append(f"{profile['workers']} worker(s)")
     return "\n".join(lines + ([""] + [", ".join(tail)] if tail else []))
@@ -359,6 +410,13 @@ def format_table(result: dict, title: str) -> str:
     return "\n".join(lines + [""] + [e for e in extra if not e.endswith(": ")])
 
 
+def _scenario_file(scenario: str) -> str:
+    """The AV scenario file of a name or path, absolute (what workers load)."""
+    from av_clpf.scenarios import resolve
+
+    return str(resolve("av", scenario).resolve())
+
+
 def run_fidelity(
     run_dir: Path,
     scenario: str | None,
@@ -373,13 +431,22 @@ def run_fidelity(
     ``workers`` processes (with ``profile``, also seconds per phase and world: ``profile``, as in
     :func:`fidelity`, and ``deploy``, loading the run and solving its policy)."""
     from av_clpf.experiments.pool import check_executor
-    from av_clpf.scenarios import resolve
 
     check_executor("local", workers, None)
     from av_clpf.experiments.deploying import load_deployment
 
     t0 = time.perf_counter()
-    dep = load_deployment(run_dir, scenario, domain="av")
+    config = FidelityConfig(workers=workers)
+    # a named scenario's workers start loading it while the run loads (else: once it has)
+    pool = (
+        None if scenario is None else start_pool(_scenario_file(scenario), episodes=episodes, config=config)
+    )
+    try:
+        dep = load_deployment(run_dir, scenario, domain="av")
+    except BaseException:
+        if pool is not None:
+            pool.stop()
+        raise
     seed = dep.spec.seed if seed is None else seed
     phases: dict | None = {"deploy": round(time.perf_counter() - t0, 3)} if profile else None
     scored = fidelity(
@@ -387,9 +454,10 @@ def run_fidelity(
         episodes=episodes,
         seed=seed,
         tabular_episodes=tabular_episodes,
-        scenario=str(resolve("av", scenario or dep.spec.scenario).resolve()),
-        config=FidelityConfig(workers=workers),
+        scenario=_scenario_file(scenario or dep.spec.scenario),
+        config=config,
         profile=phases,
+        pool=pool,
     )
     out = {
         "agent": dep.spec.agent,

@@ -41,7 +41,26 @@ class FastKinematics:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
         :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
         lane = self.road.network.get_lane(target_lane_index)
-        lon, _ = self.road.coordinates(self, target_lane_index)
+        return self._pursuit(lane, self.road.coordinates(self, target_lane_index)[0])
+
+    def follow_and_steer(self) -> float:
+        """:meth:`follow_road`, then :meth:`steering_control` of the target lane, looking the lane
+        and the vehicle's coordinate on it up once (twice when the target changes)."""
+        road = self.road
+        net = road.network
+        target = self.target_lane_index
+        lane = net.get_lane(target)
+        lon = road.coordinates(self, target)[0]
+        if lon > lane.length - lane.VEHICLE_LENGTH / 2:
+            target = self.target_lane_index = net.next_lane(
+                target, route=self.route, position=self.position, np_random=road.np_random
+            )
+            lane = net.get_lane(target)
+            lon = road.coordinates(self, target)[0]
+        return self._pursuit(lane, lon)
+
+    def _pursuit(self, lane, lon: float) -> float:
+        """The pure-pursuit steering angle toward ``lane``'s centre from coordinate ``lon`` [rad]."""
         lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
         tx, ty = lane.position_xy(lon + lookahead, 0.0)
         px, py = self.position.tolist()

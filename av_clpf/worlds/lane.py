@@ -255,15 +255,29 @@ class LaneGrid:
         return int(self.owner[segs[best]])
 
     def lanes_in_box(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Indices of lanes with a segment near the axis-aligned box [lo, hi] [m]."""
+        """Indices of lanes with a segment near the axis-aligned box [lo, hi] [m], sorted (read
+        only: the array is kept per range of cells, since spawning asks about the box around an
+        ego that stays in the same cells for many decisions)."""
         c0, c1 = self._cell_of(lo[0], lo[1]), self._cell_of(hi[0], hi[1])
-        found = [
-            self.cell_lanes[(cx, cy)]
-            for cx in range(c0[0], c1[0] + 1)
-            for cy in range(c0[1], c1[1] + 1)
-            if (cx, cy) in self.cell_lanes
-        ]
-        return np.unique(np.concatenate(found)) if found else np.zeros(0, np.int64)
+        cache = self.__dict__.setdefault("_boxes", {})
+        out = cache.get((c0, c1))
+        if out is None:
+            found = [
+                self.cell_lanes[(cx, cy)]
+                for cx in range(c0[0], c1[0] + 1)
+                for cy in range(c0[1], c1[1] + 1)
+                if (cx, cy) in self.cell_lanes
+            ]
+            out = np.unique(np.concatenate(found)) if found else np.zeros(0, np.int64)
+            out.flags.writeable = False
+            if len(cache) >= BOX_CACHE:
+                cache.clear()
+            cache[c0, c1] = out
+        return out
 
 
-__all__ = ["LaneGrid", "SumoLane"]
+BOX_CACHE = 256
+"""Ranges of cells whose lanes :meth:`LaneGrid.lanes_in_box` keeps [boxes]."""
+
+
+__all__ = ["BOX_CACHE", "LaneGrid", "SumoLane"]

@@ -249,6 +249,16 @@ class SumoRoadNetwork(RoadNetwork):
         """Lane indices near an axis-aligned box of world coordinates (drawing, spawning)."""
         return [self.grid_keys[i] for i in self.grid.lanes_in_box(lo, hi)]
 
+    def edge_lanes_in_box(self, lo: np.ndarray, hi: np.ndarray) -> tuple[list[LaneIndex], np.ndarray]:
+        """The edge lanes (no junction's connection lanes) of :meth:`lanes_in_box`, in its order,
+        and their lengths, float [n] [m] (spawning traffic)."""
+        if getattr(self, "_grid_edge", None) is None:
+            self._grid_edge = np.array([k not in self.connections for k in self.grid_keys], dtype=bool)
+            self._grid_length = np.array([self.get_lane(k).length for k in self.grid_keys], dtype=np.float64)
+        found = self.grid.lanes_in_box(lo, hi)
+        found = found[self._grid_edge[found]]
+        return [self.grid_keys[i] for i in found.tolist()], self._grid_length[found]
+
     def sumo_position(self, lane_index: LaneIndex, longitudinal: float) -> tuple[str, float]:
         """(SUMO edge id, position on the edge [m]) of a highway-env lane coordinate; on a
         connection lane it is the first internal edge (``:junction_k``)."""

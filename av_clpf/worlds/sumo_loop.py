@@ -78,10 +78,15 @@ class SumoLoopConfig:
     """SUMO speed mode of the ego (bits: safe speed 1, max accel 2, max decel 4, right of way
     8, red light 16); 27 drops only the deceleration bound, so a commanded hard brake is as hard
     as the MDP's, and SUMO's safety checks still cap the speed [-]."""
-    episodes_per_simulation: int = 20
+    episodes_per_simulation: int = 10
     """Ego episodes per SUMO simulation; then a fresh one starts (its own traffic seed, its own
     warm-up), so a gridlock of the background traffic cannot build up over a long evaluation
-    [episodes]."""
+    [episodes]. 10 (was 20): on Braunschweig's networks the background traffic can lock up after
+    about half an hour of simulated time (test3, 100 episodes: one simulation of five did, its
+    last egos crawled for up to 866 decision periods and it cost six times the others' CPU); ten
+    episodes are about 1,000 simulated seconds, and with the traffic generated chunk by chunk as
+    it is needed (:meth:`SumoWorld.start`) a simulation this short generates one chunk, as two
+    simulations of 20 episodes generated two each."""
 
     def __post_init__(self) -> None:
         if min(self.step_length, self.insertion_density, self.traffic_chunk) <= 0:
@@ -308,7 +313,9 @@ class SumoWorld:
         vt.setSpeedDeviation(_EGO_TYPE, 0.0)
         vt.setMaxSpeed(_EGO_TYPE, float(levels[-1]))
         WATCH.add("startup", t)
-        self.traffic.feed(0.0, cfg.traffic_chunk)
+        # the first chunk now, each next one a quarter chunk ahead of need (as during episodes):
+        # a short simulation never generates a chunk it does not reach
+        self._feed()
         self._advance(cfg.warmup, "warmup")
 
     def close(self) -> None:

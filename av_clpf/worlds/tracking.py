@@ -18,7 +18,7 @@ def on_route_lane_update(vehicle) -> None:
         return
     net = road.network
     target = getattr(vehicle, "target_lane_index", None)
-    lane_index = None
+    lane_index = lane = None
     if target is not None:
         lane = net.get_lane(target)
         lon, lat = road.coordinates(vehicle, target)
@@ -26,13 +26,14 @@ def on_route_lane_update(vehicle) -> None:
             lane_index = tuple(target)
     if lane_index is None:
         lane_index = net.get_closest_lane_index(vehicle.position, vehicle.heading)
+        lane = net.get_lane(lane_index)
     conn = net.connections.get(tuple(lane_index))
     if conn is not None:
         where = getattr(vehicle, "entered_junction", None)
         if where is None or where[0] != conn.junction:
             vehicle.entered_junction = (conn.junction, float(getattr(road, "time", 0.0)))
     vehicle.lane_index = lane_index
-    vehicle.lane = net.get_lane(lane_index)
+    vehicle.lane = lane
 
 
 __all__ = ["on_route_lane_update"]

@@ -225,8 +225,7 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
             return
         timed = WATCH.on  # timed per vehicle only when profiling: this runs for every car and substep
         t = time.perf_counter() if timed else 0.0
-        self.follow_road()
-        steering = self.steering_control(self.target_lane_index)
+        steering = self.follow_and_steer()
         front, gap = self.road.leader(self)
         acc = self.idm(front, gap)
         if timed:
@@ -444,10 +443,9 @@ class TrafficManager:
         cfg = self.config
         net = self.road.network
         lo, hi = ego.position - cfg.radius, ego.position + cfg.radius
-        lanes = [k for k in net.lanes_in_box(lo, hi) if k not in net.connections]
+        lanes, lengths = net.edge_lanes_in_box(lo, hi)
         if not lanes:
             return
-        lengths = np.array([net.get_lane(k).length for k in lanes])
         # about pi r^2 / (2r)^2 of the box's lane length is inside the circle
         target = min(cfg.max_vehicles, int(round(cfg.density * lengths.sum() / 1000.0 * np.pi / 4)))
         count = len(self.vehicles())

@@ -1,0 +1,88 @@
+"""The shortcuts that keep the continuous worlds at simulation speed compute what they replace."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from av_clpf.road import load_environment
+from av_clpf.scenarios import scenarios_root
+from av_clpf.worlds.grounding import Grounding, sumo_net
+from av_clpf.worlds.road_network import build_road_network
+from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld
+
+SCENARIOS = scenarios_root() / "av"
+
+
+def test_edge_lanes_in_box_are_the_filtered_lanes_in_box_and_their_lengths():
+    """The cached boxes and the per-lane arrays give spawning the lanes (in order) and lengths
+    (bit for bit) of filtering :meth:`lanes_in_box` by hand, on repeated and new boxes."""
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    rng = np.random.default_rng(5)
+    lo, hi = rn.grid.p0.min(axis=0), rn.grid.p0.max(axis=0)
+    centres = [rng.uniform(lo, hi) for _ in range(60)]
+    checked = 0
+    for centre in centres + centres[:20]:  # the second visit hits the cache
+        box = (centre - 130.0, centre + 130.0)
+        keys, lengths = rn.edge_lanes_in_box(*box)
+        expected = [k for k in rn.lanes_in_box(*box) if k not in rn.connections]
+        assert keys == expected
+        assert lengths.dtype == np.float64
+        assert lengths.tolist() == [rn.get_lane(k).length for k in expected]
+        checked += len(keys)
+    assert checked > 100
+    assert not rn.grid.lanes_in_box(lo, lo + 130.0).flags.writeable
+
+
+def test_follow_and_steer_is_follow_road_then_steering_control():
+    """The traffic cars' fused lookup changes lanes and steers exactly as the two calls did."""
+    from av_clpf.worlds.road import SumoRoad
+    from av_clpf.worlds.traffic import TrafficConfig, TrafficVehicle, random_route
+
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    rng = np.random.default_rng(7)
+    edge_lanes = [k for k in rn.lanes if k not in rn.connections]
+    changed = 0
+    for i in range(300):
+        key = edge_lanes[int(rng.integers(len(edge_lanes)))]
+        lane = rn.get_lane(key)
+        s = float(rng.uniform(0.0, lane.length)) if i % 2 else lane.length - float(rng.uniform(0.0, 3.0))
+        route = random_route(rn, key, 3, np.random.default_rng(i))
+        cars = []
+        for _ in range(2):
+            road = SumoRoad(rn, np_random=np.random.default_rng(i))
+            car = TrafficVehicle(
+                road, lane.position(s, 0.3), lane.heading_at(s) + 0.05, 8.0, key, 10.0, list(route),
+                TrafficConfig(),
+            )  # fmt: skip
+            road.vehicles.append(car)
+            cars.append(car)
+        a, b = cars
+        steer_a = a.follow_and_steer()
+        b.follow_road()
+        steer_b = b.steering_control(b.target_lane_index)
+        assert steer_a == steer_b
+        assert a.target_lane_index == b.target_lane_index
+        changed += a.target_lane_index != key
+    assert changed > 20
+
+
+def test_a_short_simulation_generates_only_the_traffic_it_reaches():
+    """Traffic chunks come a quarter chunk ahead of need from the start on: the warm-up loads the
+    first chunk alone, the second comes once the simulation nears its start."""
+    env = load_environment("train")
+    g = Grounding(env)
+    config = SumoLoopConfig(warmup=20.0, traffic_chunk=300.0)
+    with tempfile.TemporaryDirectory() as folder:
+        world = SumoWorld(env, g, config, 0, Path(folder))
+        world.start()
+        try:
+            assert world.traffic.next_chunk == 1
+            world._advance(300.0 - 75.0 - 20.0 - 1.0)
+            assert world.traffic.next_chunk == 1
+            world._advance(2.0)
+            assert world.traffic.next_chunk == 2
+        finally:
+            world.close()
