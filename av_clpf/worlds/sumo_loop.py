@@ -82,11 +82,12 @@ class SumoLoopConfig:
     """Ego episodes per SUMO simulation; then a fresh one starts (its own traffic seed, its own
     warm-up), so a gridlock of the background traffic cannot build up over a long evaluation
     [episodes]. 10 (was 20): on Braunschweig's networks the background traffic can lock up after
-    about half an hour of simulated time (test3, 100 episodes: one simulation of five did, its
-    last egos crawled for up to 866 decision periods and it cost six times the others' CPU); ten
-    episodes are about 1,000 simulated seconds, and with the traffic generated chunk by chunk as
-    it is needed (:meth:`SumoWorld.start`) a simulation this short generates one chunk, as two
-    simulations of 20 episodes generated two each."""
+    about half an hour of simulated time (test3, 100 episodes, seed 0: two simulations of five
+    did; the egos in the jam crawled for up to 866 decision periods, and those simulations cost
+    six times the others' CPU and more). Ten episodes are about 1,000 simulated seconds; with the
+    traffic generated a quarter chunk ahead of need (:meth:`SumoWorld.start`) such a simulation
+    generates one chunk, so ten of them generate as many as five of 20 episodes did (docs/worlds.md,
+    Speed)."""
 
     def __post_init__(self) -> None:
         if min(self.step_length, self.insertion_density, self.traffic_chunk) <= 0:
