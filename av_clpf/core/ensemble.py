@@ -83,7 +83,6 @@ class _Occupancy:
     def __init__(self, weights, horizons: np.ndarray, inverse: np.ndarray | None = None) -> None:
         self.forward: dict[int, torch.Tensor] = {}
         self.backward: dict[int, torch.Tensor] = {}
-        self.triplet_weights: dict[int, torch.Tensor] = {}
         used = np.unique(horizons).tolist()
         mats = {h: weights[h - 1].tocsr() for h in used}
         if inverse is not None:
@@ -99,8 +98,7 @@ class _Occupancy:
             w = w[first]
             self.forward[h] = _csr(w)
             self.backward[h] = _csr(w.T)
-            coo = w.tocoo()
-            self.triplet_weights[h] = torch.from_numpy(coo.data.astype(np.float32))
+            coo = w.tocoo()  # the triplets in forward's order; their weights are forward's values
             # 0/1 incidences of the triplets: pair -> triplet (a gather) and triplet -> row (a
             # segment sum), as sparse products whose backward is the transposed product.
             nnz, ones, at = coo.nnz, np.ones(coo.nnz), np.arange(coo.nnz)
@@ -129,7 +127,7 @@ class _Occupancy:
         """:func:`~av_clpf.core.models.log_no_intervention` over W_h's triplets for c [M, n] and
         beta [n] -> [rows, n]: the gather and the row sums as sparse products (no scatter)."""
         per_triplet = _SparseProduct.apply(c, *self.gather[h])
-        terms = no_intervention_terms(per_triplet, self.triplet_weights[h], beta)
+        terms = no_intervention_terms(per_triplet, self.forward[h].values(), beta)
         return _SparseProduct.apply(terms, *self.row_sum[h])
 
 
@@ -381,7 +379,6 @@ class ConstraintEnsemble:
             loss.sum().backward()
             self.optimizer.step()
             steps += 1
-        self.fit_steps = steps
         probs = self.member_intervention_probs(data, features)
         self.log_likelihood = visit_log_likelihood(probs, data.n1, data.n0)
         self.weights = member_weights(

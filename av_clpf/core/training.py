@@ -258,7 +258,7 @@ class TrainingPlanner:
     :attr:`TrainConfig.training_tol`), warm-started from the previous epoch's values when
     ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
 
-    def __init__(self, warm_start: bool = True, tol: float = 1e-3) -> None:
+    def __init__(self, warm_start: bool = True, tol: float = TrainConfig.training_tol) -> None:
         self.warm_start = warm_start
         self.tol = tol
         self.values: np.ndarray | None = None

@@ -21,6 +21,7 @@ last, each file atomically, so a cell file on disk means the whole cell is compl
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import tempfile
@@ -104,7 +105,7 @@ class CellKey:
         if self.cautions:
             worlds["cautions"] = list(self.cautions)
         return worlds | {
-            "defaults": defaults_digest(),
+            "defaults": _current_defaults(),
             "domain": self.domain,
             "train": self.train,
             "tests": list(self.tests),
@@ -175,6 +176,12 @@ def defaults_digest(train: TrainConfig | None = None, deploy=None, human=None) -
         "human": to_dict(human or HumanConfig()),
     }
     return hashlib.sha256(canonical_json(configs).encode()).hexdigest()[:ID_HEX]
+
+
+@functools.cache
+def _current_defaults() -> str:
+    """:func:`defaults_digest` of this code's defaults, computed once per process (every key)."""
+    return defaults_digest()
 
 
 def canonical_json(obj: Any) -> str:
