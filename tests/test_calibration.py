@@ -8,7 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +31,7 @@ from av_clpf.road.calibration import (
     load_calibration,
     network_digest,
 )
-from av_clpf.road.domain import NONE, environment_from_graph
+from av_clpf.road.domain import NONE, environment_from_graph, resolve_calibration
 from av_clpf.road.mdp import new_speed, speed_context, zone_start
 from av_clpf.scenarios import resolve
 
@@ -49,6 +49,10 @@ def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
         c = getattr(counts, f.name)
         if f.name == "speed":  # periods per (context, commanded, reached <= commanded)
             c[...] = np.tril(rng.integers(0, 60, c.shape)) * (rng.random(c.shape[:2] + (1, 1)) < 0.8)
+            continue
+        if f.name == "dwell":  # per level reached; none at level 0 (a wait)
+            c[:, 1:, 0] = rng.integers(0, 400, c[:, 1:, 0].shape)
+            c[:, 1:, 1] = np.floor(c[:, 1:, 0] * rng.random(c[:, 1:, 0].shape))
             continue
         c[:, 0] = rng.integers(0, 400, num_approaches)
         c[:, 1] = np.floor(c[:, 0] * rng.random(num_approaches))
@@ -139,7 +143,8 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     rng = np.random.default_rng(3)
     counts = random_counts(rng, m.graph.num_approaches)
     truth = calibration_of(base, counts).dynamics(m.graph)
-    env = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, truth)
+    config = replace(m.config, line_dwell=True)
+    env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, truth)
     mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
     live = np.flatnonzero(mask.any(axis=1))
     states = rng.choice(live, 200_000)
@@ -161,9 +166,68 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     for i, name in enumerate(SIGNAL_RATES):
         close(est.signal[:, i], truth.signal[:, i], getattr(seen, name)[:, 0], name)
     close(est.entry, truth.entry, seen.entry[:, 0], "entry")
+    levels = [r for r in (1, 2) if (seen.dwell[:, r, 0] >= 200).sum() >= 2]  # what the crossing shows
+    assert levels
+    for r in levels:
+        close(est.dwell[:, r], truth.dwell[:, r], seen.dwell[:, r, 0], f"dwell {r}")
     n = seen.speed.sum(axis=-1)  # [E, context, commanded]
     for r in range(3):
         close(est.speed[..., 2, r].ravel(), truth.speed[..., 2, r].ravel(), n[..., 2].ravel(), f"speed {r}")
+
+
+def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base):
+    """Leaving the stop-line bin at a level reached above 0, the MDP stays short of the line with
+    the approach's calibrated dwell when ``line_dwell`` is on (else it crosses: the transitions
+    are bit for bit those of the same calibration without dwell); the dwell adds to the cap."""
+    m = base.meta
+    counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
+    dyn = calibration_of(base, counts).dynamics(m.graph)
+    assert (dyn.dwell[:, 1:] > 0).all() and (dyn.dwell[:, 0] == 0).all()
+    info = {"network_file": m.network_file}
+    on = environment_from_graph(m.graph, replace(m.config, line_dwell=True), base.name, info, dyn)
+    off = environment_from_graph(m.graph, m.config, base.name, info, dyn)
+    no_dwell = replace(dyn, dwell=np.zeros_like(dyn.dwell))
+    plain = environment_from_graph(m.graph, m.config, base.name, info, no_dwell)
+    for name in ("successors", "probabilities"):
+        assert np.array_equal(getattr(off.mdp.transitions, name), getattr(plain.mdp.transitions, name))
+    assert on.max_steps > off.max_steps == plain.max_steps
+    s, a = on.all_pairs()
+    _, e, _, _, sp, x = m.layout.decode(s)
+    line = m.layout.num_positions - 1
+    leaving = (x == line) & (new_speed(sp, a % 4, m.config) > 0)
+    assert leaving.sum() > 10
+    t = on.mdp.transitions
+    succ, prob = t.successors[s[leaving], a[leaving]], t.probabilities[s[leaving], a[leaving]]
+    _, e2, _, _, sp2, x2 = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+    still = (e2 == e[leaving][:, None]) & (x2 == line)
+    for r in range(1, m.layout.num_speeds):  # at each level reached (0 waits, calibrated apart)
+        p_r = (prob * (sp2 == r)).sum(axis=1)
+        has = p_r > 1e-9
+        assert has.sum() > 5
+        got = (prob * (still & (sp2 == r))).sum(axis=1)[has] / p_r[has]
+        assert np.allclose(got, dyn.dwell[e[leaving][has], r], atol=1e-12)
+    t = off.mdp.transitions
+    succ, prob = t.successors[s[leaving], a[leaving]], t.probabilities[s[leaving], a[leaving]]
+    _, e2, _, _, sp2, x2 = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+    assert not ((e2 == e[leaving][:, None]) & (x2 == line) & (sp2 > 0) & (prob > 0)).any()
+
+
+def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, tmp_path):
+    """A file made before the dwell was counted (no ``dwell`` records) loads with no dwell, and
+    is refused where ``line_dwell`` needs it."""
+    m = base.meta
+    path = tmp_path / "old.json"
+    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
+    data = json.loads(path.read_text())
+    for rec in data["approaches"]:
+        del rec["dwell"]
+    path.write_text(json.dumps(data))
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    assert (back.counts.dwell == 0).all() and (back.dynamics(m.graph).dwell == 0).all()
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)
+    assert found == path and (dyn.dwell == 0).all()
+    with pytest.raises(InputError, match="dwell"):
+        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
 
 
 def test_a_calibration_file_round_trips(base, tmp_path):
@@ -181,7 +245,7 @@ def test_a_calibration_file_round_trips(base, tmp_path):
         cal.run,
     )
     a, b = cal.dynamics(m.graph), back.dynamics(m.graph)
-    for name in ("entry", "start", "appear", "clear", "signal", "hold", "speed"):
+    for name in ("entry", "start", "appear", "clear", "signal", "hold", "dwell", "speed"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     record = json.loads(path.read_text())["approaches"][0]
     assert set(RATES) <= set(record) and {"trials", "events", "rate"} == set(record["entry"])

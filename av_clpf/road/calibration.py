@@ -17,6 +17,12 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
 * **Time to cross**: crossing a junction takes the MDP one step into x = 0 of the next approach;
   in a world the car then still drives through the junction. ``hold`` is the fraction of the
   distance its speed would cover that a car at x = 0 loses to it.
+* **Dwell at the line**: the MDP's stop-line bin is where the junction is reached, and a car
+  that leaves it moving crosses in that step; in a world the bin is metres long, and a car in it
+  may still be short of the line a period later (where an obstruction can still appear ahead of
+  it). ``dwell`` is the probability of that, per approach and speed level reached (a slow car
+  dwells longer); the MDP uses it with
+  :attr:`~av_clpf.road.discretize.AVConfig.line_dwell`.
 * **Speed reached**: the MDP's modulation commands a speed level; in a world a leader, a queue
   or a car with right of way may hold the car below it (at the stop line: keep it from crossing).
   ``speed`` is the distribution of the level reached given the level commanded, in seven contexts
@@ -120,6 +126,10 @@ class Dynamics:
     hold: np.ndarray
     """Fraction of the distance its speed covers that a car at x = 0 loses to the junction it is
     still crossing, float64 [E]."""
+    dwell: np.ndarray
+    """P(still on the approach, in the stop-line bin, after a period that left the bin moving, by
+    the speed level reached), float64 [E, NS], 0 at level 0 (that waits, ``speed``); 0
+    uncalibrated (the MDP's original motion: leaving the line moving crosses)."""
     speed: np.ndarray
     """P(speed level r reached | level c commanded), [E, context, c, r] (:data:`SPEED_CONTEXTS`),
     float64, zero above r = c: the world's traffic (a leader, a queue, a car that has right of
@@ -157,6 +167,7 @@ def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
         clear=np.stack([clear, clear], axis=1),
         signal=1.0 - np.exp(-graph.signal_rates * config.decision_period),
         hold=np.zeros(graph.num_approaches),
+        dwell=np.zeros((graph.num_approaches, ns)),
         speed=reached,
     )
 
@@ -177,13 +188,21 @@ class Counts:
     hold: np.ndarray
     """(bins the MDP's motion predicts from x = 0, bins fewer that the car advanced): the moment
     estimate of ``hold`` is their ratio (:func:`count_transitions`)."""
+    dwell: np.ndarray
+    """Per speed level reached: (periods that left the stop-line bin moving, those still on the
+    approach at the line after it), [E, NS, 2]; all zero in a file made before dwell was counted."""
     speed: np.ndarray
     """Periods per (context, commanded level, level reached), [E, context, NS, NS]."""
 
     @staticmethod
     def zeros(num_approaches: int, num_speeds: int) -> Counts:
-        pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name != "speed"}
-        return Counts(**pairs, speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)))
+        shaped = ("speed", "dwell")
+        pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name not in shaped}
+        return Counts(
+            **pairs,
+            dwell=np.zeros((num_approaches, num_speeds, 2)),
+            speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)),
+        )
 
     def add(self, other: Counts) -> None:
         for f in fields(self):
@@ -247,8 +266,12 @@ def count_transitions(
     )
     np.add.at(out.hold[:, 0], e[at0], bins[at0])
     np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
-    # the level reached, on the same approach or, having crossed, at x = 0 of the next one
+    # leaving the stop-line bin moving: crossed, or still short of the line (speed reached > 0)
     crossed = (e2 != e) & (x == line)
+    left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
+    np.add.at(out.dwell[:, :, 0], (e[left], s2[left]), 1.0)
+    np.add.at(out.dwell[:, :, 1], (e[left], s2[left]), (~crossed[left]).astype(np.float64))
+    # the level reached, on the same approach or, having crossed, at x = 0 of the next one
     moved = same | crossed
     reached = np.minimum(s2, commanded)
     ctx = speed_context(x, o, o2, config)
@@ -306,7 +329,8 @@ def pooled_speed(counts: np.ndarray, classes: np.ndarray, strength: float, floor
 def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dynamics:
     """The dynamics from a world's counts: every rate :func:`pooled_ratio`, clipped to
     [floor, 1 - floor] except the structural zeros (no foe links: never obstructed; no signal:
-    never switches); ``hold`` in [0, 1 - floor]."""
+    never switches); ``hold`` in [0, 1 - floor]; ``dwell`` 0 at a level no period left a stop
+    line at (at level 0, and in a file made before it was counted)."""
     classes, _ = approach_class(graph)
     k, lo = config.prior_strength, config.rate_floor
     foes = graph.foes > 0
@@ -317,6 +341,11 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         pooled = pooled_ratio(getattr(counts, name), classes, allowed, k)
         return np.where(allowed, np.clip(pooled, lo, 1 - lo), 0.0)
 
+    def dwell_rate(level_counts: np.ndarray, level: int) -> np.ndarray:
+        if level == 0 or level_counts[:, 0].sum() == 0:
+            return np.zeros(graph.num_approaches)
+        return np.clip(pooled_ratio(level_counts, classes, everywhere, k), lo, 1 - lo)
+
     return Dynamics(
         entry=rate("entry", foes),
         start=rate("start", foes),
@@ -325,6 +354,7 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
         hold=np.clip(pooled_ratio(counts.hold, classes, everywhere, k), 0.0, 1.0 - lo),
+        dwell=np.stack([dwell_rate(counts.dwell[:, r], r) for r in range(counts.dwell.shape[1])], axis=1),
     )
 
 
@@ -396,6 +426,15 @@ class Calibration:
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 c = getattr(self.counts, name)[k]
                 rec[name] = {"rate": float(rates[name][k]), "trials": float(c[0]), "events": float(c[1])}
+            rec["dwell"] = [
+                {
+                    "level": r,
+                    "rate": float(dyn.dwell[k, r]),
+                    "trials": float(self.counts.dwell[k, r, 0]),
+                    "events": float(self.counts.dwell[k, r, 1]),
+                }
+                for r in range(1, self.counts.dwell.shape[1])
+            ]
             rec["speed"] = [
                 {
                     "context": context,
@@ -479,6 +518,8 @@ def load_calibration(
                 raise InputError(f"{where}: approach {k} is {rec['edges']}, not {want} (another network?)")
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
+            for r in rec.get("dwell", ()):  # none in a file made before the dwell was counted
+                counts.dwell[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
@@ -494,6 +535,9 @@ def load_calibration(
         for k, rec in enumerate(records):
             stored = {name: [float(rec[name]["rate"])] for name in rates}
             wanted = {name: [float(values[k])] for name, values in rates.items()}
+            for r in rec.get("dwell", ()):
+                stored[f"dwell, level {r['level']}"] = [float(r["rate"])]
+                wanted[f"dwell, level {r['level']}"] = [float(dyn.dwell[k, int(r["level"])])]
             for r in rec["speed"]:
                 i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
                 stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]

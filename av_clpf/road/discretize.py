@@ -101,6 +101,10 @@ class AVConfig:
     calibration_world: str = "highway-env"
     """Which world's calibration the MDP uses when a network has one (``highway-env`` or
     ``sumo``; :mod:`av_clpf.road.calibration`)."""
+    line_dwell: bool = False
+    """Whether a car leaving the stop-line bin moving may still be short of the line a step later,
+    with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`); off: it
+    crosses in that step, the MDP's original motion. Needs a calibration that counted the dwell."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
@@ -136,6 +140,8 @@ class AVConfig:
             problems.append("discount must lie in (0, 1)")
         if self.calibration_world not in CALIBRATION_WORLDS:
             problems.append(f"calibration_world must be one of {', '.join(CALIBRATION_WORLDS)}")
+        if not isinstance(self.line_dwell, bool):
+            problems.append("line_dwell must be true or false")
         if self.features not in FEATURE_SETS:
             problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:
@@ -161,6 +167,9 @@ class AVConfig:
                 if isinstance(value, bool) or not isinstance(value, int | float):
                     raise InputError(f"{source}: config key {key!r} must be a number")
                 value = float(value)
+            elif isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise InputError(f"{source}: config key {key!r} must be true or false")
             elif isinstance(default, int) and (isinstance(value, bool) or not isinstance(value, int)):
                 raise InputError(f"{source}: config key {key!r} must be an integer")
             clean[key] = value

@@ -294,7 +294,8 @@ def resolve_calibration(
     """(dynamics, their calibration file) for a network: ``auto`` finds the network's calibration
     from ``config.calibration_world`` by content (bundled, then the user's cache; none: the
     uncalibrated dynamics), ``none`` (or None) is the uncalibrated dynamics, anything else is a
-    calibration file, refused (InputError) if damaged or of another network."""
+    calibration file, refused (InputError) if damaged or of another network, or, with
+    ``config.line_dwell``, if it has no dwell counts."""
     if calibration is None or calibration == NONE:
         return None, None
     digest = network_digest(network_file)
@@ -306,7 +307,13 @@ def resolve_calibration(
         found = Path(calibration)
         if not found.is_file():
             raise InputError(f"{found}: no such calibration file")
-    return load_calibration(found, graph, digest, config).dynamics(graph), found
+    calibration = load_calibration(found, graph, digest, config)
+    if config.line_dwell and calibration.counts.dwell[..., 0].sum() == 0:
+        raise InputError(
+            f"{found}: counts no dwell at the stop line (made before it was counted), which "
+            "line_dwell needs; re-make it with av-clpf calibrate"
+        )
+    return calibration.dynamics(graph), found
 
 
 def load_environment(

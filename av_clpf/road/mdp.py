@@ -29,7 +29,9 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 * at x = 0 the car still crosses the junction behind it: a fraction ``Dynamics.hold`` of the
   distance its speed covers is lost there (0 uncalibrated);
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
-  direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn.
+  direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn; with
+  ``AVConfig.line_dwell`` the car is instead still short of the line (the stop-line bin, speed
+  s', o and pr evolving as there) with the approach's ``Dynamics.dwell`` at level s'.
 
 Masked (invalid) actions, never silently mapped: a direction the junction does not offer, and
 every direction but one canonical one where the action does not cross (the direction has no
@@ -278,6 +280,7 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     succ, prob = [], []
     for r in range(cfg.num_speeds):
         cross = at_line & (r > 0)
+        dwell = dyn.dwell[e, r] if cfg.line_dwell else 0.0
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
         bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, bins)  # still in the junction behind
@@ -291,13 +294,16 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
         # approach (x = 0).
         context = np.where(at_line & (s == 0) & (r == 0), STANDING, MOVING)
         inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
-        # After a crossing, the entered approach's pr is drawn.
-        p_green = np.where(cross, model.protection[target], p_signal)
-        e_to = np.where(cross, target, e)
         for ix in range(2):
-            x_to = np.where(cross, 0, xs[ix])
-            q = np.where(cross | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
-            p_x = np.where(cross & (ix == 1), 0.0, np.where(cross, 1.0, px[ix]))
+            # Leaving the line moving: outcome 0 crosses, outcome 1 is the dwell short of the line
+            # (at the line both rounding outcomes are the line itself).
+            crossing = cross & (ix == 0)
+            # After a crossing, the entered approach's pr is drawn.
+            p_green = np.where(crossing, model.protection[target], p_signal)
+            e_to = np.where(crossing, target, e)
+            x_to = np.where(crossing, 0, xs[ix])
+            q = np.where(crossing | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
+            p_x = np.where(cross, np.where(crossing, 1.0 - dwell, dwell), px[ix])
             for o_to, po in ((1, q), (0, 1.0 - q)):
                 p_r = held_back[..., o_to, r]
                 for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
@@ -455,6 +461,8 @@ def _episode_cap(model: _Model, goals: np.ndarray) -> int:
     v = np.asarray(config.speed_levels)[model.top]
     travel = graph.length / v / config.decision_period  # [steps]
     held = travel / config.position_bins * dyn.hold / np.maximum(1.0 - dyn.hold, 1e-9)
+    if config.line_dwell:  # the mean extra steps short of the line, at the slowest level
+        held = held + (dyn.dwell / np.maximum(1.0 - dyn.dwell, 1e-9)).max(axis=1)
     on = dyn.signal[:, 1]
     red = np.where(on > 0, 1.0 / np.maximum(on, 1e-9), 0.0)
     off = dyn.clear[:, STANDING]
