@@ -86,3 +86,65 @@ def test_a_short_simulation_generates_only_the_traffic_it_reaches():
             assert world.traffic.next_chunk == 2
         finally:
             world.close()
+
+
+def _pursuit_reference(car, lane, lon):
+    """The pure-pursuit angle with the clamps as ``max``/``min`` calls (as first written)."""
+    import math
+
+    lookahead = max(car.pursuit_min, car.speed * car.pursuit_time)
+    tx, ty = lane.position_xy(lon + lookahead, 0.0)
+    px, py = car.position.tolist()
+    dx, dy = tx - px, ty - py
+    dist = max(math.hypot(dx, dy), 1e-6)
+    alpha = (math.atan2(dy, dx) - car.heading + math.pi) % (2 * math.pi) - math.pi
+    beta = math.asin(max(-1.0, min(1.0, car.wheelbase * math.sin(alpha) / dist)))
+    steer = math.atan(2 * math.tan(beta))
+    return max(-car.MAX_STEERING_ANGLE, min(car.MAX_STEERING_ANGLE, steer))
+
+
+def _idm_reference(car, front, gap):
+    """highway-env's IDM acceleration with ``max``/``min`` calls (as first written)."""
+    import math
+
+    v0 = max(min(car.target_speed, car.lane.speed_limit), 1e-2)
+    v = max(car.speed, 0.0)
+    acc = car.COMFORT_ACC_MAX * (1.0 - (v / v0) ** car.DELTA)
+    if front is not None:
+        dv = v - front.speed * math.cos(front.heading - car.heading)
+        ab = math.sqrt(-car.COMFORT_ACC_MAX * car.COMFORT_ACC_MIN)
+        d_star = car.DISTANCE_WANTED + v * car.TIME_WANTED + v * dv / (2 * ab)
+        acc -= car.COMFORT_ACC_MAX * (d_star / max(gap, 1e-2)) ** 2
+    return acc
+
+
+def test_pursuit_and_idm_equal_their_max_min_forms():
+    """The clamps spelled out as comparisons give the same floats as the ``max``/``min`` forms,
+    also at the clamps (off-lane cars steer fully, stopped and reversing speeds, tiny gaps)."""
+    from av_clpf.worlds.road import SumoRoad
+    from av_clpf.worlds.traffic import TrafficConfig, TrafficVehicle
+
+    rn = build_road_network(sumo_net(str(SCENARIOS / "test3.net.xml.gz")))
+    rng = np.random.default_rng(11)
+    edge_lanes = [k for k in rn.lanes if k not in rn.connections]
+    road = SumoRoad(rn, np_random=np.random.default_rng(0))
+    clamped = 0
+    for i in range(400):
+        key = edge_lanes[int(rng.integers(len(edge_lanes)))]
+        lane = rn.get_lane(key)
+        s = float(rng.uniform(-2.0, lane.length + 2.0))
+        lateral = float(rng.normal(0.0, 3.0 if i % 3 else 0.2))
+        speed = float(rng.choice([0.0, -0.0, 1e-3, rng.uniform(0.0, 15.0), 40.0]))
+        car = TrafficVehicle(
+            road, lane.position(s, lateral), lane.heading_at(s) + float(rng.normal(0.0, 1.0)), speed, key,
+            float(rng.choice([0.0, 5.0, 11.0, 30.0])), None, TrafficConfig(),
+        )  # fmt: skip
+        front = car if i % 4 else None
+        gap = float(rng.choice([-1.0, 0.0, 1e-2, 0.005, rng.uniform(0.0, 50.0)]))
+        lon = road.coordinates(car, key)[0]
+        steer = car._pursuit(lane, lon)
+        assert steer == _pursuit_reference(car, lane, lon)
+        assert car.idm(front, gap) == _idm_reference(car, front, gap)
+        clamped += abs(steer) == car.MAX_STEERING_ANGLE
+    assert clamped > 20
+

@@ -19,6 +19,8 @@ PURSUIT_TIME = 0.5
 """Lookahead time of the pure-pursuit lateral controller along the lane [s]."""
 PURSUIT_MIN = 3.0
 """Shortest lookahead distance of the lateral controller [m]."""
+TAU = 2 * math.pi
+"""A full turn [rad]."""
 WHEELBASE = 2.7
 """Axle distance of the kinematic bicycle model, a mid-size passenger car's [m]. Upstream uses
 the body length (5 m): in SUMO's tight junction corners (radius ~5 m) such a car's body turns
@@ -60,16 +62,23 @@ class FastKinematics:
         return self._pursuit(lane, lon)
 
     def _pursuit(self, lane, lon: float) -> float:
-        """The pure-pursuit steering angle toward ``lane``'s centre from coordinate ``lon`` [rad]."""
-        lookahead = max(self.pursuit_min, self.speed * self.pursuit_time)
+        """The pure-pursuit steering angle toward ``lane``'s centre from coordinate ``lon`` [rad]
+        (the clamps are ``max``/``min`` spelled out: the first argument on a tie)."""
+        lookahead = self.speed * self.pursuit_time
+        lookahead = lookahead if lookahead > self.pursuit_min else self.pursuit_min
         tx, ty = lane.position_xy(lon + lookahead, 0.0)
         px, py = self.position.tolist()
         dx, dy = tx - px, ty - py
-        dist = max(math.hypot(dx, dy), 1e-6)
-        alpha = (math.atan2(dy, dx) - self.heading + math.pi) % (2 * math.pi) - math.pi
-        beta = math.asin(max(-1.0, min(1.0, self.wheelbase * math.sin(alpha) / dist)))
-        steer = math.atan(2 * math.tan(beta))
-        return max(-self.MAX_STEERING_ANGLE, min(self.MAX_STEERING_ANGLE, steer))
+        dist = math.hypot(dx, dy)
+        if 1e-6 > dist:
+            dist = 1e-6
+        alpha = (math.atan2(dy, dx) - self.heading + math.pi) % TAU - math.pi
+        ratio = self.wheelbase * math.sin(alpha) / dist
+        ratio = ratio if ratio < 1.0 else 1.0
+        steer = math.atan(2 * math.tan(math.asin(ratio if ratio > -1.0 else -1.0)))
+        bound = self.MAX_STEERING_ANGLE
+        steer = steer if steer < bound else bound
+        return steer if steer > -bound else -bound
 
     def follow_road(self) -> None:
         """Upstream's: at the end of the target lane (``AbstractLane.after_end``), switch to the next."""
@@ -100,7 +109,8 @@ class FastKinematics:
             self.impact = None
         self.heading += self.speed * math.sin(beta) / (self.wheelbase / 2) * dt
         # braking never reverses (upstream lets a car brake past 0 into reverse, MIN_SPEED = -40)
-        self.speed = max(self.speed + acc * dt, 0.0)
+        speed = self.speed + acc * dt
+        self.speed = 0.0 if 0.0 > speed else speed  # max(speed, 0.0)
         self.on_state_update()
 
 

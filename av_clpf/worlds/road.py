@@ -73,18 +73,21 @@ class SumoRoad(Road):
             key = tuple(key)
         position = vehicle.position
         memo = getattr(vehicle, "_lane_coordinates", None)
-        if memo is None or memo[0] is not position:  # every move assigns a new position array
-            memo = vehicle._lane_coordinates = (position, {})
-        found = memo[1]
-        out = found.get(key)
-        if out is None:
-            out = found[key] = self.network.get_lane(key).local_coordinates(position)
+        if memo is not None and memo[0] is position:  # every move assigns a new position array
+            out = memo[1].get(key)
+            if out is not None:
+                return out
+            found = memo[1]
+        else:
+            found = {}
+            vehicle._lane_coordinates = (position, found)
+        out = found[key] = self.network.get_lane(key).local_coordinates(position)
         return out
 
     def to_lane_end(self, vehicle) -> float:
         """Distance from a vehicle's front to the end of its own lane [m]."""
-        key = tuple(vehicle.lane_index)
-        return self.network.get_lane(key).length - self.coordinates(vehicle, key)[0] - vehicle.LENGTH / 2
+        key = vehicle.lane_index
+        return vehicle.lane.length - self.coordinates(vehicle, key)[0] - vehicle.LENGTH / 2
 
     def leader(self, vehicle) -> tuple[object | None, float | None]:
         """(nearest vehicle ahead, its centre distance along the lanes [m]) on the vehicle's own

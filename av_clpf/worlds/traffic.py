@@ -239,14 +239,22 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
 
     def idm(self, front, gap: float | None) -> float:
         """IDM acceleration toward the target speed and behind ``front`` at distance ``gap`` [m/s^2]."""
-        v0 = max(min(self.target_speed, self.lane.speed_limit), 1e-2)
-        v = max(self.speed, 0.0)
-        acc = self.COMFORT_ACC_MAX * (1.0 - (v / v0) ** self.DELTA)
+        a_max = self.COMFORT_ACC_MAX
+        v0 = self.target_speed
+        limit = self.lane.speed_limit
+        if limit < v0:  # max(min(target, limit), 1e-2)
+            v0 = limit
+        if 1e-2 > v0:
+            v0 = 1e-2
+        v = self.speed
+        if 0.0 > v:
+            v = 0.0
+        acc = a_max * (1.0 - (v / v0) ** self.DELTA)
         if front is not None:
             dv = v - front.speed * math.cos(front.heading - self.heading)
-            ab = math.sqrt(-self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN)
+            ab = math.sqrt(-a_max * self.COMFORT_ACC_MIN)
             d_star = self.DISTANCE_WANTED + v * self.TIME_WANTED + v * dv / (2 * ab)
-            acc -= self.COMFORT_ACC_MAX * (d_star / max(gap, 1e-2)) ** 2
+            acc -= a_max * (d_star / (1e-2 if 1e-2 > gap else gap)) ** 2
         return acc
 
     def step(self, dt: float) -> None:
@@ -256,11 +264,11 @@ class TrafficVehicle(FastKinematics, IDMVehicle):
     def _yield_acceleration(self) -> float | None:
         """IDM acceleration toward a stopped obstacle at the stop line, if the vehicle must wait."""
         cfg = self.config
-        net: SumoRoadNetwork = self.road.network
-        key = tuple(self.lane_index)
-        if key in net.connections:
+        road = self.road
+        net: SumoRoadNetwork = road.network
+        if self.lane_index in net.connections:
             return None
-        dist = self.road.to_lane_end(self)
+        dist = road.to_lane_end(self)
         if dist > cfg.yield_distance:
             return None
         conn = planned_connection(self)
