@@ -148,3 +148,16 @@ def test_pursuit_and_idm_equal_their_max_min_forms():
         clamped += abs(steer) == car.MAX_STEERING_ANGLE
     assert clamped > 20
 
+
+def test_calibrate_drives_blocks_in_pieces_and_keeps_whole_blocks():
+    """``drive_exploring`` submits a block's episodes in pieces of :data:`HIGHWAY_PIECE` and
+    returns whole blocks' rows, those of driving the block at once (highway-env's episodes do not
+    depend on the ones before them in a block)."""
+    from av_clpf.experiments.calibration import HIGHWAY_PIECE, drive_exploring
+    from av_clpf.worlds.calibrate import CalibrateConfig, ExploreBlock, explore_block
+
+    config = CalibrateConfig(periods=1, highway_block=HIGHWAY_PIECE + 1, workers=1)
+    rows, episodes = drive_exploring("crossing", "highway-env", config, 4, progress=False)
+    whole, n = explore_block(ExploreBlock("highway-env", "crossing", 4, 0, HIGHWAY_PIECE + 1, 0.5))
+    assert episodes == n == HIGHWAY_PIECE + 1
+    assert np.array_equal(rows, whole)

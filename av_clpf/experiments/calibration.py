@@ -144,6 +144,12 @@ def world_environment(scenario: str, world: str, *, seed: int = 0, periods: int 
     return load_environment(scenario, calibration=found)
 
 
+HIGHWAY_PIECE = 2
+"""highway-env episodes per task: a block is driven in pieces (its episodes are independent), so
+the workers share a block's episodes rather than one worker driving the last block alone; the
+blocks and so the result stay the same [episodes]."""
+
+
 def drive_exploring(
     scenario: str,
     world: str,
@@ -155,14 +161,22 @@ def drive_exploring(
     """(rows as :func:`explore_block`, episodes driven): blocks of exploring episodes, run on
     ``config.workers`` processes, until the blocks 0..k together hold ``config.periods`` periods.
     The blocks used are that prefix whatever finished first, so the result does not depend on
-    the number of workers."""
+    the number of workers. A highway-env block is driven in pieces of :data:`HIGHWAY_PIECE`
+    episodes (a SUMO block, one simulation, whole)."""
     from av_clpf.worlds.calibrate import ExploreBlock, explore_block
     from av_clpf.worlds.sumo_loop import SumoLoopConfig
 
     per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
+    piece = per_block if world == "sumo" else min(HIGHWAY_PIECE, per_block)
     pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
     done: dict[int, tuple[np.ndarray, int]] = {}
-    submitted = shown = 0
+    """Finished blocks."""
+    pieces: dict[int, dict[int, tuple[np.ndarray, int]]] = {}
+    """Finished pieces of unfinished blocks: block -> first episode -> (rows, episodes)."""
+    next_block = next_first = 0
+    driven: list[int] = []
+    """Periods of each finished piece."""
+    shown = 0
 
     def prefix() -> tuple[int, int]:
         """(blocks in the finished prefix that reach the target, or 0; its periods)."""
@@ -181,18 +195,29 @@ def drive_exploring(
                 used, periods = prefix()
                 if used:
                     break
-                mean = sum(len(r) for r, _ in done.values()) / max(len(done), 1) or 1.0
-                expected = sum(len(r) for r, _ in done.values()) + mean * pool.running
-                while pool.running < pool.slots and (not done or expected < config.periods):
+                mean = sum(driven) / max(len(driven), 1) or 1.0
+                expected = sum(driven) + mean * pool.running
+                # a block once begun is submitted whole: only whole blocks count
+                while pool.running < pool.slots and (not driven or expected < config.periods or next_first):
                     share = config.nominal_share
-                    task = ExploreBlock(world, scenario, int(seed), submitted, per_block, share)
-                    pool.submit(submitted, task)
-                    submitted += 1
+                    count = min(piece, per_block - next_first)
+                    task = ExploreBlock(world, scenario, int(seed), next_block, count, share, next_first)
+                    pool.submit((next_block, next_first), task)
+                    next_first += count
+                    if next_first >= per_block:
+                        next_block, next_first = next_block + 1, 0
                     expected += mean
                 for d in pool.next_done(1.0):
                     if d.error is not None:
                         raise d.error
-                    done[d.tag] = d.value
+                    block, first = d.tag
+                    driven.append(len(d.value[0]))
+                    got = pieces.setdefault(block, {})
+                    got[first] = d.value
+                    if sum(n for _, n in got.values()) == per_block:
+                        parts = [got[f] for f in sorted(got)]
+                        done[block] = np.concatenate([r for r, _ in parts]), per_block
+                        del pieces[block]
                 now = min(prefix()[1], config.periods)
                 bar.advance(now - shown)
                 shown = now

@@ -78,6 +78,10 @@ class ExploreBlock:
     """Which block: its streams derive from it."""
     episodes: int
     nominal_share: float
+    first: int = 0
+    """The block's first episode this task drives: highway-env's episodes are independent of
+    one another (each has its own stream and a fresh road), so a block may be driven in pieces
+    (SUMO's share one simulation: always 0)."""
 
 
 _ENVIRONMENTS: dict[str, tuple[Environment, np.ndarray]] = {}
@@ -124,7 +128,7 @@ def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
     with tempfile.TemporaryDirectory(prefix="av-clpf-calibrate-") as folder:
         loop, sim = _loop(env, block, folder)
         try:
-            for j in range(block.episodes):
+            for j in range(block.first, block.first + block.episodes):
                 rng = stream(block.seed, Stream.CALIBRATION_EPISODE, block.index, j)
                 policy = exploring_policy(env, nominal, block.nominal_share, rng)
                 prev = None
