@@ -22,6 +22,7 @@ from av_clpf.scenarios import scenarios_root
 from av_clpf.worlds.driving import DecisionLoop, LoopConfig
 from av_clpf.worlds.grounding import Grounding
 from av_clpf.worlds.sumo_loop import (
+    JamDetector,
     SumoLoopConfig,
     SumoWorld,
     junction_view,
@@ -140,11 +141,63 @@ def test_an_episode_draws_only_its_trip(train_env, nominal):
             g.sample_trip(stream)
 
 
+def test_a_gridlock_reruns_the_episode_in_a_fresh_simulation(train_env, nominal, monkeypatch):
+    """A gridlock (scripted: the first look 2 s into the episode) ends the simulation; the
+    episode in progress is re-run with the same trip in a fresh one, so nothing is dropped.
+    (Episodes of 6 decisions keep it short.)"""
+    from av_clpf.worlds import sumo_loop
+
+    env = replace(train_env, max_steps=6)
+    config = replace(FAST, episodes_per_simulation=1, jam_check=1.0)
+    block = sumo_blocks(env, episodes=1, seed=3, config=config)[0]
+    trips: list[str] = []
+    sample = Grounding.sample_trip
+
+    def recorded(self, rng):
+        trips.append(str(rng.bit_generator.state))
+        return sample(self, rng)
+
+    fired = []
+
+    def update(self, now, vehicles, standing):
+        if not fired and now >= config.warmup + 2.0:
+            fired.append(now)
+            return True
+        return False
+
+    monkeypatch.setattr(sumo_loop.JamDetector, "update", update)
+    monkeypatch.setattr(Grounding, "sample_trip", recorded)
+    out = sumo_loop.sumo_block(env, nominal, block, seed=3, config=config)
+    assert len(fired) == 1 and len(out) == 1 and out[0].rerun and out[0].tally.steps > 0
+    assert len(trips) == 2 and trips[0] == trips[1]  # the same trip, drawn again
+
+
 def test_junction_view_sees_foes(train_env):
     g = Grounding(train_env)
     views = [junction_view(g, k) for k in range(g.graph.num_approaches)]
     assert any(v.foe_approach for v in views) and any(v.foe_internal for v in views)
     assert all(lane.startswith(":") for v in views for lane in v.foe_internal)
+
+
+def test_jam_detector_on_synthetic_looks():
+    """Jammed only when the standing share stays at or above the threshold for the whole
+    duration; one look below it (traffic lights turning green) starts the clock again."""
+    jam = JamDetector(share=0.5, duration=100.0)
+    # a signal cycle: queues build up past half the vehicles, then drain
+    cycle = [(40, 10), (40, 22), (40, 30), (40, 5)]
+    for k in range(20):
+        vehicles, standing = cycle[k % 4]
+        assert not jam.update(10.0 * k, vehicles, standing)
+    assert jam.since is None  # the last look was below the share
+    assert not jam.update(200.0, 0, 0)  # an empty network is not jammed
+    # a gridlock: 79 of 103 standing from t = 300 s
+    for t in range(300, 400, 10):
+        assert not jam.update(float(t), 103, 79)
+    assert jam.since == 300.0
+    assert jam.update(400.0, 103, 79)
+    assert jam.update(410.0, 110, 55)  # exactly the share still counts
+    assert not jam.update(420.0, 110, 54)
+    assert not JamDetector(share=0.5, duration=math.inf).update(1e9, 10, 10)
 
 
 def test_summarize_empty_travel_time_is_nan():
@@ -154,6 +207,13 @@ def test_summarize_empty_travel_time_is_nan():
 def test_config_rejects_bad_values():
     with pytest.raises(ValueError):
         SumoLoopConfig(step_length=0)
+    for bad in ({"jam_share": 0.0}, {"jam_share": 1.5}, {"jam_time": 0.0}, {"jam_time": -1.0}):
+        with pytest.raises(ValueError):
+            SumoLoopConfig(**bad)
+    for bad in ({"jam_check": 0.0}, {"jam_check": math.inf}, {"jam_share": math.nan}):
+        with pytest.raises(ValueError):
+            SumoLoopConfig(**bad)
+    assert SumoLoopConfig(jam_time=math.inf).jam_time == math.inf  # the rule off
     with pytest.raises(ValueError):
         LoopConfig(plan_depth=0)
 

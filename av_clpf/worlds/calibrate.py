@@ -12,6 +12,7 @@ a :class:`~av_clpf.road.calibration.Calibration` whose rates the MDP then uses.
 
 from __future__ import annotations
 
+import sys
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -93,8 +94,9 @@ def _explored(scenario: str) -> tuple[Environment, np.ndarray]:
     return _ENVIRONMENTS[scenario]
 
 
-def _loop(env: Environment, block: ExploreBlock, folder: str):
-    """The decision loop of the block's world (SUMO: a fresh simulation, started)."""
+def _loop(env: Environment, block: ExploreBlock, folder: str, restarts: int = 0):
+    """The decision loop of the block's world (SUMO: a fresh simulation, started; after
+    ``restarts`` gridlocks one with its own seed)."""
     if block.world == "highway-env":
         from av_clpf.worlds.replay import highway_loop
 
@@ -104,12 +106,15 @@ def _loop(env: Environment, block: ExploreBlock, folder: str):
     from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld
 
     g = Grounding(env)
+    keys = (block.index,) if not restarts else (block.index, restarts)
+    sub = Path(folder) / f"sim{restarts}"
+    sub.mkdir()
     sim = SumoWorld(
         env,
         g,
         SumoLoopConfig(),
-        derived_seed(block.seed, Stream.CALIBRATION_SIMULATION, block.index),
-        Path(folder),
+        derived_seed(block.seed, Stream.CALIBRATION_SIMULATION, *keys),
+        sub,
     )
     sim.start()
     return DecisionLoop(sim, g), sim
@@ -117,25 +122,48 @@ def _loop(env: Environment, block: ExploreBlock, folder: str):
 
 def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
     """(rows [n, 4] of (state read, commanded speed level, first period of an episode, state read
-    after), episodes driven) of one block of exploring episodes (module docstring)."""
+    after), episodes driven) of one block of exploring episodes (module docstring). A SUMO
+    episode cut short by a gridlock of the background traffic (:class:`~av_clpf.worlds.sumo_loop.Gridlock`)
+    is re-run from its start in a fresh simulation, its rows so far dropped."""
+    from av_clpf.worlds.sumo_loop import MAX_RESTARTS, Gridlock
+
     env, nominal = _explored(block.scenario)
     layout, av = env.meta.layout, env.meta.config
     rows: list[tuple[int, int, bool, int]] = []
     with tempfile.TemporaryDirectory(prefix="av-clpf-calibrate-") as folder:
         loop, sim = _loop(env, block, folder)
+        restarts, j = 0, 0
         try:
-            for j in range(block.episodes):
+            while j < block.episodes:
                 rng = stream(block.seed, Stream.CALIBRATION_EPISODE, block.index, j)
                 policy = exploring_policy(env, nominal, block.nominal_share, rng)
-                prev = None
-                for d in loop.drive(policy, rng, env.max_steps):
-                    if prev is not None:
-                        rows.append((*prev, d.state))
-                    s_live = layout.decode(np.array([d.live]))[4]
-                    cmd = int(new_speed(s_live, modulation_of(np.array([d.action])), av)[0])
-                    prev = (d.state, cmd, prev is None)
+                prev, kept = None, len(rows)
+                try:
+                    for d in loop.drive(policy, rng, env.max_steps):
+                        if prev is not None:
+                            rows.append((*prev, d.state))
+                        s_live = layout.decode(np.array([d.live]))[4]
+                        cmd = int(new_speed(s_live, modulation_of(np.array([d.action])), av)[0])
+                        prev = (d.state, cmd, prev is None)
+                except Gridlock as jam:
+                    del rows[kept:]
+                    sim.close()
+                    sim, restarts = None, restarts + 1
+                    if restarts > MAX_RESTARTS:
+                        raise RuntimeError(
+                            f"calibration block {block.index}: gridlocked {restarts} times"
+                        ) from jam
+                    print(
+                        f"av-clpf: SUMO calibration simulation {block.index} gridlocked ({jam}); "
+                        f"episode {j} re-run in a fresh simulation",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    loop, sim = _loop(env, block, folder, restarts)
+                    continue
                 if prev is not None and not loop.tally.collision:
                     rows.append((*prev, loop.state))
+                j += 1
         finally:
             if sim is not None:
                 sim.close()

@@ -23,6 +23,7 @@ so the world stays sane, while a commanded brake is followed as sharply as the p
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -46,7 +47,10 @@ PLAN_PROGRAM = "av_clpf"
 _EGO_TYPE = "av_clpf_ego"
 _BACKGROUND_TYPE = "DEFAULT_VEHTYPE"
 _MIN_SPEED = 0.1
-"""Speeds below this count as standing when estimating a foe's time to the junction [m/s]."""
+"""Speeds below this count as standing when estimating a foe's time to the junction, and when
+watching the background traffic for a gridlock (:class:`JamDetector`) [m/s]."""
+MAX_RESTARTS = 5
+"""Fresh simulations one block may start after gridlocks before it gives up (an error)."""
 
 
 @dataclass(frozen=True)
@@ -89,13 +93,59 @@ class SumoLoopConfig:
     generates one chunk, so ten of them generate as many as five of 20 episodes did (docs/worlds.md,
     Speed)."""
 
+    jam_share: float = 0.5
+    """The background traffic is gridlocked when at least this share of the vehicles in the
+    network stands (speed < 0.1 m/s) at every look for :attr:`jam_time`; the simulation is then
+    ended, and the episode in progress is re-run from its start (the same trip) in a fresh
+    simulation (its own traffic seed and warm-up), which also runs the block's remaining episodes
+    (:func:`sumo_block`) [-]. Measured on test3 (seed 0, the ignorant agent, looks every 10 s): in
+    simulations that flow, the share standing swings with the signal cycles up to 0.69 but stays
+    at or above 0.5 for at most 61 s; in the one of ten that locked up it stayed above 0.5 for
+    1,230 s (from about t = 850 s, the vehicles in the network growing from 55 to 450, the
+    insertion backlog to 135), and the rule fires at t = 1,083 s."""
+    jam_time: float = 120.0
+    """How long the standing share must stay at or above :attr:`jam_share` [s]: twice the longest
+    such run of a simulation that flows (test3, see :attr:`jam_share`), and below
+    :attr:`time_to_teleport`; ``math.inf`` turns the rule off."""
+    jam_check: float = 10.0
+    """Simulated time between two looks at the background traffic for a gridlock; reading every
+    vehicle's speed each 10 s costs well under 1 % of the stepping [s]."""
+
     def __post_init__(self) -> None:
+        if not (0 < self.jam_share <= 1 and self.jam_time > 0 and 0 < self.jam_check < math.inf):
+            raise ValueError("jam_share in (0, 1], jam_time > 0 (inf: off) and jam_check > 0 and finite")
         if min(self.step_length, self.insertion_density, self.traffic_chunk) <= 0:
             raise ValueError("step_length, insertion_density and traffic_chunk must be positive")
         if min(self.warmup, self.insert_timeout, self.emergency_radius) < 0 or self.emergency_decel <= 0:
             raise ValueError("warmup, insert_timeout, emergency_radius >= 0 and emergency_decel > 0")
         if not 0 <= self.ego_speed_mode < 128 or self.episodes_per_simulation < 1:
             raise ValueError("ego_speed_mode: a 7-bit SUMO speed mode; episodes_per_simulation >= 1")
+
+
+class Gridlock(Exception):
+    """The background traffic of a running simulation is gridlocked (:class:`JamDetector`)."""
+
+
+@dataclass
+class JamDetector:
+    """Whether the background traffic is gridlocked: at least ``share`` of the vehicles in the
+    network standing at every look for ``duration`` (:attr:`SumoLoopConfig.jam_share`). Fed one
+    look at a time, in simulated time order; pure arithmetic, no SUMO."""
+
+    share: float
+    duration: float
+    since: float | None = None
+    """Simulated time of the first look of the current run of looks at or above ``share``."""
+
+    def update(self, now: float, vehicles: int, standing: int) -> bool:
+        """One look at time ``now`` [s]: ``vehicles`` in the network, ``standing`` of them; True
+        when jammed. An empty network is not jammed."""
+        if vehicles > 0 and standing >= self.share * vehicles:
+            if self.since is None:
+                self.since = now
+            return now - self.since >= self.duration
+        self.since = None
+        return False
 
 
 @dataclass(frozen=True)
@@ -276,6 +326,8 @@ class SumoWorld:
         self._braking: set[str] = set()
         self.emergency_brakes = 0
         self.teleported = False
+        self.jam = JamDetector(config.jam_share, config.jam_time)
+        self._next_look = 0.0
 
     # -- the simulation ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -330,8 +382,23 @@ class SumoWorld:
 
         return float(libsumo.simulation.getTime())
 
-    def _feed(self) -> None:
-        self.traffic.feed(self.now(), self.cfg.traffic_chunk / 4)
+    def _feed(self, watch: bool = True) -> None:
+        """Add the traffic chunks due; with ``watch``, look for a gridlock when a look is due
+        (every :attr:`SumoLoopConfig.jam_check` of simulated time) and raise :class:`Gridlock`
+        if the background traffic is jammed. Only reads the simulation."""
+        now = self.now()
+        self.traffic.feed(now, self.cfg.traffic_chunk / 4)
+        if watch and now >= self._next_look:
+            import libsumo
+
+            t = time.perf_counter()
+            self._next_look = now + self.cfg.jam_check
+            ids = libsumo.vehicle.getIDList()
+            standing = sum(1 for v in ids if libsumo.vehicle.getSpeed(v) < _MIN_SPEED)
+            jammed = self.jam.update(now, len(ids), standing)
+            WATCH.add("jam_watch", t)
+            if jammed:
+                raise Gridlock(f"{standing} of {len(ids)} vehicles standing at t = {now:g} s")
 
     def _advance(self, seconds: float, phase: str = "stepping") -> None:
         import libsumo
@@ -372,7 +439,7 @@ class SumoWorld:
                 libsumo.vehicle.remove(ego)
                 self.ego = ""
                 WATCH.add("setup", t)
-                self._feed()
+                self._feed(watch=False)
                 return False
             WATCH.add("setup", t)
             self._advance(cfg.step_length)
@@ -415,7 +482,7 @@ class SumoWorld:
             libsumo.vehicle.remove(self.ego)
         self.ego = ""
         WATCH.add("setup", t)
-        self._feed()
+        self._feed(watch=False)
 
     # -- reading ----------------------------------------------------------------------------------------
     def locate(self) -> tuple[int, float] | None:
@@ -554,6 +621,9 @@ class SumoEpisode:
     """Vehicles near the ego that braked harder than :attr:`SumoLoopConfig.emergency_decel`."""
     teleported: bool
     """SUMO teleported the ego (the episode failed)."""
+    rerun: bool = False
+    """The episode was re-run from its start in a fresh simulation after a gridlock
+    (:attr:`SumoLoopConfig.jam_share`)."""
 
 
 def sumo_blocks(
@@ -601,33 +671,60 @@ def sumo_block(
     WATCH.add("startup", t)
     out = []
     with tempfile.TemporaryDirectory(prefix="av-clpf-sumo-") as folder:
-        world = SumoWorld(
-            env, g, config, derived_seed(seed, Stream.SUMO_SIMULATION, block.index), Path(folder)
-        )
-        driver = DecisionLoop(world, g, loop)
-        world.start()
+        world, driver, restarts, rerun = None, None, 0, False
         try:
-            for _ in range(block.count):
-                tally = driver.episode(
-                    policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
-                )
+            while len(out) < block.count:
+                if world is None:
+                    # the first simulation keeps the seed it always had; a fresh one after a
+                    # gridlock gets its own (its traffic, SUMO's seed) and its own warm-up
+                    keys = (block.index,) if not restarts else (block.index, restarts)
+                    sub = Path(folder) / f"sim{restarts}"
+                    sub.mkdir()
+                    world = SumoWorld(env, g, config, derived_seed(seed, Stream.SUMO_SIMULATION, *keys), sub)
+                    driver = DecisionLoop(world, g, loop)
+                    world.start()
+                trip = rng.bit_generator.state
+                try:
+                    tally = driver.episode(
+                        policy, rng, env.max_steps, constraints=env.constraints, clock=world.now
+                    )
+                except Gridlock as jam:
+                    # the episode in progress is re-run from its start (the same trip) in a
+                    # fresh simulation: neither dropped nor counted as the policy's failure
+                    world.close()
+                    world, restarts, rerun = None, restarts + 1, True
+                    rng.bit_generator.state = trip
+                    if restarts > MAX_RESTARTS:
+                        raise RuntimeError(
+                            f"SUMO simulation {block.index} of {env.name}: gridlocked {restarts} times"
+                        ) from jam
+                    print(
+                        f"av-clpf: SUMO simulation {block.index} of {env.name} gridlocked ({jam}); "
+                        f"episode {block.first + len(out)} re-run in a fresh simulation",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    continue
                 tally.success = tally.success and not world.teleported
-                out.append(SumoEpisode(tally, world.emergency_brakes, world.teleported))
+                out.append(SumoEpisode(tally, world.emergency_brakes, world.teleported, rerun))
+                rerun = False
                 if on_episode is not None:
                     on_episode()
         finally:
-            world.close()
+            if world is not None:
+                world.close()
     return out
 
 
 def summarize_sumo(episodes: list[SumoEpisode], decision_period: float) -> dict:
     """:func:`~av_clpf.worlds.driving.summarize` of SUMO episodes, with ``emergency_brakes`` and
-    ``teleports`` per episode."""
+    ``teleports`` per episode, and ``reruns``: the share of episodes re-run after a gridlock."""
     return summarize(
         [e.tally for e in episodes],
         float(decision_period),
         emergency_brakes=np.array([e.emergency_brakes for e in episodes], np.float64),
         teleports=np.array([e.teleported for e in episodes], np.float64),
+        reruns=np.array([e.rerun for e in episodes], np.float64),
     )
 
 
