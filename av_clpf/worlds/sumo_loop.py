@@ -98,11 +98,12 @@ class SumoLoopConfig:
     network stands (speed < 0.1 m/s) at every look for :attr:`jam_time`; the simulation is then
     ended, and the episode in progress is re-run from its start (the same trip) in a fresh
     simulation (its own traffic seed and warm-up), which also runs the block's remaining episodes
-    (:func:`sumo_block`) [-]. Measured on test3 (seed 0, the ignorant agent, looks every 10 s): in
-    simulations that flow, the share standing swings with the signal cycles up to 0.69 but stays
-    at or above 0.5 for at most 61 s; in the one of ten that locked up it stayed above 0.5 for
-    1,230 s (from about t = 850 s, the vehicles in the network growing from 55 to 450, the
-    insertion backlog to 135), and the rule fires at t = 1,083 s."""
+    (:func:`sumo_block`) [-]. Measured on test3 (200 episodes, seed 0, the ignorant agent,
+    looks every 10 s, simulations 10-14 and 18 without the rule): in the four that flowed the
+    share standing swings with the signal cycles up to 0.69 but stays at or above 0.5 for at most
+    61 s; in the two that locked up (12: from about t = 850 s, 18: from about 300 s) it stayed
+    above 0.5 for 1,230 and 1,050 s, while the vehicles in the network grew from about 55 to 450
+    and 310 and the insertion backlog to 135 and 65; the rule fires at t = 1,083 and 431 s."""
     jam_time: float = 120.0
     """How long the standing share must stay at or above :attr:`jam_share` [s]: twice the longest
     such run of a simulation that flows (test3, see :attr:`jam_share`), and below

@@ -20,7 +20,8 @@ Phases (:data:`PHASES`):
 * SUMO: ``traffic_generation`` (randomTrips and duarouter), ``traffic_loading`` (routes into the
   running simulation), ``warmup`` (the warm-up steps), ``stepping`` (``simulation.step`` during
   episodes, and while an ego waits to be inserted), ``substep_reads`` (collisions, the ego's
-  presence and speed, the emergency-brake subscription).
+  presence and speed, the emergency-brake subscription), ``jam_watch`` (the looks for a gridlock,
+  :attr:`~av_clpf.worlds.sumo_loop.SumoLoopConfig.jam_share`).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ PHASES = (
     "warmup",
     "stepping",
     "substep_reads",
+    "jam_watch",
 )
 """Every phase a world reports, in the order a profile prints them."""
 
