@@ -5,9 +5,11 @@ One libsumo simulation runs on the scenario's network. Background traffic comes 
 tools -- ``randomTrips.py`` (routed by ``duarouter``) with an explicit seed -- and keeps running
 the whole time; the ego episodes follow one another in the same simulation, a fresh one every
 :attr:`SumoLoopConfig.episodes_per_simulation` episodes (a :class:`SumoBlock`; blocks are
-independent, so they can run in separate processes, :func:`sumo_block`). Every traffic light runs the signal
-plan the MDP and highway-env use (:func:`~av_clpf.road.network.signal_plan`). Each episode is
-the decision loop every continuous world shares (:class:`~av_clpf.worlds.driving.DecisionLoop`):
+independent, so they can run in separate processes, :func:`sumo_block`; a simulation whose
+background traffic gridlocks is replaced by a fresh one, :attr:`SumoLoopConfig.jam_share`). Every
+traffic light runs the signal plan the MDP and highway-env use
+(:func:`~av_clpf.road.network.signal_plan`). Each episode is the decision loop every
+continuous world shares (:class:`~av_clpf.worlds.driving.DecisionLoop`):
 the trip is drawn as the MDP draws its starts, the state is read off SUMO each decision period
 (``pr``: the ego's next link is ``M``/``O`` or shows green right now), the policy's speed is
 commanded as a linear ramp and the route extended turn by turn; :class:`SumoWorld` is what
@@ -110,7 +112,7 @@ class SumoLoopConfig:
     :attr:`time_to_teleport`; ``math.inf`` turns the rule off."""
     jam_check: float = 10.0
     """Simulated time between two looks at the background traffic for a gridlock; reading every
-    vehicle's speed each 10 s costs well under 1 % of the stepping [s]."""
+    vehicle's speed each 10 s costs 0.5 % of the stepping (test3, the ``jam_watch`` phase) [s]."""
 
     def __post_init__(self) -> None:
         if not (0 < self.jam_share <= 1 and self.jam_time > 0 and 0 < self.jam_check < math.inf):
@@ -756,8 +758,8 @@ def sumo_rollouts(
     Returns:
         :func:`~av_clpf.worlds.driving.summarize` of the episodes (``violations``, ``c1``, ``c2``,
         ``reward``, ``success``, ``collisions``, ``at_fault``, ``travel_time`` in simulated
-        seconds, ...), plus ``emergency_brakes`` (other vehicles near the ego, per episode) and
-        ``teleports``.
+        seconds, ...), plus ``emergency_brakes`` (other vehicles near the ego, per episode),
+        ``teleports`` and ``reruns`` (episodes re-run after a gridlock, :attr:`SumoLoopConfig.jam_share`).
     """
     t = time.perf_counter()
     from tqdm.auto import tqdm
