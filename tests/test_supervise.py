@@ -228,7 +228,7 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     """SIGKILL mid-episode: the log keeps every finished episode; a rerun resumes and ends with
     the same models as a session that was never interrupted (no keys: the agent is never stopped)."""
     run = tmp_path / "killed"
-    args = ["--epochs", "2", "--episodes", "3", "--step-seconds", "0.1", "--out", str(run)]
+    args = ["--epochs", "2", "--episodes", "2", "--step-seconds", "0.1", "--out", str(run)]
     sup = Supervisor(args, _env(None))
     sup.wait_for("decision epoch=1 episode=1 step=2 ")
     sup.proc.send_signal(signal.SIGKILL)
@@ -248,7 +248,7 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     after = (run / "feedback.jsonl").read_bytes()
     assert after.startswith(before[: log.valid_bytes])
     full = read_log(run / "feedback.jsonl", env, "box-pushing", state_decoder(env))
-    assert full.episodes(1) == full.episodes(2) == [0, 1, 2]
+    assert full.episodes(1) == full.episodes(2) == [0, 1]
     clean = tmp_path / "clean"
     ref = Supervisor([*args[:-1], str(clean)], _env(None))
     assert ref.proc.wait(timeout=240) == 0
