@@ -169,13 +169,10 @@ def drive_exploring(
     per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
     piece = per_block if world == "sumo" else min(HIGHWAY_PIECE, per_block)
     pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
-    done: dict[int, tuple[np.ndarray, int]] = {}
-    """Finished blocks."""
-    pieces: dict[int, dict[int, tuple[np.ndarray, int]]] = {}
-    """Finished pieces of unfinished blocks: block -> first episode -> (rows, episodes)."""
+    done: dict[int, tuple[np.ndarray, int]] = {}  # finished blocks
+    pieces: dict[int, dict[int, tuple[np.ndarray, int]]] = {}  # unfinished: block -> first -> piece
     next_block = next_first = 0
-    driven: list[int] = []
-    """Periods of each finished piece."""
+    driven: list[int] = []  # periods of each finished piece
     shown = 0
 
     def prefix() -> tuple[int, int]:

@@ -64,7 +64,7 @@ motion model, so the AV is handed back in the same or the next position bin at a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -280,7 +280,7 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     succ, prob = [], []
     for r in range(cfg.num_speeds):
         cross = at_line & (r > 0)
-        dwell = dyn.dwell[e, r] if cfg.line_dwell else 0.0
+        dwell = dyn.dwell[e, r]
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
         bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, bins)  # still in the junction behind
@@ -461,8 +461,7 @@ def _episode_cap(model: _Model, goals: np.ndarray) -> int:
     v = np.asarray(config.speed_levels)[model.top]
     travel = graph.length / v / config.decision_period  # [steps]
     held = travel / config.position_bins * dyn.hold / np.maximum(1.0 - dyn.hold, 1e-9)
-    if config.line_dwell:  # the mean extra steps short of the line, at the slowest level
-        held = held + (dyn.dwell / np.maximum(1.0 - dyn.dwell, 1e-9)).max(axis=1)
+    held = held + (dyn.dwell / np.maximum(1.0 - dyn.dwell, 1e-9)).max(axis=1)  # short of the line
     on = dyn.signal[:, 1]
     red = np.where(on > 0, 1.0 / np.maximum(on, 1e-9), 0.0)
     off = dyn.clear[:, STANDING]
@@ -518,6 +517,8 @@ def build_road_mdp(
     goals = choose_goals(graph, config) if goals is None else np.asarray(goals, dtype=np.int64)
     layout = StateLayout(len(goals), graph.num_approaches, config.num_speeds, config.position_bins)
     dyn = default_dynamics(graph, config) if dynamics is None else dynamics
+    if not config.line_dwell:  # the MDP's original motion: leaving the line moving crosses
+        dyn = replace(dyn, dwell=np.zeros_like(dyn.dwell))
     model = _Model(graph, config, top_speed_levels(graph, config), dyn)
     # Goal-independent: dynamics, the human's brake, validity.
     b = layout.block

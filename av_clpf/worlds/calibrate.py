@@ -12,10 +12,8 @@ a :class:`~av_clpf.road.calibration.Calibration` whose rates the MDP then uses.
 
 from __future__ import annotations
 
-import sys
 import tempfile
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -31,7 +29,7 @@ from av_clpf.road.calibration import (
 )
 from av_clpf.road.domain import NONE
 from av_clpf.road.mdp import new_speed
-from av_clpf.streams import Stream, derived_seed, stream
+from av_clpf.streams import Stream, stream
 
 
 @dataclass(frozen=True)
@@ -107,20 +105,12 @@ def _loop(env: Environment, block: ExploreBlock, folder: str, restarts: int = 0)
         return highway_loop(env), None
     from av_clpf.worlds.driving import DecisionLoop
     from av_clpf.worlds.grounding import Grounding
-    from av_clpf.worlds.sumo_loop import SumoLoopConfig, SumoWorld
+    from av_clpf.worlds.sumo_loop import SumoLoopConfig, fresh_simulation
 
     g = Grounding(env)
-    keys = (block.index,) if not restarts else (block.index, restarts)
-    sub = Path(folder) / f"sim{restarts}"
-    sub.mkdir()
-    sim = SumoWorld(
-        env,
-        g,
-        SumoLoopConfig(),
-        derived_seed(block.seed, Stream.CALIBRATION_SIMULATION, *keys),
-        sub,
+    sim = fresh_simulation(
+        env, g, SumoLoopConfig(), block.seed, Stream.CALIBRATION_SIMULATION, block.index, restarts, folder
     )
-    sim.start()
     return DecisionLoop(sim, g), sim
 
 
@@ -129,7 +119,7 @@ def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
     after), episodes driven) of one block of exploring episodes (module docstring). A SUMO
     episode cut short by a gridlock of the background traffic (:class:`~av_clpf.worlds.sumo_loop.Gridlock`)
     is re-run from its start in a fresh simulation, its rows so far dropped."""
-    from av_clpf.worlds.sumo_loop import MAX_RESTARTS, Gridlock
+    from av_clpf.worlds.sumo_loop import Gridlock, report_gridlock
 
     env, nominal = _explored(block.scenario)
     layout, av = env.meta.layout, env.meta.config
@@ -153,16 +143,7 @@ def explore_block(block: ExploreBlock) -> tuple[np.ndarray, int]:
                     del rows[kept:]
                     sim.close()
                     sim, restarts = None, restarts + 1
-                    if restarts > MAX_RESTARTS:
-                        raise RuntimeError(
-                            f"calibration block {block.index}: gridlocked {restarts} times"
-                        ) from jam
-                    print(
-                        f"av-clpf: SUMO calibration simulation {block.index} gridlocked ({jam}); "
-                        f"episode {j} re-run in a fresh simulation",
-                        file=sys.stderr,
-                        flush=True,
-                    )
+                    report_gridlock(f"SUMO calibration simulation {block.index}", restarts, jam, j)
                     loop, sim = _loop(env, block, folder, restarts)
                     continue
                 if prev is not None and not loop.tally.collision:

@@ -678,14 +678,10 @@ def sumo_block(
         try:
             while len(out) < block.count:
                 if world is None:
-                    # the first simulation keeps the seed it always had; a fresh one after a
-                    # gridlock gets its own (its traffic, SUMO's seed) and its own warm-up
-                    keys = (block.index,) if not restarts else (block.index, restarts)
-                    sub = Path(folder) / f"sim{restarts}"
-                    sub.mkdir()
-                    world = SumoWorld(env, g, config, derived_seed(seed, Stream.SUMO_SIMULATION, *keys), sub)
+                    world = fresh_simulation(
+                        env, g, config, seed, Stream.SUMO_SIMULATION, block.index, restarts, folder
+                    )
                     driver = DecisionLoop(world, g, loop)
-                    world.start()
                 trip = rng.bit_generator.state
                 try:
                     tally = driver.episode(
@@ -697,16 +693,8 @@ def sumo_block(
                     world.close()
                     world, restarts, rerun = None, restarts + 1, True
                     rng.bit_generator.state = trip
-                    if restarts > MAX_RESTARTS:
-                        raise RuntimeError(
-                            f"SUMO simulation {block.index} of {env.name}: gridlocked {restarts} times"
-                        ) from jam
-                    print(
-                        f"av-clpf: SUMO simulation {block.index} of {env.name} gridlocked ({jam}); "
-                        f"episode {block.first + len(out)} re-run in a fresh simulation",
-                        file=sys.stderr,
-                        flush=True,
-                    )
+                    what = f"SUMO simulation {block.index} of {env.name}"
+                    report_gridlock(what, restarts, jam, block.first + len(out))
                     continue
                 tally.success = tally.success and not world.teleported
                 out.append(SumoEpisode(tally, world.emergency_brakes, world.teleported, rerun))
@@ -717,6 +705,39 @@ def sumo_block(
             if world is not None:
                 world.close()
     return out
+
+
+def fresh_simulation(
+    env: Environment,
+    grounding: Grounding,
+    config: SumoLoopConfig,
+    seed: int,
+    stream_tag: Stream,
+    index: int,
+    restarts: int,
+    folder: str | os.PathLike[str],
+) -> SumoWorld:
+    """A started :class:`SumoWorld` for simulation ``index`` of a block: the first keeps the seed
+    it always had; the one after ``restarts`` gridlocks gets its own (its traffic, SUMO's seed)
+    and its own warm-up, in a folder of its own."""
+    keys = (index,) if not restarts else (index, restarts)
+    sub = Path(folder) / f"sim{restarts}"
+    sub.mkdir()
+    world = SumoWorld(env, grounding, config, derived_seed(seed, stream_tag, *keys), sub)
+    world.start()
+    return world
+
+
+def report_gridlock(what: str, restarts: int, jam: Gridlock, episode: int) -> None:
+    """One stderr line for a gridlock that a fresh simulation ends (the episode in progress is
+    re-run); RuntimeError after :data:`MAX_RESTARTS` of them in one block."""
+    if restarts > MAX_RESTARTS:
+        raise RuntimeError(f"{what}: gridlocked {restarts} times") from jam
+    print(
+        f"av-clpf: {what} gridlocked ({jam}); episode {episode} re-run in a fresh simulation",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def summarize_sumo(episodes: list[SumoEpisode], decision_period: float) -> dict:
