@@ -97,6 +97,7 @@ def cli_inline():
 HEAVIEST_FIRST = (
     "test_batch.py",
     "test_supervise.py",
+    "test_supervise_window.py",
     "test_cli.py",
     "test_sumo_loop.py",
     "test_calibration.py",
@@ -115,8 +116,17 @@ HEAVIEST_FIRST = (
 pytest-xdist's ``--dist loadfile`` hands whole files to the workers in the collected order
 (``--no-loadscope-reorder`` in pyproject.toml: its default orders files by their number of
 tests, which sent the few long, real-time supervision tests last, to run alone on one core
-while the other idled). Longest first keeps both workers busy to the end. Within a file the
+while the other idled). Longest first keeps the workers busy to the end. Within a file the
 order is unchanged."""
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker more than the cores this process may use. The supervision window's
+    tests run at the human's pace and the batch interruption tests wait for cells, idle for about
+    half their wall time (``tests/test_supervise*.py``: 179 s wall, 89 s of CPU); the extra
+    worker runs other files meanwhile."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return cores + 1
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -282,6 +282,23 @@ def test_a_changed_default_gives_new_cell_ids():
     assert cell_id({**key.to_dict(), "defaults": changed}) != key.id
 
 
+def test_a_changed_av_model_default_gives_new_av_cell_ids():
+    """The AV model's and the worlds' configs are in AV keys only: box-pushing keys stay as they were."""
+    from av_clpf.road.discretize import AVConfig
+
+    av = {
+        **BASE,
+        "scenarios": [{"domain": "av", "train": "train", "tests": ["test1"], "agents": ["reactive"]}],
+    }
+    key = parse_sweep(av, "a.toml").cells()[0].to_dict()
+    assert key["model_defaults"] == cells_mod.model_defaults_digest()
+    changed = cells_mod.model_defaults_digest(av=AVConfig(line_dwell=True))
+    assert changed != key["model_defaults"]
+    assert cell_id({**key, "model_defaults": changed}) != cell_id(key)
+    assert cells_mod.model_defaults_digest(("highway-env",)) != cells_mod.model_defaults_digest(("sumo",))
+    assert "model_defaults" not in parse_sweep(BASE, "a.toml").cells()[0].to_dict()
+
+
 def test_cell_id_pinned():
     key = {
         "domain": "box-pushing",

@@ -1,227 +1,21 @@
-"""``av-clpf supervise``: a real window under Xvfb driven by xdotool, and crash safety.
-
-The window tests need Xvfb and xdotool (Debian's ``xvfb``, ``xdotool``; ``.ci/run`` installs
-them). Without them they are skipped on a developer's machine, and fail where
-``AV_CLPF_REQUIRE_XVFB=1`` is set (CI), so CI can never pass by skipping them.
+"""``av-clpf supervise`` without a window: crash safety, resumption, refusals, and the window's
+key handling and drawing under SDL's dummy driver (the real window: ``test_supervise_window.py``).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from supervise_tools import Supervisor, supervise_env
 
-from av_clpf.core.feedback import advance
-from av_clpf.core.feedback_log import load_policy, read_log
-from av_clpf.core.training import collection_rng
+from av_clpf.core.feedback_log import read_log
 from av_clpf.experiments.domains import load_environment, state_decoder
-
-HAVE_X = bool(shutil.which("Xvfb") and shutil.which("xdotool"))
-REQUIRE_X = os.environ.get("AV_CLPF_REQUIRE_XVFB") == "1"
-
-
-def _need_x() -> None:
-    if HAVE_X:
-        return
-    if REQUIRE_X:
-        pytest.fail("AV_CLPF_REQUIRE_XVFB=1 but Xvfb or xdotool is missing (apt-get install xvfb xdotool)")
-    pytest.skip("Xvfb and xdotool are not installed")
-
-
-@pytest.fixture(scope="module")
-def display():
-    _need_x()
-    read, write = os.pipe()
-    proc = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-        pass_fds=(write,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    os.close(write)
-    number = b""
-    while not number.endswith(b"\n"):
-        chunk = os.read(read, 16)
-        if not chunk:
-            break
-        number += chunk
-    os.close(read)
-    if not number.strip():
-        proc.kill()
-        pytest.fail("Xvfb did not start")
-    yield f":{int(number)}"
-    proc.terminate()
-    proc.wait(timeout=10)
-
-
-class Supervisor:
-    """``av-clpf supervise`` in a subprocess, with its echo lines read as they come."""
-
-    def __init__(self, args: list[str], env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "av_clpf", "supervise", "--echo", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            with self._cond:
-                self.lines.append(line.strip())
-                self._cond.notify_all()
-        with self._cond:
-            self.lines.append("<eof>")
-            self._cond.notify_all()
-
-    def wait_for(self, prefix: str, timeout: float = 120.0, start: int = 0) -> int:
-        """Index of the first line from ``start`` on that starts with ``prefix``."""
-        end = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                for i in range(start, len(self.lines)):
-                    if self.lines[i].startswith(prefix):
-                        return i
-                    if self.lines[i] == "<eof>":
-                        raise AssertionError(f"supervise ended before {prefix!r}: {self.proc.stderr.read()}")
-                left = end - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"no {prefix!r} within {timeout} s; saw {self.lines[-5:]}")
-                self._cond.wait(left)
-
-
-def _env(display: str | None) -> dict[str, str]:
-    env = dict(os.environ)
-    env.pop("SDL_VIDEODRIVER", None)
-    if display is None:
-        env["SDL_VIDEODRIVER"] = "dummy"
-    else:
-        env["DISPLAY"] = display
-    return env
-
-
-def _key(display: str, key: str, pid: int) -> None:
-    """Focus the window of process ``pid`` and press ``key`` through XTEST (as a keyboard does)."""
-    env = {**os.environ, "DISPLAY": display}
-    wid = subprocess.run(
-        ["xdotool", "search", "--sync", "--pid", str(pid)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    ).stdout.split()[0]
-    subprocess.run(["xdotool", "windowfocus", "--sync", wid], env=env, check=True, timeout=30)
-    subprocess.run(["xdotool", "key", key], env=env, check=True, timeout=30)
-
-
-def _check_episodes(log, env, run_dir: Path, seed: int) -> None:
-    """Replay every logged episode on its own stream: same start, the logged policy's actions,
-    and each next state from the domain's step (``Environment.intervene`` where f = 1)."""
-    for epoch, ep in log.epochs.items():
-        policy = load_policy(run_dir, ep.policy, env.mdp.num_states)
-        fb = ep.feedback
-        for k in ep.episodes:
-            rows = np.nonzero(fb.episode == k)[0]
-            rng = collection_rng(seed, epoch, k)
-            s = int(env.sample_starts(rng, 1)[0])
-            for i in rows:
-                assert fb.states[i] == s and fb.actions[i] == policy[s]
-                f = np.array([fb.labels[i]])
-                s = int(advance(env, np.array([s]), np.array([policy[s]]), f, rng)[0])
-                assert fb.next_states[i] == s
-
-
-def _pressed(sup: Supervisor, display: str, at: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
-    """Press SPACE while the decisions (episode, step) are shown; (epoch, episode, step) pressed."""
-    done = []
-    for episode, step in at:
-        sup.wait_for(f"decision epoch=1 episode={episode} step={step} ")
-        _key(display, "space", sup.proc.pid)
-        done.append((1, episode, step))
-    return done
-
-
-def test_box_pushing_window(display, tmp_path):
-    run = tmp_path / "box"
-    args = [
-        "--epochs",
-        "1",
-        "--episodes",
-        "2",
-        "--step-seconds",
-        "1.2",
-        "--participant",
-        "P01",
-        "--out",
-        str(run),
-    ]
-    sup = Supervisor(args, _env(display))
-    pressed = _pressed(sup, display, [(0, 1), (1, 0)])
-    i = sup.wait_for("decision epoch=1 episode=1 step=1 ")
-    _key(display, "minus", sup.proc.pid)  # slower
-    sup.wait_for("pace step_seconds=1.800", start=i)
-    _key(display, "F12", sup.proc.pid)
-    assert sup.proc.wait(timeout=240) == 0, sup.proc.stderr.read()
-    env = load_environment("box-pushing", "train")
-    log = read_log(run / "feedback.jsonl", env, "box-pushing", state_decoder(env))
-    assert log.participant == "P01" and log.episodes(1) == [0, 1]
-    recs = [json.loads(x) for x in (run / "feedback.jsonl").read_text().splitlines()]
-    hits = {(r["epoch"], r["episode"], r["step"]) for r in recs if r["f"]}
-    assert hits == set(pressed)
-    target = env.meta.intervention_target
-    for r in recs:
-        if r["f"]:
-            assert r["next"] == target[r["state"]] and 0 < r["response_s"] < 1.2  # relocated
-    _check_episodes(log, env, run, seed=0)
-    shots = list((run / "screenshots").glob("*.png"))
-    assert len(shots) == 1 and shots[0].stat().st_size > 1000
-    ev = subprocess.run(
-        [sys.executable, "-m", "av_clpf", "evaluate", str(run), "--episodes", "200"],
-        capture_output=True,
-        text=True,
-    )
-    assert ev.returncode == 0 and "violations" in ev.stdout, ev.stderr
-
-
-def test_av_window_pause_and_quit(display, tmp_path):
-    run = tmp_path / "av"
-    args = ["--domain", "av", "--epochs", "1", "--episodes", "2", "--step-seconds", "0.9", "--out", str(run)]
-    sup = Supervisor(args, _env(display))
-    pressed = _pressed(sup, display, [(0, 1), (0, 3)])
-    i = sup.wait_for("decision epoch=1 episode=1 step=0 ")
-    _key(display, "p", sup.proc.pid)
-    j = sup.wait_for("paused", start=i)
-    time.sleep(2.5)  # paused: no decision goes by
-    assert not any(x.startswith("decision") for x in sup.lines[j:])
-    _key(display, "p", sup.proc.pid)
-    sup.wait_for("resumed", start=j)
-    _key(display, "q", sup.proc.pid)
-    assert sup.proc.wait(timeout=120) == 0, sup.proc.stderr.read()
-    env = load_environment("av", "train")
-    log = read_log(run / "feedback.jsonl", env, "av", state_decoder(env))
-    assert log.episodes(1) == [0]  # the episode in progress at the quit is not kept
-    fb = log.epochs[1].feedback
-    hits = {(1, int(e), int(s)) for e, s in zip(fb.episode[fb.labels], fb.step[fb.labels], strict=True)}
-    assert hits == set(pressed)
-    brake = env.meta.road.intervention
-    for s, n in zip(fb.states[fb.labels], fb.next_states[fb.labels], strict=True):
-        reachable = brake.successors[s, 0][brake.probabilities[s, 0] > 0]
-        assert n in reachable  # the car is where one period of the human's brake can take it
-    _check_episodes(log, env, run, seed=0)
-    assert not (run / "metrics.json").exists()
 
 
 def test_killed_session_resumes_with_every_episode_kept(tmp_path):
@@ -229,7 +23,7 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     the same models as a session that was never interrupted (no keys: the agent is never stopped)."""
     run = tmp_path / "killed"
     args = ["--epochs", "2", "--episodes", "2", "--step-seconds", "0.1", "--out", str(run)]
-    sup = Supervisor(args, _env(None))
+    sup = Supervisor(args, supervise_env(None))
     sup.wait_for("decision epoch=1 episode=1 step=2 ")
     sup.proc.send_signal(signal.SIGKILL)
     sup.proc.wait(timeout=30)
@@ -239,7 +33,7 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     assert log.episodes(1) == [0]
     with open(run / "feedback.jsonl", "ab") as fh:  # and a write the kill cut short
         fh.write(b'{"schema": 1, "participant": "anonym')
-    again = Supervisor(args, _env(None))
+    again = Supervisor(args, supervise_env(None))
     first = again.wait_for("decision")
     assert again.lines[first].startswith("decision epoch=1 episode=1 step=0 ")  # episode 0 is not shown again
     assert again.proc.wait(timeout=240) == 0
@@ -250,7 +44,7 @@ def test_killed_session_resumes_with_every_episode_kept(tmp_path):
     full = read_log(run / "feedback.jsonl", env, "box-pushing", state_decoder(env))
     assert full.episodes(1) == full.episodes(2) == [0, 1]
     clean = tmp_path / "clean"
-    ref = Supervisor([*args[:-1], str(clean)], _env(None))
+    ref = Supervisor([*args[:-1], str(clean)], supervise_env(None))
     assert ref.proc.wait(timeout=240) == 0
     a, b = (json.loads((d / "metrics.json").read_text())["epochs"] for d in (run, clean))
     strip = lambda es: [{k: v for k, v in e.items() if k != "seconds"} for e in es]  # noqa: E731
@@ -310,27 +104,24 @@ def test_quit_during_training_exits_cleanly():
     assert r.returncode == 0 and r.stdout.strip() == "quit", r.stderr
 
 
-def test_rerun_with_other_settings_is_refused(tmp_path):
+def test_rerun_with_other_settings_is_refused(tmp_path, cli_inline):
     run = tmp_path / "s"
-    base = [sys.executable, "-m", "av_clpf", "supervise", "--epochs", "1", "--episodes", "1"]
+    base = ["supervise", "--epochs", "1", "--episodes", "1"]
     args = [*base, "--step-seconds", "0.1", "--participant", "P01", "--out", str(run)]
-    r = subprocess.run(args, env=_env(None), capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [sys.executable, "-m", "av_clpf", *args],
+        env=supervise_env(None),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 0, r.stderr
-    r = subprocess.run(
-        [*args[:-4], "--participant", "P02", "--out", str(run)],
-        env=_env(None),
-        capture_output=True,
-        text=True,
-    )
+    # The refusals and the finished session's rerun in this process (no window opens).
+    r = cli_inline(*args[:-4], "--participant", "P02", "--out", str(run))
     assert r.returncode == 2 and "participant = 'P01', not 'P02'" in r.stderr
-    r = subprocess.run(args, env=_env(None), capture_output=True, text=True, timeout=240)
+    r = cli_inline(*args)
     assert r.returncode == 0 and "the session is complete" in r.stdout
-    r = subprocess.run(
-        [*base, "--agent", "ignorant", "--out", str(tmp_path / "x")],
-        env=_env(None),
-        capture_output=True,
-        text=True,
-    )
+    r = cli_inline(*base, "--agent", "ignorant", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "needs a learning agent" in r.stderr
 
 

@@ -1,11 +1,11 @@
 """Cells: one trained and evaluated agent of a sweep, and its file ``DIR/cells/<id>.json``.
 
 A cell's key (domain, scenarios, agent, human, seed, exploration, epochs, supervised episodes,
-learner, evaluation episodes, and a digest of the default configs) fixes its computation: the
-numbers depend on the key only, never on the executor, the worker count or the order. The cell
-id is a pure function of the key (a readable slug and the first hex digits of the sha256 of the
-key's canonical JSON), so a rerun finds finished cells by content, and a
-cell of a changed sweep cannot collide with an old one.
+learner, evaluation episodes, a digest of the default configs and, for AV, one of the AV model's
+and the worlds' configs) fixes its computation: the numbers depend on the key only, never on the
+executor, the worker count or the order. The cell id is a pure function of the key (a readable
+slug and the first hex digits of the sha256 of the key's canonical JSON), so a rerun finds
+finished cells by content, and a cell of a changed sweep cannot collide with an old one.
 
 Cell file (``FORMAT`` 1)::
 
@@ -104,6 +104,8 @@ class CellKey:
         worlds = {"worlds": list(self.worlds), "world_episodes": self.world_episodes} if self.worlds else {}
         if self.cautions:
             worlds["cautions"] = list(self.cautions)
+        if self.domain == "av":
+            worlds["model_defaults"] = _model_defaults(self.worlds)
         return worlds | {
             "defaults": _current_defaults(),
             "domain": self.domain,
@@ -182,6 +184,34 @@ def defaults_digest(train: TrainConfig | None = None, deploy=None, human=None) -
 def _current_defaults() -> str:
     """:func:`defaults_digest` of this code's defaults, computed once per process (every key)."""
     return defaults_digest()
+
+
+def model_defaults_digest(worlds: tuple[str, ...] = (), av=None) -> str:
+    """The first ``ID_HEX`` hex digits of sha256 of the AV model's default configs
+    (:class:`~av_clpf.road.discretize.AVConfig`, how calibration counts become rates) and of each
+    world's in ``worlds``: part of every AV key, so that an AV cell computed before one of them
+    changed (e.g. ``AVConfig.line_dwell``, a world's traffic) is not taken for one after it.
+    ``av`` stands in for the AV default (tests)."""
+    from av_clpf.core.config import to_dict
+    from av_clpf.road.calibration import CalibrationConfig
+    from av_clpf.road.discretize import AVConfig
+
+    configs = {"av": to_dict(av or AVConfig()), "calibration": to_dict(CalibrationConfig())}
+    if "highway-env" in worlds:
+        from av_clpf.worlds.highway_world import HighwayWorldConfig
+
+        configs["highway-env"] = to_dict(HighwayWorldConfig())
+    if "sumo" in worlds:
+        from av_clpf.worlds.sumo_loop import SumoLoopConfig
+
+        configs["sumo"] = to_dict(SumoLoopConfig())
+    return hashlib.sha256(canonical_json(configs).encode()).hexdigest()[:ID_HEX]
+
+
+@functools.cache
+def _model_defaults(worlds: tuple[str, ...]) -> str:
+    """:func:`model_defaults_digest` of this code's defaults, once per process and worlds."""
+    return model_defaults_digest(worlds)
 
 
 def canonical_json(obj: Any) -> str:
