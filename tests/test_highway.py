@@ -480,6 +480,114 @@ def test_scripted_leader_is_followed_without_a_collision():
     assert min(gaps) > 1.0 and gaps[-1] < 3 * ego.config.min_gap
 
 
+class _Standing:
+    """A scripted car that stands where it is."""
+
+    def __init__(self, vehicle) -> None:
+        self.vehicle = vehicle
+
+    def act(self, action=None) -> None:
+        self.vehicle.action = {"steering": 0.0, "acceleration": 0.0}
+
+
+def test_ego_behind_a_car_bound_for_another_connection_stops_without_a_collision():
+    """Leaving a junction, the ego keeps its gap to a car standing just beyond it on its lane
+    (bound for another connection of that lane). highway-env pops the connection lane off the
+    route when the ego's centre is within half a car of its end, while lane tracking keeps the
+    ego on it until its centre leaves: the leader search went blind for those ~3 m, the ego
+    followed its command up to 5 m/s and struck the car (3 of 5 at-fault collisions, test3)."""
+    from av_clpf.worlds.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv("train", config={"density": 0.0})
+    env.reset(seed=0)
+    world, net = env.world, env.network
+    conn, mine, theirs = next(
+        (c, outs[0], outs[1])
+        for c in net.connections.values()
+        if net.get_lane(c.lane).length > 8.0 and net.get_lane(c.to_lane).length > 20.0
+        for outs in [net.connections_from.get(c.to_lane, [])]
+        if len(outs) >= 2
+    )
+    lane, after = net.get_lane(conn.lane), net.get_lane(conn.to_lane)
+    ego = world.ego
+    s0 = lane.length - 2.4  # a crawl toward the car, as in the collisions
+    ego.position, ego.heading, ego.speed = lane.position(s0, 0.0), lane.heading_at(s0), 1.5
+    ego.lane_index = ego.target_lane_index = conn.lane
+    ego.lane = lane
+    ego.route = [conn.lane, conn.to_lane, mine.lane, mine.to_lane]
+    other = TrafficVehicle(
+        env.road,
+        after.position(5.3, 0.0),
+        after.heading_at(5.3),
+        0.0,
+        conn.to_lane,
+        0.0,
+        [conn.to_lane, theirs.lane, theirs.to_lane],
+    )
+    other.act = _Standing(other).act
+    env.road.vehicles = [ego, other]
+    env.road._by_lane = None
+    command, dt = ego.speed, world.substep_length
+    for _ in range(45):  # 3 s of the decision loop's ramp toward 9 m/s
+        command = min(command + ego.config.max_accel * dt, 9.0)
+        out = world.substep(command, None, 6.0)
+        assert not out.collision and not ego.crashed and not other.crashed
+    bumper_gap = float(np.hypot(*(other.position - ego.position))) - ego.LENGTH
+    assert ego.speed < 0.5 and bumper_gap > 1.0
+
+
+def test_ego_standing_across_the_line_waits_for_an_obstructed_junction():
+    """An ego that stopped with its front over the stop line (the wait in the stop-line bin
+    rolls on a metre or more) is on the connection lane once its centre is near the line; it
+    still waits while a foe is in the junction, and goes once it is clear. The rules used to
+    be skipped there, and the ego pulled out in front of priority cars (2 of 5 at-fault
+    collisions, test3)."""
+    from av_clpf.worlds.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv("train", config={"density": 0.0})
+    env.reset(seed=0)
+    world, g, net = env.world, env.graph, env.network
+    k, target = next(
+        (k, int(t)) for k in range(g.num_approaches) if world.foe_links(k) for t in g.movements[k] if t >= 0
+    )
+    conn = world.connection(net.edge_lanes[g.approach_edges[k][-1]][0], g.approach_edges[target][0])
+    junction = g.junction_ids[int(g.to_junction[k])]
+    foe_key = next(
+        c.lane
+        for c in net.connections.values()
+        if c.junction == junction and c.link_index in world.foe_links(k)
+    )
+    lane, foe_lane = net.get_lane(conn.lane), net.get_lane(foe_key)
+    ego = world.ego
+    ego.position, ego.heading, ego.speed = lane.position(0.2, 0.0), lane.heading_at(0.2), 0.0
+    ego.lane_index = ego.target_lane_index = conn.lane
+    ego.lane = lane
+    ego.route = [conn.lane, conn.to_lane]
+    world._approach, world._plan = k, [target]
+    foe = TrafficVehicle(
+        env.road,
+        foe_lane.position(foe_lane.length / 2, 0.0),
+        foe_lane.heading_at(foe_lane.length / 2),
+        0.0,
+        foe_key,
+    )
+    foe.act = _Standing(foe).act
+    env.road.vehicles = [ego, foe]
+    env.road._by_lane = env.road._occupancy = None
+    start = ego.position.copy()
+    command, dt = 0.0, world.substep_length
+    for _ in range(15):
+        command = min(command + ego.config.max_accel * dt, 9.0)
+        world.substep(command, None, 6.0)
+    assert ego.speed < 0.5 and float(np.hypot(*(ego.position - start))) < 0.5
+    env.road.vehicles = [ego]  # the junction is clear: it goes
+    env.road._by_lane = env.road._occupancy = None
+    for _ in range(15):
+        command = min(command + ego.config.max_accel * dt, 9.0)
+        world.substep(command, None, 6.0)
+    assert ego.speed > 2.0
+
+
 def test_ego_takes_a_slow_turn_slowing_before_the_line_and_within_its_lane():
     """The lane limits ahead are kept across the stop line: highway-env pops the lane off the
     route when the front reaches its end while the ego's own lane is kept until its centre
@@ -596,15 +704,22 @@ def _leader_as_before(road, vehicle):
 
 
 def test_leader_search_as_before():
-    """The lazy leader search finds the same car at the same distance, bit for bit."""
+    """The lazy leader search finds the same car at the same distance, bit for bit, wherever
+    the old search looked ahead; where it did not (the route already popped at a lane end, or
+    a neighbour lane of the route's road), a car found is on one of the route's next lanes."""
     env = SumoIntersectionEnv("train")
-    found = 0
+    found = blind = 0
     for seed in range(3):
         env.reset(seed=seed)
         for _ in range(12):
             env.step(int(np.flatnonzero(env.mdp.action_mask[env.grounding.nearest_live_state(env.state)])[0]))
             for v in env.road.vehicles:
                 expected = _leader_as_before(env.road, v)
-                assert env.road.leader(v) == expected
-                found += expected[0] is not None
+                got = env.road.leader(v)
+                if expected[0] is not None or tuple(v.lane_index) in (v.route or ()):
+                    assert got == expected
+                    found += expected[0] is not None
+                elif got[0] is not None:
+                    assert tuple(got[0].lane_index) in env.road.lanes_ahead(v, 2)
+                    blind += 1
     assert found > 20

@@ -45,7 +45,16 @@ from av_clpf.worlds.road_network import (
 )
 from av_clpf.worlds.timing import WATCH
 from av_clpf.worlds.tracking import on_route_lane_update
-from av_clpf.worlds.traffic import TrafficConfig, TrafficManager, collision_fault, junction_occupancy
+from av_clpf.worlds.traffic import (
+    RED_STATES,
+    STANDING_SPEED,
+    TrafficConfig,
+    TrafficManager,
+    collision_fault,
+    has_priority_foe,
+    junction_occupancy,
+    link_letter,
+)
 
 EGO_COLOR = (50, 200, 0)
 """highway-env's ego green [RGB]."""
@@ -171,24 +180,16 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
 
     def speed_ceiling(self) -> float:
         """The highest speed that keeps every lane limit on the route ahead (this lane and the
-        next two, braking at ``comfort_decel`` toward a lower one; a turn's internal lanes carry
-        SUMO's turning speed), times ``limit_factor``, as SUMO's vehicles keep them [m/s]."""
+        next two, :meth:`~av_clpf.worlds.road.SumoRoad.lanes_ahead`, braking at ``comfort_decel``
+        toward a lower one; a turn's internal lanes carry SUMO's turning speed), times
+        ``limit_factor``, as SUMO's vehicles keep them [m/s]."""
         cfg = self.config
         net = self.road.network
         key = tuple(self.lane_index)
         lane = net.get_lane(key)
         ceiling = lane.speed_limit * self.limit_factor
-        route = self.route or []
-        at = next((i for i, e in enumerate(route) if tuple(e[:2]) == key[:2]), None)
-        if at is not None:
-            ahead = route[at + 1 : at + 3]
-        elif route and tuple(route[0][:2]) == tuple(self.target_lane_index)[:2] != key[:2]:
-            # highway-env's follow_road pops the lane off the route once the front reaches its
-            # end, while the ego's own lane is kept until its centre leaves it (hysteresis,
-            # on_route_lane_update): the lanes ahead are then the route's first ones. Without
-            # this the ceiling let go for those few metres and the ego sped into a turn.
-            ahead = route[:2]
-        else:
+        ahead = self.road.lanes_ahead(self, 2)
+        if not ahead:
             return ceiling
         dist = self.road.to_lane_end(self)
         for entry in ahead:
@@ -444,11 +445,18 @@ class HighwayWorld:
     # -- simulating -----------------------------------------------------------------------------------
     def _hold(self) -> float | None:
         """Distance to the stop line where the junction rules keep the ego from entering, or None."""
+        hold = self._hold_at_decision()
+        return hold if hold is not None else self._hold_contracted()
+
+    def _hold_at_decision(self) -> float | None:
+        """:meth:`_hold` at the junction that ends the approach (the MDP's decision there)."""
         ego, net, cfg = self.ego, self.network, self.cfg.ego
-        if tuple(ego.lane_index) in net.connections:
-            return None
+        key = tuple(ego.lane_index)
+        conn = net.connections.get(key)
+        if conn is not None:
+            return self._hold_straddling(conn)
         approach = self._approach
-        edge = edge_of_lane(tuple(ego.lane_index))
+        edge = edge_of_lane(key)
         if edge != self.graph.approach_edges[approach][-1]:
             return None
         to_line = self.road.to_lane_end(ego)
@@ -465,6 +473,71 @@ class HighwayWorld:
             if needed <= limit:
                 return max(to_line - self.cfg.loop.line_offset, 0.0)
         return None
+
+    def _hold_straddling(self, conn) -> float | None:
+        """0 (stay) while the ego stands across the stop line of ``conn``'s junction (its centre
+        on the connection lane, its rear not yet over the line) and the junction rules say wait,
+        else None.
+
+        The decision loop's wait in the stop-line bin stops the ego a metre or more past the line
+        (the bin is metres long: from 4.5 m/s at 6 m/s^2 it rolls 1.7 m), and lane tracking puts
+        it on the connection lane once its centre is within 0.5 m of the line, and the rules were
+        skipped "inside the junction": at the next go the ego pulled out from its stop in front
+        of a priority car (2 of the 5 at-fault collisions of the best agent on test3, seed 1). As
+        at the line, such an ego still waits while the junction appears obstructed or its signal
+        is not green; once moving (:data:`~av_clpf.worlds.traffic.STANDING_SPEED`) it is crossing.
+        """
+        ego = self.ego
+        past = self.road.coordinates(ego, conn.lane)[0] + ego.LENGTH / 2
+        if past >= ego.LENGTH or ego.speed >= STANDING_SPEED:
+            return None
+        edge = edge_of_lane(conn.from_lane)
+        approach = self.g.edge_approach.get(edge)  # the loop may already count the next one
+        if approach is None or self.graph.approach_edges[approach][-1] != edge:
+            return None
+        letter = self.signal(conn)
+        if self.obstructed(approach) or (letter is not None and not protected_now(letter)):
+            return 0.0
+        return None
+
+    def _hold_contracted(self) -> float | None:
+        """Distance to the stop line of the next junction on the route, where the ego is not yet
+        on the edge that ends there, if the rules say wait, else None.
+
+        The rules at the line (:meth:`_hold_at_decision`) are checked on the approach's last
+        edge only, and some are shorter than a stop: at 9 m/s the ego came off the previous
+        junction onto a 5 m edge and drove through its yielding link in front of a priority car
+        (3 at-fault collisions at one such junction of test3 in 300 episodes of the best agent).
+        So within ``rule_distance`` along its route, if it can stop at ``max_decel``, the ego
+        already keeps them there: at the junction that ends an approach, the obstruction and
+        the signal; at one the AV graph contracts (inside an approach: the MDP decides nothing
+        there) it yields as traffic does (:func:`~av_clpf.worlds.traffic.has_priority_foe`, and
+        at a red or amber signal)."""
+        ego, net, cfg = self.ego, self.network, self.cfg.ego
+        dist = self.road.to_lane_end(ego)
+        conn = None
+        for entry in self.road.lanes_ahead(ego, 3):
+            conn = net.connections.get(entry)
+            if conn is not None:
+                break
+            dist += net.get_lane(entry).length
+        if conn is None or dist > cfg.rule_distance:
+            return None
+        edge = edge_of_lane(conn.from_lane)
+        approach = self.g.edge_approach.get(edge)
+        if approach is None or (approach == self._approach and edge == edge_of_lane(tuple(ego.lane_index))):
+            return None  # off the graph, or at the line: _hold_at_decision's
+        v = max(ego.speed, 0.0)
+        needed = v * v / (2.0 * max(dist, 1e-2))
+        if needed > cfg.max_decel:
+            return None
+        letter = link_letter(net, conn, self.road.time)
+        if self.graph.approach_edges[approach][-1] == edge:
+            red = bool(conn.tls) and not protected_now(letter)
+            wait = self.obstructed(approach) or (red and (letter not in "yY" or needed <= cfg.amber_decel))
+        else:
+            wait = letter in RED_STATES or has_priority_foe(self.road, ego, conn, self.cfg.traffic)
+        return max(dist - self.cfg.loop.line_offset, 0.0) if wait else None
 
     def substep(self, command: float, stop_line: float | None, stop_decel: float) -> Substep:
         t = time.perf_counter()

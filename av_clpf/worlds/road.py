@@ -89,12 +89,40 @@ class SumoRoad(Road):
         key = vehicle.lane_index
         return vehicle.lane.length - self.coordinates(vehicle, key)[0] - vehicle.LENGTH / 2
 
+    def lanes_ahead(self, vehicle, count: int) -> list[LaneIndex]:
+        """The next ``count`` lanes of the vehicle's route after the lane it is on ([] without a
+        route, or off it).
+
+        highway-env's ``follow_road`` pops a lane off the route once the vehicle's centre is
+        within half a car of the lane's end, while lane tracking keeps the vehicle on that lane
+        until its centre leaves it (hysteresis, :func:`~av_clpf.worlds.tracking.on_route_lane_update`):
+        for those ~3 m the route already starts at the target lane, the next one. Looking the
+        lane up in the route then failed and the leader search went blind at every lane end: an
+        ego leaving a junction onto a short edge sped up for those metres toward a car standing
+        just beyond, then found it 0.7 m away and struck it (3 of the 5 at-fault collisions of
+        the best agent on test3, seed 1). A lane of the same road as the vehicle's (it is moving
+        over to the lane its movement leaves from) counts as its lane."""
+        route = vehicle.route
+        if not route or vehicle.lane_index is None:
+            return []
+        key = tuple(vehicle.lane_index)
+        try:
+            at = route.index(key)  # route entries are lane-index tuples
+        except ValueError:
+            at = next((i for i, e in enumerate(route) if tuple(e[:2]) == key[:2]), None)
+        if at is not None:
+            return [tuple(e) for e in route[at + 1 : at + 1 + count]]
+        target = getattr(vehicle, "target_lane_index", None)
+        if target is not None and tuple(route[0][:2]) == tuple(target)[:2] != key[:2]:
+            return [tuple(e) for e in route[:count]]  # popped: the route starts at the next lane
+        return []
+
     def leader(self, vehicle) -> tuple[object | None, float | None]:
         """(nearest vehicle ahead, its centre distance along the lanes [m]) on the vehicle's own
-        lane and the next two lanes of its route: the car it follows. Unlike
-        :meth:`neighbours_with_distance`, lanes it will not take (a U-turn into the opposite
-        edge, another connection) are not searched; a lane further on only when the nearer
-        ones hold nobody ahead."""
+        lane and the next two lanes of its route (:meth:`lanes_ahead`): the car it follows.
+        Unlike :meth:`neighbours_with_distance`, lanes it will not take (a U-turn into the
+        opposite edge, another connection) are not searched; a lane further on only when the
+        nearer ones hold nobody ahead."""
         if vehicle.lane_index is None:
             return None, None
         net = self.network
@@ -104,16 +132,8 @@ class SumoRoad(Road):
         best, best_s = _ahead(groups.get(key, ()), vehicle, s, 0.0)
         if best is not None:
             return best, best_s - s
-        route = vehicle.route
-        if not route:
-            return None, None
-        try:
-            at = route.index(key)  # route entries are lane-index tuples
-        except ValueError:
-            return None, None
         offset = net.get_lane(key).length
-        for entry in route[at + 1 : at + 3]:
-            entry = tuple(entry)
+        for entry in self.lanes_ahead(vehicle, 2):
             best, best_s = _ahead(groups.get(entry, ()), vehicle, s, offset)
             if best is not None:
                 return best, best_s - s
