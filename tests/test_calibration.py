@@ -32,7 +32,7 @@ from av_clpf.road.calibration import (
     network_digest,
 )
 from av_clpf.road.domain import NONE, environment_from_graph, resolve_calibration
-from av_clpf.road.mdp import new_speed, speed_context, zone_start
+from av_clpf.road.mdp import canonical_direction, new_speed, speed_context, zone_start
 from av_clpf.scenarios import resolve
 
 NET = "crossing"  # one signalised crossing, 3,840 states: every kind of rate, cheap to build
@@ -47,10 +47,10 @@ def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
     counts = Counts.zeros(num_approaches, 3)
     for f in fields(Counts):
         c = getattr(counts, f.name)
-        if f.name == "speed":  # periods per (context, commanded, reached <= commanded)
-            c[...] = np.tril(rng.integers(0, 60, c.shape)) * (rng.random(c.shape[:2] + (1, 1)) < 0.8)
+        if f.name in ("speed", "speed_from"):  # periods per (context, [start,] commanded, reached)
+            c[...] = np.tril(rng.integers(0, 60, c.shape)) * (rng.random(c.shape[:-2] + (1, 1)) < 0.8)
             continue
-        if f.name == "dwell":  # per level reached; none at level 0 (a wait)
+        if f.name in ("dwell", "overshoot"):  # per level reached (at the start); none at level 0
             c[:, 1:, 0] = rng.integers(0, 400, c[:, 1:, 0].shape)
             c[:, 1:, 1] = np.floor(c[:, 1:, 0] * rng.random(c[:, 1:, 0].shape))
             continue
@@ -170,9 +170,14 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     assert levels
     for r in levels:
         close(est.dwell[:, r], truth.dwell[:, r], seen.dwell[:, r, 0], f"dwell {r}")
-    n = seen.speed.sum(axis=-1)  # [E, context, commanded]
+    levels = [s for s in (1, 2) if (seen.overshoot[:, s, 0] >= 200).sum() >= 2]
+    assert levels
+    for s in levels:
+        close(est.overshoot[:, s], truth.overshoot[:, s], seen.overshoot[:, s, 0], f"overshoot {s}")
+    n = seen.speed_from.sum(axis=-1)  # [E, context, start, commanded]: line_dwell's speed reached
     for r in range(3):
-        close(est.speed[..., 2, r].ravel(), truth.speed[..., 2, r].ravel(), n[..., 2].ravel(), f"speed {r}")
+        got, want = est.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
+        close(got, want, n[..., 2].ravel(), f"speed from the start level {r}")
 
 
 def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base):
@@ -212,6 +217,51 @@ def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base
     assert not ((e2 == e[leaving][:, None]) & (x2 == line) & (sp2 > 0) & (prob > 0)).any()
 
 
+def test_line_dwell_rolls_stops_over_the_line_and_reaches_speeds_by_the_start_level(base):
+    """With ``line_dwell``, a stop in the stop-line bin from a moving start ends past the line, at
+    x = 0 and speed 0 of the approach its direction leads into, with the approach's overshoot at
+    the start level, and its direction is chosen; before the zone the level reached follows
+    ``speed_from`` at the start level. Off (and for the human's brake) it stops at the line, only
+    the canonical direction is valid, and the level reached follows ``speed``."""
+    m = base.meta
+    counts = random_counts(np.random.default_rng(7), m.graph.num_approaches)
+    dyn = calibration_of(base, counts).dynamics(m.graph)
+    assert (dyn.overshoot[:, 1:] > 0).all() and (dyn.overshoot[:, 0] == 0).all()
+    info = {"network_file": m.network_file}
+    line = m.layout.num_positions - 1
+    for dwell in (True, False):
+        env = environment_from_graph(m.graph, replace(m.config, line_dwell=dwell), base.name, info, dyn)
+        s, a = env.all_pairs()
+        _, e, _, _, sp, x = m.layout.decode(s)
+        stop = (x == line) & (sp > 0) & (new_speed(sp, a % 4, m.config) == 0)
+        assert stop.sum() > 10
+        t = env.mdp.transitions
+        succ, prob = t.successors[s[stop], a[stop]], t.probabilities[s[stop], a[stop]]
+        _, e2, _, _, sp2, x2 = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+        into = m.graph.movements[e[stop], a[stop] // 4]
+        rolled = ((e2 == into[:, None]) & (x2 == 0) & (sp2 == 0) & (prob > 0)).any(axis=1)
+        p_roll = (prob * (e2 != e[stop][:, None])).sum(axis=1)
+        want = dyn.overshoot[e[stop], sp[stop]] if dwell else 0.0
+        assert np.allclose(p_roll, want, atol=1e-12)
+        assert rolled.all() if dwell else not rolled.any()
+        # the direction of a stop: toward the goal with the dwell (not only the canonical one),
+        # the canonical one without
+        canonical = a[stop] // 4 == canonical_direction(m.graph.movements)[e[stop]]
+        assert (into >= 0).all() and (~canonical).any() if dwell else canonical.all()
+        before = x < zone_start(m.config)
+        succ, prob = t.successors[s[before], a[before]], t.probabilities[s[before], a[before]]
+        sp2 = m.layout.decode(succ.reshape(-1))[4].reshape(succ.shape)
+        c = new_speed(sp[before], a[before] % 4, m.config)
+        table = dyn.speed_from[e[before], 0, sp[before]] if dwell else dyn.speed[e[before], 0]
+        for r in range(m.layout.num_speeds):
+            assert np.allclose((prob * (sp2 == r)).sum(axis=1), table[np.arange(len(c)), c, r], atol=1e-12)
+        h = env.meta.road.intervention
+        _, eh, _, _, _, _ = m.layout.decode(h.successors[s[stop], 0].reshape(-1))
+        assert (
+            (eh.reshape(-1, h.successors.shape[-1]) == e[stop][:, None]) | (h.probabilities[s[stop], 0] == 0)
+        ).all()
+
+
 def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, tmp_path):
     """A file made before the dwell was counted (no ``dwell`` records) loads with no dwell, and
     is refused where ``line_dwell`` needs it."""
@@ -227,6 +277,26 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)
     assert found == path and (dyn.dwell == 0).all()
     with pytest.raises(InputError, match="dwell"):
+        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    # one without overshoot counts (dwell counted): the same
+    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
+    data = json.loads(path.read_text())
+    for rec in data["approaches"]:
+        del rec["overshoot"]
+    path.write_text(json.dumps(data))
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    assert (back.counts.overshoot == 0).all() and (back.dynamics(m.graph).overshoot == 0).all()
+    with pytest.raises(InputError, match="rolling over the stop line"):
+        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    # one without the speed reached by the start level: the same
+    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
+    data = json.loads(path.read_text())
+    for rec in data["approaches"]:
+        del rec["speed_from"]
+    path.write_text(json.dumps(data))
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    assert (back.counts.speed_from == 0).all() and back.dynamics(m.graph).speed_from is None
+    with pytest.raises(InputError, match="level at the start"):
         resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
 
 

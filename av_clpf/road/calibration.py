@@ -23,12 +23,21 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
   it). ``dwell`` is the probability of that, per approach and speed level reached (a slow car
   dwells longer); the MDP uses it with
   :attr:`~av_clpf.road.discretize.AVConfig.line_dwell`.
+* **Rolling over the line**: the mirror of the dwell. A car that brakes to a stop in the
+  stop-line bin while moving stops, in the MDP, at the line; in a world the line may be closer
+  than its braking distance and it rolls into the junction. ``overshoot`` is the probability of
+  that, per approach and speed level at the start of the period; the MDP uses it with
+  ``line_dwell`` too (without it a car that dwelled short of the line and must stop there, at a
+  stop sign or for an obstruction, stops and then dwells again, as if it were a bin away).
 * **Speed reached**: the MDP's modulation commands a speed level; in a world a leader, a queue
   or a car with right of way may hold the car below it (at the stop line: keep it from crossing).
   ``speed`` is the distribution of the level reached given the level commanded, in seven contexts
   (before the near zone; in it, by the obstruction at the start and the end of the period, since
   an obstruction that appears is what makes a world's car brake for the yield rule; at the line,
-  clear or obstructed).
+  clear or obstructed). ``speed_from`` is the same by the level at the period's start too: a car
+  accelerating from a standstill often ends a period below its command (highway-env's speed lag),
+  one that keeps or lowers its speed almost never does; pooled over the start it charges the
+  lag of the first to the second (the MDP uses it with ``line_dwell``).
 
 Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
 hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,
@@ -130,12 +139,20 @@ class Dynamics:
     """P(still on the approach, in the stop-line bin, after a period that left the bin moving, by
     the speed level reached), float64 [E, NS], 0 at level 0 (that waits, ``speed``); 0
     uncalibrated (the MDP's original motion: leaving the line moving crosses)."""
+    overshoot: np.ndarray
+    """P(past the line, in the junction, after a period that braked to a stop in the stop-line bin
+    while moving, by the speed level at the period's start), float64 [E, NS], 0 at level 0; 0
+    uncalibrated and in a file made before it was counted (a stop at the line stops there)."""
     speed: np.ndarray
     """P(speed level r reached | level c commanded), [E, context, c, r] (:data:`SPEED_CONTEXTS`),
     float64, zero above r = c: the world's traffic (a leader, a queue, a car that has right of
     way) may hold the car below its command; at the stop line a crossing that reaches 0 waits."""
     source: str = "uncalibrated"
     """``uncalibrated`` (AVConfig's formula) or ``<world> calibration <sha256 prefix>``."""
+    speed_from: np.ndarray | None = None
+    """``speed`` by the level at the period's start too: P(r reached | level s at the start, c
+    commanded), [E, context, s, c, r], float64; None uncalibrated and in a file made before it
+    was counted."""
 
 
 def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
@@ -168,6 +185,7 @@ def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
         signal=1.0 - np.exp(-graph.signal_rates * config.decision_period),
         hold=np.zeros(graph.num_approaches),
         dwell=np.zeros((graph.num_approaches, ns)),
+        overshoot=np.zeros((graph.num_approaches, ns)),
         speed=reached,
     )
 
@@ -191,17 +209,26 @@ class Counts:
     dwell: np.ndarray
     """Per speed level reached: (periods that left the stop-line bin moving, those still on the
     approach at the line after it), [E, NS, 2]; all zero in a file made before dwell was counted."""
+    overshoot: np.ndarray
+    """Per speed level at the start: (periods in the stop-line bin moving that commanded a stop,
+    those that ended past the line, in the junction), [E, NS, 2]; all zero in a file made before
+    it was counted."""
     speed: np.ndarray
     """Periods per (context, commanded level, level reached), [E, context, NS, NS]."""
+    speed_from: np.ndarray
+    """Periods per (context, level at the start, commanded level, level reached),
+    [E, context, NS, NS, NS]; all zero in a file made before it was counted."""
 
     @staticmethod
     def zeros(num_approaches: int, num_speeds: int) -> Counts:
-        shaped = ("speed", "dwell")
+        shaped = ("speed", "speed_from", "dwell", "overshoot")
         pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name not in shaped}
         return Counts(
             **pairs,
             dwell=np.zeros((num_approaches, num_speeds, 2)),
+            overshoot=np.zeros((num_approaches, num_speeds, 2)),
             speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)),
+            speed_from=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds, num_speeds)),
         )
 
     def add(self, other: Counts) -> None:
@@ -271,11 +298,16 @@ def count_transitions(
     left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
     np.add.at(out.dwell[:, :, 0], (e[left], s2[left]), 1.0)
     np.add.at(out.dwell[:, :, 1], (e[left], s2[left]), (~crossed[left]).astype(np.float64))
+    # braking to a stop in the stop-line bin while moving: stopped short of the line, or rolled over it
+    stop = (x == line) & (s > 0) & (commanded == 0) & (crossed | (same & (x2 == line)))
+    np.add.at(out.overshoot[:, :, 0], (e[stop], s[stop]), 1.0)
+    np.add.at(out.overshoot[:, :, 1], (e[stop], s[stop]), crossed[stop].astype(np.float64))
     # the level reached, on the same approach or, having crossed, at x = 0 of the next one
     moved = same | crossed
     reached = np.minimum(s2, commanded)
     ctx = speed_context(x, o, o2, config)
     np.add.at(out.speed, (e[moved], ctx[moved], commanded[moved], reached[moved]), 1.0)
+    np.add.at(out.speed_from, (e[moved], ctx[moved], s[moved], commanded[moved], reached[moved]), 1.0)
     return out
 
 
@@ -326,11 +358,21 @@ def pooled_speed(counts: np.ndarray, classes: np.ndarray, strength: float, floor
     return out / out.sum(axis=-1, keepdims=True)
 
 
+def speed_from(counts: np.ndarray, classes: np.ndarray, strength: float, floor: float) -> np.ndarray | None:
+    """:func:`pooled_speed` of each level at the start apart, [E, context, s, c, r] from counts of
+    that shape; None without counts (a file made before they were counted)."""
+    if counts.sum() == 0:
+        return None
+    e, ctx, ns = counts.shape[0], counts.shape[1], counts.shape[2]
+    flat = pooled_speed(counts.reshape(e, ctx * ns, ns, ns), classes, strength, floor)
+    return flat.reshape(counts.shape)
+
+
 def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dynamics:
     """The dynamics from a world's counts: every rate :func:`pooled_ratio`, clipped to
     [floor, 1 - floor] except the structural zeros (no foe links: never obstructed; no signal:
-    never switches); ``hold`` in [0, 1 - floor]; ``dwell`` 0 at a level no period left a stop
-    line at (at level 0, and in a file made before it was counted)."""
+    never switches); ``hold`` in [0, 1 - floor]; ``dwell`` (``overshoot``) 0 at a level no period
+    left (stopped at) a stop line at (at level 0, and in a file made before it was counted)."""
     classes, _ = approach_class(graph)
     k, lo = config.prior_strength, config.rate_floor
     foes = graph.foes > 0
@@ -350,11 +392,15 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         entry=rate("entry", foes),
         start=rate("start", foes),
         speed=pooled_speed(counts.speed, classes, k, lo),
+        speed_from=speed_from(counts.speed_from, classes, k, lo),
         appear=np.stack([rate("appear_moving", foes), rate("appear_standing", foes)], axis=1),
         clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
         hold=np.clip(pooled_ratio(counts.hold, classes, everywhere, k), 0.0, 1.0 - lo),
         dwell=np.stack([dwell_rate(counts.dwell[:, r], r) for r in range(counts.dwell.shape[1])], axis=1),
+        overshoot=np.stack(
+            [dwell_rate(counts.overshoot[:, s], s) for s in range(counts.overshoot.shape[1])], axis=1
+        ),
     )
 
 
@@ -435,6 +481,15 @@ class Calibration:
                 }
                 for r in range(1, self.counts.dwell.shape[1])
             ]
+            rec["overshoot"] = [
+                {
+                    "level": s,
+                    "rate": float(dyn.overshoot[k, s]),
+                    "trials": float(self.counts.overshoot[k, s, 0]),
+                    "events": float(self.counts.overshoot[k, s, 1]),
+                }
+                for s in range(1, self.counts.overshoot.shape[1])
+            ]
             rec["speed"] = [
                 {
                     "context": context,
@@ -445,6 +500,20 @@ class Calibration:
                 for i, context in enumerate(SPEED_CONTEXTS)
                 for c in range(self.counts.speed.shape[-1])
             ]
+            if dyn.speed_from is not None:
+                ns = self.counts.speed.shape[-1]
+                rec["speed_from"] = [
+                    {
+                        "context": context,
+                        "start": s,
+                        "commanded": c,
+                        "periods": self.counts.speed_from[k, i, s, c, : c + 1].tolist(),
+                        "rate": dyn.speed_from[k, i, s, c, : c + 1].tolist(),
+                    }
+                    for i, context in enumerate(SPEED_CONTEXTS)
+                    for s in range(ns)
+                    for c in range(ns)
+                ]
             records.append(rec)
         return {
             "format": FORMAT,
@@ -520,12 +589,17 @@ def load_calibration(
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
             for r in rec.get("dwell", ()):  # none in a file made before the dwell was counted
                 counts.dwell[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
+            for r in rec.get("overshoot", ()):  # none in a file made before the overshoot was counted
+                counts.overshoot[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
             for i, context in enumerate(SPEED_CONTEXTS):
                 for c in range(ns):
                     counts.speed[k, i, c, : c + 1] = np.asarray(speed[context, c]["periods"], np.float64)
+            for r in rec.get("speed_from", ()):  # none in a file made before it was counted
+                i, s, c = SPEED_CONTEXTS.index(r["context"]), int(r["start"]), int(r["commanded"])
+                counts.speed_from[k, i, s, c, : c + 1] = np.asarray(r["periods"], np.float64)
         run = dict(data.get("run", {}))
         world = str(data["world"])
         grid = discretization(av)
@@ -538,10 +612,18 @@ def load_calibration(
             for r in rec.get("dwell", ()):
                 stored[f"dwell, level {r['level']}"] = [float(r["rate"])]
                 wanted[f"dwell, level {r['level']}"] = [float(dyn.dwell[k, int(r["level"])])]
+            for r in rec.get("overshoot", ()):
+                stored[f"overshoot, level {r['level']}"] = [float(r["rate"])]
+                wanted[f"overshoot, level {r['level']}"] = [float(dyn.overshoot[k, int(r["level"])])]
             for r in rec["speed"]:
                 i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
                 stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]
                 wanted[f"speed {r['context']}, commanded {c}"] = dyn.speed[k, i, c, : c + 1].tolist()
+            for r in rec.get("speed_from", ()):
+                i, s, c = SPEED_CONTEXTS.index(r["context"]), int(r["start"]), int(r["commanded"])
+                name = f"speed {r['context']}, from {s}, commanded {c}"
+                stored[name] = [float(v) for v in r["rate"]]
+                wanted[name] = [] if dyn.speed_from is None else dyn.speed_from[k, i, s, c, : c + 1].tolist()
             for name, values in stored.items():
                 if len(values) != len(wanted[name]) or not np.allclose(
                     values, wanted[name], rtol=1e-9, atol=1e-12

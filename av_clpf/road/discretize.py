@@ -103,8 +103,11 @@ class AVConfig:
     ``sumo``; :mod:`av_clpf.road.calibration`)."""
     line_dwell: bool = False
     """Whether a car leaving the stop-line bin moving may still be short of the line a step later,
-    with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`); off: it
-    crosses in that step, the MDP's original motion. Needs a calibration that counted the dwell."""
+    with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`), a stop
+    there from a moving start may roll over the line (``overshoot``), and the speed level reached
+    depends on the level at the start too (``speed_from``); off: it crosses in that step, stops at
+    the line and reaches ``speed``, the MDP's original motion. Needs a calibration that counted
+    all three."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""

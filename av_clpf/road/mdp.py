@@ -31,7 +31,11 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
   direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn; with
   ``AVConfig.line_dwell`` the car is instead still short of the line (the stop-line bin, speed
-  s', o and pr evolving as there) with the approach's ``Dynamics.dwell`` at level s'.
+  s', o and pr evolving as there) with the approach's ``Dynamics.dwell`` at level s'; and
+  a stop at the stop line from s > 0 rolls over the line (into x = 0 of the approach of
+  direction d at speed 0) with ``Dynamics.overshoot`` at level s, so there the direction of a
+  stop is chosen too (the human's brake at the line stops there); and the speed level reached
+  follows ``Dynamics.speed_from`` (by the level at the start too).
 
 Masked (invalid) actions, never silently mapped: a direction the junction does not offer, and
 every direction but one canonical one where the action does not cross (the direction has no
@@ -256,7 +260,7 @@ class _Model:
         return (self.graph.num_approaches, 2, 2, self.config.num_speeds, self.config.position_bins)
 
 
-def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.ndarray]:
+def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Successors and probabilities, [..., NS * 8] each (block indices), of commanding speed level
     ``s_new`` from state (e, o, pr, s, x) with direction d (used only when crossing), broadcast.
 
@@ -264,7 +268,8 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     commanded one, or a lower one where the world's traffic holds the car back,
     ``Dynamics.speed``; at the stop line a crossing that reaches 0 waits there) x the position
     outcomes (stochastic rounding of the distance travelled, or the stop line, or x = 0 of the
-    entered approach) x the obstruction seen there x the signal after the step.
+    entered approach) x the obstruction seen there x the signal after the step. With ``rolls``
+    a stop at the line from a moving start may roll over it (``Dynamics.overshoot``).
     """
     g, cfg, dyn = model.graph, model.config, model.dyn
     nx, zone = cfg.position_bins, zone_start(cfg)
@@ -272,15 +277,25 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
     at_line = x == nx - 1
     length = np.maximum(g.length / nx, 1e-3)[e]
     target = np.maximum(g.movements[e, d], 0)
+
     # P(level reached | command) given the obstruction after the step [..., 2, NS] (before the
-    # zone and at the line the obstruction after the step does not change it)
-    held_back = np.stack([dyn.speed[e, speed_context(x, o, o_to, cfg), s_new] for o_to in (0, 1)], axis=-2)
+    # zone and at the line the obstruction after the step does not change it); with
+    # ``line_dwell`` by the level at the start too (``Dynamics.speed_from``)
+    def reached(ctx):
+        if dyn.speed_from is None:
+            return dyn.speed[e, ctx, s_new]
+        return dyn.speed_from[e, ctx, s, s_new]
+
+    held_back = np.stack([reached(speed_context(x, o, o_to, cfg)) for o_to in (0, 1)], axis=-2)
     # The signal after the step (a traffic light switches; elsewhere pr persists).
     p_signal = np.where(pr == 1, 1.0 - dyn.signal[e, 0], dyn.signal[e, 1])
     succ, prob = [], []
     for r in range(cfg.num_speeds):
         cross = at_line & (r > 0)
         dwell = dyn.dwell[e, r]
+        # A stop at the line from a moving start: outcome 0 stops there, outcome 1 rolls over it.
+        roll = at_line & (r == 0) & (s_new == 0) & (s > 0) & (g.movements[e, d] >= 0) & rolls
+        over = np.where(roll, dyn.overshoot[e, s], 0.0)
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
         bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, bins)  # still in the junction behind
@@ -297,13 +312,14 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d) -> tuple[np.ndarray, np.nd
         for ix in range(2):
             # Leaving the line moving: outcome 0 crosses, outcome 1 is the dwell short of the line
             # (at the line both rounding outcomes are the line itself).
-            crossing = cross & (ix == 0)
+            crossing = (cross & (ix == 0)) | (roll & (ix == 1))
             # After a crossing, the entered approach's pr is drawn.
             p_green = np.where(crossing, model.protection[target], p_signal)
             e_to = np.where(crossing, target, e)
             x_to = np.where(crossing, 0, xs[ix])
             q = np.where(crossing | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
             p_x = np.where(cross, np.where(crossing, 1.0 - dwell, dwell), px[ix])
+            p_x = np.where(roll, np.where(crossing, over, 1.0 - over), p_x)
             for o_to, po in ((1, q), (0, 1.0 - q)):
                 p_r = held_back[..., o_to, r]
                 for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
@@ -328,11 +344,14 @@ def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     target = g.movements[e, d]
     at_line = x == nx - 1
     cross = at_line & (s_new > 0)
+    # A stop at the line from a moving start that may roll over it: its direction matters.
+    offered = (g.movements >= 0).any(axis=1)[e]
+    rolls = at_line & (s_new == 0) & (s > 0) & offered & (model.dyn.overshoot[e, s] > 0)
     standing = (s == 0) & (s_new == 0)
     red = g.traffic_light[e] & (pr == 0)
 
     valid = np.broadcast_to(
-        (s <= top_e) & (~cross | (target >= 0)), (num_e, 2, 2, ns, nx, NUM_ACTIONS)
+        (s <= top_e) & (~(cross | rolls) | (target >= 0)), (num_e, 2, 2, ns, nx, NUM_ACTIONS)
     ).copy()
     valid &= ~((m == ACCELERATE) & (s >= top_e))
     valid &= ~((m >= SOFT_BRAKE) & (s == 0))
@@ -348,15 +367,16 @@ def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     valid &= ~(cross & (o == 1))
     valid &= ~((m == ACCELERATE) & (o == 1))
     valid &= ~(cross & red)
-    # The direction only matters when crossing: elsewhere only the canonical one (straight if
-    # offered, else right, left, U-turn) is valid, so no action is a duplicate of another.
-    valid &= cross | (d == canonical_direction(g.movements)[e])
+    # The direction only matters when crossing (or rolling over the line): elsewhere only the
+    # canonical one (straight if offered, else right, left, U-turn) is valid, so no action is a
+    # duplicate of another.
+    valid &= cross | rolls | (d == canonical_direction(g.movements)[e])
 
     b = num_e * 4 * ns * nx
     full = (num_e, 2, 2, ns, nx, NUM_ACTIONS)
     # o = 1 before the zone cannot happen (the obstruction is not seen there): not a state.
     legal = np.broadcast_to((s <= top_e) & ((o == 0) | (x >= zone_start(cfg))), full[:-1] + (1,))
-    into = np.broadcast_to(np.where(cross, target, -1), full).reshape(b, NUM_ACTIONS)
+    into = np.broadcast_to(np.where(cross | rolls, target, -1), full).reshape(b, NUM_ACTIONS)
     return np.broadcast_to(valid, full).reshape(b, NUM_ACTIONS), legal.reshape(b), into
 
 
@@ -392,7 +412,7 @@ def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     at_line = x == cfg.position_bins - 1
     s_new = np.where(at_line, 0, human_brake_level(s, cfg))
     d = canonical_direction(g.movements)[e]
-    succ, prob = outcomes(model, e, o, pr, s, x, s_new, d)
+    succ, prob = outcomes(model, e, o, pr, s, x, s_new, d, rolls=False)
     b = int(np.prod(model.shape))
     k = cfg.num_speeds * SIGNAL_OUTCOMES
     return succ.reshape(b, k), prob.reshape(b, k)
@@ -518,7 +538,9 @@ def build_road_mdp(
     layout = StateLayout(len(goals), graph.num_approaches, config.num_speeds, config.position_bins)
     dyn = default_dynamics(graph, config) if dynamics is None else dynamics
     if not config.line_dwell:  # the MDP's original motion: leaving the line moving crosses
-        dyn = replace(dyn, dwell=np.zeros_like(dyn.dwell))
+        dyn = replace(
+            dyn, dwell=np.zeros_like(dyn.dwell), overshoot=np.zeros_like(dyn.overshoot), speed_from=None
+        )
     model = _Model(graph, config, top_speed_levels(graph, config), dyn)
     # Goal-independent: dynamics, the human's brake, validity.
     b = layout.block

@@ -245,7 +245,7 @@ class DecisionLoop:
         human = action is None
         target = g.intervention_speed(live) if human else g.target_speed(live, action)
         at_line = g.at_stop_line(approach, distance)
-        if at_line and target > 0 and not human:
+        if at_line and not human and (target > 0 or g.may_roll(live, action)):
             nxt = g.next_approach(approach, action)
             nxt = g.default_approach(approach) if nxt < 0 else nxt
             if nxt >= 0 and (not self.plan or self.plan[0] != nxt):

@@ -220,6 +220,15 @@ class Grounding:
         s, x = (int(v[0]) for v in self.layout.decode(np.array([state]))[4:])
         return 0.0 if x == self.line else float(self.levels[int(human_brake_level(s, self.av))])
 
+    def may_roll(self, state: int, action: int) -> bool:
+        """The action stops at the stop line from a moving start where the MDP lets such a stop
+        roll over the line (``Dynamics.overshoot``, with ``line_dwell``): its direction is the
+        route's next approach, as for a crossing."""
+        _, e, _, _, s, x = (int(v[0]) for v in self.layout.decode(np.array([state])))
+        if x != self.line or s == 0 or self.target_speed(state, action) > 0:
+            return False
+        return bool(self.road.dynamics.overshoot[e, s] > 0 and self.next_approach(e, action) >= 0)
+
     def next_approach(self, approach: int, action: int) -> int:
         """The approach the action's direction leads into at the junction (-1: none)."""
         return int(self.graph.movements[approach, int(direction_of(action))])
