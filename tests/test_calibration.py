@@ -31,9 +31,11 @@ from av_clpf.road.calibration import (
     load_calibration,
     network_digest,
 )
+from av_clpf.road.discretize import AVConfig
 from av_clpf.road.domain import NONE, environment_from_graph, resolve_calibration
 from av_clpf.road.mdp import canonical_direction, new_speed, speed_context, zone_start
 from av_clpf.scenarios import resolve
+from av_clpf.worlds.grounding import Grounding
 
 NET = "crossing"  # one signalised crossing, 3,840 states: every kind of rate, cheap to build
 
@@ -143,7 +145,7 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     rng = np.random.default_rng(3)
     counts = random_counts(rng, m.graph.num_approaches)
     truth = calibration_of(base, counts).dynamics(m.graph)
-    config = replace(m.config, line_dwell=True)
+    config = replace(m.config, line_dwell=True, line_roll=True)
     env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, truth)
     mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
     live = np.flatnonzero(mask.any(axis=1))
@@ -174,7 +176,7 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     assert levels
     for s in levels:
         close(est.overshoot[:, s], truth.overshoot[:, s], seen.overshoot[:, s, 0], f"overshoot {s}")
-    n = seen.speed_from.sum(axis=-1)  # [E, context, start, commanded]: line_dwell's speed reached
+    n = seen.speed_from.sum(axis=-1)  # [E, context, start, commanded]: line_roll's speed reached
     for r in range(3):
         got, want = est.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
         close(got, want, n[..., 2].ravel(), f"speed from the start level {r}")
@@ -183,7 +185,8 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
 def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base):
     """Leaving the stop-line bin at a level reached above 0, the MDP stays short of the line with
     the approach's calibrated dwell when ``line_dwell`` is on (else it crosses: the transitions
-    are bit for bit those of the same calibration without dwell); the dwell adds to the cap."""
+    are bit for bit those of the same calibration without dwell); the dwell adds to the cap.
+    ``line_dwell`` alone uses neither ``overshoot`` nor ``speed_from`` (``line_roll`` does)."""
     m = base.meta
     counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
     dyn = calibration_of(base, counts).dynamics(m.graph)
@@ -196,6 +199,11 @@ def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base
     for name in ("successors", "probabilities"):
         assert np.array_equal(getattr(off.mdp.transitions, name), getattr(plain.mdp.transitions, name))
     assert on.max_steps > off.max_steps == plain.max_steps
+    no_roll = replace(dyn, overshoot=np.zeros_like(dyn.overshoot), speed_from=None)
+    alone = environment_from_graph(m.graph, replace(m.config, line_dwell=True), base.name, info, no_roll)
+    for name in ("successors", "probabilities"):
+        assert np.array_equal(getattr(on.mdp.transitions, name), getattr(alone.mdp.transitions, name))
+    assert np.array_equal(on.mdp.action_mask, alone.mdp.action_mask) and on.max_steps == alone.max_steps
     s, a = on.all_pairs()
     _, e, _, _, sp, x = m.layout.decode(s)
     line = m.layout.num_positions - 1
@@ -217,20 +225,23 @@ def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base
     assert not ((e2 == e[leaving][:, None]) & (x2 == line) & (sp2 > 0) & (prob > 0)).any()
 
 
-def test_line_dwell_rolls_stops_over_the_line_and_reaches_speeds_by_the_start_level(base):
-    """With ``line_dwell``, a stop in the stop-line bin from a moving start ends past the line, at
-    x = 0 and speed 0 of the approach its direction leads into, with the approach's overshoot at
-    the start level, and its direction is chosen; before the zone the level reached follows
-    ``speed_from`` at the start level. Off (and for the human's brake) it stops at the line, only
-    the canonical direction is valid, and the level reached follows ``speed``."""
+def test_line_roll_rolls_stops_over_the_line_and_reaches_speeds_by_the_start_level(base):
+    """With ``line_roll`` (and ``line_dwell``), a stop in the stop-line bin from a moving start
+    ends past the line, at x = 0 and speed 0 of the approach its direction leads into, with the
+    approach's overshoot at the start level, and its direction is chosen; before the zone the
+    level reached follows ``speed_from`` at the start level. Without it (``line_dwell`` alone or
+    neither; and for the human's brake) it stops at the line, only the canonical direction is
+    valid, and the level reached follows ``speed``; the world's grounding rolls exactly where the
+    MDP does."""
     m = base.meta
     counts = random_counts(np.random.default_rng(7), m.graph.num_approaches)
     dyn = calibration_of(base, counts).dynamics(m.graph)
     assert (dyn.overshoot[:, 1:] > 0).all() and (dyn.overshoot[:, 0] == 0).all()
     info = {"network_file": m.network_file}
     line = m.layout.num_positions - 1
-    for dwell in (True, False):
-        env = environment_from_graph(m.graph, replace(m.config, line_dwell=dwell), base.name, info, dyn)
+    for dwell, roll in ((True, True), (True, False), (False, False)):
+        config = replace(m.config, line_dwell=dwell, line_roll=roll)
+        env = environment_from_graph(m.graph, config, base.name, info, dyn)
         s, a = env.all_pairs()
         _, e, _, _, sp, x = m.layout.decode(s)
         stop = (x == line) & (sp > 0) & (new_speed(sp, a % 4, m.config) == 0)
@@ -241,18 +252,20 @@ def test_line_dwell_rolls_stops_over_the_line_and_reaches_speeds_by_the_start_le
         into = m.graph.movements[e[stop], a[stop] // 4]
         rolled = ((e2 == into[:, None]) & (x2 == 0) & (sp2 == 0) & (prob > 0)).any(axis=1)
         p_roll = (prob * (e2 != e[stop][:, None])).sum(axis=1)
-        want = dyn.overshoot[e[stop], sp[stop]] if dwell else 0.0
+        want = dyn.overshoot[e[stop], sp[stop]] if roll else 0.0
         assert np.allclose(p_roll, want, atol=1e-12)
-        assert rolled.all() if dwell else not rolled.any()
-        # the direction of a stop: toward the goal with the dwell (not only the canonical one),
+        assert rolled.all() if roll else not rolled.any()
+        # the direction of a stop: toward the goal with line_roll (not only the canonical one),
         # the canonical one without
         canonical = a[stop] // 4 == canonical_direction(m.graph.movements)[e[stop]]
-        assert (into >= 0).all() and (~canonical).any() if dwell else canonical.all()
+        assert (into >= 0).all() and (~canonical).any() if roll else canonical.all()
+        ground = Grounding(env)
+        assert all(ground.may_roll(int(i), int(j)) == roll for i, j in zip(s[stop], a[stop], strict=True))
         before = x < zone_start(m.config)
         succ, prob = t.successors[s[before], a[before]], t.probabilities[s[before], a[before]]
         sp2 = m.layout.decode(succ.reshape(-1))[4].reshape(succ.shape)
         c = new_speed(sp[before], a[before] % 4, m.config)
-        table = dyn.speed_from[e[before], 0, sp[before]] if dwell else dyn.speed[e[before], 0]
+        table = dyn.speed_from[e[before], 0, sp[before]] if roll else dyn.speed[e[before], 0]
         for r in range(m.layout.num_speeds):
             assert np.allclose((prob * (sp2 == r)).sum(axis=1), table[np.arange(len(c)), c, r], atol=1e-12)
         h = env.meta.road.intervention
@@ -264,7 +277,9 @@ def test_line_dwell_rolls_stops_over_the_line_and_reaches_speeds_by_the_start_le
 
 def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, tmp_path):
     """A file made before the dwell was counted (no ``dwell`` records) loads with no dwell, and
-    is refused where ``line_dwell`` needs it."""
+    is refused where ``line_dwell`` needs it; one made before the overshoot or the start-level
+    speed were counted (every bundled file) serves ``line_dwell`` alone and is refused where
+    ``line_roll`` needs them."""
     m = base.meta
     path = tmp_path / "old.json"
     calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
@@ -278,7 +293,8 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     assert found == path and (dyn.dwell == 0).all()
     with pytest.raises(InputError, match="dwell"):
         resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
-    # one without overshoot counts (dwell counted): the same
+    # one without overshoot counts (dwell counted): line_dwell alone takes it, line_roll refuses it
+    rolls = replace(m.config, line_dwell=True, line_roll=True)
     calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
     data = json.loads(path.read_text())
     for rec in data["approaches"]:
@@ -286,8 +302,10 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     path.write_text(json.dumps(data))
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.overshoot == 0).all() and (back.dynamics(m.graph).overshoot == 0).all()
-    with pytest.raises(InputError, match="rolling over the stop line"):
-        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    assert found == path and (dyn.dwell[:, 1:] > 0).all()
+    with pytest.raises(InputError, match="rolling over the stop line.*line_roll needs.*av-clpf calibrate"):
+        resolve_calibration(m.graph, Path(m.network_file), rolls, path)
     # one without the speed reached by the start level: the same
     calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
     data = json.loads(path.read_text())
@@ -296,8 +314,33 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     path.write_text(json.dumps(data))
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.speed_from == 0).all() and back.dynamics(m.graph).speed_from is None
-    with pytest.raises(InputError, match="level at the start"):
-        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    assert found == path and (dyn.dwell[:, 1:] > 0).all()
+    with pytest.raises(InputError, match="level at the start.*line_roll needs.*av-clpf calibrate"):
+        resolve_calibration(m.graph, Path(m.network_file), rolls, path)
+    # with both counted, line_roll takes the file
+    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), rolls, path)
+    assert found == path and (dyn.overshoot[:, 1:] > 0).all() and dyn.speed_from is not None
+
+
+def test_line_roll_needs_line_dwell_and_both_are_scenario_bools(tmp_path):
+    """``line_roll`` without ``line_dwell`` is refused (one line naming both), in AVConfig and from
+    a scenario TOML's ``[config]``, which takes both as booleans only."""
+    with pytest.raises(ValueError, match="^line_roll needs line_dwell"):
+        AVConfig(line_roll=True)
+    both = AVConfig().with_overrides({"line_dwell": True, "line_roll": True}, "t.toml")
+    assert both.line_dwell is True and both.line_roll is True
+    assert AVConfig().with_overrides({"line_dwell": True}, "t.toml").line_roll is False
+    with pytest.raises(InputError, match="line_roll needs line_dwell"):
+        AVConfig().with_overrides({"line_roll": True}, "t.toml")
+    with pytest.raises(InputError, match="'line_roll' must be true or false"):
+        AVConfig().with_overrides({"line_dwell": True, "line_roll": 1}, "t.toml")
+    net = Path(__file__).resolve().parents[1] / "scenarios" / "av" / f"{NET}.net.xml.gz"
+    scenario = tmp_path / "roll.toml"
+    scenario.write_text(f'network = "{net}"\ncalibration = "none"\n[config]\nline_roll = true\n')
+    with pytest.raises(InputError, match="line_roll needs line_dwell"):
+        load_environment(scenario)
 
 
 def test_a_calibration_file_round_trips(base, tmp_path):

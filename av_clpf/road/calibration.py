@@ -27,8 +27,9 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
   stop-line bin while moving stops, in the MDP, at the line; in a world the line may be closer
   than its braking distance and it rolls into the junction. ``overshoot`` is the probability of
   that, per approach and speed level at the start of the period; the MDP uses it with
-  ``line_dwell`` too (without it a car that dwelled short of the line and must stop there, at a
-  stop sign or for an obstruction, stops and then dwells again, as if it were a bin away).
+  :attr:`~av_clpf.road.discretize.AVConfig.line_roll` (on top of ``line_dwell``: without it a
+  car that dwelled short of the line and must stop there, at a stop sign or for an obstruction,
+  stops and then dwells again, as if it were a bin away).
 * **Speed reached**: the MDP's modulation commands a speed level; in a world a leader, a queue
   or a car with right of way may hold the car below it (at the stop line: keep it from crossing).
   ``speed`` is the distribution of the level reached given the level commanded, in seven contexts
@@ -37,7 +38,7 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
   clear or obstructed). ``speed_from`` is the same by the level at the period's start too: a car
   accelerating from a standstill often ends a period below its command (highway-env's speed lag),
   one that keeps or lowers its speed almost never does; pooled over the start it charges the
-  lag of the first to the second (the MDP uses it with ``line_dwell``).
+  lag of the first to the second (the MDP uses it with ``line_roll``).
 
 Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
 hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,

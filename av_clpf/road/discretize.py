@@ -103,11 +103,21 @@ class AVConfig:
     ``sumo``; :mod:`av_clpf.road.calibration`)."""
     line_dwell: bool = False
     """Whether a car leaving the stop-line bin moving may still be short of the line a step later,
-    with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`), a stop
-    there from a moving start may roll over the line (``overshoot``), and the speed level reached
-    depends on the level at the start too (``speed_from``); off: it crosses in that step, stops at
-    the line and reaches ``speed``, the MDP's original motion. Needs a calibration that counted
-    all three."""
+    with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`); off: it
+    crosses in that step, the MDP's original motion. Needs a calibration that counted the dwell
+    (every bundled one does)."""
+    line_roll: bool = False
+    """With ``line_dwell``: whether a stop ordered in the stop-line bin while moving may roll over
+    the line into the junction (the calibration's ``overshoot``, by the level at the start) and
+    the speed level reached depends on the level at the start too (``speed_from``); off: such a
+    stop stays at the line and the level reached follows ``speed``. Measured on train (highway-env,
+    U(1,4) and reactive, 100 episodes; the table in docs/av.md): with the dwell alone the model's
+    travel time is 25-31 % above the world's (reward -69.4 against -55.7 for U(1,4)), where after a
+    dwell the stop-sign rule stops the car at the line again (in the world 38 % of those stops
+    rolled over it) and a standing start's lag was charged to crawling cars; with this flag too
+    17-26 % (-61.1 against -52.2), violations within max(0.1, 25 %) of the world's either way.
+    Needs ``line_dwell`` and a calibration that counted both (no bundled one yet: re-make it with
+    ``av-clpf calibrate``)."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
@@ -145,6 +155,10 @@ class AVConfig:
             problems.append(f"calibration_world must be one of {', '.join(CALIBRATION_WORLDS)}")
         if not isinstance(self.line_dwell, bool):
             problems.append("line_dwell must be true or false")
+        if not isinstance(self.line_roll, bool):
+            problems.append("line_roll must be true or false")
+        elif self.line_roll and not self.line_dwell:
+            problems.append("line_roll needs line_dwell (it rolls the stops a dwell leaves at the line)")
         if self.features not in FEATURE_SETS:
             problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:

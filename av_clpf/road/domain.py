@@ -295,7 +295,8 @@ def resolve_calibration(
     from ``config.calibration_world`` by content (bundled, then the user's cache; none: the
     uncalibrated dynamics), ``none`` (or None) is the uncalibrated dynamics, anything else is a
     calibration file, refused (InputError) if damaged or of another network, or, with
-    ``config.line_dwell``, if it has no dwell, overshoot or start-level speed counts."""
+    ``config.line_dwell``, if it has no dwell counts, or, with ``config.line_roll``, no overshoot
+    or start-level speed counts."""
     if calibration is None or calibration == NONE:
         return None, None
     digest = network_digest(network_file)
@@ -313,15 +314,15 @@ def resolve_calibration(
             f"{found}: counts no dwell at the stop line (made before it was counted), which "
             "line_dwell needs; re-make it with av-clpf calibrate"
         )
-    if config.line_dwell and calibration.counts.overshoot[..., 0].sum() == 0:
+    if config.line_roll and calibration.counts.overshoot[..., 0].sum() == 0:
         raise InputError(
             f"{found}: counts no stops rolling over the stop line (made before they were counted), "
-            "which line_dwell needs; re-make it with av-clpf calibrate"
+            "which line_roll needs; re-make it with av-clpf calibrate"
         )
-    if config.line_dwell and calibration.counts.speed_from.sum() == 0:
+    if config.line_roll and calibration.counts.speed_from.sum() == 0:
         raise InputError(
             f"{found}: counts no speed reached by the level at the start (made before it was "
-            "counted), which line_dwell needs; re-make it with av-clpf calibrate"
+            "counted), which line_roll needs; re-make it with av-clpf calibrate"
         )
     return calibration.dynamics(graph), found
 

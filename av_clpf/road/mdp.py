@@ -31,11 +31,11 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 * at the stop line, s' = 0 waits there; s' > 0 crosses the junction into the approach of
   direction d, at x = 0 and speed s', with that approach's pr ~ Bernoulli(P(pr)) drawn; with
   ``AVConfig.line_dwell`` the car is instead still short of the line (the stop-line bin, speed
-  s', o and pr evolving as there) with the approach's ``Dynamics.dwell`` at level s'; and
-  a stop at the stop line from s > 0 rolls over the line (into x = 0 of the approach of
-  direction d at speed 0) with ``Dynamics.overshoot`` at level s, so there the direction of a
-  stop is chosen too (the human's brake at the line stops there); and the speed level reached
-  follows ``Dynamics.speed_from`` (by the level at the start too).
+  s', o and pr evolving as there) with the approach's ``Dynamics.dwell`` at level s'; with
+  ``AVConfig.line_roll`` too, a stop at the stop line from s > 0 rolls over the line (into x = 0
+  of the approach of direction d at speed 0) with ``Dynamics.overshoot`` at level s, so there the
+  direction of a stop is chosen too (the human's brake at the line stops there), and the speed
+  level reached follows ``Dynamics.speed_from`` (by the level at the start too).
 
 Masked (invalid) actions, never silently mapped: a direction the junction does not offer, and
 every direction but one canonical one where the action does not cross (the direction has no
@@ -280,7 +280,7 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
 
     # P(level reached | command) given the obstruction after the step [..., 2, NS] (before the
     # zone and at the line the obstruction after the step does not change it); with
-    # ``line_dwell`` by the level at the start too (``Dynamics.speed_from``)
+    # ``line_roll`` by the level at the start too (``Dynamics.speed_from``)
     def reached(ctx):
         if dyn.speed_from is None:
             return dyn.speed[e, ctx, s_new]
@@ -538,9 +538,9 @@ def build_road_mdp(
     layout = StateLayout(len(goals), graph.num_approaches, config.num_speeds, config.position_bins)
     dyn = default_dynamics(graph, config) if dynamics is None else dynamics
     if not config.line_dwell:  # the MDP's original motion: leaving the line moving crosses
-        dyn = replace(
-            dyn, dwell=np.zeros_like(dyn.dwell), overshoot=np.zeros_like(dyn.overshoot), speed_from=None
-        )
+        dyn = replace(dyn, dwell=np.zeros_like(dyn.dwell))
+    if not config.line_roll:  # a stop at the line stays there; the level reached follows `speed`
+        dyn = replace(dyn, overshoot=np.zeros_like(dyn.overshoot), speed_from=None)
     model = _Model(graph, config, top_speed_levels(graph, config), dyn)
     # Goal-independent: dynamics, the human's brake, validity.
     b = layout.block

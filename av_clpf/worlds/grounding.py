@@ -222,7 +222,7 @@ class Grounding:
 
     def may_roll(self, state: int, action: int) -> bool:
         """The action stops at the stop line from a moving start where the MDP lets such a stop
-        roll over the line (``Dynamics.overshoot``, with ``line_dwell``): its direction is the
+        roll over the line (``Dynamics.overshoot``, 0 without ``line_roll``): its direction is the
         route's next approach, as for a crossing."""
         _, e, _, _, s, x = (int(v[0]) for v in self.layout.decode(np.array([state])))
         if x != self.line or s == 0 or self.target_speed(state, action) > 0:
