@@ -282,11 +282,18 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     ``line_roll`` needs them."""
     m = base.meta
     path = tmp_path / "old.json"
-    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
-    data = json.loads(path.read_text())
-    for rec in data["approaches"]:
-        del rec["dwell"]
-    path.write_text(json.dumps(data))
+
+    def without(record: str) -> None:
+        """A calibration file at ``path`` whose approaches lack ``record``."""
+        calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(
+            path, m.graph
+        )
+        data = json.loads(path.read_text())
+        for rec in data["approaches"]:
+            del rec[record]
+        path.write_text(json.dumps(data))
+
+    without("dwell")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.dwell == 0).all() and (back.dynamics(m.graph).dwell == 0).all()
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)
@@ -295,11 +302,7 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
         resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
     # one without overshoot counts (dwell counted): line_dwell alone takes it, line_roll refuses it
     rolls = replace(m.config, line_dwell=True, line_roll=True)
-    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
-    data = json.loads(path.read_text())
-    for rec in data["approaches"]:
-        del rec["overshoot"]
-    path.write_text(json.dumps(data))
+    without("overshoot")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.overshoot == 0).all() and (back.dynamics(m.graph).overshoot == 0).all()
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
@@ -307,11 +310,7 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     with pytest.raises(InputError, match="rolling over the stop line.*line_roll needs.*av-clpf calibrate"):
         resolve_calibration(m.graph, Path(m.network_file), rolls, path)
     # one without the speed reached by the start level: the same
-    calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(path, m.graph)
-    data = json.loads(path.read_text())
-    for rec in data["approaches"]:
-        del rec["speed_from"]
-    path.write_text(json.dumps(data))
+    without("speed_from")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.speed_from == 0).all() and back.dynamics(m.graph).speed_from is None
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)

@@ -473,24 +473,12 @@ class Calibration:
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 c = getattr(self.counts, name)[k]
                 rec[name] = {"rate": float(rates[name][k]), "trials": float(c[0]), "events": float(c[1])}
-            rec["dwell"] = [
-                {
-                    "level": r,
-                    "rate": float(dyn.dwell[k, r]),
-                    "trials": float(self.counts.dwell[k, r, 0]),
-                    "events": float(self.counts.dwell[k, r, 1]),
-                }
-                for r in range(1, self.counts.dwell.shape[1])
-            ]
-            rec["overshoot"] = [
-                {
-                    "level": s,
-                    "rate": float(dyn.overshoot[k, s]),
-                    "trials": float(self.counts.overshoot[k, s, 0]),
-                    "events": float(self.counts.overshoot[k, s, 1]),
-                }
-                for s in range(1, self.counts.overshoot.shape[1])
-            ]
+            for name in ("dwell", "overshoot"):  # per speed level above 0
+                rate, c = getattr(dyn, name)[k], getattr(self.counts, name)[k]
+                rec[name] = [
+                    {"level": r, "rate": float(rate[r]), "trials": float(c[r, 0]), "events": float(c[r, 1])}
+                    for r in range(1, c.shape[0])
+                ]
             rec["speed"] = [
                 {
                     "context": context,
