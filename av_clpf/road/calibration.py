@@ -87,6 +87,9 @@ RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "
 """The obstruction rates of an approach, each estimated from (trials, events) counts."""
 SIGNAL_RATES = ("turns_red", "turns_green")
 """Per-period switches of a traffic light's pr: green -> not green, not green -> green."""
+PER_LEVEL = ("dwell", "overshoot")
+"""The rates estimated per speed level from (trials, events) counts [E, NS, 2] (level 0 has none):
+the dwell by the level reached, the overshoot by the level at the start."""
 SPEED_CONTEXTS = (
     "before zone",
     "zone, stays clear",
@@ -384,10 +387,14 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         pooled = pooled_ratio(getattr(counts, name), classes, allowed, k)
         return np.where(allowed, np.clip(pooled, lo, 1 - lo), 0.0)
 
-    def dwell_rate(level_counts: np.ndarray, level: int) -> np.ndarray:
-        if level == 0 or level_counts[:, 0].sum() == 0:
-            return np.zeros(graph.num_approaches)
-        return np.clip(pooled_ratio(level_counts, classes, everywhere, k), lo, 1 - lo)
+    def per_level(name: str) -> np.ndarray:
+        """A :data:`PER_LEVEL` rate [E, NS]: 0 at level 0 and at a level without trials."""
+        c = getattr(counts, name)
+        out = np.zeros(c.shape[:2])
+        for r in range(1, c.shape[1]):
+            if c[:, r, 0].sum() > 0:
+                out[:, r] = np.clip(pooled_ratio(c[:, r], classes, everywhere, k), lo, 1 - lo)
+        return out
 
     return Dynamics(
         entry=rate("entry", foes),
@@ -398,10 +405,8 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
         hold=np.clip(pooled_ratio(counts.hold, classes, everywhere, k), 0.0, 1.0 - lo),
-        dwell=np.stack([dwell_rate(counts.dwell[:, r], r) for r in range(counts.dwell.shape[1])], axis=1),
-        overshoot=np.stack(
-            [dwell_rate(counts.overshoot[:, s], s) for s in range(counts.overshoot.shape[1])], axis=1
-        ),
+        dwell=per_level("dwell"),
+        overshoot=per_level("overshoot"),
     )
 
 
@@ -473,7 +478,7 @@ class Calibration:
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 c = getattr(self.counts, name)[k]
                 rec[name] = {"rate": float(rates[name][k]), "trials": float(c[0]), "events": float(c[1])}
-            for name in ("dwell", "overshoot"):  # per speed level above 0
+            for name in PER_LEVEL:
                 rate, c = getattr(dyn, name)[k], getattr(self.counts, name)[k]
                 rec[name] = [
                     {"level": r, "rate": float(rate[r]), "trials": float(c[r, 0]), "events": float(c[r, 1])}
@@ -576,10 +581,9 @@ def load_calibration(
                 raise InputError(f"{where}: approach {k} is {rec['edges']}, not {want} (another network?)")
             for name in (*RATES, *SIGNAL_RATES, "hold"):
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
-            for r in rec.get("dwell", ()):  # none in a file made before the dwell was counted
-                counts.dwell[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
-            for r in rec.get("overshoot", ()):  # none in a file made before the overshoot was counted
-                counts.overshoot[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
+            for name in PER_LEVEL:  # none in a file made before they were counted
+                for r in rec.get(name, ()):
+                    getattr(counts, name)[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
@@ -598,12 +602,10 @@ def load_calibration(
         for k, rec in enumerate(records):
             stored = {name: [float(rec[name]["rate"])] for name in rates}
             wanted = {name: [float(values[k])] for name, values in rates.items()}
-            for r in rec.get("dwell", ()):
-                stored[f"dwell, level {r['level']}"] = [float(r["rate"])]
-                wanted[f"dwell, level {r['level']}"] = [float(dyn.dwell[k, int(r["level"])])]
-            for r in rec.get("overshoot", ()):
-                stored[f"overshoot, level {r['level']}"] = [float(r["rate"])]
-                wanted[f"overshoot, level {r['level']}"] = [float(dyn.overshoot[k, int(r["level"])])]
+            for name in PER_LEVEL:
+                for r in rec.get(name, ()):
+                    stored[f"{name}, level {r['level']}"] = [float(r["rate"])]
+                    wanted[f"{name}, level {r['level']}"] = [float(getattr(dyn, name)[k, int(r["level"])])]
             for r in rec["speed"]:
                 i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
                 stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]

@@ -309,21 +309,18 @@ def resolve_calibration(
         if not found.is_file():
             raise InputError(f"{found}: no such calibration file")
     calibration = load_calibration(found, graph, digest, config)
-    if config.line_dwell and calibration.counts.dwell[..., 0].sum() == 0:
-        raise InputError(
-            f"{found}: counts no dwell at the stop line (made before it was counted), which "
-            "line_dwell needs; re-make it with av-clpf calibrate"
-        )
-    if config.line_roll and calibration.counts.overshoot[..., 0].sum() == 0:
-        raise InputError(
-            f"{found}: counts no stops rolling over the stop line (made before they were counted), "
-            "which line_roll needs; re-make it with av-clpf calibrate"
-        )
-    if config.line_roll and calibration.counts.speed_from.sum() == 0:
-        raise InputError(
-            f"{found}: counts no speed reached by the level at the start (made before it was "
-            "counted), which line_roll needs; re-make it with av-clpf calibrate"
-        )
+    counts = calibration.counts
+    needs = (  # (flag, whether the file counted it, what it counts)
+        ("line_dwell", counts.dwell[..., 0].sum() > 0, "no dwell at the stop line"),
+        ("line_roll", counts.overshoot[..., 0].sum() > 0, "no stops rolling over the stop line"),
+        ("line_roll", counts.speed_from.sum() > 0, "no speed reached by the level at the start"),
+    )
+    for flag, counted, what in needs:
+        if getattr(config, flag) and not counted:
+            raise InputError(
+                f"{found}: counts {what} (made before it was counted), which {flag} needs; re-make "
+                "it with av-clpf calibrate"
+            )
     return calibration.dynamics(graph), found
 
 
