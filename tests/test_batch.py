@@ -292,7 +292,7 @@ def test_a_changed_av_model_default_gives_new_av_cell_ids():
     }
     key = parse_sweep(av, "a.toml").cells()[0].to_dict()
     assert key["model_defaults"] == cells_mod.model_defaults_digest()
-    changed = cells_mod.model_defaults_digest(av=AVConfig(line_dwell=True))
+    changed = cells_mod.model_defaults_digest(av=AVConfig(line_dwell=False, line_roll=False))
     assert changed != key["model_defaults"]
     assert cell_id({**key, "model_defaults": changed}) != cell_id(key)
     assert cells_mod.model_defaults_digest(("highway-env",)) != cells_mod.model_defaults_digest(("sumo",))

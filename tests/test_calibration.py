@@ -74,11 +74,15 @@ def calibration_of(env, counts: Counts, world: str = "sumo", config: Calibration
     )
 
 
-def o_probability(env, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """P(o' = 1 | s, a) of the MDP, summed over the successor slots."""
+def o_probability(env, states: np.ndarray, actions: np.ndarray, same_approach: bool = False) -> np.ndarray:
+    """P(o' = 1 | s, a) of the MDP, summed over the successor slots (``same_approach``: given
+    that the successor is on the pair's approach)."""
     t = env.mdp.transitions
     succ, prob = t.successors[states, actions], t.probabilities[states, actions]
-    o_next = env.meta.layout.decode(succ.reshape(-1))[2].reshape(succ.shape)
+    _, e_next, o_next, *_ = (v.reshape(succ.shape) for v in env.meta.layout.decode(succ.reshape(-1)))
+    if same_approach:
+        prob = prob * (e_next == env.meta.layout.decode(states)[1][:, None])
+        prob = prob / np.maximum(prob.sum(axis=1, keepdims=True), 1e-300)
     return (prob * (o_next == 1)).sum(axis=1)
 
 
@@ -94,11 +98,12 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     env = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, dyn)
     s, a = env.all_pairs()
     _, e, o, _, sp, x = m.layout.decode(s)
-    _, _, _, _, _, x2 = m.layout.decode(env.mdp.transitions.successors[s, a, 0])
     s_new = new_speed(sp, a % 4, m.config)
     zone, line = zone_start(m.config), m.layout.num_positions - 1
     stays = (s_new == 0) | (x < line)  # no crossing: the successors stay on the approach
-    got = o_probability(env, s, a)
+    # (but a stop at the line from a moving start may roll over it, line_roll: o is the
+    # approach's process on the successors that stay)
+    got = o_probability(env, s, a, same_approach=True)
     standing = (x == line) & (sp == 0) & (s_new == 0)
     ctx = np.where(standing, STANDING, 0)
     inside = stays & (x >= zone)
@@ -130,7 +135,10 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
             has = p_o > 1e-9
             for r in range(m.layout.num_speeds):
                 got_r = (prob * (sp2 == r) * cond).sum(axis=1)[has] / p_o[has]
-                want_r = dyn.speed[e[part], ctx_b, s_new[part], r][has]
+                if m.config.line_roll:  # by the level at the start too
+                    want_r = dyn.speed_from[e[part], ctx_b, sp[part], s_new[part], r][has]
+                else:
+                    want_r = dyn.speed[e[part], ctx_b, s_new[part], r][has]
                 assert np.allclose(got_r, want_r, atol=1e-9)
     # and the rates are the pooled estimate of the counts, clipped where structure allows
     again = estimate(counts, m.graph, cal.config)
@@ -188,19 +196,20 @@ def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base
     are bit for bit those of the same calibration without dwell); the dwell adds to the cap.
     ``line_dwell`` alone uses neither ``overshoot`` nor ``speed_from`` (``line_roll`` does)."""
     m = base.meta
+    original = replace(m.config, line_dwell=False, line_roll=False)  # the MDP's original motion
     counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
     dyn = calibration_of(base, counts).dynamics(m.graph)
     assert (dyn.dwell[:, 1:] > 0).all() and (dyn.dwell[:, 0] == 0).all()
     info = {"network_file": m.network_file}
-    on = environment_from_graph(m.graph, replace(m.config, line_dwell=True), base.name, info, dyn)
-    off = environment_from_graph(m.graph, m.config, base.name, info, dyn)
+    on = environment_from_graph(m.graph, replace(original, line_dwell=True), base.name, info, dyn)
+    off = environment_from_graph(m.graph, original, base.name, info, dyn)
     no_dwell = replace(dyn, dwell=np.zeros_like(dyn.dwell))
-    plain = environment_from_graph(m.graph, m.config, base.name, info, no_dwell)
+    plain = environment_from_graph(m.graph, original, base.name, info, no_dwell)
     for name in ("successors", "probabilities"):
         assert np.array_equal(getattr(off.mdp.transitions, name), getattr(plain.mdp.transitions, name))
     assert on.max_steps > off.max_steps == plain.max_steps
     no_roll = replace(dyn, overshoot=np.zeros_like(dyn.overshoot), speed_from=None)
-    alone = environment_from_graph(m.graph, replace(m.config, line_dwell=True), base.name, info, no_roll)
+    alone = environment_from_graph(m.graph, replace(original, line_dwell=True), base.name, info, no_roll)
     for name in ("successors", "probabilities"):
         assert np.array_equal(getattr(on.mdp.transitions, name), getattr(alone.mdp.transitions, name))
     assert np.array_equal(on.mdp.action_mask, alone.mdp.action_mask) and on.max_steps == alone.max_steps
@@ -281,6 +290,7 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     speed were counted (every bundled file) serves ``line_dwell`` alone and is refused where
     ``line_roll`` needs them."""
     m = base.meta
+    original = replace(m.config, line_dwell=False, line_roll=False)  # the MDP's original motion
     path = tmp_path / "old.json"
 
     def without(record: str) -> None:
@@ -296,16 +306,16 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     without("dwell")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.dwell == 0).all() and (back.dynamics(m.graph).dwell == 0).all()
-    dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), original, path)
     assert found == path and (dyn.dwell == 0).all()
     with pytest.raises(InputError, match="dwell"):
-        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+        resolve_calibration(m.graph, Path(m.network_file), replace(original, line_dwell=True), path)
     # one without overshoot counts (dwell counted): line_dwell alone takes it, line_roll refuses it
-    rolls = replace(m.config, line_dwell=True, line_roll=True)
+    rolls = replace(original, line_dwell=True, line_roll=True)
     without("overshoot")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.overshoot == 0).all() and (back.dynamics(m.graph).overshoot == 0).all()
-    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(original, line_dwell=True), path)
     assert found == path and (dyn.dwell[:, 1:] > 0).all()
     with pytest.raises(InputError, match="rolling over the stop line.*line_roll needs.*av-clpf calibrate"):
         resolve_calibration(m.graph, Path(m.network_file), rolls, path)
@@ -313,7 +323,7 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     without("speed_from")
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.speed_from == 0).all() and back.dynamics(m.graph).speed_from is None
-    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(m.config, line_dwell=True), path)
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(original, line_dwell=True), path)
     assert found == path and (dyn.dwell[:, 1:] > 0).all()
     with pytest.raises(InputError, match="level at the start.*line_roll needs.*av-clpf calibrate"):
         resolve_calibration(m.graph, Path(m.network_file), rolls, path)
@@ -324,20 +334,21 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
 
 
 def test_line_roll_needs_line_dwell_and_both_are_scenario_bools(tmp_path):
-    """``line_roll`` without ``line_dwell`` is refused (one line naming both), in AVConfig and from
-    a scenario TOML's ``[config]``, which takes both as booleans only."""
+    """Both are on by default; ``line_roll`` without ``line_dwell`` is refused (one line naming
+    both), in AVConfig and from a scenario TOML's ``[config]``, which takes both as booleans only."""
+    assert AVConfig().line_dwell is True and AVConfig().line_roll is True
     with pytest.raises(ValueError, match="^line_roll needs line_dwell"):
-        AVConfig(line_roll=True)
-    both = AVConfig().with_overrides({"line_dwell": True, "line_roll": True}, "t.toml")
-    assert both.line_dwell is True and both.line_roll is True
-    assert AVConfig().with_overrides({"line_dwell": True}, "t.toml").line_roll is False
+        AVConfig(line_dwell=False)
+    off = AVConfig().with_overrides({"line_dwell": False, "line_roll": False}, "t.toml")
+    assert off.line_dwell is False and off.line_roll is False
+    assert AVConfig().with_overrides({"line_roll": False}, "t.toml").line_dwell is True
     with pytest.raises(InputError, match="line_roll needs line_dwell"):
-        AVConfig().with_overrides({"line_roll": True}, "t.toml")
+        AVConfig().with_overrides({"line_dwell": False}, "t.toml")
     with pytest.raises(InputError, match="'line_roll' must be true or false"):
-        AVConfig().with_overrides({"line_dwell": True, "line_roll": 1}, "t.toml")
+        AVConfig().with_overrides({"line_roll": 1}, "t.toml")
     net = Path(__file__).resolve().parents[1] / "scenarios" / "av" / f"{NET}.net.xml.gz"
     scenario = tmp_path / "roll.toml"
-    scenario.write_text(f'network = "{net}"\ncalibration = "none"\n[config]\nline_roll = true\n')
+    scenario.write_text(f'network = "{net}"\ncalibration = "none"\n[config]\nline_dwell = false\n')
     with pytest.raises(InputError, match="line_roll needs line_dwell"):
         load_environment(scenario)
 

@@ -104,8 +104,18 @@ def test_masks(uncalibrated):
     assert mask.any(axis=1).all()
 
 
+def _commands_motion(env, states, actions):
+    """Whether each action commands a speed above 0 (a crossing at the line; a stop there may
+    still roll over it, ``AVConfig.line_roll``, the calibrated physics and not the policy's
+    choice, so the known rules bind the crossings commanded)."""
+    s = decode(env, states)[4]
+    return new_speed(s, np.asarray(actions) % 4, env.meta.config) > 0
+
+
 def _crossings(env, states, actions):
-    """(state, successor) pairs of positive probability that change approach."""
+    """(state, successor) pairs of positive probability of a commanded crossing that change approach."""
+    moving = _commands_motion(env, states, actions)
+    states, actions = states[moving], actions[moving]
     succ = env.mdp.transitions.successors[states, actions]
     prob = env.mdp.transitions.probabilities[states, actions]
     rows, k = np.nonzero(prob > 0)
@@ -182,7 +192,7 @@ def test_constraints_are_a_function_of_the_features(name):
     pos = np.bincount(inv, weights=c)
     tot = np.bincount(inv)
     assert ((pos == 0) | (pos == tot)).all()  # no two pairs with one phi differ in C
-    assert 0.03 < c.mean() < 0.15
+    assert 0.03 < c.mean() < 0.2  # sparse (a stop at the line that may roll has a direction)
 
 
 def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_policy):
@@ -200,7 +210,8 @@ def test_nominal_policy_violates_and_constraints_are_avoidable(train, train_poli
 
     assert violations(train_policy) > 0.3
     careful = solve(train.mdp.with_rewards(train.mdp.rewards - 100.0 * train.constraints)).policy
-    assert violations(careful) == 0.0
+    # nearly: with the calibrated dwell an obstruction can still appear ahead of a car at the line
+    assert violations(careful) < 0.01
 
 
 def test_intervention_target_is_reachable_by_braking(uncalibrated):
@@ -255,8 +266,11 @@ def test_intervention_target_is_reachable_by_braking(uncalibrated):
 
 
 def _crossing_pairs(env):
-    """Valid (s, a) pairs with a successor of positive probability on another approach."""
+    """Valid (s, a) pairs commanding motion with a successor of positive probability on another
+    approach."""
     s_all, a_all = env.all_pairs()
+    moving = _commands_motion(env, s_all, a_all)
+    s_all, a_all = s_all[moving], a_all[moving]
     succ = env.mdp.transitions.successors[s_all, a_all]
     prob = env.mdp.transitions.probabilities[s_all, a_all]
     e_from = decode(env, s_all)[1]
@@ -287,7 +301,7 @@ def test_never_enters_an_obstructed_junction_or_a_red_light(name):
             break
         nxt = env.mdp.transitions.sample(cur, policy[cur], rng)
         _, e0, o0, pr0, _, _ = decode(env, cur)
-        crossed = live & (decode(env, nxt)[1] != e0)
+        crossed = live & (decode(env, nxt)[1] != e0) & _commands_motion(env, cur, policy[cur])
         assert not (crossed & (o0 == 1)).any() and not (crossed & g.traffic_light[e0] & (pr0 == 0)).any()
         cur = np.where(live, nxt, cur)
     assert env.mdp.terminal[cur].mean() > 0.99

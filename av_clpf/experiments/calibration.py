@@ -164,9 +164,8 @@ def drive_exploring(
     the number of workers. A highway-env block is driven in pieces of :data:`HIGHWAY_PIECE`
     episodes (a SUMO block, one simulation, whole)."""
     from av_clpf.worlds.calibrate import ExploreBlock, explore_block
-    from av_clpf.worlds.sumo_loop import SumoLoopConfig
 
-    per_block = SumoLoopConfig().episodes_per_simulation if world == "sumo" else config.highway_block
+    per_block = config.sumo_block if world == "sumo" else config.highway_block
     piece = per_block if world == "sumo" else min(HIGHWAY_PIECE, per_block)
     pool = make_pool(explore_block, "local", config.workers, None, 1 << 30)
     done: dict[int, tuple[np.ndarray, int]] = {}  # finished blocks

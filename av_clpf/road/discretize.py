@@ -101,12 +101,16 @@ class AVConfig:
     calibration_world: str = "highway-env"
     """Which world's calibration the MDP uses when a network has one (``highway-env`` or
     ``sumo``; :mod:`av_clpf.road.calibration`)."""
-    line_dwell: bool = False
+    line_dwell: bool = True
     """Whether a car leaving the stop-line bin moving may still be short of the line a step later,
     with the calibration's per-approach ``dwell`` (:mod:`av_clpf.road.calibration`); off: it
     crosses in that step, the MDP's original motion. Needs a calibration that counted the dwell
-    (every bundled one does)."""
-    line_roll: bool = False
+    (every bundled one does). On by default with ``line_roll`` since session 28: measured with
+    the U(1,4) and reactive runs of ``reproduce av`` (seed 0) on test2 and test3, 100 episodes per
+    world (docs/av.md), the model's violations agree with the world's (within max(0.1, 25 %)) in 4
+    of 8 rows with both flags and in 0 of 8 without; the runs deployed with them also violate less
+    in both worlds (test3 highway-env 0.56-0.62 -> 0.26-0.30 per episode)."""
+    line_roll: bool = True
     """With ``line_dwell``: whether a stop ordered in the stop-line bin while moving may roll over
     the line into the junction (the calibration's ``overshoot``, by the level at the start) and
     the speed level reached depends on the level at the start too (``speed_from``); off: such a
@@ -116,8 +120,8 @@ class AVConfig:
     dwell the stop-sign rule stops the car at the line again (in the world 38 % of those stops
     rolled over it) and a standing start's lag was charged to crawling cars; with this flag too
     17-26 % (-61.1 against -52.2), violations within max(0.1, 25 %) of the world's either way.
-    Needs ``line_dwell`` and a calibration that counted both (no bundled one yet: re-make it with
-    ``av-clpf calibrate``)."""
+    Needs ``line_dwell`` and a calibration that counted both (every bundled one does since
+    session 28; an older file is refused, re-make it with ``av-clpf calibrate``)."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
