@@ -48,8 +48,8 @@ class CalibrateConfig:
     """SUMO episodes per task, each task one simulation of its own (its own traffic and warm-up).
     Half of ``SumoLoopConfig.episodes_per_simulation`` so that the exploring drive of a network
     whose episodes are long splits into enough simulations for both workers: test3 (20 episodes
-    for 10,000 periods) took 75.7 s wall on 2 idle cores in 2 simulations of 10, 54.3 s in 5 of 5
-    [episodes]."""
+    for 10,000 periods) took 75.7 s wall on 2 idle cores in 2 simulations of 10 episodes, 54.3 s
+    in 5 simulations of 5 (25 episodes) [episodes]."""
     workers: int | None = None
     """Worker processes (default: every core); the result does not depend on it [processes]."""
 
