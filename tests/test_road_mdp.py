@@ -8,7 +8,7 @@ import pytest
 
 from av_clpf.core.solvers import solve
 from av_clpf.road import AVConfig, load_environment
-from av_clpf.road.actions import action_index, direction_of
+from av_clpf.road.actions import action_index, direction_of, modulation_of
 from av_clpf.road.mdp import (
     ACCELERATE,
     HARD_BRAKE,
@@ -108,21 +108,22 @@ def _commands_motion(env, states, actions):
     """Whether each action commands a speed above 0 (a crossing at the line; a stop there may
     still roll over it, ``AVConfig.line_roll``, the calibrated physics and not the policy's
     choice, so the known rules bind the crossings commanded)."""
-    s = decode(env, states)[4]
-    return new_speed(s, np.asarray(actions) % 4, env.meta.config) > 0
+    return new_speed(decode(env, states)[4], modulation_of(np.asarray(actions)), env.meta.config) > 0
+
+
+def _crosses(env, states, actions):
+    """Whether each (s, a) commands motion and has a successor of positive probability on
+    another approach."""
+    succ = env.mdp.transitions.successors[states, actions]
+    prob = env.mdp.transitions.probabilities[states, actions]
+    e_from = decode(env, states)[1]
+    leaves = ((decode(env, succ)[1] != e_from[:, None]) & (prob > 0)).any(axis=1)
+    return _commands_motion(env, states, actions) & leaves
 
 
 def _crossings(env, states, actions):
-    """(state, successor) pairs of positive probability of a commanded crossing that change approach."""
-    moving = _commands_motion(env, states, actions)
-    states, actions = states[moving], actions[moving]
-    succ = env.mdp.transitions.successors[states, actions]
-    prob = env.mdp.transitions.probabilities[states, actions]
-    rows, k = np.nonzero(prob > 0)
-    e_from = decode(env, states[rows])[1]
-    e_to = decode(env, succ[rows, k])[1]
-    crossing = e_from != e_to
-    return states[rows][crossing]
+    """The states of the (s, a) pairs that cross (:func:`_crosses`)."""
+    return states[_crosses(env, states, actions)]
 
 
 def test_stop_sign_rule_is_masked(train):
@@ -266,15 +267,9 @@ def test_intervention_target_is_reachable_by_braking(uncalibrated):
 
 
 def _crossing_pairs(env):
-    """Valid (s, a) pairs commanding motion with a successor of positive probability on another
-    approach."""
+    """The valid (s, a) pairs that cross (:func:`_crosses`)."""
     s_all, a_all = env.all_pairs()
-    moving = _commands_motion(env, s_all, a_all)
-    s_all, a_all = s_all[moving], a_all[moving]
-    succ = env.mdp.transitions.successors[s_all, a_all]
-    prob = env.mdp.transitions.probabilities[s_all, a_all]
-    e_from = decode(env, s_all)[1]
-    crosses = ((decode(env, succ)[1] != e_from[:, None]) & (prob > 0)).any(axis=1)
+    crosses = _crosses(env, s_all, a_all)
     return s_all[crosses], a_all[crosses]
 
 
