@@ -723,3 +723,72 @@ def test_leader_search_as_before():
                     assert tuple(got[0].lane_index) in env.road.lanes_ahead(v, 2)
                     blind += 1
     assert found > 20
+
+
+class _Cruise:
+    """A scripted car that keeps its lane and its speed."""
+
+    def __init__(self, vehicle) -> None:
+        self.vehicle = vehicle
+
+    def act(self, action=None) -> None:
+        v = self.vehicle
+        v.follow_road()
+        v.action = {"steering": v.steering_control(v.target_lane_index), "acceleration": 0.0}
+
+
+def test_ego_moves_to_its_movement_lane_only_into_a_gap(tmp_path):
+    """Near the junction the ego moves to the lane its movement leaves from only when MOBIL's
+    safety criterion allows; with a car alongside in that lane it keeps its own and waits at the
+    end of it rather than cross over. The move used to start whatever was there (5 of the 7
+    at-fault collisions of the best agent on test3, highway-env, seed 0)."""
+    from av_clpf.worlds.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv(str(cross(tmp_path)), config={"density": 0.0})
+    env.reset(seed=0)
+    world, g, net = env.world, env.graph, env.network
+    k, target, wanted, own = next(
+        (k, int(t), froms[0], lane)
+        for k in range(g.num_approaches)
+        if g.approach_edges[k][-1].endswith("C")  # an arm into the centre
+        for t in g.movements[k]
+        if t >= 0
+        for road in [net.connection_road(g.approach_edges[k][-1], g.approach_edges[int(t)][0])]
+        for froms in [[net.connections[(*road, i)].from_lane for i in range(len(net.graph[road[0]][road[1]]))]]
+        if len(froms) == 1
+        for lane in net.edge_lanes[g.approach_edges[k][-1]]
+        if lane != froms[0]
+    )
+    lane, beside = net.get_lane(own), net.get_lane(wanted)
+    s0 = lane.length - 55.0  # within lane_change_distance
+    ego = world.ego
+
+    def start(with_car: bool):
+        ego.position, ego.heading, ego.speed = lane.position(s0, 0.0), lane.heading_at(s0), 9.0
+        ego.lane_index = ego.target_lane_index = own
+        ego.lane, ego.crashed = lane, False
+        env.road.vehicles = [ego]
+        if with_car:
+            car = TrafficVehicle(
+                env.road, beside.position(s0 - 2.0, 0.0), beside.heading_at(s0), 9.0, wanted, 9.0, [wanted]
+            )
+            car.act = _Cruise(car).act
+            env.road.vehicles.append(car)
+        env.road._by_lane = env.road._occupancy = None
+        world._approach, world._plan, world._crossing = k, [target], False
+        world.route(k, [target], crossing=True)
+
+    start(with_car=False)
+    assert tuple(ego.target_lane_index) == wanted
+    start(with_car=True)
+    assert tuple(ego.target_lane_index) == own and world._wanted_lane == wanted
+    lateral = []
+    for _ in range(150):  # 10 s at the decision loop's 9 m/s command
+        out = world.substep(9.0, None, 6.0)
+        assert not out.collision and not ego.crashed
+        lateral.append(abs(net.get_lane(wanted).local_coordinates(ego.position)[1]))
+        if tuple(ego.lane_index) in net.connections:
+            break
+    # it waited for the car to pass, then moved over before the line
+    assert tuple(ego.target_lane_index) in {wanted, *(c.lane for c in net.connections_from[wanted])}
+    assert lateral[-1] < 0.5

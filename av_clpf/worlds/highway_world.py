@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
+from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
 
 from av_clpf.core.domain import Environment
@@ -65,8 +66,9 @@ class EgoConfig:
     """The ego's layer beneath the MDP's speed command (what SUMO's speed mode 27 does there)."""
 
     max_accel: float = 4.5
-    """IDM's maximum acceleration a: one speed level per decision period, the MDP's accelerate
-    [m/s^2]."""
+    """IDM's maximum acceleration a: one speed level per decision period, the MDP's accelerate;
+    the most the ego ever speeds up (once a hold lets go it ramps back up to the command; it
+    used to jump there within a substep) [m/s^2]."""
     comfort_decel: float = 4.5
     """IDM's comfortable deceleration b: the MDP's soft brake [m/s^2]."""
     max_decel: float = 9.0
@@ -82,12 +84,27 @@ class EgoConfig:
     """At amber the ego stops if it can with at most this deceleration, else it goes [m/s^2]."""
     lane_change_distance: float = 60.0
     """Within this distance of the junction the ego moves to the lane its movement leaves from [m]."""
+    lane_change_decel: float = 2.0
+    """MOBIL's safety criterion for that move: the ego changes lanes only when neither it behind
+    the target lane's leader nor the target lane's follower behind it would have to brake harder
+    than this (highway-env's ``LANE_CHANGE_MAX_BRAKING_IMPOSED``); until then it keeps its lane,
+    and it waits at the end of the lane rather than cross over at the stop line [m/s^2]."""
+    lane_change_speed: float = 1.0
+    """Lateral speed of that move, SUMO's ``maxSpeedLat`` default: the lateral controller steers at
+    most ``asin(lane_change_speed / speed)`` off the target lane's direction (pure pursuit looks
+    at least ``|lateral offset| / tan`` of that ahead), so a change takes ~3 s at any speed
+    where a 4.5 m lookahead swung the car 0.3-0.4 rad across the lane in ~1 s at 9 m/s [m/s]."""
+    lane_change_angle: float = 0.5
+    """Largest such angle, reached below ``lane_change_speed / sin(angle)`` (~2 m/s); the ego
+    waits for a gap where it has the room to come over at it [rad]."""
 
     def __post_init__(self) -> None:
         if min(self.max_accel, self.comfort_decel, self.max_decel, self.time_headway, self.amber_decel) <= 0:
             raise ValueError("accelerations and the headway must be positive")
         if min(self.min_gap, self.rule_distance, self.lane_change_distance) < 0:
             raise ValueError("distances must be >= 0")
+        if min(self.lane_change_decel, self.lane_change_speed) <= 0 or not 0 < self.lane_change_angle < 1.5:
+            raise ValueError("lane_change_decel and _speed must be > 0, lane_change_angle in (0, 1.5) rad")
 
 
 @dataclass(frozen=True)
@@ -132,6 +149,11 @@ class HighwayWorldConfig:
         return HighwayWorldConfig(**parts)
 
 
+LANE_CENTRED = 0.3
+"""Within this lateral distance of its target lane's centre the ego is in that lane (no lane
+change under way) [m]."""
+
+
 class EgoVehicle(FastKinematics, ControlledVehicle):
     """The AV: steers along its lane-level route by pure pursuit, and follows the decision loop's
     speed command (a linear ramp over the period, the MDP's motion model; highway-env's own
@@ -155,6 +177,15 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         """Hardest braking used to stop there [m/s^2]."""
         self.limit_factor = 1.0
         """Lane speed limits are kept times this (the AV's ``speed_limit_tolerance``) [-]."""
+        self.change_speed = self.config.lane_change_speed
+        self.changing = False
+        """A lane change is under way (set by the world): the lateral controller steers at
+        ``lane_change_speed``, and the car is on both lanes for the others."""
+        self.change_from: LaneIndex | None = None
+        """The lane that change started from."""
+        self.change_ceiling: float | None = None
+        """The highest speed at which a lane change under way ends before the lane does [m/s]."""
+        self.change_angle = self.config.lane_change_angle
 
     def on_state_update(self) -> None:
         on_route_lane_update(self)
@@ -169,12 +200,14 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         if self.stop_line is not None:
             acc = min(acc, -min(v * v / (2.0 * max(self.stop_line, STOP_FLOOR)), self.stop_decel))
         acc = min(acc, (self.speed_ceiling() - v) / dt)
+        if self.change_ceiling is not None:  # coming over to its lane before it ends, braking softly
+            acc = min(acc, max((self.change_ceiling - v) / dt, -cfg.comfort_decel))
         front, gap = self.road.leader(self)
         if front is not None and gap is not None:
             acc = min(acc, self.gap_keeping(front, gap))
         self.action = {
             "steering": self.steering_control(self.target_lane_index),
-            "acceleration": max(-cfg.max_decel, acc),
+            "acceleration": min(max(-cfg.max_decel, acc), cfg.max_accel),
         }
         WATCH.add("ego", t)
 
@@ -201,12 +234,28 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
 
     def gap_keeping(self, front, gap: float) -> float:
         """IDM's interaction term behind ``front`` at centre distance ``gap`` [m/s^2]."""
-        cfg = self.config
         v = max(self.speed, 0.0)
-        dv = v - front.speed * np.cos(front.heading - self.heading)
-        wanted = cfg.min_gap + 0.5 * (self.LENGTH + front.LENGTH)
+        return self.interaction(v, v - front.speed * np.cos(front.heading - self.heading), gap, front)
+
+    def interaction(self, v: float, dv: float, gap: float, other) -> float:
+        """IDM's interaction term, with this car's settings, of a car at speed ``v`` closing in at
+        ``dv`` on a car ahead at centre distance ``gap``, one of the two being ``other`` [m/s^2]."""
+        cfg = self.config
+        wanted = cfg.min_gap + 0.5 * (self.LENGTH + other.LENGTH)
         s_star = wanted + v * cfg.time_headway + v * dv / (2.0 * np.sqrt(cfg.max_accel * cfg.comfort_decel))
         return float(cfg.max_accel * (1.0 - (max(s_star, wanted) / max(gap, 1e-2)) ** 2))
+
+    def may_change_to(self, lane_index) -> bool:
+        """MOBIL's safety criterion (``lane_change_decel``) for moving to ``lane_index`` now."""
+        road, limit = self.road, -self.config.lane_change_decel
+        front, d_front, rear, d_rear = road.neighbours_with_distance(self, lane_index)
+        v = max(self.speed, 0.0)
+        if front is not None and self.interaction(v, v - front.speed, d_front, front) < limit:
+            return False
+        if rear is not None:
+            v_rear = max(rear.speed, 0.0)
+            return self.interaction(v_rear, v_rear - v, d_rear, rear) >= limit
+        return True
 
 
 class HighwayWorld:
@@ -240,6 +289,8 @@ class HighwayWorld:
         self._count = 0
         self._foes_cache: dict[int, frozenset] = {}
         self._seen_collisions = 0
+        self._wanted_lane = None
+        """The lane the ego's movement leaves from while MOBIL keeps it from moving there."""
 
     # -- placing and routing --------------------------------------------------------------------------
     def place(self, goal: int, approach: int, distance: float, rng: np.random.Generator) -> bool:
@@ -247,6 +298,7 @@ class HighwayWorld:
         net = self.network
         self.road = SumoRoad(net, np_random=rng)
         self._approach, self._crossing, self._count, self._seen_collisions = approach, False, 0, 0
+        self._wanted_lane = None
         chain = self.graph.approach_edges[approach]
         at_line = distance >= float(self.graph.length[approach]) - 1e-6
         if at_line:
@@ -306,8 +358,9 @@ class HighwayWorld:
             conn = self.connection(route[-1], k_chain[0])
             route += [conn.lane, *self._chain_lanes_from(conn.to_lane, k_chain)]
         ego.route = route
+        moving_to = tuple(ego.target_lane_index)
         ego.target_lane_index = lane
-        self._lane_for_movement()
+        self._lane_for_movement(moving_to)
 
     def connection(self, lane, to_edge: str):
         """A connection from ``lane`` (else from the nearest lane of its edge) into ``to_edge``."""
@@ -334,9 +387,16 @@ class HighwayWorld:
             current = conn.to_lane
         return route
 
-    def _lane_for_movement(self) -> None:
-        """Near the junction, move to the lane the route's next connection leaves from."""
+    def _lane_for_movement(self, moving_to=None) -> None:
+        """Near the junction, move to the lane the route's next connection leaves from, once
+        MOBIL's safety criterion allows (:meth:`EgoVehicle.may_change_to`; a move already under
+        way, to ``moving_to``, goes on). Until then :attr:`_wanted_lane` is that lane.
+
+        The move used to start within ``lane_change_distance`` whatever was alongside: 5 of the 7
+        at-fault collisions of the best agent on test3 (200 highway-env episodes, seed 0) were
+        such moves into a car in the target lane."""
         ego, net = self.ego, self.network
+        self._wanted_lane = None
         key = tuple(ego.lane_index)
         if key in net.connections or not ego.route:
             return
@@ -346,7 +406,13 @@ class HighwayWorld:
         for entry in ego.route:
             conn = net.connections.get(tuple(entry)) if entry[2] is not None else None
             if conn is not None and conn.from_lane[:2] == key[:2]:
-                ego.target_lane_index = conn.from_lane
+                wanted = conn.from_lane
+                if wanted == key or wanted == moving_to or ego.may_change_to(wanted):
+                    if wanted != moving_to and wanted != key:
+                        ego.changing, ego.change_from = True, key
+                    ego.target_lane_index = wanted
+                else:
+                    self._wanted_lane = wanted
                 return
 
     # -- reading --------------------------------------------------------------------------------------
@@ -444,9 +510,53 @@ class HighwayWorld:
 
     # -- simulating -----------------------------------------------------------------------------------
     def _hold(self) -> float | None:
-        """Distance to the stop line where the junction rules keep the ego from entering, or None."""
+        """Distance to the stop line where the junction rules keep the ego from entering, or
+        where it waits to move to its movement's lane (:meth:`_lane_for_movement`), or None."""
         hold = self._hold_at_decision()
-        return hold if hold is not None else self._hold_contracted()
+        hold = hold if hold is not None else self._hold_contracted()
+        return hold if hold is not None else self._hold_for_lane()
+
+    def _hold_for_lane(self) -> float | None:
+        """While the ego waits for a gap into the lane its movement leaves from (trying again
+        each substep), the distance to where it stops for it, with room to come over before its
+        lane ends, if it can stop there, else at the end, or None."""
+        if self._wanted_lane is None:
+            return None
+        self._lane_for_movement()
+        if self._wanted_lane is None:
+            return None
+        ego, cfg = self.ego, self.cfg.ego
+        to_end = self.road.to_lane_end(ego)
+        if to_end > cfg.rule_distance:
+            return None
+        v = max(ego.speed, 0.0)
+        # the room to come over at lane_change_angle, with half as much again to spare
+        room = abs(self.road.coordinates(ego, self._wanted_lane)[1]) / np.sin(cfg.lane_change_angle)
+        for stop in (to_end - 1.5 * room, to_end - self.cfg.loop.line_offset):
+            if stop >= 0 and v * v / (2.0 * max(stop, 1e-2)) <= cfg.max_decel:
+                return stop
+        return None
+
+    def _track_change(self) -> None:
+        """Each substep: whether the ego is still coming over to its target lane
+        (:attr:`EgoVehicle.changing`, until within :data:`LANE_CENTRED` of its centre or on a
+        junction's lane), and near the end of its own lane the highest speed at which it is over
+        before the end (at least the speed below which the change's angle is
+        ``lane_change_angle``; :attr:`EgoVehicle.change_ceiling`)."""
+        ego, net, cfg = self.ego, self.network, self.cfg.ego
+        ego.change_ceiling = None
+        if not ego.changing:
+            return
+        target = tuple(ego.target_lane_index)
+        lateral = abs(self.road.coordinates(ego, target)[1])
+        if target in net.connections or tuple(ego.lane_index) in net.connections or lateral < LANE_CENTRED:
+            ego.changing = False
+            return
+        to_end = self.road.to_lane_end(ego)
+        if to_end <= cfg.rule_distance:
+            slow = cfg.lane_change_speed / np.sin(cfg.lane_change_angle)
+            avail = to_end - self.cfg.loop.line_offset
+            ego.change_ceiling = float(max(slow, avail * cfg.lane_change_speed / lateral))
 
     def _hold_at_decision(self) -> float | None:
         """:meth:`_hold` at the junction that ends the approach (the MDP's decision there)."""
@@ -549,6 +659,7 @@ class HighwayWorld:
         else:
             ego.stop_line, ego.stop_decel = stop_line, stop_decel
         WATCH.add("ego", t)
+        self._track_change()
         self.road.act()
         self.road.step(self.substep_length)
         t = time.perf_counter()

@@ -38,12 +38,22 @@ class FastKinematics:
     pursuit_time = PURSUIT_TIME
     pursuit_min = PURSUIT_MIN
     wheelbase = WHEELBASE
+    changing = False
+    """A lane change is under way: :attr:`change_speed` applies."""
+    change_speed: float | None = None
+    """If set, the car changes lanes at about this lateral speed: pure pursuit
+    looks at least ``|lateral offset| / tan(angle)`` ahead, angle = ``asin(change_speed /
+    speed)`` up to :attr:`change_angle` [m/s]."""
+    change_angle = 0.5
+    """Largest angle off the target lane's direction :attr:`change_speed` steers at [rad]."""
 
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
-        :data:`PURSUIT_MIN` m), converted to a bicycle-model steering angle."""
+        :data:`PURSUIT_MIN` m, and the distance :attr:`change_speed` asks for), converted to a bicycle-model
+        steering angle."""
         lane = self.road.network.get_lane(target_lane_index)
-        return self._pursuit(lane, self.road.coordinates(self, target_lane_index)[0])
+        lon, lat = self.road.coordinates(self, target_lane_index)
+        return self._pursuit(lane, lon, lat)
 
     def follow_and_steer(self) -> float:
         """:meth:`follow_road`, then :meth:`steering_control` of the target lane, looking the lane
@@ -52,20 +62,26 @@ class FastKinematics:
         net = road.network
         target = self.target_lane_index
         lane = net.get_lane(target)
-        lon = road.coordinates(self, target)[0]
+        lon, lat = road.coordinates(self, target)
         if lon > lane.length - lane.VEHICLE_LENGTH / 2:
             target = self.target_lane_index = net.next_lane(
                 target, route=self.route, position=self.position, np_random=road.np_random
             )
             lane = net.get_lane(target)
-            lon = road.coordinates(self, target)[0]
-        return self._pursuit(lane, lon)
+            lon, lat = road.coordinates(self, target)
+        return self._pursuit(lane, lon, lat)
 
-    def _pursuit(self, lane, lon: float) -> float:
-        """The pure-pursuit steering angle toward ``lane``'s centre from coordinate ``lon`` [rad]
-        (the clamps are ``max``/``min`` spelled out: the first argument on a tie)."""
+    def _pursuit(self, lane, lon: float, lat: float = 0.0) -> float:
+        """The pure-pursuit steering angle toward ``lane``'s centre from coordinate ``lon``,
+        ``lat`` [rad] (the clamps are ``max``/``min`` spelled out: the first argument on a tie)."""
         lookahead = self.speed * self.pursuit_time
         lookahead = lookahead if lookahead > self.pursuit_min else self.pursuit_min
+        if self.changing and self.change_speed is not None and lat != 0.0:
+            sine = self.change_speed / self.speed if self.speed > 0.0 else 1.0
+            angle = math.asin(sine) if sine < 1.0 else math.pi / 2
+            angle = angle if angle < self.change_angle else self.change_angle
+            wide = abs(lat) / math.tan(angle)
+            lookahead = wide if wide > lookahead else lookahead
         tx, ty = lane.position_xy(lon + lookahead, 0.0)
         px, py = self.position.tolist()
         dx, dy = tx - px, ty - py

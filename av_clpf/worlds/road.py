@@ -49,7 +49,12 @@ class SumoRoad(Road):
 
     def vehicles_by_lane(self) -> dict[LaneIndex, list[tuple[object, float]]]:
         """lane index -> [(vehicle on it, its longitudinal coordinate there [m])], in the order of
-        ``vehicles`` (cached until the next step; set ``_by_lane = None`` after moving one)."""
+        ``vehicles`` (cached until the next step; set ``_by_lane = None`` after moving one).
+
+        A vehicle changing lanes (``changing``, from ``change_from``) is on both lanes, as in
+        SUMO's sublane model: the cars of the lane it moves into follow it from the start of the
+        move. They used to see it only once lane tracking put it there, half-way over: the ego,
+        coming over from a stop at the line, was struck from behind (test3, highway-env)."""
         groups = self._by_lane
         if groups is None:
             groups = self._by_lane = {}
@@ -57,10 +62,14 @@ class SumoRoad(Road):
             for v in self.vehicles:
                 if v.lane_index is not None:
                     key = tuple(v.lane_index)
-                    group = groups.get(key)
-                    if group is None:
-                        group = groups[key] = []
-                    group.append((v, coordinates(v, key)[0]))
+                    keys = [key]
+                    if getattr(v, "changing", False):  # the lane it leaves and the one it moves to
+                        keys += [k for k in (v.change_from, tuple(v.target_lane_index)) if k not in keys]
+                    for key in keys:
+                        group = groups.get(key)
+                        if group is None:
+                            group = groups[key] = []
+                        group.append((v, coordinates(v, key)[0]))
         return groups
 
     def coordinates(self, vehicle, key: LaneIndex | None = None) -> tuple[float, float]:
