@@ -754,7 +754,7 @@ def test_ego_moves_to_its_movement_lane_only_into_a_gap(tmp_path):
         for t in g.movements[k]
         if t >= 0
         for road in [net.connection_road(g.approach_edges[k][-1], g.approach_edges[int(t)][0])]
-        for froms in [[net.connections[(*road, i)].from_lane for i in range(len(net.graph[road[0]][road[1]]))]]
+        for froms in [[c.from_lane for c in net.connections.values() if c.lane[:2] == road]]
         if len(froms) == 1
         for lane in net.edge_lanes[g.approach_edges[k][-1]]
         if lane != froms[0]
