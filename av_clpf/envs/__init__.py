@@ -38,7 +38,7 @@ ENVS = {
     "av_clpf/SumoIntersection-v0": "av_clpf.worlds.sumo_intersection:SumoIntersectionEnv",
 }
 """Environment id -> string entry point (the modules are imported only by ``gymnasium.make``)."""
-MAX_EPISODE_STEPS = {"av_clpf/BoxPushing-v0": 100, "av_clpf/SumoIntersection-v0": 713}
+MAX_EPISODE_STEPS = {"av_clpf/BoxPushing-v0": 100, "av_clpf/SumoIntersection-v0": 717}
 """Environment id -> the registered ``TimeLimit`` [steps]: the episode cap T of the default
 scenario (``BoxPushingConfig.max_steps``; the ``train`` network's T, twice its slowest shortest
 trip), written here so that registering imports neither domain; ``tests/test_envs.py`` checks

@@ -198,6 +198,10 @@ class RayPool:
         self._ray = ray
         self._started = not ray.is_initialized()
         if self._started:
+            # Ray runs its workers at niceness 15: next to any other process on the machine the
+            # cells starved (the Ray test of the suite took 240-380 s beside the other test
+            # workers, 11 s alone). The cells are the job; run them at the driver's priority.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if not address:
                 kwargs["num_cpus"] = workers or os.cpu_count() or 1
