@@ -299,6 +299,36 @@ def test_a_changed_av_model_default_gives_new_av_cell_ids():
     assert "model_defaults" not in parse_sweep(BASE, "a.toml").cells()[0].to_dict()
 
 
+def test_a_re_made_calibration_gives_new_av_cell_ids(tmp_path):
+    """The calibration files an AV cell's envs load are in its key, by their bytes: a cell
+    computed before a calibration was re-made is computed anew, not reused."""
+    from av_clpf.road.domain import calibration_file
+    from av_clpf.scenarios import scenarios_root
+
+    bundled = calibration_file("train")
+    assert bundled is not None and bundled.parent.name == "calibration"
+    mine = tmp_path / "mine.json"
+    mine.write_bytes(bundled.read_bytes())
+    net = scenarios_root() / "av" / "train.net.xml.gz"
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text(f'network = "{net}"\ncalibration = "mine.json"\n')
+    assert calibration_file(scenario) == mine.resolve()
+
+    def key(train):
+        cells_mod._calibrations.cache_clear()
+        sweep = {
+            **BASE,
+            "scenarios": [{"domain": "av", "train": train, "tests": ["test1"], "agents": ["reactive"]}],
+        }
+        return parse_sweep(sweep, "a.toml").cells()[0].to_dict()
+
+    same = key(str(scenario))
+    assert same["calibrations"] == key("train")["calibrations"]  # the same bytes as the bundled file
+    mine.write_bytes(bundled.read_bytes() + b"\n")  # re-made: other bytes
+    assert cell_id(key(str(scenario))) != cell_id(same)
+    assert "calibrations" not in parse_sweep(BASE, "a.toml").cells()[0].to_dict()
+
+
 def test_cell_id_pinned():
     key = {
         "domain": "box-pushing",

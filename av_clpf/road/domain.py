@@ -324,6 +324,23 @@ def resolve_calibration(
     return calibration.dynamics(graph), found
 
 
+def calibration_file(name_or_path: str | os.PathLike[str], world: str | None = None) -> Path | None:
+    """The calibration file :func:`load_environment` reads for a scenario by default (a scenario
+    TOML's own ``calibration`` key; ``auto``: the network's from ``world``, default the scenario's
+    ``calibration_world``, bundled then cached), None for the uncalibrated dynamics. Not checked
+    against the network (the loader does that)."""
+    path = resolve("av", name_or_path)
+    base, own = AVConfig(), AUTO
+    if path.name.endswith(".toml") or content_kind(path) == "toml":
+        path, base, info = read_scenario(path, base)
+        own = info["calibration"]
+    if own == NONE:
+        return None
+    if own != AUTO:
+        return Path(own)
+    return find_calibration(network_digest(path), world or base.calibration_world)
+
+
 def load_environment(
     name_or_path: str | os.PathLike[str],
     *,

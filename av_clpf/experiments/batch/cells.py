@@ -106,6 +106,7 @@ class CellKey:
             worlds["cautions"] = list(self.cautions)
         if self.domain == "av":
             worlds["model_defaults"] = _model_defaults(self.worlds)
+            worlds["calibrations"] = _calibrations((self.train, *self.tests), self.worlds)
         return worlds | {
             "defaults": _current_defaults(),
             "domain": self.domain,
@@ -212,6 +213,28 @@ def model_defaults_digest(worlds: tuple[str, ...] = (), av=None) -> str:
 def _model_defaults(worlds: tuple[str, ...]) -> str:
     """:func:`model_defaults_digest` of this code's defaults, once per process and worlds."""
     return model_defaults_digest(worlds)
+
+
+@functools.cache
+def _calibrations(envs: tuple[str, ...], worlds: tuple[str, ...]) -> str:
+    """The first ``ID_HEX`` hex digits of sha256 of the calibration files an AV cell's envs load
+    (:func:`~av_clpf.road.domain.calibration_file`: the training model's, and each world's in
+    ``worlds``), by their bytes: part of every AV key, so that a cell computed before a bundled
+    or cached calibration was re-made is not taken for one after it (session 29 re-made every
+    bundled highway-env file and the cells kept their ids)."""
+    from av_clpf.errors import InputError
+    from av_clpf.road.domain import calibration_file
+
+    parts = []
+    for name in envs:
+        for world in (None, *worlds):
+            try:
+                found = calibration_file(name, world)
+            except InputError:  # the cell fails with the loader's message when it runs
+                parts.append("unresolved")
+                continue
+            parts.append(hashlib.sha256(found.read_bytes()).hexdigest() if found else "none")
+    return hashlib.sha256(canonical_json(parts).encode()).hexdigest()[:ID_HEX]
 
 
 def canonical_json(obj: Any) -> str:
