@@ -766,8 +766,9 @@ def test_ego_moves_to_its_movement_lane_only_into_a_gap(tmp_path):
     def start(with_car: bool):
         ego.position, ego.heading, ego.speed = lane.position(s0, 0.0), lane.heading_at(s0), 9.0
         ego.lane_index = ego.target_lane_index = own
-        ego.lane, ego.crashed = lane, False
+        ego.lane, ego.crashed, ego.changing = lane, False, False
         env.road.vehicles = [ego]
+        car = None
         if with_car:
             car = TrafficVehicle(
                 env.road, beside.position(s0 - 2.0, 0.0), beside.heading_at(s0), 9.0, wanted, 9.0, [wanted]
@@ -777,18 +778,22 @@ def test_ego_moves_to_its_movement_lane_only_into_a_gap(tmp_path):
         env.road._by_lane = env.road._occupancy = None
         world._approach, world._plan, world._crossing = k, [target], False
         world.route(k, [target], crossing=True)
+        return car
 
     start(with_car=False)
     assert tuple(ego.target_lane_index) == wanted
-    start(with_car=True)
+    car = start(with_car=True)
     assert tuple(ego.target_lane_index) == own and world._wanted_lane == wanted
-    lateral = []
+    lateral, alongside = [], []
     for _ in range(150):  # 10 s at the decision loop's 9 m/s command
         out = world.substep(9.0, None, 6.0)
         assert not out.collision and not ego.crashed
         lateral.append(abs(net.get_lane(wanted).local_coordinates(ego.position)[1]))
+        if abs(float(np.dot(car.position - ego.position, car.direction))) < car.LENGTH:
+            alongside.append(lateral[-1])
         if tuple(ego.lane_index) in net.connections:
             break
-    # it waited for the car to pass, then moved over before the line
+    # it kept its lane while the car was alongside, then moved over before the line
+    assert alongside and min(alongside) > 2.5
     assert tuple(ego.target_lane_index) in {wanted, *(c.lane for c in net.connections_from[wanted])}
     assert lateral[-1] < 0.5

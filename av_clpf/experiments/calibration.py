@@ -137,10 +137,12 @@ def world_environment(scenario: str, world: str, *, seed: int = 0, periods: int 
     (found by content, bundled or cached; calibrated once into the cache if missing): the
     tabular model that predicts what that world does (``fidelity``, Table II in the worlds)."""
     from av_clpf.road import load_environment
+    from av_clpf.road.domain import calibration_file
 
-    env = load_environment(scenario, calibration=NONE)
-    digest = network_digest(env.meta.network_file)
-    found = find_calibration(digest, world) or calibrate_once(scenario, env.name, world, seed, periods)
+    found = calibration_file(scenario, world)
+    if found is None:
+        name = load_environment(scenario, calibration=NONE).name
+        found = calibrate_once(scenario, name, world, seed, periods)
     return load_environment(scenario, calibration=found)
 
 

@@ -325,18 +325,20 @@ def resolve_calibration(
 
 
 def calibration_file(name_or_path: str | os.PathLike[str], world: str | None = None) -> Path | None:
-    """The calibration file :func:`load_environment` reads for a scenario by default (a scenario
-    TOML's own ``calibration`` key; ``auto``: the network's from ``world``, default the scenario's
-    ``calibration_world``, bundled then cached), None for the uncalibrated dynamics. Not checked
-    against the network (the loader does that)."""
+    """The calibration file a scenario's model is built from, None for the uncalibrated dynamics
+    (not checked against the network: the loader does that). Without ``world``, the one
+    :func:`load_environment` reads by default: a scenario TOML's own ``calibration`` key, or for
+    ``auto`` the network's from the scenario's ``calibration_world`` (bundled, then cached). With
+    ``world``, the network's from that world whatever the TOML says: the model that predicts
+    that world (:func:`~av_clpf.experiments.calibration.world_environment`)."""
     path = resolve("av", name_or_path)
     base, own = AVConfig(), AUTO
     if path.name.endswith(".toml") or content_kind(path) == "toml":
         path, base, info = read_scenario(path, base)
         own = info["calibration"]
-    if own == NONE:
+    if world is None and own == NONE:
         return None
-    if own != AUTO:
+    if world is None and own != AUTO:
         return Path(own)
     return find_calibration(network_digest(path), world or base.calibration_world)
 

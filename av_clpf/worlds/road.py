@@ -64,7 +64,9 @@ class SumoRoad(Road):
                     key = tuple(v.lane_index)
                     keys = [key]
                     if getattr(v, "changing", False):  # the lane it leaves and the one it moves to
-                        keys += [k for k in (v.change_from, tuple(v.target_lane_index)) if k not in keys]
+                        for k in (v.change_from, tuple(v.target_lane_index)):
+                            if k is not None and k not in keys:
+                                keys.append(k)
                     for key in keys:
                         group = groups.get(key)
                         if group is None:

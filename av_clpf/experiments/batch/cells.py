@@ -230,7 +230,7 @@ def _calibrations(envs: tuple[str, ...], worlds: tuple[str, ...]) -> str:
         for world in (None, *worlds):
             try:
                 found = calibration_file(name, world)
-            except InputError:  # the cell fails with the loader's message when it runs
+            except (InputError, OSError):  # the cell fails with the loader's message when it runs
                 parts.append("unresolved")
                 continue
             parts.append(hashlib.sha256(found.read_bytes()).hexdigest() if found else "none")
@@ -278,7 +278,9 @@ def compute_cell(key: dict) -> dict:
 
     t0 = time.perf_counter()
     ck = CellKey.from_dict(key)
-    cell: dict[str, Any] = {"format": FORMAT, "id": ck.id, "key": key}
+    # the id of the key as sent: a worker that recomputed it could hash a calibration that the
+    # batch itself has cached since the driver made the key
+    cell: dict[str, Any] = {"format": FORMAT, "id": cell_id(key), "key": key}
     files: dict[str, bytes] = {}
     try:
         with tempfile.TemporaryDirectory(prefix="av-clpf-cell-") as tmp:
