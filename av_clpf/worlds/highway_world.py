@@ -149,6 +149,12 @@ class HighwayWorldConfig:
         return HighwayWorldConfig(**parts)
 
 
+def stopping_decel(speed: float, distance: float) -> float:
+    """The constant deceleration that stops a car at ``speed`` within ``distance`` (at least 1 cm)
+    [m/s^2]."""
+    return speed * speed / (2.0 * max(distance, 1e-2))
+
+
 LANE_CENTRED = 0.3
 """Within this lateral distance of its target lane's centre the ego is in that lane (no lane
 change under way) [m]."""
@@ -533,7 +539,7 @@ class HighwayWorld:
         # the room to come over at lane_change_angle, with half as much again to spare
         room = abs(self.road.coordinates(ego, self._wanted_lane)[1]) / np.sin(cfg.lane_change_angle)
         for stop in (to_end - 1.5 * room, to_end - self.cfg.loop.line_offset):
-            if stop >= 0 and v * v / (2.0 * max(stop, 1e-2)) <= cfg.max_decel:
+            if stop >= 0 and stopping_decel(v, stop) <= cfg.max_decel:
                 return stop
         return None
 
@@ -573,7 +579,7 @@ class HighwayWorld:
         if to_line > cfg.rule_distance:
             return None
         v = max(ego.speed, 0.0)
-        needed = v * v / (2.0 * max(to_line, 1e-2))
+        needed = stopping_decel(v, to_line)
         if self.obstructed(approach) and needed <= cfg.max_decel:
             return max(to_line - self.cfg.loop.line_offset, 0.0)
         conn = self._next_connection(approach, self._plan[0] if self._plan else -1)
@@ -638,7 +644,7 @@ class HighwayWorld:
         if approach is None or (approach == self._approach and edge == edge_of_lane(tuple(ego.lane_index))):
             return None  # off the graph, or at the line: _hold_at_decision's
         v = max(ego.speed, 0.0)
-        needed = v * v / (2.0 * max(dist, 1e-2))
+        needed = stopping_decel(v, dist)
         if needed > cfg.max_decel:
             return None
         letter = link_letter(net, conn, self.road.time)
@@ -700,4 +706,12 @@ def check_drawable(network: SumoRoadNetwork, graph) -> None:
                 raise InputError(f"{where}: connection {a} -> {b} has no drawable lane in highway-env")
 
 
-__all__ = ["EGO_COLOR", "EgoConfig", "EgoVehicle", "HighwayWorld", "HighwayWorldConfig", "check_drawable"]
+__all__ = [
+    "EGO_COLOR",
+    "EgoConfig",
+    "EgoVehicle",
+    "HighwayWorld",
+    "HighwayWorldConfig",
+    "check_drawable",
+    "stopping_decel",
+]

@@ -44,13 +44,14 @@ class FastKinematics:
     """If set, the car changes lanes at about this lateral speed: pure pursuit
     looks at least ``|lateral offset| / tan(angle)`` ahead, angle = ``asin(change_speed /
     speed)`` up to :attr:`change_angle` [m/s]."""
-    change_angle = 0.5
-    """Largest angle off the target lane's direction :attr:`change_speed` steers at [rad]."""
+    change_angle = math.pi / 2
+    """Largest angle off the target lane's direction :attr:`change_speed` steers at (the ego's is
+    ``EgoConfig.lane_change_angle``) [rad]."""
 
     def steering_control(self, target_lane_index: LaneIndex) -> float:
         """Pure pursuit of the lane centre :data:`PURSUIT_TIME` ahead (at least
-        :data:`PURSUIT_MIN` m, and the distance :attr:`change_speed` asks for), converted to a bicycle-model
-        steering angle."""
+        :data:`PURSUIT_MIN` m, and the distance :attr:`change_speed` asks for), converted to a
+        bicycle-model steering angle."""
         lane = self.road.network.get_lane(target_lane_index)
         lon, lat = self.road.coordinates(self, target_lane_index)
         return self._pursuit(lane, lon, lat)
