@@ -52,29 +52,45 @@ def test_av_training_is_deterministic_and_matches_full_rows(monkeypatch, tiny_tr
         assert e_fast["loss_f"] == pytest.approx(e_full["loss_f"], rel=1e-3)
 
 
-def test_noisy_or_by_sparse_products_equals_the_gather_and_index_add():
-    """The ensemble's noisy-or likelihood (gather and row sums as sparse products) gives the
-    same value and gradients, bit for bit, as the triplet form of ``models.log_no_intervention``."""
+def test_noisy_or_of_all_members_equals_autograd_member_by_member():
+    """The ensemble's noisy-or likelihood and CV (every member's W_h in one block-diagonal pass,
+    the gradient in closed form) against autograd through ``models.log_no_intervention`` and
+    W_h @ c member by member: two horizons, members in mixed order, some q clamped at 1 - 1e-7."""
     import scipy.sparse as sp
 
     from av_clpf.core.models import log_no_intervention
 
-    w = sp.random(60, 9, density=0.3, random_state=2, format="csr")
-    occupancy = ens._Occupancy([w, w], np.array([2, 2]))
-    coo = occupancy.forward[2].to_dense().numpy()
-    row, col = (torch.from_numpy(i.astype(np.int64)) for i in np.nonzero(coo))
-    weights = torch.from_numpy(coo[np.nonzero(coo)])
+    w2 = sp.random(60, 9, density=0.3, random_state=2, format="csr")
+    w3 = sp.random(60, 9, density=0.5, random_state=3, format="csr")
+    w3.data[::4] *= 40.0  # beta W > 16: q rounds to 1 and is clamped
+    horizons = np.array([2, 3, 2, 3, 3])
+    occupancy = ens._Occupancy([w2, w2, w3], horizons)
+    block = occupancy.block.to_dense().numpy()
+    rows, n = occupancy.rows, 9
     gen = torch.Generator().manual_seed(4)
-    logits = torch.randn(3, 9, generator=gen, requires_grad=True)
-    raw = torch.randn(3, generator=gen, requires_grad=True)
-    grad = torch.randn(3, occupancy.rows, generator=gen)
+    logits = torch.randn(5, n, generator=gen, requires_grad=True)
+    raw = torch.randn(5, generator=gen, requires_grad=True)
+    grad = torch.randn(5, rows, generator=gen)
+
+    def reference(c: torch.Tensor, beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p0, cv = [], []
+        for k in range(5):
+            w = torch.from_numpy(block[k * rows : (k + 1) * rows, k * n : (k + 1) * n])
+            row, col = np.nonzero(w.numpy())
+            row, col = torch.from_numpy(row), torch.from_numpy(col)
+            p0.append(log_no_intervention(c[k : k + 1, col], w[row, col], beta[k : k + 1], row, rows))
+            cv.append((w @ c[k])[None])
+        return torch.cat(p0), torch.cat(cv)
+
     outs = []
     for fn in (
-        lambda c, b: occupancy.log_no_intervention(2, c.T.contiguous(), b).T,
-        lambda c, b: log_no_intervention(c[:, col], weights, b, row, occupancy.rows),
+        lambda c, b: (occupancy.log_no_intervention(c, b), occupancy.cv(c)),
+        reference,
     ):
-        value = fn(torch.sigmoid(logits), torch.nn.functional.softplus(raw))
-        outs.append((value.detach(), *torch.autograd.grad((value * grad).sum(), (logits, raw))))
+        p0, cv = fn(torch.sigmoid(logits), torch.nn.functional.softplus(raw))
+        grads = torch.autograd.grad((p0 * grad).sum() + (cv * grad).sum(), (logits, raw))
+        outs.append((p0.detach(), cv.detach(), *grads))
     for ours, ref in zip(*outs, strict=True):
-        assert torch.equal(ours, ref)
-    assert (outs[0][0] < 0).any()
+        torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6)
+    beta = torch.nn.functional.softplus(raw).detach()[horizons == 3].max()
+    assert float(beta) * w3.data.max() > 17  # some q = 1 - exp(-beta W) is clamped

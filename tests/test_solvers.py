@@ -289,3 +289,59 @@ def test_bench_encoding_of_masks_and_terminals_for_mdpsolver() -> None:
     }
     text = format_solver_bench({"tol": 1e-6, "repeats": 1, "notes": ["n"], "mdps": {"m": entry}})
     assert "note: n" in text and "ratio x / x = 1.000" in text
+
+
+def test_width_ends_each_row_at_its_last_probability() -> None:
+    """``Transitions.width`` keeps a zero inside a row (only trailing padding is skipped), and the
+    width-limited kernels give the values of the CSR product's value iteration."""
+    rng = np.random.default_rng(7)
+    n, a, k = 40, 4, 6
+    succ = rng.integers(0, n, size=(n, a, k))
+    prob = rng.random((n, a, k))
+    widths = rng.integers(1, k + 1, size=(n, a))
+    prob[np.arange(k)[None, None, :] >= widths[..., None]] = 0.0
+    prob[0, 0, :3] = [0.5, 0.0, 0.5]  # a zero inside a row
+    prob[0, 0, 3:] = 0.0
+    widths[0, 0] = 3
+    prob /= prob.sum(axis=-1, keepdims=True)
+    t = Transitions(succ, prob)
+    np.testing.assert_array_equal(t.width, widths)
+    rewards = rng.normal(size=(n, a))
+    mdp = TabularMDP(t, rewards, np.zeros(n, bool), np.ones((n, a), bool), 0.9)
+    v = np.zeros(n)
+    for _ in range(400):
+        v = (rewards + 0.9 * t.expectation(v)).max(axis=1)
+    for method in METHODS:
+        np.testing.assert_allclose(solve(mdp, tol=1e-10, method=method).values, v, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("block", [solvers.CHAIN_BLOCK, 1])
+def test_mpi_with_chain_evaluation_solves_the_mdp(seed: int, block: int, monkeypatch) -> None:
+    """evaluation="chain": each greedy policy evaluated exactly through its chain's components
+    (dense solves of the cycles of a random MDP; with CHAIN_BLOCK 1 every cycle falls back to
+    sweeps), to the optimal values and policy."""
+    monkeypatch.setattr(solvers, "CHAIN_BLOCK", block)
+    mdp = _messy(seed, discount=0.99)
+    ref = value_iteration(mdp, tol=1e-11)
+    sol = modified_policy_iteration(mdp, tol=1e-8, evaluation="chain")
+    np.testing.assert_allclose(sol.values, ref.values, atol=1e-8)
+    np.testing.assert_array_equal(sol.policy, ref.policy)
+    assert sol.iterations < modified_policy_iteration(mdp, tol=1e-8).iterations or block == 1
+    with pytest.raises(ValueError, match="evaluation"):
+        modified_policy_iteration(mdp, evaluation="exact")
+
+
+def test_gauss_solve_matches_lapack_and_refuses_a_singular_matrix() -> None:
+    from av_clpf.core import _kernels
+
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 7, 40):
+        a = np.eye(m) - 0.9 * rng.random((m, m)) / m
+        a[[0, -1]] = a[[-1, 0]]  # a row swap for the pivoting
+        b = rng.normal(size=m)
+        x, ok = _kernels._gauss_solve_serial(a.copy(), b.copy())
+        assert ok
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-12, atol=1e-12)
+    _, ok = _kernels._gauss_solve_serial(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2))
+    assert not ok

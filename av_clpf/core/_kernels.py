@@ -18,19 +18,23 @@ import numba as nb
 import numpy as np
 
 
-def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, policy):  # pragma: no cover
+def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out, policy):  # pragma: no cover
     """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) and its greedy policy (in place).
 
     Terminal states get V = 0 and their first valid action. Masked actions are
     excluded with a select, not a branch (a branch is slower), and the arrays are
     walked flat. Returns (min, max) of T V - V and the number of states whose
-    greedy action differs from ``policy`` on entry. Keep this loop lean: even
+    greedy action differs from ``policy`` on entry. ``width[s, a]`` ends the successor
+    slots that can hold probability (``Transitions.width``): the padding after it adds
+    0 * V, nothing, but reading it was most of a backup's memory traffic (AV: 3.2 of 24
+    slots on average). Keep this loop lean: even
     unexecuted extra work in it (gathering rows) slows it down (docs/design.md,
     "Solvers and the MDP", has the measurements).
     """
     n_s, n_a, n_k = succ.shape
     sf = succ.reshape(-1)
     pf = prob.reshape(-1)
+    wf = width.reshape(-1)
     rf = rewards.reshape(-1)
     mf = mask.reshape(-1)
     lo = np.inf
@@ -50,7 +54,7 @@ def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, polic
                 acc += pf[base + 1] * values[sf[base + 1]]
                 acc += pf[base + 2] * values[sf[base + 2]]
             else:
-                for k in range(n_k):
+                for k in range(wf[j + a]):
                     acc += pf[base + k] * values[sf[base + k]]
             x = rf[j + a] + discount * acc
             x = x if mf[j + a] else -np.inf
@@ -75,7 +79,7 @@ def _bellman(succ, prob, rewards, mask, terminal, discount, values, v_out, polic
     return lo, hi, changes
 
 
-def _q_values(succ, prob, rewards, mask, terminal, discount, values, q):  # pragma: no cover - compiled
+def _q_values(succ, prob, width, rewards, mask, terminal, discount, values, q):  # pragma: no cover - compiled
     """Q_V(s, a) = R(s, a) + gamma sum_k p V(succ); -inf on masked actions, 0 on valid terminal ones.
 
     Same operations in the same order as :func:`_bellman`, so max_a Q_V(s, a) is bit-equal to (T V)(s).
@@ -88,7 +92,7 @@ def _q_values(succ, prob, rewards, mask, terminal, discount, values, q):  # prag
         for a in range(n_a):
             base = (s * n_a + a) * n_k
             acc = 0.0
-            for k in range(n_k):
+            for k in range(width[s, a]):
                 acc += pf[base + k] * values[sf[base + k]]
             x = rewards[s, a] + discount * acc
             if not mask[s, a]:
@@ -146,12 +150,14 @@ def _valid_min(rewards, mask):  # pragma: no cover - compiled
 def _policy_rows(
     succ,
     prob,
+    width,
     rewards,
     terminal,
     policy,
     rows_action,
     rows_succ,
     rows_prob,
+    rows_width,
     rows_reward,
 ):  # pragma: no cover - compiled
     """Gather a policy's rows into contiguous [S, K] arrays (terminal rows zeroed).
@@ -169,10 +175,11 @@ def _policy_rows(
         for k in range(n_k):
             rows_succ[s, k] = succ[s, a, k]
             rows_prob[s, k] = prob[s, a, k] if live else 0.0
+        rows_width[s] = width[s, a]
         rows_reward[s] = rewards[s, a] if live else 0.0
 
 
-def _sweep(rows_succ, rows_prob, rows_reward, discount, values, v_out):  # pragma: no cover - compiled
+def _sweep(rows_succ, rows_prob, rows_width, rows_reward, discount, values, v_out):  # pragma: no cover - compiled
     """One Jacobi sweep V'(s) = R_pi(s) + gamma sum_k p V(succ); returns (min, max) of V' - V."""
     n_s, n_k = rows_succ.shape
     sf = rows_succ.reshape(-1)
@@ -187,7 +194,7 @@ def _sweep(rows_succ, rows_prob, rows_reward, discount, values, v_out):  # pragm
             acc += pf[base + 1] * values[sf[base + 1]]
             acc += pf[base + 2] * values[sf[base + 2]]
         else:
-            for k in range(n_k):
+            for k in range(rows_width[s]):
                 acc += pf[base + k] * values[sf[base + k]]
         x = rows_reward[s] + discount * acc
         v_out[s] = x
@@ -249,12 +256,50 @@ def _reverse_bfs(succ, prob, allowed, sources):  # pragma: no cover - compiled
     return rank, via
 
 
-def _chain_values(succ, prob, rewards, policy, fixed, max_block):  # pragma: no cover - compiled
-    """V = R_pi + P_pi V for a proper deterministic policy, by the strongly connected components of its chain.
+def _gauss_solve(a, b):  # pragma: no cover - compiled
+    """x with a x = b by Gaussian elimination with partial pivoting (LAPACK's getrf/getrs
+    algorithm, unblocked), overwriting a and b; returns (x, ok), ok False when a pivot is 0
+    (a is singular).
+
+    Written out rather than ``np.linalg.solve``: numba's LAPACK binding of that one call took
+    8 of the 12 s a process spent compiling these kernels from an empty cache."""
+    m = len(b)
+    x = np.zeros(m)
+    for j in range(m):
+        p = j
+        big = abs(a[j, j])
+        for i in range(j + 1, m):
+            if abs(a[i, j]) > big:
+                big = abs(a[i, j])
+                p = i
+        if big == 0.0:
+            return x, False
+        if p != j:
+            for k in range(m):
+                a[j, k], a[p, k] = a[p, k], a[j, k]
+            b[j], b[p] = b[p], b[j]
+        for i in range(j + 1, m):
+            f = a[i, j] / a[j, j]
+            if f != 0.0:
+                for k in range(j + 1, m):
+                    a[i, k] -= f * a[j, k]
+                b[i] -= f * b[j]
+    for i in range(m - 1, -1, -1):
+        acc = b[i]
+        for k in range(i + 1, m):
+            acc -= a[i, k] * x[k]
+        x[i] = acc / a[i, i]
+    return x, True
+
+
+def _chain_values(succ, prob, rewards, policy, fixed, max_block, discount):  # pragma: no cover - compiled
+    """V = R_pi + gamma P_pi V for a deterministic policy (proper when gamma = 1), by the strongly
+    connected components of its chain.
 
     Tarjan's algorithm (iterative) closes each component after every component it can reach, so
     the components are solved in that order, each with its successors' values known: a singleton
-    in closed form V = (R + sum_{s' != s} p V(s')) / (1 - p(s, s)), a larger one by a dense solve.
+    in closed form V = (R + gamma sum_{s' != s} p V(s')) / (1 - gamma p(s, s)), a larger one by a
+    dense solve.
     States in ``fixed`` (terminal, or not evaluated) have V = 0 and no rows. Returns (V, ok);
     ok is False when a component is larger than ``max_block`` (the caller solves another way) or
     has no way out (the policy is not proper there).
@@ -309,8 +354,10 @@ def _chain_values(succ, prob, rewards, policy, fixed, max_block):  # pragma: no 
                 m = top - first
                 if m == 1:
                     # The leak sum_{s' != s} p, not 1 - p(s, s): exact when p(s, s) is near 1.
-                    acc = rewards[v, policy[v]]
+                    # undiscounted: the sum from R on, as before the discount was added (same floats)
+                    acc = rewards[v, policy[v]] if discount == 1.0 else 0.0
                     leak = 0.0
+                    stay = 0.0
                     for k in range(n_k):
                         w = succ[v, policy[v], k]
                         p = prob[v, policy[v], k]
@@ -318,9 +365,14 @@ def _chain_values(succ, prob, rewards, policy, fixed, max_block):  # pragma: no 
                             leak += p
                             if not fixed[w]:
                                 acc += p * values[w]
-                    if leak <= 0.0:
-                        return values, False
-                    values[v] = acc / leak
+                        elif p > 0.0:
+                            stay += p
+                    if discount == 1.0:
+                        if leak <= 0.0:
+                            return values, False
+                        values[v] = acc / leak
+                    else:
+                        values[v] = (rewards[v, policy[v]] + discount * acc) / (1.0 - discount * stay)
                 else:
                     if m > max_block:
                         return values, False
@@ -331,24 +383,26 @@ def _chain_values(succ, prob, rewards, policy, fixed, max_block):  # pragma: no 
                     leaks = False
                     for i in range(m):
                         u = stack[first + i]
-                        acc = rewards[u, policy[u]]
+                        acc = rewards[u, policy[u]] if discount == 1.0 else 0.0
                         for k in range(n_k):
                             w = succ[u, policy[u], k]
                             p = prob[u, policy[u], k]
                             if p <= 0.0:
                                 continue
                             if pos[w] >= 0:
-                                a[i, pos[w]] -= p
+                                a[i, pos[w]] -= discount * p
                             else:
                                 leaks = True
                                 if not fixed[w]:
                                     acc += p * values[w]
-                        b[i] = acc
+                        b[i] = acc if discount == 1.0 else rewards[u, policy[u]] + discount * acc
                     for i in range(m):
                         pos[stack[first + i]] = -1
-                    if not leaks:  # a closed class without the goal: I - P is singular
+                    if not leaks and discount == 1.0:  # a closed class without the goal: I - P is singular
                         return values, False
-                    x = np.linalg.solve(a, b)
+                    x, solved = _gauss_solve_serial(a, b)
+                    if not solved:
+                        return values, False
                     for i in range(m):
                         values[stack[first + i]] = x[i]
                 for i in range(first, top):
@@ -389,4 +443,5 @@ policy_rows_serial = _compile(_policy_rows, parallel=False)
 sweep = _compile(_sweep, parallel=True)
 sweep_serial = _compile(_sweep, parallel=False)
 reverse_bfs = _compile(_reverse_bfs, parallel=False)
+_gauss_solve_serial = _compile(_gauss_solve, parallel=False)
 chain_values = _compile(_chain_values, parallel=False)

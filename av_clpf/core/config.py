@@ -211,9 +211,19 @@ class TrainConfig:
     2 ``training_tol`` (R^T's step reward is >= w_R in magnitude). On AV train (U(1,4), seed 0,
     20 epochs) 1e-4, 1e-3 and 1e-2 gave the 1e-6 solve's policy in every epoch, at 0.60x, 0.45x
     and 0.32x its time (docs/profile.md). Deployment solves keep 1e-6 [reward units]."""
+    training_evaluation: str = "chain"
+    """How the training solve evaluates each greedy policy
+    (:func:`~av_clpf.core.solvers.modified_policy_iteration`'s ``evaluation``). ``chain``
+    (default): exactly, component by component of the policy's chain (policy iteration; the AV
+    chains are nearly acyclic, so one pass), by Jacobi sweeps where a component exceeds
+    ``CHAIN_BLOCK``. ``sweeps``: partial evaluation by Jacobi sweeps (before session 30). On AV
+    train and test3 (R and R plus a random bonus, 1e-3, cold) ``chain`` took 0.4-0.55x the time
+    with the same policy, its values within 1e-9 of V* (sweeps: 5e-4-1e-3) (docs/profile.md)."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
     def __post_init__(self) -> None:
+        if self.training_evaluation not in ("sweeps", "chain"):
+            raise InputError(f"training_evaluation must be sweeps or chain, got {self.training_evaluation!r}")
         if self.epochs < 0:
             raise InputError(f"epochs must be >= 0, got {self.epochs}")
         if self.episodes_per_epoch < 1:

@@ -69,6 +69,16 @@ class Environment:
         return self.features(*self.all_pairs())
 
     @cached_property
+    def nominal_policy(self) -> np.ndarray:
+        """The optimal policy of the nominal MDP (``solve(mdp)``, Algorithm 1's pi_0), read-only
+        int64 [S]; solved once per environment (every training run on it starts from it)."""
+        from av_clpf.core.solvers import solve
+
+        policy = solve(self.mdp).policy
+        policy.flags.writeable = False
+        return policy
+
+    @cached_property
     def pair_phi_index(self) -> np.ndarray:
         """The distinct row of :attr:`pair_features` each pair has, int64 [n] (pairs sharing it
         are one input to C-hat)."""

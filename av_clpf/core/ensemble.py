@@ -71,8 +71,12 @@ def _merge_rows(mats: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Occupancy:
-    """D's W_h (eq. 8) as torch CSR tensors (and transposes, for the gradient) and as triplets
-    (row j, pair p, W_jp) for the ``noisy-or`` likelihood.
+    """D's W_h (eq. 8) of every member k (h = h_k) as one block-diagonal sparse matrix, so that
+    the whole ensemble's CV and ``noisy-or`` likelihood are one product each, not one per horizon.
+
+    Block k is W_{h_k}: row k * rows + j of the block matrix is row j of D for member k, column
+    k * n + u is member k's C-hat on column u. Its non-zeros are the member-triplets (member k,
+    row j, column u, W_ju) of the ``noisy-or`` likelihood, in CSR order.
 
     Two exact reductions keep the loss cheap. Columns: the distinct feature rows u of D's pairs
     when ``inverse`` (pair -> u) is given -- C-hat is a function of phi, so the pairs sharing a phi
@@ -81,8 +85,6 @@ class _Occupancy:
     """
 
     def __init__(self, weights, horizons: np.ndarray, inverse: np.ndarray | None = None) -> None:
-        self.forward: dict[int, torch.Tensor] = {}
-        self.backward: dict[int, torch.Tensor] = {}
         used = np.unique(horizons).tolist()
         mats = {h: weights[h - 1].tocsr() for h in used}
         if inverse is not None:
@@ -91,21 +93,23 @@ class _Occupancy:
             mats = {h: (w @ merge).tocsr() for h, w in mats.items()}
         first, self.group = _merge_rows(list(mats.values()))
         self.rows = len(first)
-        self._group_t = torch.from_numpy(self.group.astype(np.int64))
-        self.gather: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        self.row_sum: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        for h, w in mats.items():
-            w = w[first]
-            self.forward[h] = _csr(w)
-            self.backward[h] = _csr(w.T)
-            coo = w.tocoo()  # the triplets in forward's order; their weights are forward's values
-            # 0/1 incidences of the triplets: pair -> triplet (a gather) and triplet -> row (a
-            # segment sum), as sparse products whose backward is the transposed product.
-            nnz, ones, at = coo.nnz, np.ones(coo.nnz), np.arange(coo.nnz)
-            gather = sp.csr_matrix((ones, (at, coo.col)), shape=(nnz, w.shape[1]))
-            row_sum = sp.csr_matrix((ones, (coo.row, at)), shape=(w.shape[0], nnz))
-            self.gather[h] = (_csr(gather), _csr(gather.T))
-            self.row_sum[h] = (_csr(row_sum), _csr(row_sum.T))
+        self.members = len(horizons)
+        mats = {h: w[first] for h, w in mats.items()}
+        block = sp.block_diag([mats[int(h)] for h in horizons], format="csr")  # keeps each row's order
+        self.block = _csr(block)
+        self.block_t = _csr(block.T)
+        t = block.nnz
+        # 0/1 incidences of the member-triplets: triplet -> row (a segment sum, forward) and
+        # (member, column) -> triplet (the gradient's scatter), as sparse products.
+        ones, at = np.ones(t), np.arange(t)
+        self.row_sum = _csr(sp.csr_matrix((ones, at, block.indptr), shape=(block.shape[0], t)))
+        self.scatter = _csr(sp.csr_matrix((ones, (block.indices, at)), shape=(block.shape[1], t)))
+        self.column_of = torch.from_numpy(block.indices.astype(np.int64))
+        self.row_of = torch.from_numpy(np.repeat(np.arange(block.shape[0]), np.diff(block.indptr)))
+        self.weight = torch.from_numpy(block.data.astype(np.float32))
+        ends = block.indptr[np.arange(self.members + 1) * self.rows]
+        self.member_sizes = np.diff(ends).astype(int).tolist()  # triplets of each member
+        self.member_of = torch.from_numpy(np.repeat(np.arange(self.members), self.member_sizes))
 
     def counts(self, n: np.ndarray) -> torch.Tensor:
         """Visit counts per row of D [..., N] summed onto the merged rows, float32 [..., rows]."""
@@ -119,16 +123,15 @@ class _Occupancy:
         """Per-merged-row values [..., rows] back on every row of D [..., N]."""
         return values[..., self.group]
 
-    def matmul(self, h: int, c: torch.Tensor) -> torch.Tensor:
-        """W_h @ c for c [M, n] (eq. 8)."""
-        return _SparseProduct.apply(c, self.forward[h], self.backward[h])
+    def cv(self, c: torch.Tensor) -> torch.Tensor:
+        """CV^{h_k}(s_j) = (W_{h_k} @ c_k)_j for C-hat c [K, n] -> [K, rows] (eq. 8)."""
+        flat = _SparseProduct.apply(c.reshape(-1, 1), self.block, self.block_t)
+        return flat.view(self.members, self.rows)
 
-    def log_no_intervention(self, h: int, c: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-        """:func:`~av_clpf.core.models.log_no_intervention` over W_h's triplets for c [M, n] and
-        beta [n] -> [rows, n]: the gather and the row sums as sparse products (no scatter)."""
-        per_triplet = _SparseProduct.apply(c, *self.gather[h])
-        terms = no_intervention_terms(per_triplet, self.forward[h].values(), beta)
-        return _SparseProduct.apply(terms, *self.row_sum[h])
+    def log_no_intervention(self, c: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+        """:func:`~av_clpf.core.models.log_no_intervention` of every member at once: C-hat c
+        [K, n], beta [K] -> log P(f = 0 | s_j) [K, rows] (:class:`_NoisyOr`)."""
+        return _NoisyOr.apply(c, beta, self)
 
 
 class _SparseProduct(torch.autograd.Function):
@@ -140,6 +143,36 @@ class _SparseProduct(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
         return ctx.w_t @ grad, None, None
+
+
+class _NoisyOr(torch.autograd.Function):
+    """log P(f = 0 | s_j) of every member at once: sum over member k's triplets t of row j of
+    log(1 - c_t q_t), q_t = 1 - exp(-beta_k W_t) clamped at 1 - 1e-7, from C-hat c [K, n] and
+    beta [K] -> [K, rows] (float32). One pass over all K members' triplets, and the gradient in
+    closed form, with g_t = dL/d(row of t) / (1 - c_t q_t):
+    dL/dc_t = -g_t q_t and dL/dbeta_k = -sum_t g_t c_t W_t (1 - q_t) (0 where q_t is clamped)."""
+
+    @staticmethod
+    def forward(ctx, c, beta, occ):  # noqa: D102
+        w = occ.weight
+        c_t = c.reshape(-1).index_select(0, occ.column_of)
+        q = -torch.expm1(-w * beta.index_select(0, occ.member_of))
+        free = q <= 1.0 - 1e-7  # where clamp passes the gradient (its bound included)
+        q = q.clamp_(max=1.0 - 1e-7)
+        cq = c_t * q
+        ctx.save_for_backward(c_t, q, 1.0 - cq, free)
+        ctx.occ, ctx.shape = occ, c.shape
+        return (occ.row_sum @ torch.log1p(-cq).unsqueeze(1)).view(occ.members, occ.rows)
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        c_t, q, one_minus, free = ctx.saved_tensors
+        occ = ctx.occ
+        g = grad.reshape(-1).index_select(0, occ.row_of).div_(one_minus)
+        d_c = (occ.scatter @ (g * q).neg_().unsqueeze(1)).view(ctx.shape)
+        d_beta_t = g.mul_(c_t).mul_(occ.weight).mul_(1.0 - q).masked_fill_(~free, 0.0)
+        d_beta = -torch.stack([part.sum() for part in d_beta_t.split(occ.member_sizes)])
+        return d_c, d_beta, None
 
 
 DISTINCT_ROWS_RATIO = 0.5
@@ -302,32 +335,6 @@ class ConstraintEnsemble:
         return cached[1], cached[2]
 
     # -- the likelihood of D (Algorithm 1, line 8) -----------------------------------------
-    def _groups(self) -> list[tuple[int, torch.Tensor]]:
-        """(horizon, indices of its members) for each distinct member horizon."""
-        return [
-            (int(h), torch.from_numpy(np.flatnonzero(self.horizons == h))) for h in np.unique(self.horizons)
-        ]
-
-    def _by_horizon(self, part, rows: int) -> torch.Tensor:
-        """[K, rows] in member order from ``part(h, members)`` [len(members), rows] per horizon."""
-        groups = self._groups()
-        out = torch.empty(len(self.horizons), rows)
-        index = torch.cat([m for _, m in groups])
-        return torch.index_put(out, (index,), torch.cat([part(h, m) for h, m in groups]))
-
-    def _member_cv(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
-        """CV^{h_k}_{pi_i}(s_j) for every member k and row j of D, [K, N] (eq. 8), from C-hat [K, M]."""
-        return self._by_horizon(lambda h, m: occupancy.matmul(h, c[m].T.contiguous()).T, occupancy.rows)
-
-    def _member_log_p0(self, c: torch.Tensor, occupancy: _Occupancy) -> torch.Tensor:
-        """log P(f = 0 | s_j) of every member and row [K, N] under the ``noisy-or`` likelihood."""
-        beta = self.intervention_model.beta()
-
-        def part(h: int, m: torch.Tensor) -> torch.Tensor:
-            return occupancy.log_no_intervention(h, c[m].T.contiguous(), beta[m]).T
-
-        return self._by_horizon(part, occupancy.rows)
-
     def _log_probs(
         self, logits_c: torch.Tensor, occupancy: _Occupancy
     ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
@@ -335,10 +342,10 @@ class ConstraintEnsemble:
         c = torch.sigmoid(logits_c)  # [K, M] constraint probabilities (eq. 7)
         lik = self.config.likelihood
         if lik == "noisy-or":
-            log_p0 = self._member_log_p0(c, occupancy)
-            cv = self._member_cv(c, occupancy) if self.config.ordering != "none" else None
+            log_p0 = occupancy.log_no_intervention(c, self.intervention_model.beta())
+            cv = occupancy.cv(c) if self.config.ordering != "none" else None
         else:
-            cv = self._member_cv(c, occupancy)
+            cv = occupancy.cv(c)
             if lik == "paper":
                 logits_f = self.intervention_model(cv.unsqueeze(-1))
                 return cv, -torch.nn.functional.softplus(-logits_f), -torch.nn.functional.softplus(logits_f)

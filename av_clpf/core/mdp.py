@@ -44,6 +44,15 @@ class Transitions:
         return int(self.successors.shape[1])
 
     @cached_property
+    def width(self) -> np.ndarray:
+        """1 + the last successor slot with probability > 0, per (s, a), int32 [S, A] (0 for a
+        row without any): the kernels read no slot past it."""
+        nonzero = self.probabilities > 0
+        k = nonzero.shape[-1]
+        last = k - np.argmax(nonzero[..., ::-1], axis=-1)
+        return np.ascontiguousarray(np.where(nonzero.any(axis=-1), last, 0), dtype=np.int32)
+
+    @cached_property
     def matrix(self) -> sp.csr_matrix:
         """T as a CSR matrix of shape (S * A, S), row ``s * A + a``."""
         s, a, k = self.successors.shape

@@ -95,6 +95,7 @@ class _Workspace:
         self.discount = float(mdp.discount)
         self.succ = t.successors
         self.prob = t.probabilities
+        self.width = t.width
         self.rewards = np.ascontiguousarray(mdp.rewards if rewards is None else rewards, dtype=np.float64)
         if self.rewards.shape != (n, a):
             raise ValueError(f"rewards must have shape {(n, a)}, got {self.rewards.shape}")
@@ -108,7 +109,7 @@ class _Workspace:
         self._policy_rows = _kernels.policy_rows if par_backup else _kernels.policy_rows_serial
         self._sweep = _kernels.sweep if par_sweep else _kernels.sweep_serial
         self.policy = np.empty(n, dtype=np.int64)
-        self.rows = (np.empty((n, k), np.int32), np.empty((n, k)), np.empty(n))
+        self.rows = (np.empty((n, k), np.int32), np.empty((n, k)), np.empty(n, np.int32), np.empty(n))
         self.rows_action = np.full(n, -1, dtype=np.int64)
         self.work = np.empty(n)
 
@@ -117,6 +118,7 @@ class _Workspace:
         lo, hi, changes = self._bellman(
             self.succ,
             self.prob,
+            self.width,
             self.rewards,
             self.mask,
             self.terminal,
@@ -142,7 +144,7 @@ class _Workspace:
     def policy_rows(self, policy: np.ndarray) -> None:
         """Make ``rows`` those of ``policy`` (re-gathering only the rows whose action changed)."""
         self._policy_rows(
-            self.succ, self.prob, self.rewards, self.terminal, policy, self.rows_action, *self.rows
+            self.succ, self.prob, self.width, self.rewards, self.terminal, policy, self.rows_action, *self.rows
         )
 
     def evaluate(self, values: np.ndarray, threshold: float, max_sweeps: int) -> tuple[int, float, float]:
@@ -160,6 +162,17 @@ class _Workspace:
             values[:] = src
         return n, lo, hi
 
+    def evaluate_chain(self, values: np.ndarray) -> bool:
+        """values = V^pi of the current greedy policy, exactly, component by component of its
+        chain (:func:`~av_clpf.core._kernels.chain_values`); False, values untouched, when a
+        component is larger than ``CHAIN_BLOCK``."""
+        v, ok = _kernels.chain_values(
+            self.succ, self.prob, self.rewards, self.policy, self.terminal, CHAIN_BLOCK, self.discount
+        )
+        if ok:
+            values[:] = v
+        return ok
+
     def release(self) -> None:
         """Drop the evaluation buffers (a lazy ``Solution.q`` keeps this workspace alive)."""
         self.rows = self.rows_action = self.work = None
@@ -167,7 +180,9 @@ class _Workspace:
     def q_of(self, values: np.ndarray, shift: float) -> np.ndarray:
         """Q_V(s, a) + shift on the valid actions of non-terminal states (fresh buffers)."""
         q = np.empty(self.rewards.shape)
-        self._q_values(self.succ, self.prob, self.rewards, self.mask, self.terminal, self.discount, values, q)
+        self._q_values(
+            self.succ, self.prob, self.width, self.rewards, self.mask, self.terminal, self.discount, values, q
+        )
         if shift:
             live = ~self.terminal
             q[live] += shift  # -inf stays -inf
@@ -246,6 +261,7 @@ def modified_policy_iteration(
     *,
     sweep_ratio: float = 0.1,
     settled_fraction: float = 0.03,
+    evaluation: str = "sweeps",
     parallel: bool | None = None,
 ) -> Solution:
     """Modified policy iteration (Puterman 6.5) with adaptive partial evaluation.
@@ -265,8 +281,14 @@ def modified_policy_iteration(
         initial_values: Start V_0 [S]; default a lower bound on V* (monotone convergence).
         sweep_ratio: Evaluation accuracy relative to the last backup's span; 0 is policy iteration.
         settled_fraction: Share of changed actions below which evaluations tighten (0: never).
+        evaluation: ``sweeps`` (the partial evaluation above) or ``chain``: each greedy policy
+            evaluated exactly by its chain's components (:meth:`_Workspace.evaluate_chain`; policy
+            iteration at the cost of one pass where the chain is nearly acyclic), by sweeps
+            where a component is above ``CHAIN_BLOCK`` states.
         parallel: Force multi-threaded (True) or serial (False) kernels; default by size.
     """
+    if evaluation not in ("sweeps", "chain"):
+        raise ValueError(f"unknown evaluation {evaluation!r} (expected sweeps or chain)")
     ws = _Workspace(mdp, parallel=parallel)
     g = _g(mdp)
     floor = 0.5 * 2.0 * tol / g  # sweeps never need to go below half the final span target
@@ -283,7 +305,8 @@ def modified_policy_iteration(
         v, out = out, v
         # Once few actions still change, the policy is nearly final: evaluate it more accurately.
         settled = 1.0 if settled_fraction <= 0 else min(1.0, changes / (settled_fraction * n))
-        ws.evaluate(v, max(sweep_ratio * (hi - lo) * settled, floor), evaluation_sweeps)
+        if evaluation == "sweeps" or not ws.evaluate_chain(v):
+            ws.evaluate(v, max(sweep_ratio * (hi - lo) * settled, floor), evaluation_sweeps)
         lo, hi, changes = ws.backup(v, out, rows=True)
         backups += 1
     return _solution(ws, v, out, lo, hi, backups, g * (hi - lo) / 2.0 <= tol)
@@ -505,7 +528,7 @@ def _proper_values(mdp: TabularMDP, rewards: np.ndarray, policy: np.ndarray, liv
     component above ``CHAIN_BLOCK`` states is solved as (I - P_pi) V = R_pi by sparse LU instead.
     """
     t = mdp.transitions
-    values, ok = _kernels.chain_values(t.successors, t.probabilities, rewards, policy, ~live, CHAIN_BLOCK)
+    values, ok = _kernels.chain_values(t.successors, t.probabilities, rewards, policy, ~live, CHAIN_BLOCK, 1.0)
     if ok:
         return values
     idx = np.flatnonzero(live)
@@ -564,7 +587,7 @@ def _ssp_iterate(
     for it in range(1, max_iterations + 1):
         values = _proper_values(mdp, rewards, policy, live)
         q = np.empty(rewards.shape)
-        q_values(t.successors, t.probabilities, rewards, mask, terminal, 1.0, values, q)
+        q_values(t.successors, t.probabilities, t.width, rewards, mask, terminal, 1.0, values, q)
         best = q[idx].argmax(axis=1)
         gain = q[idx, best] - values[idx]
         switch = gain > tol * np.maximum(1.0, np.abs(values[idx]))

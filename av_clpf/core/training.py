@@ -40,7 +40,7 @@ from av_clpf.core.human import SimulatedHuman
 from av_clpf.core.lookahead import Lookahead
 from av_clpf.core.mdp import TabularMDP
 from av_clpf.core.metrics import heldout_likelihood, intervention_scores
-from av_clpf.core.solvers import modified_policy_iteration, solve
+from av_clpf.core.solvers import modified_policy_iteration
 from av_clpf.progress import Progress
 from av_clpf.streams import Stream, stream
 
@@ -258,9 +258,15 @@ class TrainingPlanner:
     :attr:`TrainConfig.training_tol`), warm-started from the previous epoch's values when
     ``warm_start`` (:attr:`TrainConfig.warm_start`)."""
 
-    def __init__(self, warm_start: bool = True, tol: float = TrainConfig.training_tol) -> None:
+    def __init__(
+        self,
+        warm_start: bool = True,
+        tol: float = TrainConfig.training_tol,
+        evaluation: str = TrainConfig.training_evaluation,
+    ) -> None:
         self.warm_start = warm_start
         self.tol = tol
+        self.evaluation = evaluation
         self.values: np.ndarray | None = None
         """V of the last solve [S] (the next solve's start when warm-starting)."""
         self.iterations = 0
@@ -269,7 +275,7 @@ class TrainingPlanner:
     def policy(self, mdp: TabularMDP) -> np.ndarray:
         """The greedy policy of M^T with ``mdp``'s rewards R^T [S]."""
         start = self.values if self.warm_start else None
-        solution = modified_policy_iteration(mdp, tol=self.tol, initial_values=start)
+        solution = modified_policy_iteration(mdp, tol=self.tol, initial_values=start, evaluation=self.evaluation)
         self.values, self.iterations = solution.values, solution.iterations
         return solution.policy
 
@@ -343,7 +349,7 @@ def learn_epoch(
         "fit_steps": losses["fit_steps"],
     }
     reward = training_reward(env, ensemble, policy, config, members, scoped)
-    planner = planner or TrainingPlanner(False, config.training_tol)
+    planner = planner or TrainingPlanner(False, config.training_tol, config.training_evaluation)
     policy = planner.policy(mdp.with_rewards(reward))  # lines 9-10
     return metrics, policy
 
@@ -374,8 +380,8 @@ def train_agent(
     rng = learning_rng(seed)
     lc = config.learner
     data = FeedbackData(mdp, int(ensemble.horizons.max()), lc.observer_eps, lc.occupancy_floor)
-    policy = solve(mdp).policy  # pi_0 from the nominal reward (line 3)
-    planner = TrainingPlanner(config.warm_start, config.training_tol)
+    policy = env.nominal_policy  # pi_0 from the nominal reward (line 3)
+    planner = TrainingPlanner(config.warm_start, config.training_tol, config.training_evaluation)
     result = TrainResult(agent, ensemble, policy=policy)
     with Progress(config.epochs, f"train {agent}", show=progress, leave=False) as bar:
         for epoch in range(1, config.epochs + 1):

@@ -424,7 +424,14 @@ PHASES: tuple[tuple[str, tuple[str, ...]], ...] = (
         ),
     ),
     ("training reward R^T", ("av_clpf.core.training:training_reward",)),
-    ("MOMDP solve", ("av_clpf.core.training:solve", "av_clpf.core.training:TrainingPlanner.policy")),
+    (
+        "MOMDP solve",
+        (
+            "av_clpf.core.training:solve",  # pi_0 before it was cached on the environment
+            "av_clpf.core.solvers:solve",
+            "av_clpf.core.training:TrainingPlanner.policy",
+        ),
+    ),
     ("environment load", ("av_clpf.experiments.study:load_environment",)),
     ("deployment solve", ("av_clpf.experiments.study:deployment_policy",)),
     ("evaluation episodes", ("av_clpf.experiments.study:rollout",)),
@@ -515,6 +522,7 @@ def warm_numba() -> float:
     _kernels.q_values(
         tr.successors,
         tr.probabilities,
+        tr.width,
         mdp.rewards,
         mdp.action_mask,
         mdp.terminal,
