@@ -179,7 +179,7 @@ def _policy_rows(
         rows_reward[s] = rewards[s, a] if live else 0.0
 
 
-def _sweep(rows_succ, rows_prob, rows_width, rows_reward, discount, values, v_out):  # pragma: no cover - compiled
+def _sweep(rows_succ, rows_prob, rows_width, rows_reward, discount, values, v_out):  # pragma: no cover
     """One Jacobi sweep V'(s) = R_pi(s) + gamma sum_k p V(succ); returns (min, max) of V' - V."""
     n_s, n_k = rows_succ.shape
     sf = rows_succ.reshape(-1)

@@ -30,7 +30,6 @@ from av_clpf.core.models import (
     ExponentialLink,
     intervention_loss,
     log_intervention,
-    no_intervention_terms,
     ordering_loss,
 )
 from av_clpf.core.priors import HorizonPrior

@@ -144,7 +144,14 @@ class _Workspace:
     def policy_rows(self, policy: np.ndarray) -> None:
         """Make ``rows`` those of ``policy`` (re-gathering only the rows whose action changed)."""
         self._policy_rows(
-            self.succ, self.prob, self.width, self.rewards, self.terminal, policy, self.rows_action, *self.rows
+            self.succ,
+            self.prob,
+            self.width,
+            self.rewards,
+            self.terminal,
+            policy,
+            self.rows_action,
+            *self.rows,
         )
 
     def evaluate(self, values: np.ndarray, threshold: float, max_sweeps: int) -> tuple[int, float, float]:
@@ -528,7 +535,8 @@ def _proper_values(mdp: TabularMDP, rewards: np.ndarray, policy: np.ndarray, liv
     component above ``CHAIN_BLOCK`` states is solved as (I - P_pi) V = R_pi by sparse LU instead.
     """
     t = mdp.transitions
-    values, ok = _kernels.chain_values(t.successors, t.probabilities, rewards, policy, ~live, CHAIN_BLOCK, 1.0)
+    succ, prob = t.successors, t.probabilities
+    values, ok = _kernels.chain_values(succ, prob, rewards, policy, ~live, CHAIN_BLOCK, 1.0)
     if ok:
         return values
     idx = np.flatnonzero(live)

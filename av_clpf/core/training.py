@@ -275,7 +275,9 @@ class TrainingPlanner:
     def policy(self, mdp: TabularMDP) -> np.ndarray:
         """The greedy policy of M^T with ``mdp``'s rewards R^T [S]."""
         start = self.values if self.warm_start else None
-        solution = modified_policy_iteration(mdp, tol=self.tol, initial_values=start, evaluation=self.evaluation)
+        solution = modified_policy_iteration(
+            mdp, tol=self.tol, initial_values=start, evaluation=self.evaluation
+        )
         self.values, self.iterations = solution.values, solution.iterations
         return solution.policy
 
