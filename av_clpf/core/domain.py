@@ -57,9 +57,15 @@ class Environment:
             raise ValueError("constraints must have shape [S, A]")
 
     def all_pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every valid (s, a) of non-terminal states, as two index arrays."""
+        """Every valid (s, a) of non-terminal states, as two read-only index arrays (found once
+        per environment)."""
+        return self._all_pairs
+
+    @cached_property
+    def _all_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         valid = self.mdp.action_mask & ~self.mdp.terminal[:, None]
         s, a = np.nonzero(valid)
+        s.flags.writeable = a.flags.writeable = False
         return s, a
 
     @cached_property

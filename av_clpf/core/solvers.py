@@ -505,12 +505,27 @@ def goal_reach(mdp: TabularMDP, action_mask: np.ndarray | None = None) -> GoalRe
     nu U. mu R. terminal | {s : exists a, Post(s, a) within U and meeting R} (Baier & Katoen,
     Principles of Model Checking, Alg. 45), each inner fixpoint one backward breadth-first search.
 
+    With the MDP's own valid actions (``action_mask`` None) the result is computed once per MDP
+    object and kept on it, read-only (every deployment solve on an environment starts from it).
+
     Args:
         mdp: The MDP; its terminal states are the goal.
         action_mask: Actions to consider, bool [S, A] (default: the MDP's valid actions).
     """
+    if action_mask is not None:
+        return _goal_reach(mdp, action_mask)
+    cached = mdp.__dict__.get("_goal_reach")  # the instance dict, as functools.cached_property
+    if cached is None:
+        cached = _goal_reach(mdp, mdp.action_mask)
+        for array in (cached.reach, cached.action_mask, cached.policy):
+            array.flags.writeable = False
+        mdp.__dict__["_goal_reach"] = cached
+    return cached
+
+
+def _goal_reach(mdp: TabularMDP, action_mask: np.ndarray) -> GoalReach:
     t = mdp.transitions
-    mask = np.ascontiguousarray(mdp.action_mask if action_mask is None else action_mask, dtype=np.bool_)
+    mask = np.ascontiguousarray(action_mask, dtype=np.bool_)
     terminal = np.ascontiguousarray(mdp.terminal, dtype=np.bool_)
     inside = np.ones(mdp.num_states, dtype=bool)
     while True:
