@@ -62,7 +62,7 @@ def test_noisy_or_of_all_members_equals_autograd_member_by_member():
 
     w2 = sp.random(60, 9, density=0.3, random_state=2, format="csr")
     w3 = sp.random(60, 9, density=0.5, random_state=3, format="csr")
-    w3.data[::4] *= 40.0  # beta W > 16: q rounds to 1 and is clamped
+    w3.data[::4] *= 1e4  # beta W > 16: q rounds to 1 and is clamped (its gradient is 0)
     horizons = np.array([2, 3, 2, 3, 3])
     occupancy = ens._Occupancy([w2, w2, w3], horizons)
     block = occupancy.block.to_dense().numpy()

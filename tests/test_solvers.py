@@ -311,8 +311,11 @@ def test_width_ends_each_row_at_its_last_probability() -> None:
     v = np.zeros(n)
     for _ in range(400):
         v = (rewards + 0.9 * t.expectation(v)).max(axis=1)
+    q = rewards + 0.9 * t.expectation(v)
     for method in METHODS:
-        np.testing.assert_allclose(solve(mdp, tol=1e-10, method=method).values, v, atol=1e-8)
+        sol = solve(mdp, tol=1e-10, method=method)
+        np.testing.assert_allclose(sol.values, v, atol=1e-8)
+        np.testing.assert_allclose(sol.q, q, atol=1e-8)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -257,9 +257,10 @@ def _reverse_bfs(succ, prob, allowed, sources):  # pragma: no cover - compiled
 
 
 def _gauss_solve(a, b):  # pragma: no cover - compiled
-    """x with a x = b by Gaussian elimination with partial pivoting (LAPACK's getrf/getrs
-    algorithm, unblocked), overwriting a and b; returns (x, ok), ok False when a pivot is 0
-    (a is singular).
+    """x with a x = b by Gaussian elimination with partial pivoting (the algorithm of LAPACK's
+    getrf/getrs, not its floats: division by the pivot, row-wise back substitution, no fused
+    multiply-add; results differ from ``np.linalg.solve`` in the last bits), overwriting a and
+    b; returns (x, ok), ok False when a pivot is 0 (a is singular).
 
     Written out rather than ``np.linalg.solve``: numba's LAPACK binding of that one call took
     8 of the 12 s a process spent compiling these kernels from an empty cache."""
@@ -302,7 +303,7 @@ def _chain_values(succ, prob, rewards, policy, fixed, max_block, discount):  # p
     dense solve.
     States in ``fixed`` (terminal, or not evaluated) have V = 0 and no rows. Returns (V, ok);
     ok is False when a component is larger than ``max_block`` (the caller solves another way) or
-    has no way out (the policy is not proper there).
+    has no way out while undiscounted (the policy is not proper there).
     """
     n_s, _, n_k = succ.shape
     values = np.zeros(n_s)

@@ -337,7 +337,8 @@ class ConstraintEnsemble:
     def _log_probs(
         self, logits_c: torch.Tensor, occupancy: _Occupancy
     ) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
-        """(CV [K, N] or None, log f-hat, log (1 - f-hat)) of every member on D (eqs. 8, 9)."""
+        """(CV [K, rows] or None, log f-hat, log (1 - f-hat)) of every member on D's merged rows
+        (eqs. 8, 9)."""
         c = torch.sigmoid(logits_c)  # [K, M] constraint probabilities (eq. 7)
         lik = self.config.likelihood
         if lik == "noisy-or":

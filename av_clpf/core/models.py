@@ -172,7 +172,8 @@ def log_no_intervention(
     The human does not intervene w.p. exp(-beta CV) with CV = sum_p W_jp C(p) (eqs. 4, 6). With
     C(p) ~ Bernoulli(c_p) independently, E[exp(-beta sum_p W_jp C(p))] =
     prod_p (1 - c_p (1 - exp(-beta W_jp))). c [K, nnz], w [nnz], beta [K], row [nnz] -> [K, rows].
-    (The ensemble sums the same terms with sparse products, ``ensemble._Occupancy.log_no_intervention``.)
+    (The ensemble computes the same terms for all members at once, with the gradient in closed
+    form: ``ensemble._NoisyOr``.)
     """
     terms = no_intervention_terms(c.T, w, beta).T
     out = torch.zeros(c.shape[0], rows)

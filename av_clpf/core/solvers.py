@@ -46,8 +46,9 @@ PARALLEL_MIN_ENTRIES = 1 << 17
 PARALLEL_SWEEP_MIN_ENTRIES = 1 << 20
 """Evaluation sweeps run multi-threaded when S * K reaches this."""
 CHAIN_BLOCK = 256
-"""Largest strongly connected component of a policy's chain solved densely by the SSP solvers;
-a larger one sends the whole evaluation to sparse LU [states]."""
+"""Largest strongly connected component of a policy's chain solved densely (the SSP solvers'
+evaluations, ``modified_policy_iteration(evaluation="chain")``); a larger one sends the SSP
+evaluation to sparse LU, and the chain evaluation of that solve to Jacobi sweeps [states]."""
 
 
 def _parallel(entries: int, threshold: int) -> bool:
