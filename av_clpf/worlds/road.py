@@ -62,11 +62,11 @@ class SumoRoad(Road):
             for v in self.vehicles:
                 if v.lane_index is not None:
                     key = tuple(v.lane_index)
-                    keys = [key]
+                    keys: tuple = (key,)
                     if getattr(v, "changing", False):  # the lane it leaves and the one it moves to
                         for k in (v.change_from, tuple(v.target_lane_index)):
                             if k is not None and k not in keys:
-                                keys.append(k)
+                                keys += (k,)
                     for key in keys:
                         group = groups.get(key)
                         if group is None:
