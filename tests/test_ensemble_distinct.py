@@ -65,7 +65,7 @@ def test_noisy_or_of_all_members_equals_autograd_member_by_member():
     w3.data[::4] *= 1e4  # beta W > 16: q rounds to 1 and is clamped (its gradient is 0)
     horizons = np.array([2, 3, 2, 3, 3])
     occupancy = ens._Occupancy([w2, w2, w3], horizons)
-    block = occupancy.block.to_dense().numpy()
+    block = occupancy._block.toarray().astype(np.float32)
     rows, n = occupancy.rows, 9
     gen = torch.Generator().manual_seed(4)
     logits = torch.randn(5, n, generator=gen, requires_grad=True)
@@ -84,7 +84,7 @@ def test_noisy_or_of_all_members_equals_autograd_member_by_member():
 
     outs = []
     for fn in (
-        lambda c, b: (occupancy.log_no_intervention(c, b), occupancy.cv(c)),
+        occupancy.noisy_or,
         reference,
     ):
         p0, cv = fn(torch.sigmoid(logits), torch.nn.functional.softplus(raw))
@@ -94,3 +94,35 @@ def test_noisy_or_of_all_members_equals_autograd_member_by_member():
         torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6)
     beta = torch.nn.functional.softplus(raw).detach()[horizons == 3].max()
     assert float(beta) * w3.data.max() > 17  # some q = 1 - exp(-beta W) is clamped
+
+
+def test_merge_rows_groups_exactly_the_rows_equal_in_every_matrix(monkeypatch):
+    """Rows equal in every matrix share a group (whatever their storage order), rows that differ
+    in any one do not, groups are numbered by their first row. When every hash collides, the
+    entry-by-entry check still keeps unequal rows apart (it may then leave equal rows apart)."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(5)
+    picks = rng.integers(0, 6, 40)
+    a = sp.random(6, 7, density=0.4, random_state=6, format="csr")[picks].tocsr()
+    b = sp.random(6, 3, density=0.5, random_state=7, format="csr")[picks].tolil()
+    b[3, 0] = 9.0 + b[3, 0]  # row 3 differs from its copies in the second matrix only
+    b = b.tocsr()
+    shuffled = a.copy()  # the same rows stored in reverse column order
+    for r in range(shuffled.shape[0]):
+        lo, hi = shuffled.indptr[r], shuffled.indptr[r + 1]
+        shuffled.indices[lo:hi] = shuffled.indices[lo:hi][::-1].copy()
+        shuffled.data[lo:hi] = shuffled.data[lo:hi][::-1].copy()
+    dense = np.hstack([a.toarray(), b.toarray()])
+    seen: dict[bytes, int] = {}
+    want = np.array([seen.setdefault(row.tobytes(), len(seen)) for row in dense])
+    assert len(seen) < len(dense) and want[3] not in want[(picks == picks[3]) & (np.arange(40) != 3)]
+    for mats in ([a, b], [shuffled, b]):
+        first, group = ens._merge_rows(mats)
+        np.testing.assert_array_equal(group, want)  # numbered by first row = first-seen order
+        np.testing.assert_array_equal(first, [np.flatnonzero(want == g)[0] for g in range(len(first))])
+        monkeypatch.setattr(ens, "_mix", lambda z: np.zeros_like(z))
+        first, group = ens._merge_rows(mats)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(dense[first[group]], dense)  # every row equals its representative
+        assert np.all(np.diff(first) > 0) and np.all(first[group] <= np.arange(len(group)))

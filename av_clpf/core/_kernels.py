@@ -1,4 +1,5 @@
-"""Numba kernels for the solvers' hot loops over the [S, A, K] transition layout.
+"""Numba kernels for the solvers' hot loops over the [S, A, K] transition layout, and for the
+ensemble's ``noisy-or`` likelihood over its occupancy triplets (``ensemble._NoisyOr``).
 
 Determinism: every state's row is computed by one thread with the same
 floating-point operations in the same order, and the only cross-state
@@ -419,6 +420,72 @@ def _chain_values(succ, prob, rewards, policy, fixed, max_block, discount):  # p
     return values, True
 
 
+NOISY_OR_CLAMP = np.float32(1.0 - 1e-7)
+"""q = 1 - exp(-beta W) is clamped at this float32 number in the ``noisy-or`` likelihood (a
+factor 1 - c q >= 1e-7 of P(f = 0)); q above it has no gradient, q equal to it has one."""
+
+
+def _scaled_weights(weight, ends, beta, out):  # pragma: no cover - compiled
+    """out[t] = -beta_k W_t for member k's triplets ends[k]:ends[k + 1] (float32, as torch).
+
+    Loops index views from 0 (here and in :func:`_noisy_or_terms`): a loop from ends[k] to
+    ends[k + 1] over the whole arrays ran 4-18x slower (LLVM did not vectorise it)."""
+    for k in range(len(ends) - 1):
+        b = beta[k]
+        start = ends[k]
+        w, o = weight[start:], out[start:]
+        for i in range(ends[k + 1] - start):
+            o[i] = -b * w[i]
+
+
+def _noisy_or_terms(indptr, column, weight, c, q, neg_cq, cv):  # pragma: no cover - compiled
+    """Per triplet t of row r (CSR ``indptr``, ``column``): neg_cq[t] = -c[column t] min(q_t,
+    NOISY_OR_CLAMP) (float32, as torch); per row cv[r] = sum_t W_t c[column t] (eq. 8, summed in
+    float64)."""
+    for r in range(len(indptr) - 1):
+        start = indptr[r]
+        col, w, qr, o = column[start:], weight[start:], q[start:], neg_cq[start:]
+        acc = 0.0
+        for i in range(indptr[r + 1] - start):
+            ct = c[col[i]]
+            o[i] = -ct * min(qr[i], NOISY_OR_CLAMP)
+            acc += np.float64(w[i]) * ct
+        cv[r] = acc
+
+
+def _row_sums(indptr, x, out):  # pragma: no cover - compiled
+    """out[r] = sum of x over row r's triplets (summed in float64)."""
+    for r in range(len(indptr) - 1):
+        acc = 0.0
+        for t in range(indptr[r], indptr[r + 1]):
+            acc += x[t]
+        out[r] = acc
+
+
+def _noisy_or_grad(
+    indptr, column, weight, rows, c, q, neg_cq, grad_p0, grad_cv, d_c, d_beta
+):  # pragma: no cover
+    """The ``noisy-or`` likelihood's and CV's gradients in one pass over the triplets (float64
+    sums): with g = dL/d log P(f = 0 | row) / (1 - c q), dL/dc[u] += -g q + dL/dCV(row) W_t and
+    dL/dbeta_k += -g c W (1 - q) where q <= NOISY_OR_CLAMP (clamped q has no gradient); row r
+    belongs to member r // rows. ``d_c`` and ``d_beta`` are zeroed here."""
+    d_c[:] = 0.0
+    d_beta[:] = 0.0
+    for r in range(len(indptr) - 1):
+        gl = np.float64(grad_p0[r])
+        gv = np.float64(grad_cv[r])
+        db = 0.0
+        for t in range(indptr[r], indptr[r + 1]):
+            u = column[t]
+            qt = np.float64(min(q[t], NOISY_OR_CLAMP))
+            wt = np.float64(weight[t])
+            g = gl / (1.0 + np.float64(neg_cq[t]))
+            d_c[u] += gv * wt - g * qt
+            if q[t] <= NOISY_OR_CLAMP:
+                db -= g * np.float64(c[u]) * wt * (1.0 - qt)
+        d_beta[r // rows] += db
+
+
 def _compile(fn: types.FunctionType, parallel: bool) -> nb.core.registry.CPUDispatcher:
     """njit ``fn`` under a name of its own per variant.
 
@@ -446,3 +513,7 @@ sweep_serial = _compile(_sweep, parallel=False)
 reverse_bfs = _compile(_reverse_bfs, parallel=False)
 _gauss_solve_serial = _compile(_gauss_solve, parallel=False)
 chain_values = _compile(_chain_values, parallel=False)
+scaled_weights = _compile(_scaled_weights, parallel=False)
+noisy_or_terms = _compile(_noisy_or_terms, parallel=False)
+row_sums = _compile(_row_sums, parallel=False)
+noisy_or_grad = _compile(_noisy_or_grad, parallel=False)

@@ -21,6 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from av_clpf.core import _kernels
 from av_clpf.core.config import MU, LearnerConfig
 from av_clpf.core.features import unique_rows
 from av_clpf.core.feedback import AssembledData
@@ -48,25 +49,52 @@ def _csr(m) -> torch.Tensor:
         )
 
 
+def _mix(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser on uint64 [n] (wrapping arithmetic): a hash of each entry."""
+    z = z + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
 def _merge_rows(mats: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
     """(representative row of each group, group of each row) for rows of D that are identical in
-    every matrix: they have the same CV under any C-hat, so they can share one row of the loss."""
-    both = sp.hstack(mats, format="csr")
-    both.sum_duplicates()
-    both.sort_indices()
-    rng = np.random.default_rng(0)  # a fixed projection, not a source of results
-    z = rng.random((both.shape[1], 2))
-    keys = np.column_stack([both @ z, np.diff(both.indptr)])
-    _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    group = group.reshape(-1)
-    # The projection only proposes groups: keep a row apart unless it equals its representative.
-    diff = both - both[first[group]]
-    diff.eliminate_zeros()
-    apart = np.flatnonzero(np.diff(diff.indptr) > 0)
+    every matrix: they have the same CV under any C-hat, so they can share one row of the loss.
+    Groups are numbered by their first row, which represents them.
+
+    Rows are proposed by a hash of their entries (a sum mod 2^64 of one hash per (matrix,
+    column, value): the same for any storage order) and their count, then checked entry by
+    entry. AV U(1,6) after 20 epochs (35,623 rows, 6 horizons): 52-66 ms against 175-265 ms
+    for a random projection of the horizons side by side (``sp.hstack``, sorted by key)."""
+    n = mats[0].shape[0]
+    key = np.zeros(n, np.uint64)
+    count = np.zeros(n, np.int64)
+    for i, m in enumerate(mats):
+        entry = _mix(_mix(m.data.astype(np.float64).view(np.uint64)) + m.indices.astype(np.uint64))
+        entry = _mix(entry + np.uint64(i))
+        sums = np.zeros(len(entry) + 1, np.uint64)
+        np.cumsum(entry, out=sums[1:])
+        key += sums[m.indptr[1:]] - sums[m.indptr[:-1]]
+        count += np.diff(m.indptr)
+    order = np.lexsort((key, count))  # stable: each run of equal keys starts at its first row
+    new = np.ones(n, bool)
+    new[1:] = (np.diff(key[order]) != 0) | (np.diff(count[order]) != 0)
+    group = np.empty(n, np.int64)
+    group[order] = np.cumsum(new) - 1
+    first = order[new]
+    apart = np.zeros(n, bool)  # a row whose entries differ from its representative's
+    for m in mats:
+        diff = m - m[first[group]]
+        diff.eliminate_zeros()
+        apart |= np.diff(diff.indptr) > 0
+    apart = np.flatnonzero(apart)
     if len(apart):
         group[apart] = len(first) + np.arange(len(apart))
         first = np.concatenate([first, apart])
-    return first, group
+    rank = np.argsort(first, kind="stable")
+    number = np.empty(len(first), np.int64)
+    number[rank] = np.arange(len(first))
+    return first[rank], number[group]
 
 
 class _Occupancy:
@@ -95,20 +123,12 @@ class _Occupancy:
         self.members = len(horizons)
         mats = {h: w[first] for h, w in mats.items()}
         block = sp.block_diag([mats[int(h)] for h in horizons], format="csr")  # keeps each row's order
-        self.block = _csr(block)
-        self.block_t = _csr(block.T)
-        t = block.nnz
-        # 0/1 incidences of the member-triplets: triplet -> row (a segment sum, forward) and
-        # (member, column) -> triplet (the gradient's scatter), as sparse products.
-        ones, at = np.ones(t), np.arange(t)
-        self.row_sum = _csr(sp.csr_matrix((ones, at, block.indptr), shape=(block.shape[0], t)))
-        self.scatter = _csr(sp.csr_matrix((ones, (block.indices, at)), shape=(block.shape[1], t)))
-        self.column_of = torch.from_numpy(block.indices.astype(np.int64))
-        self.row_of = torch.from_numpy(np.repeat(np.arange(block.shape[0]), np.diff(block.indptr)))
-        self.weight = torch.from_numpy(block.data.astype(np.float32))
-        ends = block.indptr[np.arange(self.members + 1) * self.rows]
-        self.member_sizes = np.diff(ends).astype(int).tolist()  # triplets of each member
-        self.member_of = torch.from_numpy(np.repeat(np.arange(self.members), self.member_sizes))
+        self._block = block
+        # The member-triplets (member k, row j, column u, W_ju) in CSR order, for the kernels.
+        self.indptr = block.indptr.astype(np.int64)
+        self.column = block.indices.astype(np.int64)
+        self.weight = block.data.astype(np.float32)
+        self.ends = self.indptr[np.arange(self.members + 1) * self.rows]  # member k: ends[k]:ends[k + 1]
 
     def counts(self, n: np.ndarray) -> torch.Tensor:
         """Visit counts per row of D [..., N] summed onto the merged rows, float32 [..., rows]."""
@@ -124,12 +144,15 @@ class _Occupancy:
 
     def cv(self, c: torch.Tensor) -> torch.Tensor:
         """CV^{h_k}(s_j) = (W_{h_k} @ c_k)_j for C-hat c [K, n] -> [K, rows] (eq. 8)."""
-        flat = _SparseProduct.apply(c.reshape(-1, 1), self.block, self.block_t)
+        if not hasattr(self, "_products"):  # the other likelihoods' CV (noisy-or has its own)
+            self._products = (_csr(self._block), _csr(self._block.T))
+        flat = _SparseProduct.apply(c.reshape(-1, 1), *self._products)
         return flat.view(self.members, self.rows)
 
-    def log_no_intervention(self, c: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-        """:func:`~av_clpf.core.models.log_no_intervention` of every member at once: C-hat c
-        [K, n], beta [K] -> log P(f = 0 | s_j) [K, rows] (:class:`_NoisyOr`)."""
+    def noisy_or(self, c: torch.Tensor, beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(log P(f = 0 | s_j), CV^{h_k}(s_j)) of every member at once, the ``noisy-or``
+        likelihood of :func:`~av_clpf.core.models.log_no_intervention` and eq. 8's CV: C-hat c
+        [K, n], beta [K] -> two [K, rows] (:class:`_NoisyOr`)."""
         return _NoisyOr.apply(c, beta, self)
 
 
@@ -145,33 +168,53 @@ class _SparseProduct(torch.autograd.Function):
 
 
 class _NoisyOr(torch.autograd.Function):
-    """log P(f = 0 | s_j) of every member at once: sum over member k's triplets t of row j of
-    log(1 - c_t q_t), q_t = 1 - exp(-beta_k W_t) clamped at 1 - 1e-7, from C-hat c [K, n] and
-    beta [K] -> [K, rows] (float32). One pass over all K members' triplets, and the gradient in
-    closed form, with g_t = dL/d(row of t) / (1 - c_t q_t):
-    dL/dc_t = -g_t q_t and dL/dbeta_k = -sum_t g_t c_t W_t (1 - q_t) (0 where q_t is clamped)."""
+    """log P(f = 0 | s_j) = sum over member k's triplets t of row j of log(1 - c_t q_t),
+    q_t = 1 - exp(-beta_k W_t) clamped at 1 - 1e-7, and CV_j = sum_t W_t c_t, from C-hat c
+    [K, n] and beta [K] -> two [K, rows] (float32), with the gradient in closed form:
+    g_t = dL/d(log P of t's row) / (1 - c_t q_t), dL/dc_t = -g_t q_t + dL/dCV(t's row) W_t and
+    dL/dbeta_k = -sum_t g_t c_t W_t (1 - q_t) (0 where q_t is clamped).
+
+    One pass over all K members' triplets per direction: the numba kernels of
+    :mod:`~av_clpf.core._kernels` gather, scatter and sum by row (in float64), torch's
+    vectorised expm1 and log1p do the transcendentals (float32). Forward and backward, against
+    the same terms as torch tensor ops, back to back: AV U(1,6) after 20 epochs (564k triplets)
+    9.6-9.7 ms against 20.5-22.2 ms, box-pushing U(1,6) after 10 epochs (542k) 8.9-11.3 ms
+    against 24.8-29.2 ms (docs/profile.md)."""
 
     @staticmethod
     def forward(ctx, c, beta, occ):  # noqa: D102
-        w = occ.weight
-        c_t = c.reshape(-1).index_select(0, occ.column_of)
-        q = -torch.expm1(-w * beta.index_select(0, occ.member_of))
-        free = q <= 1.0 - 1e-7  # where clamp passes the gradient (its bound included)
-        q = q.clamp_(max=1.0 - 1e-7)
-        cq = c_t * q
-        ctx.save_for_backward(c_t, q, 1.0 - cq, free)
-        ctx.occ, ctx.shape = occ, c.shape
-        return (occ.row_sum @ torch.log1p(-cq).unsqueeze(1)).view(occ.members, occ.rows)
+        c = c.detach().contiguous().reshape(-1).numpy()
+        beta = beta.detach().contiguous().numpy()
+        t = len(occ.weight)
+        q = np.empty(t, np.float32)
+        _kernels.scaled_weights(occ.weight, occ.ends, beta, q)
+        q_t = torch.from_numpy(q)
+        torch.expm1(q_t, out=q_t).neg_()  # q = 1 - exp(-beta W), not yet clamped
+        neg_cq = np.empty(t, np.float32)
+        cv = np.empty(occ.members * occ.rows, np.float32)
+        _kernels.noisy_or_terms(occ.indptr, occ.column, occ.weight, c, q, neg_cq, cv)
+        terms = torch.log1p(torch.from_numpy(neg_cq)).numpy()
+        log_p0 = np.empty_like(cv)
+        _kernels.row_sums(occ.indptr, terms, log_p0)
+        ctx.saved = (c, q, neg_cq)
+        ctx.occ, ctx.shape = occ, (occ.members, -1)
+        shape = (occ.members, occ.rows)
+        return torch.from_numpy(log_p0).view(shape), torch.from_numpy(cv).view(shape)
 
     @staticmethod
-    def backward(ctx, grad):  # noqa: D102
-        c_t, q, one_minus, free = ctx.saved_tensors
+    def backward(ctx, grad_p0, grad_cv):  # noqa: D102
+        c, q, neg_cq = ctx.saved
         occ = ctx.occ
-        g = grad.reshape(-1).index_select(0, occ.row_of).div_(one_minus)
-        d_c = (occ.scatter @ (g * q).neg_().unsqueeze(1)).view(ctx.shape)
-        d_beta_t = g.mul_(c_t).mul_(occ.weight).mul_(1.0 - q).masked_fill_(~free, 0.0)
-        d_beta = -torch.stack([part.sum() for part in d_beta_t.split(occ.member_sizes)])
-        return d_c, d_beta, None
+        zeros = np.zeros(occ.members * occ.rows, np.float32)
+        g0 = zeros if grad_p0 is None else grad_p0.contiguous().reshape(-1).numpy()
+        gv = zeros if grad_cv is None else grad_cv.contiguous().reshape(-1).numpy()
+        d_c = np.empty(len(c))
+        d_beta = np.empty(occ.members)
+        _kernels.noisy_or_grad(
+            occ.indptr, occ.column, occ.weight, occ.rows, c, q, neg_cq, g0, gv, d_c, d_beta
+        )
+        d_c = torch.from_numpy(d_c.astype(np.float32)).view(ctx.shape)
+        return d_c, torch.from_numpy(d_beta.astype(np.float32)), None
 
 
 DISTINCT_ROWS_RATIO = 0.5
@@ -342,8 +385,8 @@ class ConstraintEnsemble:
         c = torch.sigmoid(logits_c)  # [K, M] constraint probabilities (eq. 7)
         lik = self.config.likelihood
         if lik == "noisy-or":
-            log_p0 = occupancy.log_no_intervention(c, self.intervention_model.beta())
-            cv = occupancy.cv(c) if self.config.ordering != "none" else None
+            log_p0, cv = occupancy.noisy_or(c, self.intervention_model.beta())
+            cv = cv if self.config.ordering != "none" else None
         else:
             cv = occupancy.cv(c)
             if lik == "paper":
