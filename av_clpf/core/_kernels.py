@@ -22,15 +22,17 @@ import numpy as np
 def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out, policy):  # pragma: no cover
     """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) and its greedy policy (in place).
 
-    Terminal states get V = 0 and their first valid action. Masked actions are
-    excluded with a select, not a branch (a branch is slower), and the arrays are
-    walked flat. Returns (min, max) of T V - V and the number of states whose
-    greedy action differs from ``policy`` on entry. ``width[s, a]`` ends the successor
-    slots that can hold probability (``Transitions.width``): the padding after it adds
-    0 * V, nothing, but reading it was most of a backup's memory traffic (AV: 3.2 of 24
-    slots on average). Keep this loop lean: even
-    unexecuted extra work in it (gathering rows) slows it down (docs/design.md,
-    "Solvers and the MDP", has the measurements).
+    Terminal states get V = 0 and their first valid action. Terminal states and masked actions
+    are skipped by a branch: the AV MDPs have 1.1 valid actions of 16 per state and 48 % of
+    their states terminal, and a backup of AV train took 55 ms computing every pair (the
+    masked ones thrown away by a select), 12.6 ms skipping them; box-pushing 0.24 -> 0.17 ms
+    (session 31, the same floats). The arrays are walked flat. Returns (min, max) of T V - V
+    and the number of states whose greedy action differs from ``policy`` on entry.
+    ``width[s, a]`` ends the successor slots that can hold probability
+    (``Transitions.width``): the padding after it adds 0 * V, nothing, but reading it was most
+    of a backup's memory traffic (AV: 3.2 of 24 slots on average). Keep this loop lean: even
+    unexecuted extra work in it (gathering rows) slows it down (docs/design.md, "Solvers and
+    the MDP", has the measurements).
     """
     n_s, n_a, n_k = succ.shape
     sf = succ.reshape(-1)
@@ -45,24 +47,26 @@ def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out
         best = -np.inf
         best_a = -1
         j = s * n_a
-        for a in range(n_a):
-            # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, faster;
-            # spelling out more cases, or a helper function, is slower (docs/design.md).
-            base = (j + a) * n_k
-            acc = 0.0
-            if n_k == 3:
-                acc += pf[base] * values[sf[base]]
-                acc += pf[base + 1] * values[sf[base + 1]]
-                acc += pf[base + 2] * values[sf[base + 2]]
-            else:
-                for k in range(wf[j + a]):
-                    acc += pf[base + k] * values[sf[base + k]]
-            x = rf[j + a] + discount * acc
-            x = x if mf[j + a] else -np.inf
-            if x > best:
-                best = x
-                best_a = a
         live = not terminal[s]
+        if live:
+            for a in range(n_a):
+                if not mf[j + a]:
+                    continue
+                # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, faster;
+                # spelling out more cases, or a helper function, is slower (docs/design.md).
+                base = (j + a) * n_k
+                acc = 0.0
+                if n_k == 3:
+                    acc += pf[base] * values[sf[base]]
+                    acc += pf[base + 1] * values[sf[base + 1]]
+                    acc += pf[base + 2] * values[sf[base + 2]]
+                else:
+                    for k in range(wf[j + a]):
+                        acc += pf[base + k] * values[sf[base + k]]
+                x = rf[j + a] + discount * acc
+                if x > best:
+                    best = x
+                    best_a = a
         if best_a < 0 or not live:  # terminal, or every valid Q is -inf / nan
             best_a = 0
             for a in range(n_a):
@@ -91,16 +95,17 @@ def _q_values(succ, prob, width, rewards, mask, terminal, discount, values, q): 
     for s in nb.prange(n_s):
         live = not terminal[s]
         for a in range(n_a):
+            if not mask[s, a]:
+                q[s, a] = -np.inf
+                continue
+            if not live:
+                q[s, a] = 0.0
+                continue
             base = (s * n_a + a) * n_k
             acc = 0.0
             for k in range(width[s, a]):
                 acc += pf[base + k] * values[sf[base + k]]
-            x = rewards[s, a] + discount * acc
-            if not mask[s, a]:
-                x = -np.inf
-            elif not live:
-                x = 0.0
-            q[s, a] = x
+            q[s, a] = rewards[s, a] + discount * acc
 
 
 def _myopic(rewards, mask, terminal, v_out, policy):  # pragma: no cover - compiled
