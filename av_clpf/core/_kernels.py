@@ -22,11 +22,11 @@ import numpy as np
 def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out, policy):  # pragma: no cover
     """(T V)(s) = max_a R(s, a) + gamma sum_k p V(succ) and its greedy policy (in place).
 
-    Terminal states get V = 0 and their first valid action. Terminal states and masked actions
-    are skipped by a branch: the AV MDPs have 1.1 valid actions of 16 per state and 48 % of
-    their states terminal, and a backup of AV train took 55 ms computing every pair (the
-    masked ones thrown away by a select), 12.6 ms skipping them; box-pushing 0.24 -> 0.17 ms
-    (session 31, the same floats). The arrays are walked flat. Returns (min, max) of T V - V
+    Terminal states get V = 0 and their first valid action. Where rows have a width (K != 3,
+    AV), terminal states and masked actions are skipped by a branch: the AV MDPs have 1.1 valid
+    actions of 16 per state and 48 % of their states terminal (session 31, the same floats: a
+    backup of AV train 7.6 -> 5.1 ms; in a slow phase of the machine 55 -> 12.6 ms). The
+    arrays are walked flat. Returns (min, max) of T V - V
     and the number of states whose greedy action differs from ``policy`` on entry.
     ``width[s, a]`` ends the successor slots that can hold probability
     (``Transitions.width``): the padding after it adds 0 * V, nothing, but reading it was most
@@ -48,21 +48,29 @@ def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out
         best_a = -1
         j = s * n_a
         live = not terminal[s]
-        if live:
+        if n_k == 3:
+            # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, faster;
+            # spelling out more cases, or a helper function, is slower (docs/design.md). Every
+            # pair is computed and a select drops the masked ones (a branch was slower here).
+            for a in range(n_a):
+                base = (j + a) * n_k
+                acc = 0.0
+                acc += pf[base] * values[sf[base]]
+                acc += pf[base + 1] * values[sf[base + 1]]
+                acc += pf[base + 2] * values[sf[base + 2]]
+                x = rf[j + a] + discount * acc
+                x = x if mf[j + a] else -np.inf
+                if x > best:
+                    best = x
+                    best_a = a
+        elif live:  # the width path (AV) skips terminal states and masked actions
             for a in range(n_a):
                 if not mf[j + a]:
                     continue
-                # K = 3 (box-pushing, the random benchmark) spelled out: the same sums, faster;
-                # spelling out more cases, or a helper function, is slower (docs/design.md).
                 base = (j + a) * n_k
                 acc = 0.0
-                if n_k == 3:
-                    acc += pf[base] * values[sf[base]]
-                    acc += pf[base + 1] * values[sf[base + 1]]
-                    acc += pf[base + 2] * values[sf[base + 2]]
-                else:
-                    for k in range(wf[j + a]):
-                        acc += pf[base + k] * values[sf[base + k]]
+                for k in range(wf[j + a]):
+                    acc += pf[base + k] * values[sf[base + k]]
                 x = rf[j + a] + discount * acc
                 if x > best:
                     best = x
