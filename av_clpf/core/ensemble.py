@@ -99,7 +99,7 @@ def _merge_rows(mats: list[sp.csr_matrix]) -> tuple[np.ndarray, np.ndarray]:
 
 class _Occupancy:
     """D's W_h (eq. 8) of every member k (h = h_k) as one block-diagonal sparse matrix, so that
-    the whole ensemble's CV and ``noisy-or`` likelihood are one product each, not one per horizon.
+    the whole ensemble's CV and ``noisy-or`` likelihood are one pass each, not one per horizon.
 
     Block k is W_{h_k}: row k * rows + j of the block matrix is row j of D for member k, column
     k * n + u is member k's C-hat on column u. Its non-zeros are the member-triplets (member k,
