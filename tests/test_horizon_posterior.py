@@ -27,8 +27,8 @@ xxxxxxx
 def test_posterior_concentrates_next_to_the_true_horizon(tmp_path, true_h):
     """The posterior leaves the prior U(1,5) (0.6 within one of h) for the true h and its
     neighbours. Whether its mode is h itself varies by seed on this small map (h = 1 and 2 are
-    hard to tell apart): seeds 0-11 find the true h 10 of 12 times at h = 2 and 11 of 12 at
-    h = 4, with at least 0.999 within one of h on every seed (docs/limits.md)."""
+    hard to tell apart): seeds 0-11 find the true h 11 of 12 times at h = 2 and at h = 4, with
+    at least 0.99 within one of h on every seed (docs/limits.md)."""
     path = tmp_path / "small.map"
     path.write_text(SMALL_MAP)
     env = gridworld.load_environment(path, human_horizon=true_h)
