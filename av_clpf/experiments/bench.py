@@ -504,8 +504,8 @@ def _phase_wrappers(clock: _PhaseClock) -> Iterator[None]:
 
 
 def warm_numba() -> float:
-    """Call every numba kernel once on a tiny MDP, serial and parallel builds (compile, or load
-    the on-disk cache); returns the seconds it took."""
+    """Call every numba kernel once on a tiny MDP and a tiny occupancy, serial and parallel
+    builds (compile, or load the on-disk cache); returns the seconds it took."""
     from av_clpf.core import _kernels
     from av_clpf.core.mdp import from_dense
     from av_clpf.core.solvers import lexicographic_ssp, policy_evaluation, solve
@@ -530,7 +530,21 @@ def warm_numba() -> float:
         np.zeros(3),
         np.empty((3, 2)),
     )
+    _warm_noisy_or()
     return time.perf_counter() - t0
+
+
+def _warm_noisy_or() -> None:
+    """The ensemble's noisy-or kernels, forward and backward, on a 2 x 2 occupancy."""
+    import scipy.sparse as sp
+    import torch
+
+    from av_clpf.core.ensemble import _Occupancy
+
+    occupancy = _Occupancy([sp.csr_matrix(np.array([[0.5, 0.0], [0.2, 0.3]]))], np.array([1]))
+    c = torch.full((1, 2), 0.5, requires_grad=True)
+    log_p0, cv = occupancy.noisy_or(c, torch.ones(1, requires_grad=True))
+    (log_p0.sum() + cv.sum()).backward()
 
 
 def profile_cell_inline(key: dict, out: str) -> dict:
