@@ -26,13 +26,12 @@ def _bellman(succ, prob, width, rewards, mask, terminal, discount, values, v_out
     AV), terminal states and masked actions are skipped by a branch: the AV MDPs have 1.1 valid
     actions of 16 per state and 48 % of their states terminal (session 31, the same floats: a
     backup of AV train 7.6 -> 5.1 ms; in a slow phase of the machine 55 -> 12.6 ms). The
-    arrays are walked flat. Returns (min, max) of T V - V
-    and the number of states whose greedy action differs from ``policy`` on entry.
-    ``width[s, a]`` ends the successor slots that can hold probability
-    (``Transitions.width``): the padding after it adds 0 * V, nothing, but reading it was most
-    of a backup's memory traffic (AV: 3.2 of 24 slots on average). Keep this loop lean: even
-    unexecuted extra work in it (gathering rows) slows it down (docs/design.md, "Solvers and
-    the MDP", has the measurements).
+    arrays are walked flat. Returns (min, max) of T V - V and the number of states whose
+    greedy action differs from ``policy`` on entry. ``width[s, a]`` ends the successor slots
+    that can hold probability (``Transitions.width``): the padding after it adds 0 * V,
+    nothing, but reading it was most of a backup's memory traffic (AV: 3.2 of 24 slots on
+    average). Keep this loop lean: even unexecuted extra work in it (gathering rows) slows it
+    down (docs/design.md, "Solvers and the MDP", has the measurements).
     """
     n_s, n_a, n_k = succ.shape
     sf = succ.reshape(-1)

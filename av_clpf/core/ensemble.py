@@ -16,6 +16,7 @@ purely reactive learner of Tables I-III.
 from __future__ import annotations
 
 import warnings
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -144,10 +145,13 @@ class _Occupancy:
 
     def cv(self, c: torch.Tensor) -> torch.Tensor:
         """CV^{h_k}(s_j) = (W_{h_k} @ c_k)_j for C-hat c [K, n] -> [K, rows] (eq. 8)."""
-        if not hasattr(self, "_products"):  # the other likelihoods' CV (noisy-or has its own)
-            self._products = (_csr(self._block), _csr(self._block.T))
         flat = _SparseProduct.apply(c.reshape(-1, 1), *self._products)
         return flat.view(self.members, self.rows)
+
+    @cached_property
+    def _products(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """W and W^T as torch CSR for the other likelihoods' CV (noisy-or has its own pass)."""
+        return _csr(self._block), _csr(self._block.T)
 
     def noisy_or(self, c: torch.Tensor, beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(log P(f = 0 | s_j), CV^{h_k}(s_j)) of every member at once, the ``noisy-or``
@@ -196,8 +200,7 @@ class _NoisyOr(torch.autograd.Function):
         terms = torch.log1p(torch.from_numpy(neg_cq)).numpy()
         log_p0 = np.empty_like(cv)
         _kernels.row_sums(occ.indptr, terms, log_p0)
-        ctx.saved = (c, q, neg_cq)
-        ctx.occ, ctx.shape = occ, (occ.members, -1)
+        ctx.saved, ctx.occ = (c, q, neg_cq), occ
         shape = (occ.members, occ.rows)
         return torch.from_numpy(log_p0).view(shape), torch.from_numpy(cv).view(shape)
 
@@ -205,15 +208,28 @@ class _NoisyOr(torch.autograd.Function):
     def backward(ctx, grad_p0, grad_cv):  # noqa: D102
         c, q, neg_cq = ctx.saved
         occ = ctx.occ
-        zeros = np.zeros(occ.members * occ.rows, np.float32)
-        g0 = zeros if grad_p0 is None else grad_p0.contiguous().reshape(-1).numpy()
-        gv = zeros if grad_cv is None else grad_cv.contiguous().reshape(-1).numpy()
+
+        def flat(grad):  # an output without a gradient contributes zeros
+            if grad is None:
+                return np.zeros(occ.members * occ.rows, np.float32)
+            return grad.contiguous().reshape(-1).numpy()
+
         d_c = np.empty(len(c))
         d_beta = np.empty(occ.members)
         _kernels.noisy_or_grad(
-            occ.indptr, occ.column, occ.weight, occ.rows, c, q, neg_cq, g0, gv, d_c, d_beta
+            occ.indptr,
+            occ.column,
+            occ.weight,
+            occ.rows,
+            c,
+            q,
+            neg_cq,
+            flat(grad_p0),
+            flat(grad_cv),
+            d_c,
+            d_beta,
         )
-        d_c = torch.from_numpy(d_c.astype(np.float32)).view(ctx.shape)
+        d_c = torch.from_numpy(d_c.astype(np.float32)).view(occ.members, -1)
         return d_c, torch.from_numpy(d_beta.astype(np.float32)), None
 
 
