@@ -83,10 +83,17 @@ def plot_heatmaps(
     n_cols = max(len(cols) for _, cols in rows)
     h = max(g.shape[0] for _, cols in rows for _, g in cols)
     w = max(g.shape[1] for _, cols in rows for _, g in cols)
-    fig = Figure(
-        figsize=(n_cols * (w * cell_inches + 0.4) + 1.0, n_rows * (h * cell_inches + 0.5)),
-        dpi=dpi,
-        layout="constrained",
+    width, height = n_cols * (w * cell_inches + 0.4) + 1.0, n_rows * (h * cell_inches + 0.5)
+    # A fixed layout in inches: constrained layout drew the figure twice and took 1.58 s of a
+    # 5 x 3 figure's 0.5-0.9 s otherwise (``reproduce box-pushing`` waits for it at the end).
+    fig = Figure(figsize=(width, height), dpi=dpi)
+    fig.subplots_adjust(
+        left=0.35 / width,
+        right=1 - 1.05 / width,
+        bottom=0.1 / height,
+        top=1 - 0.3 / height,
+        wspace=0.4 / (w * cell_inches),
+        hspace=0.5 / (h * cell_inches),
     )
     FigureCanvasAgg(fig)
     cmap = colormaps["Reds"].with_extremes(bad=WALL_COLOUR)
@@ -108,7 +115,8 @@ def plot_heatmaps(
             if c == 0:
                 ax.set_ylabel(row_title, fontsize=9)
     if image is not None:
-        fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8, label="P(constrained), goals x actions")
+        bar = fig.add_axes((1 - 0.8 / width, 0.15, 0.15 / width, 0.7))
+        fig.colorbar(image, cax=bar, label="P(constrained), goals x actions")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format="png")

@@ -614,3 +614,20 @@ def test_a_lock_file_removed_while_it_was_being_locked_is_not_held(tmp_path, mon
             [sys.executable, "-c", HOLDER, str(out)], env=env(), capture_output=True, text=True, timeout=120
         )
         assert other.returncode != 0 and "is in use by pid" in other.stderr
+
+
+def test_prestarted_workers_are_adopted_by_a_matching_pool_and_stopped_otherwise():
+    from av_clpf.experiments import pool
+
+    pool.prestart(2)
+    early = pool._prestarted
+    assert early is not None and len(early._pool._processes) == 2  # spawned before any task
+    adopted = pool.make_pool(abs, "local", 2, None, 5)
+    assert adopted is early and pool._prestarted is None
+    got = {d.tag: d.value for d in pool.run_tasks(adopted, [(i, -i) for i in range(5)]) if d is not None}
+    assert got == {i: i for i in range(5)}
+    adopted.close()
+    pool.prestart(2)
+    spare = list(pool._prestarted._pool._processes.values())
+    assert isinstance(pool.make_pool(abs, "local", 1, None, 5), pool.InlinePool)  # one worker: inline
+    assert pool._prestarted is None and not any(p.is_alive() for p in spare)

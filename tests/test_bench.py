@@ -41,3 +41,41 @@ def test_cell_profile_accounts_for_the_whole_cell(tmp_path):
         },
     )
     assert "model fitting" in text and "numba cache load" in text
+
+
+WARM_THEN_CELLS = """
+import json, sys
+import numba
+numba.set_num_threads(1)  # a pool worker: serial builds only
+from av_clpf.core import _kernels
+from av_clpf.experiments import bench
+import av_clpf.experiments.batch.cells as cells
+
+def signatures():
+    return {n: [str(s) for s in d.signatures] for n, d in vars(_kernels).items()
+            if isinstance(d, numba.core.registry.CPUDispatcher)}
+
+bench.warm_worker(int(sys.argv[1]), 2)
+warmed = signatures()
+for domain in ("box-pushing", "av"):
+    key = bench.cell_key(domain, "U(1,4)", epochs=1, episodes=50)
+    key.update(supervised=5, tests=["test1"], env_keys=["train", "test1"])
+    assert cells.compute_cell(key)["cell"]["status"] == "ok"
+print(json.dumps([warmed, signatures()]))
+"""
+
+
+def test_a_worker_warm_up_compiles_every_kernel_signature_a_learner_cell_runs():
+    """:func:`bench.warm_worker` (either share order) leaves nothing for a box-pushing or an AV
+    learner's cell to compile: if a call site's argument types drift from the warm-up's, the
+    cell's first run would compile again and this fails."""
+    import subprocess
+    import sys
+
+    for slot in (0, 1):
+        out = subprocess.run(
+            [sys.executable, "-c", WARM_THEN_CELLS, str(slot)], capture_output=True, text=True, check=True
+        )
+        warmed, after = json.loads(out.stdout.strip().splitlines()[-1])
+        assert after == warmed
+        assert warmed["chain_values"] and warmed["noisy_or_grad"] and warmed["bellman_serial"]

@@ -49,6 +49,32 @@ def test_batched_mlp_members_are_independent():
     assert m.weights[0].grad[0].abs().sum() == 0 and m.weights[0].grad[1].abs().sum() > 0
 
 
+def test_batched_mlp_training_pass_equals_autograd_and_refuses_a_stale_backward():
+    """_TrainPass's written-out backward gives autograd's floats (values and every gradient, with
+    two hidden layers, one and none), and a backward after a later pass overwrote its buffers is
+    an error, not a gradient of the wrong activations."""
+    from av_clpf.core.models import _logits
+
+    gen = torch.Generator().manual_seed(1)
+    x = torch.randn(37, 5, generator=gen)
+    for hidden in ((16, 8), (8,), ()):
+        m = BatchedMLP(4, 5, hidden, gen)
+        params = [*m.weights, *m.biases]
+        upstream = torch.randn(4, 37, generator=gen)
+        expected = _logits(x, m.weights, m.biases)  # plain autograd
+        grads = torch.autograd.grad((expected * upstream).sum(), params)
+        out = m(x)
+        assert out.grad_fn is not None and "TrainPass" in type(out.grad_fn).__name__
+        assert torch.equal(out, expected)
+        for got, want in zip(torch.autograd.grad((out * upstream).sum(), params), grads, strict=True):
+            assert torch.equal(got, want)
+    m = BatchedMLP(2, 5, (8,), gen)
+    stale = m(x).sum()
+    m(x)  # a second training pass reuses the workspace
+    with pytest.raises(RuntimeError, match="another training pass"):
+        stale.backward()
+
+
 def test_member_weights_eq15():
     n1 = np.array([1.0, 0.0, 0.0, 1.0])
     n0 = np.array([0.0, 1.0, 1.0, 0.0])

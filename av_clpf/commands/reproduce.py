@@ -50,6 +50,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from av_clpf.experiments import pool
+
+    if args.domain != "all" or args.executor == "local":
+        # the workers import torch and numba while this process does (pool.prestart)
+        pool.prestart(args.workers, len(args.agent) if args.agent else None, warm=True)
+    try:
+        return _run(args)
+    finally:
+        pool.discard_prestarted()
+
+
+def _run(args: argparse.Namespace) -> int:
     from av_clpf.experiments.batch.cells import WORLDS
     from av_clpf.experiments.reproduce import reproduce, reproduce_all
 

@@ -249,6 +249,12 @@ def distinct_rows(features: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     return np.ascontiguousarray(features)[first], inverse
 
 
+PREDICT_BATCH = 2048
+"""Rows of phi per forward pass of C_theta1 when predicting (no gradient): a batch's [K, rows, 32]
+activations stay in the caches. Box-pushing train's 32,256 pairs, K = 12: 140 ms at 65,536 rows
+per batch, 68 ms at 16,384, 34 ms at 4,096, 28 ms at 1,024, 37 ms at 256 (the same floats at
+every size) [rows]."""
+
 DISTINCT_CACHE = 2
 """Feature arrays whose distinct rows are remembered: D's rows and all pairs of the env."""
 
@@ -490,7 +496,7 @@ class ConstraintEnsemble:
         return {int(h): float(p) for h, p in zip(hs, post, strict=True)}
 
     @torch.no_grad()
-    def member_constraint_probs(self, features: np.ndarray, batch: int = 65536) -> np.ndarray:
+    def member_constraint_probs(self, features: np.ndarray, batch: int = PREDICT_BATCH) -> np.ndarray:
         """sigmoid(C^k(phi)) for each member, [K, n] (eq. 7)."""
         rows, inverse = self._distinct(np.asarray(features))
         if inverse is not None:

@@ -18,7 +18,15 @@ from torch.nn import functional as F
 
 
 class BatchedMLP(nn.Module):
-    """K independent ReLU MLPs evaluated together; output is one logit per input."""
+    """K independent ReLU MLPs evaluated together; output is one logit per input.
+
+    The output layer (one unit) is a product of its weights' row [K, 1, d] with the inputs'
+    transpose: the same logits as ``baddbmm(b, x, w)`` up to float rounding, in a tenth of the
+    time (a GEMM of width 1 is MKL's slowest shape: 2.3 ms against 0.3-0.6 ms for K = 12,
+    M = 4,494, d = 32). A training pass on one input shared by all members (the constraint model
+    on D's phi rows) is :class:`_TrainPass`: the same floats as autograd's, its activations in
+    buffers kept across Adam steps.
+    """
 
     def __init__(
         self, members: int, in_dim: int, hidden: tuple[int, ...], generator: torch.Generator
@@ -33,6 +41,7 @@ class BatchedMLP(nn.Module):
             b = (torch.rand(members, 1, d_out, generator=generator) * 2 - 1) * bound
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
+        self._workspace = _Workspace()
 
     @property
     def members(self) -> int:
@@ -40,14 +49,80 @@ class BatchedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: [M, in] shared by all members or [K, M, in] per member -> logits [K, M]."""
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.members, -1, -1)
-        n = len(self.weights)
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = torch.baddbmm(b, x, w)
-            if i < n - 1:
-                x = F.relu(x)
-        return x.squeeze(-1)
+        params = (*self.weights, *self.biases)
+        if x.dim() == 2 and not x.requires_grad and torch.is_grad_enabled():
+            return _TrainPass.apply(x, self._workspace, *params)
+        return _logits(x, self.weights, self.biases)
+
+
+def _logits(x, weights, biases, hidden_out=None) -> torch.Tensor:
+    """The members' logits [K, M] (autograd-traceable), the hidden activations into
+    ``hidden_out`` when given (:class:`_TrainPass`)."""
+    if x.dim() == 2:
+        x = x.unsqueeze(0).expand(weights[0].shape[0], -1, -1)
+    for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1], strict=True)):
+        if hidden_out is None:
+            x = F.relu(torch.baddbmm(b, x, w))
+        else:
+            x = torch.baddbmm(b, x, w, out=hidden_out[i]).relu_()
+    w, b = weights[-1], biases[-1]
+    return torch.baddbmm(b.transpose(1, 2), w.transpose(1, 2), x.transpose(1, 2)).squeeze(1)
+
+
+class _Workspace:
+    """The hidden activations and their gradients of a training pass, [K, M, d] each, reused
+    while the shape stays (a fit's Adam steps on one D): no allocation, and so no page faults,
+    per step. ``generation`` counts training passes, so that a backward whose activations a later
+    pass has overwritten is refused instead of computed from the wrong numbers."""
+
+    def __init__(self) -> None:
+        self.shape: tuple = ()
+        self.generation = 0
+
+    def buffers(self, members: int, rows: int, hidden: tuple[int, ...]) -> None:
+        if self.shape != (members, rows, hidden):
+            self.shape = (members, rows, hidden)
+            self.hidden = [torch.empty(members, rows, d) for d in hidden]
+            self.grads = [torch.empty(members, rows, d) for d in hidden]
+        self.generation += 1
+
+
+class _TrainPass(torch.autograd.Function):
+    """:func:`_logits` on one input shared by the members, with the backward written out: the
+    same products autograd would take (``bmm`` of the transposed factors, the ReLU's mask by
+    ``threshold_backward``, the biases' sums over rows), in place in the workspace."""
+
+    @staticmethod
+    def forward(ctx, x, work, *params):  # noqa: D102
+        n = len(params) // 2
+        weights, biases = params[:n], params[n:]
+        work.buffers(weights[0].shape[0], x.shape[0], tuple(w.shape[2] for w in weights[:-1]))
+        ctx.work, ctx.generation = work, work.generation
+        ctx.save_for_backward(x, *weights)
+        return _logits(x, weights, biases, work.hidden)
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        x, *weights = ctx.saved_tensors
+        work = ctx.work
+        if work.generation != ctx.generation:
+            raise RuntimeError("BatchedMLP: another training pass ran before this one's backward")
+        n = len(weights)
+        inputs = [x.unsqueeze(0).expand(weights[0].shape[0], -1, -1), *work.hidden]
+        g = grad.unsqueeze(1)  # [K, 1, M]: the output layer's gradient, transposed
+        grad_w = [None] * n
+        grad_b = [None] * n
+        grad_w[-1] = torch.bmm(g, inputs[-1]).transpose(1, 2)
+        grad_b[-1] = g.sum(dim=2, keepdim=True)
+        if n > 1:
+            g = torch.mul(g.transpose(1, 2), weights[-1].transpose(1, 2), out=work.grads[-1])
+        for i in range(n - 2, -1, -1):
+            torch.ops.aten.threshold_backward.grad_input(g, work.hidden[i], 0.0, grad_input=g)
+            grad_w[i] = torch.bmm(inputs[i].transpose(1, 2), g)
+            grad_b[i] = g.sum(dim=1, keepdim=True)
+            if i > 0:
+                g = torch.bmm(g, weights[i].transpose(1, 2), out=work.grads[i - 1])
+        return (None, None, *grad_w, *grad_b)
 
 
 class Adam:

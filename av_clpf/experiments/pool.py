@@ -92,8 +92,11 @@ def _one_core() -> None:
     numba.set_num_threads(WORKER_NUMBA_THREADS)
 
 
-def _worker_init(parent: int) -> None:
-    """Local worker setup: one numba thread; the driver handles Ctrl-C; exit once the driver is gone."""
+def _worker_init(parent: int, slots: Any = None, workers: int = 1) -> None:
+    """Local worker setup: one numba thread; the driver handles Ctrl-C; exit once the driver is
+    gone. With ``slots`` (a shared counter that numbers the workers), this worker also takes its
+    share of the numba kernels' compile before its first task
+    (:func:`av_clpf.experiments.bench.warm_worker`)."""
     from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -108,6 +111,13 @@ def _worker_init(parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="av-clpf-parent-watch").start()
+    if slots is not None:
+        from av_clpf.experiments.bench import warm_worker
+
+        with slots.get_lock():
+            slot = slots.value
+            slots.value += 1
+        warm_worker(slot, workers)
 
 
 class LocalPool:
@@ -115,22 +125,31 @@ class LocalPool:
 
     name = "local"
 
-    def __init__(self, fn: Task, workers: int) -> None:
+    def __init__(self, fn: Task, workers: int, warm: bool = False) -> None:
         self.fn = fn
         self.slots = max(1, workers)
+        self._warm = warm
         self._pool = self._new_pool()
         self._futures: dict[Future, Any] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
+        context = get_context("spawn")
+        slots = context.Value("i", 0) if self._warm else None
         return ProcessPoolExecutor(
             max_workers=self.slots,
-            mp_context=get_context("spawn"),
+            mp_context=context,
             initializer=_worker_init,
-            initargs=(os.getpid(),),
+            initargs=(os.getpid(), slots, self.slots),
         )
 
     def submit(self, tag: Any, arg: Any) -> None:
         self._futures[self._pool.submit(self.fn, arg)] = tag
+
+    def spawn(self) -> None:
+        """Start every worker now (the executor starts one per submitted task): one no-op each,
+        not counted as running."""
+        for _ in range(self.slots):
+            self._pool.submit(_ready)
 
     @property
     def running(self) -> int:
@@ -183,6 +202,10 @@ class LocalPool:
             self._pool.shutdown(wait=True)
         else:
             self.stop()
+
+
+def _ready() -> None:
+    """What a worker started ahead of its tasks runs first (:meth:`LocalPool.spawn`)."""
 
 
 def _ray_task(fn: Task, arg: Any) -> Any:
@@ -268,13 +291,51 @@ def check_executor(executor: str, workers: int | None, address: str | None) -> N
         raise InputError("--address needs --executor ray")
 
 
-def make_pool(fn: Task, executor: str, workers: int | None, address: str | None, tasks: int) -> Pool:
-    """The pool named ``executor`` for ``tasks`` calls of ``fn`` (inline when one worker suffices)."""
+_prestarted: LocalPool | None = None
+
+
+def prestart(workers: int | None, tasks: int | None = None, warm: bool = False) -> None:
+    """Spawn the local workers of this process's next :func:`make_pool` now, before the caller's
+    own imports, so that both import torch and numba side by side: ``reproduce box-pushing``'s
+    first cell started 3.9 s after launch with the pool made after the driver's imports (3.7 s).
+    ``tasks`` bounds the worker count when known. The next ``make_pool`` with the same worker
+    count and ``warm`` adopts them; :func:`discard_prestarted` stops them if none does."""
+    global _prestarted
+    n = min(workers or os.cpu_count() or 1, tasks or workers or os.cpu_count() or 1)
+    if n > 1 and _prestarted is None:
+        _prestarted = LocalPool(_ready, n, warm)
+        _prestarted.spawn()
+
+
+def discard_prestarted() -> None:
+    """Stop prestarted workers that no pool adopted (an error before the work, a command that
+    turned out to need one worker)."""
+    global _prestarted
+    if _prestarted is not None:
+        _prestarted.stop()
+        _prestarted = None
+
+
+def make_pool(
+    fn: Task, executor: str, workers: int | None, address: str | None, tasks: int, warm: bool = False
+) -> Pool:
+    """The pool named ``executor`` for ``tasks`` calls of ``fn`` (inline when one worker suffices).
+
+    ``warm``: local workers share out the learner's numba compile before their first task
+    (:func:`_worker_init`); for tasks that train or solve. Workers started by :func:`prestart`
+    with the same count and ``warm`` are adopted.
+    """
+    global _prestarted
     check_executor(executor, workers, address)
     if executor == "ray":
         return RayPool(fn, workers, address)
     n = min(workers or os.cpu_count() or 1, max(tasks, 1))
-    return InlinePool(fn) if n <= 1 else LocalPool(fn, n)
+    if _prestarted is not None and (_prestarted.slots, _prestarted._warm) == (n, warm):
+        pool, _prestarted = _prestarted, None
+        pool.fn = fn
+        return pool
+    discard_prestarted()
+    return InlinePool(fn) if n <= 1 else LocalPool(fn, n, warm)
 
 
 def run_tasks(pool: Pool, tasks: Sequence[tuple[Any, Any]], poll: float = 1.0) -> Iterator[Done | None]:

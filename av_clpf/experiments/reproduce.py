@@ -21,6 +21,8 @@ OUT/runs/AGENT/             each trained agent (reused when the command is rerun
 
 from __future__ import annotations
 
+import importlib
+import threading
 import time
 from pathlib import Path
 
@@ -85,10 +87,22 @@ def reproduce(
             workers=workers,
             worlds=worlds if domain == "av" else (),
             world_episodes=world_episodes,
+            on_idle=_import_figures if domain == "box-pushing" else None,
         )
         summary["seconds"] = time.perf_counter() - t0
         write_outputs(summary, out)
     return summary
+
+
+def _import_figures() -> None:
+    """Import matplotlib and the figures' module on a thread while the last cells run on a
+    core that would otherwise be idle (1.0-1.4 s that Fig. 2 paid at the end)."""
+
+    def target() -> None:
+        importlib.import_module("av_clpf.experiments.reporting.figures")
+        importlib.import_module("gridworld.graphics")
+
+    threading.Thread(target=target, daemon=True, name="av-clpf-import-figures").start()
 
 
 def write_outputs(summary: dict, out: Path) -> None:

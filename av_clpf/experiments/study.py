@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import re
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -208,15 +208,18 @@ def job_cost(spec: RunSpec) -> float:
     return float(len(horizons) * horizons.max())
 
 
-def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
+def run_jobs(
+    jobs: Sequence[Job], workers: int, desc: str, on_idle: Callable[[], None] | None = None
+) -> dict[str, dict]:
     """Run jobs on ``workers`` local processes (inline when 1); keyed by agent.
 
     The costliest jobs start first (:func:`job_cost`), so the last to finish are short; every job
     has its own seed, so the order changes no number. The first job that fails stops the others
-    and raises its error.
+    and raises its error. ``on_idle`` is called once, when fewer jobs are left than workers (a
+    core is free from then on).
     """
     results: dict[str, dict] = {}
-    pool = make_pool(run_job, "local", workers, None, len(jobs))
+    pool = make_pool(run_job, "local", workers, None, len(jobs), warm=True)
     ordered = sorted(jobs, key=lambda j: job_cost(j.spec), reverse=True)  # stable among equals
     try:
         with Progress(len(jobs), desc, lines=pool.slots > 1) as progress:
@@ -227,6 +230,9 @@ def run_jobs(jobs: Sequence[Job], workers: int, desc: str) -> dict[str, dict]:
                     raise done.error
                 results[done.tag] = done.value
                 progress.advance(message=f"{done.tag} done ({len(results)}/{len(jobs)})")
+                if on_idle is not None and len(jobs) - len(results) < pool.slots:
+                    on_idle()
+                    on_idle = None
     except BaseException:
         pool.stop()
         raise
@@ -249,9 +255,11 @@ def study(
     workers: int | None = None,
     worlds: Sequence[str] = (),
     world_episodes: int = 0,
+    on_idle: Callable[[], None] | None = None,
 ) -> dict:
     """Train every agent on ``train`` and evaluate it on ``train`` and each test scenario (AV:
     also driven in each of ``worlds``, ``world_episodes`` episodes per env, :func:`world_scores`).
+    ``on_idle``: as in :func:`run_jobs`.
 
     Returns the ``summary.json`` dict. Agent keys are validated before any work starts.
     """
@@ -272,7 +280,7 @@ def study(
         for a in agents
     ]
     workers = min(len(jobs), workers or os.cpu_count() or 1)
-    agents_out = run_jobs(jobs, workers, f"{domain} agents")
+    agents_out = run_jobs(jobs, workers, f"{domain} agents", on_idle)
     return {
         "domain": domain,
         "train_env": keys[0],

@@ -220,7 +220,7 @@ def _compute(
     address: str | None,
 ) -> tuple[list[str], int]:
     """Compute ``todo`` (longest first), writing each cell as it finishes; (failed ids, ok count)."""
-    pool = make_pool(compute_cell, executor, workers, address, len(todo)) if todo else None
+    pool = make_pool(compute_cell, executor, workers, address, len(todo), warm=True) if todo else None
     mode = f"{pool.slots} {pool.name} worker(s)" if pool else "nothing to do"
     print(
         f"[av-clpf] batch {name}: {len(keys)} cells, {skipped} already done, {len(todo)} to run"
