@@ -48,6 +48,7 @@ import json, sys
 import numba
 numba.set_num_threads(1)  # a pool worker: serial builds only
 from av_clpf.core import _kernels
+from av_clpf.core import warmup
 from av_clpf.experiments import bench
 import av_clpf.experiments.batch.cells as cells
 
@@ -55,7 +56,7 @@ def signatures():
     return {n: [str(s) for s in d.signatures] for n, d in vars(_kernels).items()
             if isinstance(d, numba.core.registry.CPUDispatcher)}
 
-bench.warm_worker(int(sys.argv[1]), 2)
+warmup.warm_worker(int(sys.argv[1]))
 warmed = signatures()
 for domain in ("box-pushing", "av"):
     key = bench.cell_key(domain, "U(1,4)", epochs=1, episodes=50)
@@ -66,7 +67,7 @@ print(json.dumps([warmed, signatures()]))
 
 
 def test_a_worker_warm_up_compiles_every_kernel_signature_a_learner_cell_runs():
-    """:func:`bench.warm_worker` (either share order) leaves nothing for a box-pushing or an AV
+    """:func:`av_clpf.core.warmup.warm_worker` (either share order) leaves nothing for a box-pushing or an AV
     learner's cell to compile: if a call site's argument types drift from the warm-up's, the
     cell's first run would compile again and this fails."""
     import subprocess

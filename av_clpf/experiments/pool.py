@@ -92,11 +92,11 @@ def _one_core() -> None:
     numba.set_num_threads(WORKER_NUMBA_THREADS)
 
 
-def _worker_init(parent: int, slots: Any = None, workers: int = 1) -> None:
+def _worker_init(parent: int, slots: Any = None) -> None:
     """Local worker setup: one numba thread; the driver handles Ctrl-C; exit once the driver is
     gone. With ``slots`` (a shared counter that numbers the workers), this worker also takes its
     share of the numba kernels' compile before its first task
-    (:func:`av_clpf.experiments.bench.warm_worker`)."""
+    (:func:`av_clpf.core.warmup.warm_worker`)."""
     from tqdm import tqdm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -112,12 +112,12 @@ def _worker_init(parent: int, slots: Any = None, workers: int = 1) -> None:
 
     threading.Thread(target=watch, daemon=True, name="av-clpf-parent-watch").start()
     if slots is not None:
-        from av_clpf.experiments.bench import warm_worker
+        from av_clpf.core.warmup import warm_worker
 
         with slots.get_lock():
             slot = slots.value
             slots.value += 1
-        warm_worker(slot, workers)
+        warm_worker(slot)
 
 
 class LocalPool:
@@ -139,7 +139,7 @@ class LocalPool:
             max_workers=self.slots,
             mp_context=context,
             initializer=_worker_init,
-            initargs=(os.getpid(), slots, self.slots),
+            initargs=(os.getpid(), slots),
         )
 
     def submit(self, tag: Any, arg: Any) -> None:
