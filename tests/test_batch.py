@@ -619,15 +619,45 @@ def test_a_lock_file_removed_while_it_was_being_locked_is_not_held(tmp_path, mon
 def test_prestarted_workers_are_adopted_by_a_matching_pool_and_stopped_otherwise():
     from av_clpf.experiments import pool
 
-    pool.prestart(2)
-    early = pool._prestarted
-    assert early is not None and len(early._pool._processes) == 2  # spawned before any task
-    adopted = pool.make_pool(abs, "local", 2, None, 5)
-    assert adopted is early and pool._prestarted is None
-    got = {d.tag: d.value for d in pool.run_tasks(adopted, [(i, -i) for i in range(5)]) if d is not None}
-    assert got == {i: i for i in range(5)}
-    adopted.close()
-    pool.prestart(2)
-    spare = list(pool._prestarted._pool._processes.values())
-    assert isinstance(pool.make_pool(abs, "local", 1, None, 5), pool.InlinePool)  # one worker: inline
-    assert pool._prestarted is None and not any(p.is_alive() for p in spare)
+    try:
+        pool.prestart(2)
+        early = pool._prestarted
+        assert early is not None and len(early._pool._processes) == 2  # spawned before any task
+        adopted = pool.make_pool(abs, "local", 2, None, 5)
+        assert adopted is early and pool._prestarted is None
+        got = {d.tag: d.value for d in pool.run_tasks(adopted, [(i, -i) for i in range(5)]) if d}
+        assert got == {i: i for i in range(5)}
+        adopted.close()
+        pool.prestart(2)
+        spare = list(pool._prestarted._pool._processes.values())
+        assert isinstance(pool.make_pool(abs, "local", 1, None, 5), pool.InlinePool)  # inline
+        assert pool._prestarted is None and not any(p.is_alive() for p in spare)
+        pool.prestart(2)  # a worker killed before adoption breaks the pool: a new one is made
+        broken = pool._prestarted
+        next(iter(broken._pool._processes.values())).kill()
+        deadline = time.monotonic() + 30
+        while not broken._pool._broken and time.monotonic() < deadline:
+            time.sleep(0.05)
+        fresh = pool.make_pool(abs, "local", 2, None, 2)
+        assert fresh is not broken
+        assert {d.tag: d.value for d in pool.run_tasks(fresh, [(1, -1), (2, -2)]) if d} == {1: 1, 2: 2}
+        fresh.close()
+    finally:
+        pool.discard_prestarted()
+
+
+def test_a_failed_numba_warm_up_leaves_the_workers_working(tmp_path, monkeypatch, capfd):
+    """The warm-up is a head start only: where its lock directory cannot be had (here a file in
+    its place), warm workers say so on stderr and run their tasks."""
+    from av_clpf.core import warmup
+    from av_clpf.experiments import pool
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    (tmp_path / warmup.lock_path().name).write_text("not a directory")
+    workers = pool.make_pool(abs, "local", 2, None, 3, warm=True)
+    try:
+        got = {d.tag: d.value for d in pool.run_tasks(workers, [(i, -i) for i in range(3)]) if d}
+    finally:
+        workers.close()
+    assert got == {0: 0, 1: 1, 2: 2}
+    assert "numba warm-up skipped" in capfd.readouterr().err

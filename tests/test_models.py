@@ -66,6 +66,11 @@ def test_batched_mlp_training_pass_equals_autograd_and_refuses_a_stale_backward(
         out = m(x)
         assert out.grad_fn is not None and "TrainPass" in type(out.grad_fn).__name__
         assert torch.equal(out, expected)
+        layered = x.unsqueeze(0).expand(4, -1, -1)  # the plain formula, layer by layer
+        for i, (w, b) in enumerate(zip(m.weights, m.biases, strict=True)):
+            layered = torch.baddbmm(b, layered, w)
+            layered = F.relu(layered) if i < len(hidden) else layered
+        torch.testing.assert_close(out, layered.squeeze(-1), rtol=1e-6, atol=1e-6)
         for got, want in zip(torch.autograd.grad((out * upstream).sum(), params), grads, strict=True):
             assert torch.equal(got, want)
     m = BatchedMLP(2, 5, (8,), gen)

@@ -51,19 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from av_clpf.experiments import pool
-
-    if args.domain != "all" or args.executor == "local":
-        # the workers import torch and numba while this process does (pool.prestart)
-        pool.prestart(args.workers, len(args.agent) if args.agent else None, warm=True)
-    try:
-        return _run(args)
-    finally:
-        pool.discard_prestarted()
-
-
-def _run(args: argparse.Namespace) -> int:
     from av_clpf.experiments.batch.cells import WORLDS
-    from av_clpf.experiments.reproduce import reproduce, reproduce_all
 
     worlds = () if args.worlds is None else tuple(args.worlds) or WORLDS
     if worlds and args.domain != "av":
@@ -72,6 +60,22 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(
             "--worlds is for 'reproduce av' (for 'all', run the bundled sweep: av-clpf batch worlds)"
         )
+    if args.domain != "all":
+        from av_clpf.experiments.domains import spec
+
+        # the workers import torch and numba while this process does (pool.prestart)
+        pool.prestart(args.workers, len(args.agent or spec(args.domain).agents), warm=True)
+    elif args.executor == "local":
+        pool.prestart(args.workers, warm=True)
+    try:
+        return _run(args, worlds)
+    finally:
+        pool.discard_prestarted()
+
+
+def _run(args: argparse.Namespace, worlds: tuple[str, ...]) -> int:
+    from av_clpf.experiments.reproduce import reproduce, reproduce_all
+
     if args.domain == "all":
         reproduce_all(Path(args.out), seeds=args.seeds, executor=args.executor, workers=args.workers)
         return 0

@@ -253,7 +253,8 @@ PREDICT_BATCH = 2048
 """Rows of phi per forward pass of C_theta1 when predicting (no gradient): a batch's [K, rows, 32]
 activations stay in the caches. Box-pushing train's 32,256 pairs, K = 12: 140 ms at 65,536 rows
 per batch, 68 ms at 16,384, 34 ms at 4,096, 28 ms at 1,024, 37 ms at 256 (the same floats at
-every size) [rows]."""
+those sizes; a pass of 1-3 rows can differ in the last digit, so a remainder that small may
+round differently than within a larger pass) [rows]."""
 
 DISTINCT_CACHE = 2
 """Feature arrays whose distinct rows are remembered: D's rows and all pairs of the env."""
@@ -451,6 +452,7 @@ class ConstraintEnsemble:
             loss.sum().backward()
             self.optimizer.step()
             steps += 1
+        self.constraint_model.release()
         probs = self.member_intervention_probs(data, features)
         self.log_likelihood = visit_log_likelihood(probs, data.n1, data.n0)
         self.weights = member_weights(

@@ -14,6 +14,7 @@ import math
 
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 from torch.nn import functional as F
 
 
@@ -54,6 +55,15 @@ class BatchedMLP(nn.Module):
             return _TrainPass.apply(x, self._workspace, *params)
         return _logits(x, self.weights, self.biases)
 
+    def release(self) -> None:
+        """Free the training pass's buffers (a fit's end; the next training pass makes new ones)."""
+        self._workspace = _Workspace()
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_workspace"] = _Workspace()  # buffers are scratch, never part of a copy
+        return state
+
 
 def _logits(x, weights, biases, hidden_out=None) -> torch.Tensor:
     """The members' logits [K, M] (autograd-traceable), the hidden activations into
@@ -79,11 +89,13 @@ class _Workspace:
         self.shape: tuple = ()
         self.generation = 0
 
-    def buffers(self, members: int, rows: int, hidden: tuple[int, ...]) -> None:
-        if self.shape != (members, rows, hidden):
-            self.shape = (members, rows, hidden)
-            self.hidden = [torch.empty(members, rows, d) for d in hidden]
-            self.grads = [torch.empty(members, rows, d) for d in hidden]
+    def buffers(self, members: int, like: torch.Tensor, hidden: tuple[int, ...]) -> None:
+        """Buffers for ``members`` x the rows of ``like`` (its dtype and device) x each hidden width."""
+        shape = (members, like.shape[0], hidden, like.dtype, like.device)
+        if self.shape != shape:
+            self.shape = shape
+            new = [like.new_empty(members, like.shape[0], d) for d in hidden * 2]
+            self.hidden, self.grads = new[: len(hidden)], new[len(hidden) :]
         self.generation += 1
 
 
@@ -96,12 +108,13 @@ class _TrainPass(torch.autograd.Function):
     def forward(ctx, x, work, *params):  # noqa: D102
         n = len(params) // 2
         weights, biases = params[:n], params[n:]
-        work.buffers(weights[0].shape[0], x.shape[0], tuple(w.shape[2] for w in weights[:-1]))
+        work.buffers(weights[0].shape[0], x, tuple(w.shape[2] for w in weights[:-1]))
         ctx.work, ctx.generation = work, work.generation
         ctx.save_for_backward(x, *weights)
         return _logits(x, weights, biases, work.hidden)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):  # noqa: D102
         x, *weights = ctx.saved_tensors
         work = ctx.work

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -84,13 +85,34 @@ def warm_worker(slot: int) -> None:
     import fcntl
 
     units = WARM_UNITS if slot % 2 == 0 else WARM_UNITS[::-1]
-    tag = hashlib.sha1(str(Path(__file__).resolve().parent).encode()).hexdigest()[:12]
-    locks = Path(tempfile.gettempdir()) / f"av-clpf-numba-{os.getuid()}-{tag}"
-    locks.mkdir(exist_ok=True)
+    locks = _lock_directory()
     for name, unit in units:
-        with open(locks / name, "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        fd = os.open(locks / name, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
             unit(False)
+        finally:
+            os.close(fd)  # releases the lock
+
+
+def lock_path() -> Path:
+    """Where :func:`_lock_directory` keeps this install's locks, under the temporary directory."""
+    tag = hashlib.sha1(str(Path(__file__).resolve().parent).encode()).hexdigest()[:12]
+    return Path(tempfile.gettempdir()) / f"av-clpf-numba-{os.getuid()}-{tag}"
+
+
+def _lock_directory() -> Path:
+    """This user's directory of warm-up locks, one per install (private: mode 0700, owned by the
+    user, not a link; anything else raises and the worker skips its warm-up)."""
+    path = lock_path()
+    try:
+        path.mkdir(mode=0o700)
+    except FileExistsError:
+        pass
+    st = os.lstat(path)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
+        raise PermissionError(f"{path} is not a private directory of this user")
+    return path
 
 
 def _warm_noisy_or() -> None:

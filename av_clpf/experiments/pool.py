@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -117,7 +118,10 @@ def _worker_init(parent: int, slots: Any = None) -> None:
         with slots.get_lock():
             slot = slots.value
             slots.value += 1
-        warm_worker(slot)
+        try:
+            warm_worker(slot)
+        except Exception as err:  # only a head start: the tasks compile what they need themselves
+            print(f"av-clpf: numba warm-up skipped ({type(err).__name__}: {err})", file=sys.stderr)
 
 
 class LocalPool:
@@ -294,6 +298,12 @@ def check_executor(executor: str, workers: int | None, address: str | None) -> N
 _prestarted: LocalPool | None = None
 
 
+def _worker_count(workers: int | None, tasks: int | None) -> int:
+    """Local workers for ``tasks`` (unknown: None) with ``workers`` asked for (None: every core)."""
+    n = workers or os.cpu_count() or 1
+    return n if tasks is None else min(n, max(tasks, 1))
+
+
 def prestart(workers: int | None, tasks: int | None = None, warm: bool = False) -> None:
     """Spawn the local workers of this process's next :func:`make_pool` now, before the caller's
     own imports, so that both import torch and numba side by side: ``reproduce box-pushing``'s
@@ -301,7 +311,7 @@ def prestart(workers: int | None, tasks: int | None = None, warm: bool = False) 
     ``tasks`` bounds the worker count when known. The next ``make_pool`` with the same worker
     count and ``warm`` adopts them; :func:`discard_prestarted` stops them if none does."""
     global _prestarted
-    n = min(workers or os.cpu_count() or 1, tasks or workers or os.cpu_count() or 1)
+    n = _worker_count(workers, tasks)
     if n > 1 and _prestarted is None:
         _prestarted = LocalPool(_ready, n, warm)
         _prestarted.spawn()
@@ -329,11 +339,12 @@ def make_pool(
     check_executor(executor, workers, address)
     if executor == "ray":
         return RayPool(fn, workers, address)
-    n = min(workers or os.cpu_count() or 1, max(tasks, 1))
-    if _prestarted is not None and (_prestarted.slots, _prestarted._warm) == (n, warm):
-        pool, _prestarted = _prestarted, None
-        pool.fn = fn
-        return pool
+    n = _worker_count(workers, tasks)
+    early = _prestarted
+    if early is not None and (early.slots, early._warm) == (n, warm) and not early._pool._broken:
+        _prestarted = None  # adopted (a worker that died before, e.g. killed, broke it: not adopted)
+        early.fn = fn
+        return early
     discard_prestarted()
     return InlinePool(fn) if n <= 1 else LocalPool(fn, n, warm)
 
