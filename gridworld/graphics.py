@@ -84,8 +84,8 @@ def plot_heatmaps(
     h = max(g.shape[0] for _, cols in rows for _, g in cols)
     w = max(g.shape[1] for _, cols in rows for _, g in cols)
     width, height = n_cols * (w * cell_inches + 0.4) + 1.0, n_rows * (h * cell_inches + 0.5)
-    # A fixed layout in inches: constrained layout drew the figure twice and took 1.58 s of a
-    # 5 x 3 figure's 0.5-0.9 s otherwise (``reproduce box-pushing`` waits for it at the end).
+    # A fixed layout in inches: constrained layout draws the figure twice (a 5 x 3 figure 1.58 s
+    # against 0.52-0.87 s in this layout; ``reproduce box-pushing`` waits for it at the end).
     fig = Figure(figsize=(width, height), dpi=dpi)
     fig.subplots_adjust(
         left=0.35 / width,

@@ -61,12 +61,26 @@ def _warm_lexicographic(parallel: bool) -> None:
         _kernels.q_values(*args, 1.0, np.zeros(3), np.empty((3, 2)))
 
 
+def _warm_noisy_or(parallel: bool) -> None:
+    """The ensemble's noisy-or kernels (serial builds only), forward and backward, on a 2 x 2
+    occupancy."""
+    import scipy.sparse as sp
+    import torch
+
+    from av_clpf.core.ensemble import _Occupancy
+
+    occupancy = _Occupancy([sp.csr_matrix(np.array([[0.5, 0.0], [0.2, 0.3]]))], np.array([1]))
+    c = torch.full((1, 2), 0.5, requires_grad=True)
+    log_p0, cv = occupancy.noisy_or(c, torch.ones(1, requires_grad=True))
+    (log_p0.sum() + cv.sum()).backward()
+
+
 WARM_UNITS: tuple[tuple[str, Callable[[bool], None]], ...] = (
     ("chain", _warm_chain),  # the exact evaluation's chain_values and its dense solve: ~4.7 s cold
     ("lexicographic", _warm_lexicographic),  # q_values, both signatures
     ("solve", _warm_solve),  # bellman, policy_rows, sweep, valid_min: ~3.1 s
     ("goal", _warm_goal),  # reverse_bfs: ~1.6 s
-    ("noisy-or", lambda parallel: _warm_noisy_or()),  # ~0.8 s
+    ("noisy-or", _warm_noisy_or),  # ~0.8 s
 )
 """The numba kernels a learner's cell runs, in units that each compile (or load from numba's
 on-disk cache) a few of them; each unit's cold compile time measured on this machine's 2 cores."""
@@ -113,16 +127,3 @@ def _lock_directory() -> Path:
     if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
         raise PermissionError(f"{path} is not a private directory of this user")
     return path
-
-
-def _warm_noisy_or() -> None:
-    """The ensemble's noisy-or kernels, forward and backward, on a 2 x 2 occupancy."""
-    import scipy.sparse as sp
-    import torch
-
-    from av_clpf.core.ensemble import _Occupancy
-
-    occupancy = _Occupancy([sp.csr_matrix(np.array([[0.5, 0.0], [0.2, 0.3]]))], np.array([1]))
-    c = torch.full((1, 2), 0.5, requires_grad=True)
-    log_p0, cv = occupancy.noisy_or(c, torch.ones(1, requires_grad=True))
-    (log_p0.sum() + cv.sum()).backward()

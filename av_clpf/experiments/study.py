@@ -8,7 +8,6 @@ rerun. :func:`load_deployment` is what ``render``, ``sumo-eval`` and ``fidelity`
 
 from __future__ import annotations
 
-import os
 import re
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
@@ -209,9 +208,10 @@ def job_cost(spec: RunSpec) -> float:
 
 
 def run_jobs(
-    jobs: Sequence[Job], workers: int, desc: str, on_idle: Callable[[], None] | None = None
+    jobs: Sequence[Job], workers: int | None, desc: str, on_idle: Callable[[], None] | None = None
 ) -> dict[str, dict]:
-    """Run jobs on ``workers`` local processes (inline when 1); keyed by agent.
+    """Run jobs on ``workers`` local processes (default: a core each, at most one per job; inline
+    when that is 1); keyed by agent.
 
     The costliest jobs start first (:func:`job_cost`), so the last to finish are short; every job
     has its own seed, so the order changes no number. The first job that fails stops the others
@@ -279,7 +279,6 @@ def study(
         )
         for a in agents
     ]
-    workers = min(len(jobs), workers or os.cpu_count() or 1)
     agents_out = run_jobs(jobs, workers, f"{domain} agents", on_idle)
     return {
         "domain": domain,
