@@ -19,6 +19,10 @@ from hypothesis import strategies as st
 from av_clpf.errors import InputError
 from av_clpf.road import load_environment
 from av_clpf.road.calibration import (
+    CONTEXTS,
+    LINE,
+    LINE_RATES,
+    MOVING,
     RATES,
     SIGNAL_RATES,
     STANDING,
@@ -51,6 +55,10 @@ def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
         c = getattr(counts, f.name)
         if f.name in ("speed", "speed_from"):  # periods per (context, [start,] commanded, reached)
             c[...] = np.tril(rng.integers(0, 60, c.shape)) * (rng.random(c.shape[:-2] + (1, 1)) < 0.8)
+            continue
+        if f.name == "pace":  # (rule bins, bins advanced) per (start, reached): ratios of 0.5-1.5
+            c[..., 0] = rng.integers(0, 300, c.shape[:-1])
+            c[..., 1] = np.round(c[..., 0] * rng.uniform(0.5, 1.5, c.shape[:-1]), 1)
             continue
         if f.name in ("dwell", "overshoot"):  # per level reached (at the start); none at level 0
             c[:, 1:, 0] = rng.integers(0, 400, c[:, 1:, 0].shape)
@@ -90,12 +98,13 @@ def o_probability(env, states: np.ndarray, actions: np.ndarray, same_approach: b
 @given(seed=st.integers(0, 2**31 - 1), strength=st.sampled_from([0.5, 20.0, 1000.0]))
 def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength):
     """Property: for any counts, every o transition of the calibrated MDP has the probability
-    that the pooled estimate of those counts gives (entry, appear and clear in both contexts)."""
+    that the pooled estimate of those counts gives (entry, appear and clear in the three contexts)."""
     m = base.meta
     counts = random_counts(np.random.default_rng(seed), m.graph.num_approaches)
     cal = calibration_of(base, counts, config=CalibrationConfig(prior_strength=strength))
     dyn = cal.dynamics(m.graph)
-    env = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, dyn)
+    config = replace(m.config, pace=True)
+    env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, dyn)
     s, a = env.all_pairs()
     _, e, o, _, sp, x = m.layout.decode(s)
     s_new = new_speed(sp, a % 4, m.config)
@@ -105,7 +114,7 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     # approach's process on the successors that stay)
     got = o_probability(env, s, a, same_approach=True)
     standing = (x == line) & (sp == 0) & (s_new == 0)
-    ctx = np.where(standing, STANDING, 0)
+    ctx = np.where(standing, STANDING, np.where(x == line, LINE, MOVING))
     inside = stays & (x >= zone)
     # every successor of an in-zone pair is in the zone (positions only move forward)
     want = np.where(o == 1, 1.0 - dyn.clear[e, ctx], dyn.appear[e, ctx])
@@ -140,6 +149,30 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
                 else:
                     want_r = dyn.speed[e[part], ctx_b, s_new[part], r][has]
                 assert np.allclose(got_r, want_r, atol=1e-9)
+    # before the line (past x = 0) the expected bins advanced at each level reached are the
+    # motion rule's times the calibrated pace of (start, reached), stochastically rounded
+    part = (x > 0) & (x < line)
+    succ, prob = t.successors[s[part], a[part]], t.probabilities[s[part], a[part]]
+    _, e2, _, _, sp2, x2 = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+    prob = prob * (e2 == e[part][:, None])
+    v = np.asarray(m.config.speed_levels)
+    length = (m.graph.length / m.layout.num_positions)[e[part]]
+    for r in range(m.layout.num_speeds):
+        p_r = (prob * (sp2 == r)).sum(axis=1)
+        has = p_r > 1e-9
+        got_r = (prob * (sp2 == r) * (x2 - x[part][:, None])).sum(axis=1)[has] / p_r[has]
+        rule = m.config.decision_period * 0.5 * (v[sp[part]] + v[r]) / length
+        b = (dyn.pace[e[part], sp[part], r] * rule)[has]
+        k0, xp = np.floor(b), x[part][has]
+        want_r = (1 - (b - k0)) * np.minimum(xp + k0, line) + (b - k0) * np.minimum(xp + k0 + 1, line) - xp
+        assert np.allclose(got_r, want_r, atol=1e-9), r
+    # by default (AVConfig.pace off) the motion is the rule's whatever the calibration's pace
+    plain = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, dyn)
+    unpaced = replace(dyn, pace=None)
+    ref = environment_from_graph(m.graph, m.config, base.name, {"network_file": m.network_file}, unpaced)
+    assert np.array_equal(plain.mdp.transitions.probabilities, ref.mdp.transitions.probabilities)
+    assert np.array_equal(plain.mdp.transitions.successors, ref.mdp.transitions.successors)
+    assert plain.max_steps == ref.max_steps
     # and the rates are the pooled estimate of the counts, clipped where structure allows
     again = estimate(counts, m.graph, cal.config)
     assert np.array_equal(again.appear, dyn.appear) and np.array_equal(again.clear, dyn.clear)
@@ -153,7 +186,7 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     rng = np.random.default_rng(3)
     counts = random_counts(rng, m.graph.num_approaches)
     truth = calibration_of(base, counts).dynamics(m.graph)
-    config = replace(m.config, line_dwell=True, line_roll=True)
+    config = replace(m.config, line_dwell=True, line_roll=True, pace=True)
     env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, truth)
     mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
     live = np.flatnonzero(mask.any(axis=1))
@@ -170,7 +203,7 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
         se = np.sqrt(want[ok] * (1 - want[ok]) / trials[ok])
         assert (np.abs(got[ok] - want[ok]) <= 4 * se + 1e-3).all(), what
 
-    for i, c in enumerate(("moving", "standing")):
+    for i, c in enumerate(CONTEXTS):
         close(est.appear[:, i], truth.appear[:, i], getattr(seen, f"appear_{c}")[:, 0], f"appear {c}")
         close(est.clear[:, i], truth.clear[:, i], getattr(seen, f"clear_{c}")[:, 0], f"clear {c}")
     for i, name in enumerate(SIGNAL_RATES):
@@ -184,6 +217,10 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     assert levels
     for s in levels:
         close(est.overshoot[:, s], truth.overshoot[:, s], seen.overshoot[:, s, 0], f"overshoot {s}")
+    bins = seen.pace[..., 0]  # [E, start, reached]: the rule's bins counted, ratio within 0.1
+    ok = bins >= 300
+    assert ok.sum() >= 4
+    assert (np.abs(est.pace[ok] - truth.pace[ok]) <= 0.1).all(), "pace"
     n = seen.speed_from.sum(axis=-1)  # [E, context, start, commanded]: line_roll's speed reached
     for r in range(3):
         got, want = est.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
@@ -389,10 +426,16 @@ def damage(path: Path, how: str) -> None:
         data["format"] = "something else"
     elif how == "discretization":
         data["discretization"]["position_bins"] = 9
+    elif how == "line":  # a version-2 file without one of the stop-line bin's records
+        del data["approaches"][1]["clear_line"]
+    elif how == "version":
+        data["version"] = 3
     path.write_text(json.dumps(data))
 
 
-@pytest.mark.parametrize("how", ["truncated", "rate", "network", "approaches", "format", "discretization"])
+@pytest.mark.parametrize(
+    "how", ["truncated", "rate", "network", "approaches", "format", "discretization", "line", "version"]
+)
 def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
     m = base.meta
     path = tmp_path / "c.json"
@@ -400,6 +443,37 @@ def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
     damage(path, how)
     with pytest.raises(InputError):
         load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+
+
+def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path):
+    """A file made before the stop-line bin was counted apart (version 1: no line records, its
+    moving counts include the bin, no pace) gives the line the moving rates, everything else as
+    counted, and is refused where ``AVConfig.pace`` needs its pace."""
+    m = base.meta
+    counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
+    path = tmp_path / "c.json"
+    cal = calibration_of(base, counts)
+    cal.save(path, m.graph)
+    data = json.loads(path.read_text())
+    data["version"] = 1
+    for rec in data["approaches"]:
+        for name in (*LINE_RATES, "pace"):
+            del rec[name]
+    path.write_text(json.dumps(data))
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    assert not back.counts.appear_line.any() and not back.counts.clear_line.any()
+    old, new = back.dynamics(m.graph), cal.dynamics(m.graph)
+    for kind in ("appear", "clear"):
+        got, want = getattr(old, kind), getattr(new, kind)
+        assert np.array_equal(got[:, LINE], got[:, MOVING]), kind
+        assert np.array_equal(got[:, :LINE], want[:, :LINE]), kind
+        assert not np.array_equal(want[:, LINE], want[:, MOVING]), kind  # the version-2 file's differ
+    # it has no pace: the default motion takes it, AVConfig.pace refuses it
+    assert back.dynamics(m.graph).pace is None and new.pace is not None
+    dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)
+    assert found == path and np.array_equal(dyn.appear, old.appear)
+    with pytest.raises(InputError, match="pace of motion.*pace needs.*av-clpf calibrate"):
+        resolve_calibration(m.graph, Path(m.network_file), replace(m.config, pace=True), path)
 
 
 def av_clpf(*args: str, cache: Path, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -797,3 +797,48 @@ def test_ego_moves_to_its_movement_lane_only_into_a_gap(tmp_path):
     assert alongside and min(alongside) > 2.5
     assert tuple(ego.target_lane_index) in {wanted, *(c.lane for c in net.connections_from[wanted])}
     assert lateral[-1] < 0.5
+
+
+def test_ego_coming_over_from_behind_a_standing_car_keeps_its_gap_to_it(tmp_path):
+    """During a lane change the ego is on both lanes: it keeps its gap to the car ahead in the
+    lane it leaves as well as in the one it moves to. Following only its own lane's car, an ego
+    swerving out from close behind a car standing in a queue sped up once lane tracking put it
+    on the new lane and clipped that car's corner (ingolstadt, highway-env, session 29)."""
+    from av_clpf.worlds.traffic import TrafficVehicle
+
+    env = SumoIntersectionEnv(str(cross(tmp_path)), config={"density": 0.0})
+    env.reset(seed=0)
+    world, g, net = env.world, env.graph, env.network
+    k, own, wanted = next(
+        (k, lanes[0], lanes[1])
+        for k in range(g.num_approaches)
+        if g.approach_edges[k][-1].endswith("C")
+        for lanes in [net.edge_lanes[g.approach_edges[k][-1]]]
+        if len(lanes) >= 2
+    )
+    lane, new = net.get_lane(own), net.get_lane(wanted)
+    s0 = lane.length - 55.0
+    side = np.sign(new.local_coordinates(lane.position(s0, 0.0))[1])  # toward the lane it leaves
+    ego = world.ego
+    # half-way over: on the new lane for lane tracking, its side still 0.6 m into the old one
+    ego.position, ego.heading, ego.speed = new.position(s0, side * 1.8), new.heading_at(s0), 3.0
+    ego.lane_index, ego.lane, ego.crashed = wanted, new, False
+    ego.target_lane_index, ego.route = wanted, [wanted]
+    ego.changing, ego.change_from, ego.target_speed, ego.stop_line = True, own, 9.0, None
+    car = TrafficVehicle(env.road, lane.position(s0 + 7.0, 0.0), lane.heading_at(s0), 0.0, own, 0.0, [own])
+    car.act = _Cruise(car).act
+    env.road.vehicles = [ego, car]
+    env.road._by_lane = env.road._occupancy = None
+    world._approach, world._plan, world._crossing = k, [], False
+    dt = 1.0 / env.world.cfg.highway.simulation_frequency
+    for _ in range(60):  # 4 s: the change is under way, the standing car stays
+        world._track_change()
+        ego.act()
+        env.road.act()
+        env.road.step(dt)
+        env.road._by_lane = env.road._occupancy = None
+        assert not ego.crashed and not car.crashed
+    # it came over only as far as the standing car left it room, and stands behind it
+    assert ego.speed < 0.5
+    ahead = float(np.dot(car.position - ego.position, car.direction))
+    assert ahead > 0.5 * (ego.LENGTH + car.LENGTH)

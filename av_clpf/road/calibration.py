@@ -9,14 +9,22 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
 * **Obstruction o** (the junction ahead appears obstructed) is seen only from the near zone, the
   last ``near_bins`` bins of an approach, stop line included. On entering the zone o = 1 with
   probability ``entry``; inside it an apparent obstruction appears with probability ``appear``
-  and clears with probability ``clear`` per decision period, each in two contexts: the car
-  *standing* at the stop line (waiting), or *moving* (everything else in the zone). An episode
-  that starts stopped at a stop line sees o = 1 with probability ``start``.
+  and clears with probability ``clear`` per decision period, each in three contexts: the car
+  *moving* before the stop-line bin (or standing there behind an obstruction), *standing* at the
+  stop line the whole period (waiting), or in the stop-line bin otherwise (*line*: arriving,
+  dwelling short of the line, braking there). An episode that starts stopped at a stop line sees
+  o = 1 with probability ``start``.
 * **Signal pr** at a traffic light switches (green -> not green, not green -> green) with
   probabilities ``signal`` per period.
 * **Time to cross**: crossing a junction takes the MDP one step into x = 0 of the next approach;
   in a world the car then still drives through the junction. ``hold`` is the fraction of the
   distance its speed would cover that a car at x = 0 loses to it.
+* **Pace**: before the stop line the MDP moves a car (v(s) + v(s')) / 2 x dt metres in a period
+  from level s to level s'; in a world the speed within a level varies (a car "at 4.5 m/s" may
+  drive 3-6.7 m/s), a change of level happens early or late in the period, and a chain of edges
+  runs through the junctions it contracts, whose internal lanes add distance the bins do not
+  have. ``pace`` is the ratio of the bins a world's car advanced to the bins that rule gives, per
+  approach and (s, s').
 * **Dwell at the line**: the MDP's stop-line bin is where the junction is reached, and a car
   that leaves it moving crosses in that step; in a world the bin is metres long, and a car in it
   may still be short of the line a period later (where an obstruction can still appear ahead of
@@ -79,14 +87,30 @@ World = Literal["highway-env", "sumo"]
 DIGEST_CHARS = 20
 """Hex digits of the network's SHA-256 in a calibration's file name."""
 FORMAT = "av-clpf calibration"
-VERSION = 1
-CONTEXTS = ("moving", "standing")
-"""Obstruction contexts: the car moving in the near zone, or standing at the stop line."""
-MOVING, STANDING = 0, 1
-RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "clear_standing")
+VERSION = 2
+"""Version 2 counts the stop-line bin's own obstruction rates (``line``); a version-1 file loads,
+its line taking the moving rates (which it counted there too)."""
+READABLE_VERSIONS = (1, VERSION)
+CONTEXTS = ("moving", "standing", "line")
+"""Obstruction contexts: the car in the near zone before the stop-line bin, standing at the stop
+line the whole period, or in the stop-line bin otherwise."""
+MOVING, STANDING, LINE = 0, 1, 2
+LINE_RATES = ("appear_line", "clear_line")
+"""The stop-line bin's rates, counted since version 2. At the line the junction is nearest: in
+the exploring drives of six bundled networks in highway-env (seed 0, 32,400 periods in the zone)
+an obstruction seen there cleared at 0.145 per period against 0.217 before the bin (lower on
+each network), and appeared at 0.180 against 0.165, 1.6x on test3 and 0.8x on train; SUMO (19,400
+periods): 0.132 against 0.141 and 0.066 against 0.051. Pooled with the rest of the zone, a hard
+brake at the line (C2) was mispredicted network by network (``docs/av.md``)."""
+RATES = ("entry", "start", "appear_moving", "appear_standing", "clear_moving", "clear_standing", *LINE_RATES)
 """The obstruction rates of an approach, each estimated from (trials, events) counts."""
 SIGNAL_RATES = ("turns_red", "turns_green")
 """Per-period switches of a traffic light's pr: green -> not green, not green -> green."""
+PACE_BOUNDS = (0.25, 2.0)
+"""A pace lies within these bounds (a guard: pooled over the exploring drives of six bundled
+networks the ratios lie in 0.59-1.41 by (s, s'), ``docs/av.md``) [-]; the counting leaves out
+periods that a pace up to the upper bound could carry into the stop-line bin, where the line
+would cut the move short."""
 PER_LEVEL = ("dwell", "overshoot")
 """The rates estimated per speed level from (trials, events) counts [E, NS, 2] (level 0 has none):
 the dwell by the level reached, the overshoot by the level at the start."""
@@ -130,9 +154,9 @@ class Dynamics:
     start: np.ndarray
     """P(o = 1) at an episode start stopped at the stop line, float64 [E]."""
     appear: np.ndarray
-    """P(o: 0 -> 1) per period inside the zone, (moving, standing), float64 [E, 2]."""
+    """P(o: 0 -> 1) per period inside the zone, by :data:`CONTEXTS`, float64 [E, 3]."""
     clear: np.ndarray
-    """P(o: 1 -> 0) per period inside the zone, (moving, standing), float64 [E, 2]."""
+    """P(o: 1 -> 0) per period inside the zone, by :data:`CONTEXTS`, float64 [E, 3]."""
     signal: np.ndarray
     """P(pr switches) per period at a traffic light, (turns not green, turns green), float64 [E, 2];
     0 without a signal."""
@@ -157,6 +181,10 @@ class Dynamics:
     """``speed`` by the level at the period's start too: P(r reached | level s at the start, c
     commanded), [E, context, s, c, r], float64; None uncalibrated and in a file made before it
     was counted."""
+    pace: np.ndarray | None = None
+    """Bins a car advances before the stop line per bin of the MDP's motion rule, by the level at
+    the start and the level reached, [E, NS, NS], float64; None (a pace of 1) uncalibrated and in
+    a version-1 file."""
 
 
 def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
@@ -184,8 +212,8 @@ def default_dynamics(graph: RoadGraph, config: AVConfig) -> Dynamics:
     return Dynamics(
         entry=q,
         start=q.copy(),
-        appear=np.stack([appear, appear], axis=1),
-        clear=np.stack([clear, clear], axis=1),
+        appear=np.stack([appear] * len(CONTEXTS), axis=1),
+        clear=np.stack([clear] * len(CONTEXTS), axis=1),
         signal=1.0 - np.exp(-graph.signal_rates * config.decision_period),
         hold=np.zeros(graph.num_approaches),
         dwell=np.zeros((graph.num_approaches, ns)),
@@ -205,6 +233,9 @@ class Counts:
     appear_standing: np.ndarray
     clear_moving: np.ndarray
     clear_standing: np.ndarray
+    appear_line: np.ndarray
+    """All zero in a file made before the line was counted apart (version 1)."""
+    clear_line: np.ndarray
     turns_red: np.ndarray
     turns_green: np.ndarray
     hold: np.ndarray
@@ -222,10 +253,14 @@ class Counts:
     speed_from: np.ndarray
     """Periods per (context, level at the start, commanded level, level reached),
     [E, context, NS, NS, NS]; all zero in a file made before it was counted."""
+    pace: np.ndarray
+    """Per (level at the start, level reached): (bins the MDP's motion rule gives, bins the car
+    advanced) over the periods before the stop line that no pace up to
+    :data:`PACE_BOUNDS`' upper bound carries into it, [E, NS, NS, 2]; all zero in a version-1 file."""
 
     @staticmethod
     def zeros(num_approaches: int, num_speeds: int) -> Counts:
-        shaped = ("speed", "speed_from", "dwell", "overshoot")
+        shaped = ("speed", "speed_from", "dwell", "overshoot", "pace")
         pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name not in shaped}
         return Counts(
             **pairs,
@@ -233,6 +268,7 @@ class Counts:
             overshoot=np.zeros((num_approaches, num_speeds, 2)),
             speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)),
             speed_from=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds, num_speeds)),
+            pace=np.zeros((num_approaches, num_speeds, num_speeds, 2)),
         )
 
     def add(self, other: Counts) -> None:
@@ -281,7 +317,7 @@ def count_transitions(
     tally("entry", same & (x < zone) & (x2 >= zone), o2 == 1)
     inside = same & (x >= zone) & (x2 >= zone)
     standing = (x == line) & (s == 0) & (s2 == 0)  # stood at the line the whole period
-    for name, ctx in (("moving", ~standing), ("standing", standing)):
+    for name, ctx in (("moving", x < line), ("standing", standing), ("line", (x == line) & ~standing)):
         tally(f"appear_{name}", inside & ctx & (o == 0), o2 == 1)
         tally(f"clear_{name}", inside & ctx & (o == 1), o2 == 0)
     light = same & graph.traffic_light[e]
@@ -289,14 +325,15 @@ def count_transitions(
     tally("turns_green", light & (pr == 0), pr2 == 1)
     at0 = same & (x == 0)
     v = np.asarray(config.speed_levels)
-    bins = (
-        config.decision_period
-        * 0.5
-        * (v[s] + v[commanded])
-        / np.maximum(graph.length / layout.num_positions, 1e-3)[e]
-    )
+    per_speed = config.decision_period * 0.5 / np.maximum(graph.length / layout.num_positions, 1e-3)[e]
+    bins = per_speed * (v[s] + v[commanded])
     np.add.at(out.hold[:, 0], e[at0], bins[at0])
     np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
+    # the pace: bins advanced before the line against the motion rule at the level reached
+    rule = per_speed * (v[s] + v[s2])
+    free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0)
+    np.add.at(out.pace[:, :, :, 0], (e[free], s[free], s2[free]), rule[free])
+    np.add.at(out.pace[:, :, :, 1], (e[free], s[free], s2[free]), (x2 - x)[free].astype(np.float64))
     # leaving the stop-line bin moving: crossed, or still short of the line (speed reached > 0)
     crossed = (e2 != e) & (x == line)
     left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
@@ -387,6 +424,26 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         pooled = pooled_ratio(getattr(counts, name), classes, allowed, k)
         return np.where(allowed, np.clip(pooled, lo, 1 - lo), 0.0)
 
+    def obstruction(kind: str) -> np.ndarray:
+        """appear or clear by :data:`CONTEXTS`, [E, 3]; the line's without a trial there (a
+        version-1 file, or no car ever in a stop-line bin) the moving one."""
+        moving = rate(f"{kind}_moving", foes)
+        line_counts = getattr(counts, f"{kind}_line")
+        line = rate(f"{kind}_line", foes) if line_counts[foes, 0].sum() > 0 else moving
+        return np.stack([moving, rate(f"{kind}_standing", foes), line], axis=1)
+
+    def pace() -> np.ndarray | None:
+        """:data:`Dynamics.pace` [E, NS, NS]: 1 for a pair of levels no period showed."""
+        c = counts.pace
+        if c[..., 0].sum() == 0:
+            return None
+        out = np.ones(c.shape[:3])
+        for s in range(c.shape[1]):
+            for r in range(c.shape[2]):
+                if c[:, s, r, 0].sum() > 0:
+                    out[:, s, r] = np.clip(pooled_ratio(c[:, s, r], classes, everywhere, k), *PACE_BOUNDS)
+        return out
+
     def per_level(name: str) -> np.ndarray:
         """A :data:`PER_LEVEL` rate [E, NS]: 0 at level 0 and at a level without trials."""
         c = getattr(counts, name)
@@ -401,12 +458,13 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
         start=rate("start", foes),
         speed=pooled_speed(counts.speed, classes, k, lo),
         speed_from=speed_from(counts.speed_from, classes, k, lo),
-        appear=np.stack([rate("appear_moving", foes), rate("appear_standing", foes)], axis=1),
-        clear=np.stack([rate("clear_moving", foes), rate("clear_standing", foes)], axis=1),
+        appear=obstruction("appear"),
+        clear=obstruction("clear"),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
         hold=np.clip(pooled_ratio(counts.hold, classes, everywhere, k), 0.0, 1.0 - lo),
         dwell=per_level("dwell"),
         overshoot=per_level("overshoot"),
+        pace=pace(),
     )
 
 
@@ -484,6 +542,19 @@ class Calibration:
                     {"level": r, "rate": float(rate[r]), "trials": float(c[r, 0]), "events": float(c[r, 1])}
                     for r in range(1, c.shape[0])
                 ]
+            c = self.counts.pace[k]
+            pace = np.ones(c.shape[:2]) if dyn.pace is None else dyn.pace[k]
+            rec["pace"] = [
+                {
+                    "start": a,
+                    "reached": r,
+                    "rate": float(pace[a, r]),
+                    "rule_bins": float(c[a, r, 0]),
+                    "bins": float(c[a, r, 1]),
+                }
+                for a in range(c.shape[0])
+                for r in range(c.shape[1])
+            ]
             rec["speed"] = [
                 {
                     "context": context,
@@ -534,6 +605,8 @@ def _rate_table(dyn: Dynamics) -> dict[str, np.ndarray]:
         "appear_standing": dyn.appear[:, STANDING],
         "clear_moving": dyn.clear[:, MOVING],
         "clear_standing": dyn.clear[:, STANDING],
+        "appear_line": dyn.appear[:, LINE],
+        "clear_line": dyn.clear[:, LINE],
         "turns_red": dyn.signal[:, 0],
         "turns_green": dyn.signal[:, 1],
         "hold": dyn.hold,
@@ -554,8 +627,12 @@ def load_calibration(
         raise InputError(f"{where}: not a readable calibration file ({type(exc).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise InputError(f"{where}: not an av-clpf calibration file (no format {FORMAT!r})")
-    if data.get("version") != VERSION:
-        raise InputError(f"{where}: calibration format version {data.get('version')!r}, expected {VERSION}")
+    version = data.get("version")
+    if version not in READABLE_VERSIONS:
+        raise InputError(
+            f"{where}: calibration format version {version!r}, expected one of {list(READABLE_VERSIONS)}"
+        )
+    counted = tuple(r for r in RATES if version >= 2 or r not in LINE_RATES)
     if data.get("network_sha256") != network_sha256:
         raise InputError(
             f"{where}: a calibration of another network (sha256 {str(data.get('network_sha256'))[:12]}, "
@@ -579,11 +656,15 @@ def load_calibration(
             if tuple(rec["edges"]) != graph.approach_edges[k]:
                 want = list(graph.approach_edges[k])
                 raise InputError(f"{where}: approach {k} is {rec['edges']}, not {want} (another network?)")
-            for name in (*RATES, *SIGNAL_RATES, "hold"):
+            for name in (*counted, *SIGNAL_RATES, "hold"):
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
             for name in PER_LEVEL:  # none in a file made before they were counted
                 for r in rec.get(name, ()):
                     getattr(counts, name)[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
+            if version >= 2 and len(rec["pace"]) != ns * ns:
+                raise ValueError(f"approach {k}: {len(rec['pace'])} pace records")
+            for r in rec.get("pace", ()):  # none in a version-1 file
+                counts.pace[k, int(r["start"]), int(r["reached"])] = (float(r["rule_bins"]), float(r["bins"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
@@ -600,12 +681,17 @@ def load_calibration(
         dyn = estimate(counts, graph, config)
         rates = _rate_table(dyn)
         for k, rec in enumerate(records):
-            stored = {name: [float(rec[name]["rate"])] for name in rates}
-            wanted = {name: [float(values[k])] for name, values in rates.items()}
+            kept = [name for name in rates if name in rec or name not in LINE_RATES]  # version 1: no line
+            stored = {name: [float(rec[name]["rate"])] for name in kept}
+            wanted = {name: [float(rates[name][k])] for name in stored}
             for name in PER_LEVEL:
                 for r in rec.get(name, ()):
                     stored[f"{name}, level {r['level']}"] = [float(r["rate"])]
                     wanted[f"{name}, level {r['level']}"] = [float(getattr(dyn, name)[k, int(r["level"])])]
+            for r in rec.get("pace", ()):
+                a, b = int(r["start"]), int(r["reached"])
+                stored[f"pace {a} -> {b}"] = [float(r["rate"])]
+                wanted[f"pace {a} -> {b}"] = [1.0 if dyn.pace is None else float(dyn.pace[k, a, b])]
             for r in rec["speed"]:
                 i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
                 stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]

@@ -122,6 +122,16 @@ class AVConfig:
     17-26 % (-61.1 against -52.2), violations within max(0.1, 25 %) of the world's either way.
     Needs ``line_dwell`` and a calibration that counted both (every bundled one does since
     session 28; an older file is refused, re-make it with ``av-clpf calibrate``)."""
+    pace: bool = False
+    """Whether the motion before the stop line follows the calibration's ``pace`` (bins advanced per
+    bin of the (v(s) + v(s')) / 2 rule, by approach and levels; 1 without one). Off by default:
+    measured on test3 (200 episodes per world, the seed-0 runs of session 29, both calibrations of
+    session 33), it moved the ignorant agent's tabular violations from 4.99 to 5.26 per episode
+    against highway-env's 3.99-4.10 (no longer within max(0.1, 25 %)) and from 3.34 to 3.79 against
+    SUMO's 4.18-4.40, and lengthened the model's episodes where they were already longer than
+    the worlds' (reactive, highway-env: 154.7 -> 155.7 steps against 124-127; the excess is
+    standing in the near zone before the line, not the pace of motion). The counts are in every
+    calibration of format version 2."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
@@ -163,6 +173,8 @@ class AVConfig:
             problems.append("line_roll must be true or false")
         elif self.line_roll and not self.line_dwell:
             problems.append("line_roll needs line_dwell (it rolls the stops a dwell leaves at the line)")
+        if not isinstance(self.pace, bool):
+            problems.append("pace must be true or false")
         if self.features not in FEATURE_SETS:
             problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:

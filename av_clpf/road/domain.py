@@ -295,8 +295,8 @@ def resolve_calibration(
     from ``config.calibration_world`` by content (bundled, then the user's cache; none: the
     uncalibrated dynamics), ``none`` (or None) is the uncalibrated dynamics, anything else is a
     calibration file, refused (InputError) if damaged or of another network, or, with
-    ``config.line_dwell``, if it has no dwell counts, or, with ``config.line_roll``, no overshoot
-    or start-level speed counts."""
+    ``config.line_dwell``, if it has no dwell counts, with ``config.line_roll``, no overshoot
+    or start-level speed counts, or, with ``config.pace``, no pace counts."""
     if calibration is None or calibration == NONE:
         return None, None
     digest = network_digest(network_file)
@@ -314,6 +314,7 @@ def resolve_calibration(
         ("line_dwell", counts.dwell[..., 0].sum() > 0, "no dwell at the stop line"),
         ("line_roll", counts.overshoot[..., 0].sum() > 0, "no stops rolling over the stop line"),
         ("line_roll", counts.speed_from.sum() > 0, "no speed reached by the level at the start"),
+        ("pace", counts.pace[..., 0].sum() > 0, "no pace of motion"),
     )
     for flag, counted, what in needs:
         if getattr(config, flag) and not counted:

@@ -12,7 +12,8 @@ U-turn) x speed modulation m (accelerate, nothing, soft brake, hard brake), 16 a
 Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 
 * the new speed level is s' = s + (+1, 0, -1, -hard_brake_levels)[m], clipped at 0;
-* before the stop line (x < NX - 1) the AV advances (v(s) + v(s')) / 2 * dt metres; in bins of
+* before the stop line (x < NX - 1) the AV advances (v(s) + v(s')) / 2 * dt metres (times the
+  calibrated ``Dynamics.pace`` of (s, s') on the approach with ``AVConfig.pace``); in bins of
   length L / NX that is a fractional number b of bins, realised as floor(b) or floor(b) + 1 bins
   with probabilities 1 - frac(b), frac(b) (stochastic rounding keeps the expected travel time
   right on approaches of any length); the move stops at the stop-line bin x = NX - 1, where the
@@ -20,9 +21,10 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
 * the junction can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
   included): o = 0 before it; on entering it o = 1 with the approach's ``entry`` probability;
   inside it o is a two-state process, an apparent obstruction appearing (``appear``) and
-  clearing (``clear``) with the approach's per-step probabilities, one pair while the car stands
-  at the stop line and one while it moves (:class:`~av_clpf.road.calibration.Dynamics`: measured
-  in a driving world, or the uncalibrated formula);
+  clearing (``clear``) with the approach's per-step probabilities, one pair before the stop-line
+  bin, one while the car stands at the stop line and one in that bin otherwise
+  (:class:`~av_clpf.road.calibration.Dynamics`: measured in a driving world, or the uncalibrated
+  formula);
 * at a traffic light pr is the signal (1 green, 0 amber or red); it switches every step with the
   approach's probabilities (``Dynamics.signal``); elsewhere pr is the link's protection and
   persists on the approach;
@@ -85,7 +87,7 @@ from av_clpf.road.actions import (
     direction_of,
     modulation_of,
 )
-from av_clpf.road.calibration import MOVING, STANDING, Dynamics, default_dynamics
+from av_clpf.road.calibration import LINE, MOVING, STANDING, Dynamics, default_dynamics
 from av_clpf.road.discretize import AVConfig, speed_context, zone_start
 from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
@@ -298,16 +300,18 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
         over = np.where(roll, dyn.overshoot[e, s], 0.0)
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
-        bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, bins)  # still in the junction behind
+        # at x = 0 still in the junction behind; further on at the world's pace
+        pace = dyn.pace[e, s, r] if cfg.pace and dyn.pace is not None else 1.0
+        bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, pace * bins)
         k0 = np.floor(bins)
         frac = np.where(at_line, 0.0, bins - k0)
         k0 = np.minimum(k0, nx).astype(np.int64)
         xs = [np.minimum(x + k0, nx - 1), np.minimum(x + k0 + 1, nx - 1)]
         px = [1.0 - frac, frac]
         # The obstruction after the step: unseen outside the zone, drawn on entering it, appearing
-        # or clearing inside it (standing at the line or moving); never seen on entering the next
-        # approach (x = 0).
-        context = np.where(at_line & (s == 0) & (r == 0), STANDING, MOVING)
+        # or clearing inside it (before the stop-line bin, standing at the line, or in the bin
+        # otherwise: ``calibration.CONTEXTS``); never seen on entering the next approach (x = 0).
+        context = np.where(at_line, np.where((s == 0) & (r == 0), STANDING, LINE), MOVING)
         inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
         for ix in range(2):
             # Leaving the line moving: outcome 0 crosses, outcome 1 is the dwell short of the line
@@ -472,13 +476,16 @@ def _compact(succ: np.ndarray, prob: np.ndarray, own: np.ndarray) -> tuple[np.nd
 
 
 def _episode_cap(model: _Model, goals: np.ndarray) -> int:
-    """Twice the longest shortest trip (each approach at its top speed, its x = 0 bin slowed by the
-    junction hold, plus the stop-line step and a mean wait at the line: for a red light, and for
-    an obstruction to clear), plus one wait that the MDP exceeds once in 1000 waits [steps]."""
+    """Twice the longest shortest trip (each approach at its top speed, at the world's pace there
+    with ``AVConfig.pace``, its x = 0 bin slowed by the junction hold, plus the stop-line step and
+    a mean wait at the line: for a red light, and for an obstruction to clear), plus one wait that
+    the MDP exceeds once in 1000 waits [steps]."""
     graph, config, dyn = model.graph, model.config, model.dyn
     if config.max_steps:
         return config.max_steps
     v = np.asarray(config.speed_levels)[model.top]
+    if config.pace and dyn.pace is not None:  # at the world's pace
+        v = v * dyn.pace[np.arange(graph.num_approaches), model.top, model.top]
     travel = graph.length / v / config.decision_period  # [steps]
     held = travel / config.position_bins * dyn.hold / np.maximum(1.0 - dyn.hold, 1e-9)
     held = held + (dyn.dwell / np.maximum(1.0 - dyn.dwell, 1e-9)).max(axis=1)  # short of the line

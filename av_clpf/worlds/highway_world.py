@@ -211,6 +211,8 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         front, gap = self.road.leader(self)
         if front is not None and gap is not None:
             acc = min(acc, self.gap_keeping(front, gap))
+        for other, d in self.change_leaders(front):
+            acc = min(acc, self.gap_keeping(other, d))
         self.action = {
             "steering": self.steering_control(self.target_lane_index),
             "acceleration": min(max(-cfg.max_decel, acc), cfg.max_accel),
@@ -237,6 +239,26 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
             ceiling = min(ceiling, float(np.sqrt(limit * limit + 2.0 * cfg.comfort_decel * max(dist, 0.0))))
             dist += nxt.length
         return ceiling
+
+    def change_leaders(self, front) -> list[tuple[object, float]]:
+        """While a lane change is under way, the car ahead on the other of its two lanes (the one
+        it leaves, or the one it moves to, whichever lane tracking has not put it on) with its
+        distance [m]: the ego keeps its gap to both, as the traffic of both lanes keeps theirs to
+        it (:meth:`~av_clpf.worlds.road.SumoRoad.vehicles_by_lane`). Following only its own
+        lane's car, the ego swerving out from behind a car standing in a queue accelerated once
+        half-way over and clipped that car's corner (ingolstadt, 2 of the best agent's 6 at-fault
+        collisions in 200 highway-env episodes, session 29)."""
+        if not self.changing:
+            return []
+        own = tuple(self.lane_index)
+        out = []
+        for lane in (self.change_from, tuple(self.target_lane_index)):
+            if lane is None or lane == own:
+                continue
+            other, d = self.road.neighbours_with_distance(self, lane)[:2]
+            if other is not None and d is not None and other is not front:
+                out.append((other, d))
+        return out
 
     def gap_keeping(self, front, gap: float) -> float:
         """IDM's interaction term behind ``front`` at centre distance ``gap`` [m/s^2]."""
