@@ -430,11 +430,27 @@ def damage(path: Path, how: str) -> None:
         del data["approaches"][1]["clear_line"]
     elif how == "version":
         data["version"] = 3
+    elif how == "level":  # a pace record of a speed level the discretization does not have
+        data["approaches"][1]["pace"][0]["start"] = 7
+    elif how == "negative":  # one that would wrap around to the last level
+        data["approaches"][1]["pace"][0]["start"] = -1
     path.write_text(json.dumps(data))
 
 
 @pytest.mark.parametrize(
-    "how", ["truncated", "rate", "network", "approaches", "format", "discretization", "line", "version"]
+    "how",
+    [
+        "truncated",
+        "rate",
+        "network",
+        "approaches",
+        "format",
+        "discretization",
+        "line",
+        "version",
+        "level",
+        "negative",
+    ],
 )
 def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
     m = base.meta
@@ -446,9 +462,10 @@ def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
 
 
 def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path):
-    """A file made before the stop-line bin was counted apart (version 1: no line records, its
-    moving counts include the bin, no pace) gives the line the moving rates, everything else as
-    counted, and is refused where ``AVConfig.pace`` needs its pace."""
+    """A file made before the stop-line bin was counted apart (version 1: no line records, no
+    pace; a real one's moving counts include the bin) gives the line the moving rates, everything
+    else as counted, and is refused where ``AVConfig.pace`` needs its pace; pace records in a
+    version-1 file are not read."""
     m = base.meta
     counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
     path = tmp_path / "c.json"
@@ -457,9 +474,9 @@ def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path
     data = json.loads(path.read_text())
     data["version"] = 1
     for rec in data["approaches"]:
-        for name in (*LINE_RATES, "pace"):
+        for name in LINE_RATES:
             del rec[name]
-    path.write_text(json.dumps(data))
+    path.write_text(json.dumps(data))  # its pace records left in: not read
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert not back.counts.appear_line.any() and not back.counts.clear_line.any()
     old, new = back.dynamics(m.graph), cal.dynamics(m.graph)

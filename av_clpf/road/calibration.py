@@ -329,11 +329,13 @@ def count_transitions(
     bins = per_speed * (v[s] + v[commanded])
     np.add.at(out.hold[:, 0], e[at0], bins[at0])
     np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
-    # the pace: bins advanced before the line against the motion rule at the level reached
-    rule = per_speed * (v[s] + v[s2])
+    # the pace: bins advanced before the line against the motion rule at the level reached, as the
+    # speed counts read it (a period that ended above its command reached the command)
+    got = np.minimum(s2, commanded)
+    rule = per_speed * (v[s] + v[got])
     free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0)
-    np.add.at(out.pace[:, :, :, 0], (e[free], s[free], s2[free]), rule[free])
-    np.add.at(out.pace[:, :, :, 1], (e[free], s[free], s2[free]), (x2 - x)[free].astype(np.float64))
+    np.add.at(out.pace[:, :, :, 0], (e[free], s[free], got[free]), rule[free])
+    np.add.at(out.pace[:, :, :, 1], (e[free], s[free], got[free]), (x2 - x)[free].astype(np.float64))
     # leaving the stop-line bin moving: crossed, or still short of the line (speed reached > 0)
     crossed = (e2 != e) & (x == line)
     left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
@@ -660,11 +662,13 @@ def load_calibration(
                 getattr(counts, name)[k] = (float(rec[name]["trials"]), float(rec[name]["events"]))
             for name in PER_LEVEL:  # none in a file made before they were counted
                 for r in rec.get(name, ()):
-                    getattr(counts, name)[k, int(r["level"])] = (float(r["trials"]), float(r["events"]))
+                    trials, events = float(r["trials"]), float(r["events"])
+                    getattr(counts, name)[k, _level(r["level"], ns)] = (trials, events)
             if version >= 2 and len(rec["pace"]) != ns * ns:
                 raise ValueError(f"approach {k}: {len(rec['pace'])} pace records")
-            for r in rec.get("pace", ()):  # none in a version-1 file
-                counts.pace[k, int(r["start"]), int(r["reached"])] = (float(r["rule_bins"]), float(r["bins"]))
+            for r in rec["pace"] if version >= 2 else ():  # none in a version-1 file
+                a, b = _level(r["start"], ns), _level(r["reached"], ns)
+                counts.pace[k, a, b] = (float(r["rule_bins"]), float(r["bins"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
@@ -672,7 +676,8 @@ def load_calibration(
                 for c in range(ns):
                     counts.speed[k, i, c, : c + 1] = np.asarray(speed[context, c]["periods"], np.float64)
             for r in rec.get("speed_from", ()):  # none in a file made before it was counted
-                i, s, c = SPEED_CONTEXTS.index(r["context"]), int(r["start"]), int(r["commanded"])
+                i = SPEED_CONTEXTS.index(r["context"])
+                s, c = _level(r["start"], ns), _level(r["commanded"], ns)
                 counts.speed_from[k, i, s, c, : c + 1] = np.asarray(r["periods"], np.float64)
         run = dict(data.get("run", {}))
         world = str(data["world"])
@@ -688,7 +693,7 @@ def load_calibration(
                 for r in rec.get(name, ()):
                     stored[f"{name}, level {r['level']}"] = [float(r["rate"])]
                     wanted[f"{name}, level {r['level']}"] = [float(getattr(dyn, name)[k, int(r["level"])])]
-            for r in rec.get("pace", ()):
+            for r in rec["pace"] if version >= 2 else ():
                 a, b = int(r["start"]), int(r["reached"])
                 stored[f"pace {a} -> {b}"] = [float(r["rate"])]
                 wanted[f"pace {a} -> {b}"] = [1.0 if dyn.pace is None else float(dyn.pace[k, a, b])]
@@ -711,11 +716,19 @@ def load_calibration(
                     )
     except InputError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise InputError(f"{where}: damaged calibration file ({type(exc).__name__}: {exc})") from None
     if not all(np.all(np.isfinite(getattr(counts, f.name))) for f in fields(counts)):
         raise InputError(f"{where}: damaged calibration file (counts that are not finite)")
     return calibration
+
+
+def _level(value, num_speeds: int) -> int:
+    """A speed level read from a file: an int in [0, num_speeds), else ValueError (damaged)."""
+    level = int(value)
+    if not 0 <= level < num_speeds or level != value:
+        raise ValueError(f"speed level {value!r} outside 0..{num_speeds - 1}")
+    return level
 
 
 # -- where calibrations are found -----------------------------------------------------------------

@@ -130,8 +130,10 @@ class AVConfig:
     against highway-env's 3.99-4.10 (no longer within max(0.1, 25 %)) and from 3.34 to 3.79 against
     SUMO's 4.18-4.40, and lengthened the model's episodes where they were already longer than
     the worlds' (reactive, highway-env: 154.7 -> 155.7 steps against 124-127; the excess is
-    standing in the near zone before the line, not the pace of motion). The counts are in every
-    calibration of format version 2."""
+    standing in the near zone before the line, not the pace of motion); those runs keyed the pace
+    by the level read at the period's end, it is now keyed by the level reached as the speed
+    counts read it (at most the command), not re-measured with the flag on. The counts are in
+    every calibration of format version 2."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""

@@ -247,7 +247,10 @@ class EgoVehicle(FastKinematics, ControlledVehicle):
         it (:meth:`~av_clpf.worlds.road.SumoRoad.vehicles_by_lane`). Following only its own
         lane's car, the ego swerving out from behind a car standing in a queue accelerated once
         half-way over and clipped that car's corner (ingolstadt, 2 of the best agent's 6 at-fault
-        collisions in 200 highway-env episodes, session 29)."""
+        collisions in 200 highway-env episodes, session 29; 4 with this). The other lane's car is
+        found as MOBIL finds it (:meth:`~av_clpf.worlds.road.SumoRoad.neighbours_with_distance`,
+        every lane after it too, not only the route's): a car turning off ahead of the lane it
+        leaves may hold the ego back, the cautious side."""
         if not self.changing:
             return []
         own = tuple(self.lane_index)
