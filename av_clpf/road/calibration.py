@@ -329,13 +329,13 @@ def count_transitions(
     bins = per_speed * (v[s] + v[commanded])
     np.add.at(out.hold[:, 0], e[at0], bins[at0])
     np.add.at(out.hold[:, 1], e[at0], (bins - (x2 - x))[at0])
-    # the pace: bins advanced before the line against the motion rule at the level reached, as the
-    # speed counts read it (a period that ended above its command reached the command)
-    got = np.minimum(s2, commanded)
-    rule = per_speed * (v[s] + v[got])
+    # the level reached (a period that ended above its command reached the command)
+    reached = np.minimum(s2, commanded)
+    # the pace: bins advanced before the line against the motion rule at the level reached
+    rule = per_speed * (v[s] + v[reached])
     free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0)
-    np.add.at(out.pace[:, :, :, 0], (e[free], s[free], got[free]), rule[free])
-    np.add.at(out.pace[:, :, :, 1], (e[free], s[free], got[free]), (x2 - x)[free].astype(np.float64))
+    np.add.at(out.pace[:, :, :, 0], (e[free], s[free], reached[free]), rule[free])
+    np.add.at(out.pace[:, :, :, 1], (e[free], s[free], reached[free]), (x2 - x)[free].astype(np.float64))
     # leaving the stop-line bin moving: crossed, or still short of the line (speed reached > 0)
     crossed = (e2 != e) & (x == line)
     left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
@@ -347,7 +347,6 @@ def count_transitions(
     np.add.at(out.overshoot[:, :, 1], (e[stop], s[stop]), crossed[stop].astype(np.float64))
     # the level reached, on the same approach or, having crossed, at x = 0 of the next one
     moved = same | crossed
-    reached = np.minimum(s2, commanded)
     ctx = speed_context(x, o, o2, config)
     np.add.at(out.speed, (e[moved], ctx[moved], commanded[moved], reached[moved]), 1.0)
     np.add.at(out.speed_from, (e[moved], ctx[moved], s[moved], commanded[moved], reached[moved]), 1.0)
@@ -634,7 +633,7 @@ def load_calibration(
         raise InputError(
             f"{where}: calibration format version {version!r}, expected one of {list(READABLE_VERSIONS)}"
         )
-    counted = tuple(r for r in RATES if version >= 2 or r not in LINE_RATES)
+    counted = tuple(r for r in RATES if version >= 2 or r not in LINE_RATES)  # version 1: no line
     if data.get("network_sha256") != network_sha256:
         raise InputError(
             f"{where}: a calibration of another network (sha256 {str(data.get('network_sha256'))[:12]}, "
@@ -686,8 +685,7 @@ def load_calibration(
         dyn = estimate(counts, graph, config)
         rates = _rate_table(dyn)
         for k, rec in enumerate(records):
-            kept = [name for name in rates if name in rec or name not in LINE_RATES]  # version 1: no line
-            stored = {name: [float(rec[name]["rate"])] for name in kept}
+            stored = {name: [float(rec[name]["rate"])] for name in (*counted, *SIGNAL_RATES, "hold")}
             wanted = {name: [float(rates[name][k])] for name in stored}
             for name in PER_LEVEL:
                 for r in rec.get(name, ()):

@@ -258,6 +258,11 @@ class _Model:
         return np.where(self.graph.traffic_light & (on + off > 0), share, self.graph.protection)
 
     @property
+    def pace(self) -> np.ndarray | None:
+        """The calibration's pace [E, NS, NS] where ``AVConfig.pace`` asks for it, else None."""
+        return self.dyn.pace if self.config.pace else None
+
+    @property
     def shape(self) -> tuple[int, int, int, int, int]:
         return (self.graph.num_approaches, 2, 2, self.config.num_speeds, self.config.position_bins)
 
@@ -301,7 +306,7 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
         # Positions: two rounding outcomes along the approach (the stop line holds a waiting car).
         bins = cfg.decision_period * 0.5 * (v[s] + v[r]) / length
         # at x = 0 still in the junction behind; further on at the world's pace
-        pace = dyn.pace[e, s, r] if cfg.pace and dyn.pace is not None else 1.0
+        pace = 1.0 if model.pace is None else model.pace[e, s, r]
         bins = np.where(x == 0, (1.0 - dyn.hold[e]) * bins, pace * bins)
         k0 = np.floor(bins)
         frac = np.where(at_line, 0.0, bins - k0)
@@ -484,8 +489,8 @@ def _episode_cap(model: _Model, goals: np.ndarray) -> int:
     if config.max_steps:
         return config.max_steps
     v = np.asarray(config.speed_levels)[model.top]
-    if config.pace and dyn.pace is not None:  # at the world's pace
-        v = v * dyn.pace[np.arange(graph.num_approaches), model.top, model.top]
+    if model.pace is not None:  # at the world's pace
+        v = v * model.pace[np.arange(graph.num_approaches), model.top, model.top]
     travel = graph.length / v / config.decision_period  # [steps]
     held = travel / config.position_bins * dyn.hold / np.maximum(1.0 - dyn.hold, 1e-9)
     held = held + (dyn.dwell / np.maximum(1.0 - dyn.dwell, 1e-9)).max(axis=1)  # short of the line
