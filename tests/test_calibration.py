@@ -60,6 +60,16 @@ def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
             c[..., 0] = rng.integers(0, 300, c.shape[:-1])
             c[..., 1] = np.round(c[..., 0] * rng.uniform(0.5, 1.5, c.shape[:-1]), 1)
             continue
+        if f.name == "arrival":  # (expected arrivals F, kept K) per (o, start, commanded > 0): of the
+            # zone periods that end obstructed (N, O reached the command), F <= N, K <= O F / N
+            for o in (0, 1):
+                cell = counts.speed_from[:, 2 + 2 * o, :, 1:, :]  # [E, start, commanded, reached]
+                n = cell.sum(axis=-1)
+                kept_c = np.take_along_axis(cell, np.arange(1, 3)[None, None, :, None], axis=-1)[..., 0]
+                c[:, o, :, 1:, 0] = n * rng.uniform(0.1, 0.6, n.shape)
+                share = np.where(n > 0, c[:, o, :, 1:, 0] / np.maximum(n, 1), 0)
+                c[:, o, :, 1:, 1] = np.floor(kept_c * share * rng.uniform(0.2, 0.8, n.shape))
+            continue
         if f.name in ("dwell", "overshoot"):  # per level reached (at the start); none at level 0
             c[:, 1:, 0] = rng.integers(0, 400, c[:, 1:, 0].shape)
             c[:, 1:, 1] = np.floor(c[:, 1:, 0] * rng.random(c[:, 1:, 0].shape))
@@ -131,9 +141,36 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     has = p_in > 0
     assert np.allclose(p_obs[has] / p_in[has], dyn.entry[e[entering][has]], atol=1e-12)
     assert not (o2[~in_zone & (prob > 0)] == 1).any()
+    # arriving in the stop-line bin at the commanded level c > 0 from the zone with o = 1 after
+    # the step: held back to c - 1 with the calibrated arrival probability (against the same
+    # model without the hold, which the checks of the level reached and the pace below read)
+    assert dyn.arrival is not None
+    unheld = environment_from_graph(
+        m.graph, replace(config, arrival_hold=False), base.name, {"network_file": m.network_file}, dyn
+    )
+    zone_pairs = (x >= zone) & (x < line) & (s_new > 0)
+    masses = []
+    for model in (env, unheld):
+        tt = model.mdp.transitions
+        succ, prob = (
+            tt.successors[s[zone_pairs], a[zone_pairs]],
+            tt.probabilities[s[zone_pairs], a[zone_pairs]],
+        )
+        _, e2, o2, _, sp2, x2 = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
+        arrived = (e2 == e[zone_pairs][:, None]) & (x2 == line) & (o2 == 1)
+        c = s_new[zone_pairs][:, None]
+        masses.append(
+            [(prob * arrived * (sp2 == c)).sum(axis=1), (prob * arrived * (sp2 == c - 1)).sum(axis=1)]
+        )
+    (kept, below), (full, below_unheld) = masses
+    h = dyn.arrival[e[zone_pairs], o[zone_pairs], s_new[zone_pairs]]
+    assert (full > 1e-6).sum() > 50 and (h > 0.01).sum() > 50  # the property is exercised
+    assert np.allclose(kept, full * (1 - h), atol=1e-12) and np.allclose(
+        below, below_unheld + full * h, atol=1e-12
+    )
     # the level reached is the calibrated P(reached | commanded) of the pair's context: before the
     # zone the successors' speed marginal; in the zone, given the obstruction after the step
-    t = env.mdp.transitions
+    t = unheld.mdp.transitions
     for part, given_o in ((x < zone, False), ((x >= zone) & (x < line), True)):
         succ, prob = t.successors[s[part], a[part]], t.probabilities[s[part], a[part]]
         _, _, o2b, _, sp2, _ = (v.reshape(succ.shape) for v in m.layout.decode(succ.reshape(-1)))
@@ -186,16 +223,20 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     rng = np.random.default_rng(3)
     counts = random_counts(rng, m.graph.num_approaches)
     truth = calibration_of(base, counts).dynamics(m.graph)
-    config = replace(m.config, line_dwell=True, line_roll=True, pace=True)
-    env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, truth)
-    mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
-    live = np.flatnonzero(mask.any(axis=1))
-    states = rng.choice(live, 200_000)
-    actions = np.where(mask[states], rng.random((len(states), mask.shape[1])), -1).argmax(axis=1)
-    nxt = env.mdp.transitions.sample(states, actions, rng)
-    cmd = new_speed(m.layout.decode(states)[4], actions % 4, m.config)
-    seen = count_transitions(m.graph, m.config, m.layout, states, cmd, nxt, np.zeros(len(states), bool))
-    est = estimate(seen, m.graph, CalibrationConfig(prior_strength=1e-6))
+
+    def counted(**flags) -> tuple[Counts, object]:
+        config = replace(m.config, line_dwell=True, line_roll=True, **flags)
+        env = environment_from_graph(m.graph, config, base.name, {"network_file": m.network_file}, truth)
+        mask = env.mdp.action_mask & ~env.mdp.terminal[:, None]
+        live = np.flatnonzero(mask.any(axis=1))
+        states = rng.choice(live, 200_000)
+        actions = np.where(mask[states], rng.random((len(states), mask.shape[1])), -1).argmax(axis=1)
+        nxt = env.mdp.transitions.sample(states, actions, rng)
+        cmd = new_speed(m.layout.decode(states)[4], actions % 4, m.config)
+        seen = count_transitions(m.graph, m.config, m.layout, states, cmd, nxt, np.zeros(len(states), bool))
+        return seen, estimate(seen, m.graph, CalibrationConfig(prior_strength=1e-6))
+
+    seen, est = counted(pace=True)
 
     def close(got, want, trials, what):  # within 4 binomial standard errors
         ok = trials >= 200
@@ -217,13 +258,22 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     assert levels
     for s in levels:
         close(est.overshoot[:, s], truth.overshoot[:, s], seen.overshoot[:, s, 0], f"overshoot {s}")
+    # held back on arriving: one rate per (o at the start, command), pooled; counted by the
+    # motion rule without the pace (AVConfig.pace off, the default)
+    unpaced_seen, unpaced = counted(pace=False)
+    for o in (0, 1):
+        for c in (1, 2):
+            trials = np.full(m.graph.num_approaches, unpaced_seen.arrival[:, o, :, c, 0].sum())
+            close(unpaced.arrival[:, o, c], truth.arrival[:, o, c], trials, f"arrival {o} {c}")
     bins = seen.pace[..., 0]  # [E, start, reached]: the rule's bins counted, ratio within 0.1
-    ok = bins >= 300
+    ok = bins >= 1000
     assert ok.sum() >= 4
     assert (np.abs(est.pace[ok] - truth.pace[ok]) <= 0.1).all(), "pace"
-    n = seen.speed_from.sum(axis=-1)  # [E, context, start, commanded]: line_roll's speed reached
+    # line_roll's speed reached [E, context, start, commanded] (before the hold on arriving, which
+    # the estimate takes out by the motion rule without the pace)
+    n = unpaced_seen.speed_from.sum(axis=-1)
     for r in range(3):
-        got, want = est.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
+        got, want = unpaced.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
         close(got, want, n[..., 2].ravel(), f"speed from the start level {r}")
 
 
@@ -330,14 +380,17 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     original = replace(m.config, line_dwell=False, line_roll=False)  # the MDP's original motion
     path = tmp_path / "old.json"
 
-    def without(record: str) -> None:
-        """A calibration file at ``path`` whose approaches lack ``record``."""
-        calibration_of(base, random_counts(np.random.default_rng(6), m.graph.num_approaches)).save(
-            path, m.graph
-        )
+    def without(*records: str, version: int | None = None) -> None:
+        """A calibration file at ``path`` whose approaches lack ``records`` (of ``version``)."""
+        counts = random_counts(np.random.default_rng(6), m.graph.num_approaches)
+        for record in records:  # its rates made without them
+            getattr(counts, record)[...] = 0
+        calibration_of(base, counts).save(path, m.graph)
         data = json.loads(path.read_text())
         for rec in data["approaches"]:
-            del rec[record]
+            for record in records:
+                rec.pop(record, None)
+        data["version"] = version or data["version"]
         path.write_text(json.dumps(data))
 
     without("dwell")
@@ -356,8 +409,8 @@ def test_a_calibration_without_dwell_counts_loads_but_not_for_line_dwell(base, t
     assert found == path and (dyn.dwell[:, 1:] > 0).all()
     with pytest.raises(InputError, match="rolling over the stop line.*line_roll needs.*av-clpf calibrate"):
         resolve_calibration(m.graph, Path(m.network_file), rolls, path)
-    # one without the speed reached by the start level: the same
-    without("speed_from")
+    # one without the speed reached by the start level (made before the arrival hold): the same
+    without("speed_from", "arrival", version=2)
     back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
     assert (back.counts.speed_from == 0).all() and back.dynamics(m.graph).speed_from is None
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), replace(original, line_dwell=True), path)
@@ -428,8 +481,10 @@ def damage(path: Path, how: str) -> None:
         data["discretization"]["position_bins"] = 9
     elif how == "line":  # a version-2 file without one of the stop-line bin's records
         del data["approaches"][1]["clear_line"]
+    elif how == "arrival":  # a version-3 file without its arrival-hold records
+        del data["approaches"][1]["arrival"]
     elif how == "version":
-        data["version"] = 3
+        data["version"] = 4
     elif how == "level":  # a pace record of a speed level the discretization does not have
         data["approaches"][1]["pace"][0]["start"] = 7
     elif how == "negative":  # one that would wrap around to the last level
@@ -447,6 +502,7 @@ def damage(path: Path, how: str) -> None:
         "format",
         "discretization",
         "line",
+        "arrival",
         "version",
         "level",
         "negative",
@@ -461,6 +517,32 @@ def test_a_damaged_or_mismatched_calibration_is_refused(base, tmp_path, how):
         load_calibration(path, m.graph, network_digest(m.network_file), m.config)
 
 
+def test_a_version_2_file_loads_without_the_hold_on_arriving(base, tmp_path):
+    """A file made before the hold on arriving at the line was counted (version 2: no arrival
+    records) loads with no hold and every other rate as counted."""
+    m = base.meta
+    path = tmp_path / "c.json"
+    counts = random_counts(np.random.default_rng(6), m.graph.num_approaches)
+    held = calibration_of(base, counts).dynamics(m.graph)
+    counts.arrival[...] = 0  # not counted before version 3
+    cal = calibration_of(base, counts)
+    cal.save(path, m.graph)
+    data = json.loads(path.read_text())
+    data["version"] = 2
+    for rec in data["approaches"]:
+        del rec["arrival"]
+    path.write_text(json.dumps(data))
+    back = load_calibration(path, m.graph, network_digest(m.network_file), m.config)
+    old, new = back.dynamics(m.graph), cal.dynamics(m.graph)
+    assert not back.counts.arrival.any() and old.arrival is None and held.arrival is not None
+    for f in fields(old):
+        if f.name not in ("arrival", "source"):
+            a, b = getattr(old, f.name), getattr(new, f.name)
+            assert (a is None and b is None) or np.array_equal(a, b), f.name
+    # the hold takes its held arrivals out of the counted levels: the speed reached differs
+    assert not np.array_equal(held.speed_from, new.speed_from)
+
+
 def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path):
     """A file made before the stop-line bin was counted apart (version 1: no line records, no
     pace; a real one's moving counts include the bin) gives the line the moving rates, everything
@@ -468,6 +550,7 @@ def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path
     version-1 file are not read."""
     m = base.meta
     counts = random_counts(np.random.default_rng(5), m.graph.num_approaches)
+    counts.arrival[...] = 0  # not counted before version 3
     path = tmp_path / "c.json"
     cal = calibration_of(base, counts)
     cal.save(path, m.graph)
@@ -484,7 +567,7 @@ def test_a_version_1_file_loads_with_the_moving_rates_at_the_line(base, tmp_path
         got, want = getattr(old, kind), getattr(new, kind)
         assert np.array_equal(got[:, LINE], got[:, MOVING]), kind
         assert np.array_equal(got[:, :LINE], want[:, :LINE]), kind
-        assert not np.array_equal(want[:, LINE], want[:, MOVING]), kind  # the version-2 file's differ
+        assert not np.array_equal(want[:, LINE], want[:, MOVING]), kind  # the version-3 file's differ
     # it has no pace: the default motion takes it, AVConfig.pace refuses it
     assert back.dynamics(m.graph).pace is None and new.pace is not None
     dyn, found = resolve_calibration(m.graph, Path(m.network_file), m.config, path)

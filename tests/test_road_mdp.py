@@ -46,8 +46,13 @@ def decode(env, states):
 
 def test_sizes(train):
     layout = train.meta.layout
-    # 3 speed levels reached x 2 positions x 2 obstruction x 2 signal outcomes
-    assert train.mdp.num_actions == 16 and train.mdp.transitions.successors.shape[2] == 3 * 8
+    # 3 speed levels reached x 2 positions x 2 obstruction x 2 signal outcomes, and for a level
+    # held back on arriving at the line (AVConfig.arrival_hold) 2 positions x 2 signal outcomes
+    # more per level above 0; the slots no (state, action) uses cut off
+    slots = train.mdp.transitions.successors.shape[2]
+    assert train.mdp.num_actions == 16 and 3 * 8 <= slots <= 3 * 8 + 2 * 4
+    plain = load_environment("train", config=AVConfig(arrival_hold=False))
+    assert plain.mdp.transitions.successors.shape[2] == 3 * 8
     assert (layout.num_speeds, layout.num_positions) == (3, 8)
     assert train.mdp.num_states == layout.num_goals * layout.num_approaches * 4 * 3 * 8
 

@@ -47,6 +47,12 @@ dynamics, eqs. 3-6) and the scoring predict what the worlds do:
   accelerating from a standstill often ends a period below its command (highway-env's speed lag),
   one that keeps or lowers its speed almost never does; pooled over the start it charges the
   lag of the first to the second (the MDP uses it with ``line_roll``).
+* **Held on arriving at the line**: a world's car brakes for an obstruction as soon as it is
+  near the line (highway-env's hold within ``rule_distance``, SUMO's right of way), which the
+  MDP's yield rule does only at the next decision, in the stop-line bin. ``arrival`` is the
+  probability that a car which reached its commanded level and arrived in the stop-line bin as
+  the junction appeared obstructed was held back a level in that period instead, by the
+  obstruction at the period's start and the level commanded.
 
 Without a calibration (:func:`default_dynamics`) the numbers come from :class:`AVConfig`'s
 hand-set formula (obstruction from the junction's foe links, clearing at ``obstruction_clear``,
@@ -87,10 +93,11 @@ World = Literal["highway-env", "sumo"]
 DIGEST_CHARS = 20
 """Hex digits of the network's SHA-256 in a calibration's file name."""
 FORMAT = "av-clpf calibration"
-VERSION = 2
-"""Version 2 counts the stop-line bin's own obstruction rates (``line``); a version-1 file loads,
-its line taking the moving rates (which it counted there too)."""
-READABLE_VERSIONS = (1, VERSION)
+VERSION = 3
+"""Version 2 counts the stop-line bin's own obstruction rates (``line``), version 3 the hold on
+arriving at the line (``arrival``); a version-1 file loads, its line taking the moving rates
+(which it counted there too), a version-1 or 2 file without the hold."""
+READABLE_VERSIONS = (1, 2, VERSION)
 CONTEXTS = ("moving", "standing", "line")
 """Obstruction contexts: the car in the near zone before the stop-line bin, standing at the stop
 line the whole period, or in the stop-line bin otherwise."""
@@ -185,6 +192,11 @@ class Dynamics:
     """Bins a car advances before the stop line per bin of the MDP's motion rule, by the level at
     the start and the level reached, [E, NS, NS], float64; None (a pace of 1) uncalibrated and in
     a version-1 file."""
+    arrival: np.ndarray | None = None
+    """P(held back a level | reached the commanded level c and arrived in the stop-line bin from
+    the near zone with o = 1 at the end), by o at the start and c, [E, 2, NS], float64, 0 at
+    c = 0, the same on every approach (:func:`held_on_arrival`: the world's controller, pooled);
+    None (never) uncalibrated and in a file made before it was counted (versions 1, 2)."""
 
 
 def obstruction_probability(foes: np.ndarray, config: AVConfig) -> np.ndarray:
@@ -257,10 +269,15 @@ class Counts:
     """Per (level at the start, level reached): (bins the MDP's motion rule gives, bins the car
     advanced) over the periods before the stop line that no pace up to
     :data:`PACE_BOUNDS`' upper bound carries into it, [E, NS, NS, 2]; all zero in a version-1 file."""
+    arrival: np.ndarray
+    """Per (o at the start, level at the start, level commanded): (the periods' probability under
+    the MDP's motion rule of arriving in the stop-line bin if the command is reached, periods that
+    reached it and arrived there), over the periods in the near zone before the bin that end with
+    o = 1 on the approach, [E, 2, NS, NS, 2]; all zero in a file made before it was counted."""
 
     @staticmethod
     def zeros(num_approaches: int, num_speeds: int) -> Counts:
-        shaped = ("speed", "speed_from", "dwell", "overshoot", "pace")
+        shaped = ("speed", "speed_from", "dwell", "overshoot", "pace", "arrival")
         pairs = {f.name: np.zeros((num_approaches, 2)) for f in fields(Counts) if f.name not in shaped}
         return Counts(
             **pairs,
@@ -269,6 +286,7 @@ class Counts:
             speed=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds)),
             speed_from=np.zeros((num_approaches, len(SPEED_CONTEXTS), num_speeds, num_speeds, num_speeds)),
             pace=np.zeros((num_approaches, num_speeds, num_speeds, 2)),
+            arrival=np.zeros((num_approaches, 2, num_speeds, num_speeds, 2)),
         )
 
     def add(self, other: Counts) -> None:
@@ -333,9 +351,20 @@ def count_transitions(
     reached = np.minimum(s2, commanded)
     # the pace: bins advanced before the line against the motion rule at the level reached
     rule = per_speed * (v[s] + v[reached])
-    free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0)
+    # (and not one that ended there: held back a level on arriving, it moved at the faster one's)
+    free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0) & (x2 < line)
     np.add.at(out.pace[:, :, :, 0], (e[free], s[free], reached[free]), rule[free])
     np.add.at(out.pace[:, :, :, 1], (e[free], s[free], reached[free]), (x2 - x)[free].astype(np.float64))
+    # arriving in the stop-line bin from the zone as the junction appears obstructed: the chance
+    # that the motion rule at the commanded level carries the car there (stochastic rounding, as
+    # the MDP moves it), and whether it reached the command and arrived
+    rule_c = per_speed * (v[s] + v[commanded])
+    k0, frac = np.floor(rule_c), rule_c - np.floor(rule_c)
+    could = (1.0 - frac) * (x + k0 >= line) + frac * (x + k0 + 1 >= line)
+    seen = same & (x >= max(zone, 1)) & (x < line) & (o2 == 1) & (commanded > 0)
+    key = (e[seen], o[seen], s[seen], commanded[seen])
+    np.add.at(out.arrival[..., 0], key, could[seen])
+    np.add.at(out.arrival[..., 1], key, ((x2 == line) & (reached == commanded))[seen].astype(np.float64))
     # leaving the stop-line bin moving: crossed, or still short of the line (speed reached > 0)
     crossed = (e2 != e) & (x == line)
     left = (x == line) & (commanded > 0) & (s2 > 0) & (crossed | (same & (x2 == line)))
@@ -410,6 +439,43 @@ def speed_from(counts: np.ndarray, classes: np.ndarray, strength: float, floor: 
     return flat.reshape(counts.shape)
 
 
+def held_on_arrival(counts: Counts, floor: float) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """(P(held back a level on arriving) [2, NS] by o at the start and the level commanded, the
+    speed counts, the speed counts by start level), all approaches pooled; (None, the counts as
+    they are) without arrival counts (a file before version 3).
+
+    The MDP draws the level reached, then the position, and holds an arrival at the command back
+    a level with probability h; the counts see only the outcome. With, per (approach, start level)
+    cell of the zone context that ends obstructed, N periods, O that reached the command c, K
+    that reached it and arrived, and F = sum over the periods of the probability that the motion
+    rule at c carries them into the stop-line bin: E[K] = (1 - h) P(c) F with P(c) the share that
+    reached c before the hold, (O + D) / N, D = K h / (1 - h) the held ones. Summed over the cells,
+    1 - h = sum K (1 - F / N) / sum F (O - K) / N; the held ones D are moved back to level c in
+    the speed counts, so that P is the level reached before the hold, as the MDP draws it."""
+    c = counts.arrival
+    if c[..., 0].sum() == 0 or counts.speed_from.sum() == 0:
+        return None, counts.speed, counts.speed_from
+    speed, by_start = counts.speed.astype(np.float64), counts.speed_from.astype(np.float64)
+    held = np.zeros(c.shape[1:2] + c.shape[3:4])
+    for o in (0, 1):
+        ctx = SPEED_CONTEXTS.index(("zone, becomes obstructed", "zone, stays obstructed")[o])
+        for cmd in range(1, c.shape[3]):
+            f, kept = c[:, o, :, cmd, 0], c[:, o, :, cmd, 1]  # [E, start]
+            cell = by_start[:, ctx, :, cmd, :]
+            n = np.maximum(cell.sum(axis=-1), 1e-12)
+            den = (f * (cell[..., cmd] - kept) / n).sum()
+            if den <= 0:
+                continue
+            u = float(np.clip((kept * (1.0 - f / n)).sum() / den, floor, 1.0))
+            held[o, cmd] = 1.0 - u
+            moved = np.minimum(kept * (1.0 - u) / u, cell[..., cmd - 1])
+            by_start[:, ctx, :, cmd, cmd] += moved
+            by_start[:, ctx, :, cmd, cmd - 1] -= moved
+            speed[:, ctx, cmd, cmd] += moved.sum(axis=1)
+            speed[:, ctx, cmd, cmd - 1] -= moved.sum(axis=1)
+    return np.clip(held, 0.0, 1.0 - floor), speed, by_start
+
+
 def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dynamics:
     """The dynamics from a world's counts: every rate :func:`pooled_ratio`, clipped to
     [floor, 1 - floor] except the structural zeros (no foe links: never obstructed; no signal:
@@ -454,11 +520,13 @@ def estimate(counts: Counts, graph: RoadGraph, config: CalibrationConfig) -> Dyn
                 out[:, r] = np.clip(pooled_ratio(c[:, r], classes, everywhere, k), lo, 1 - lo)
         return out
 
+    held, speed_counts, from_counts = held_on_arrival(counts, lo)
     return Dynamics(
         entry=rate("entry", foes),
         start=rate("start", foes),
-        speed=pooled_speed(counts.speed, classes, k, lo),
-        speed_from=speed_from(counts.speed_from, classes, k, lo),
+        speed=pooled_speed(speed_counts, classes, k, lo),
+        speed_from=speed_from(from_counts, classes, k, lo),
+        arrival=None if held is None else np.broadcast_to(held, (graph.num_approaches, *held.shape)).copy(),
         appear=obstruction("appear"),
         clear=obstruction("clear"),
         signal=np.stack([rate("turns_red", signal), rate("turns_green", signal)], axis=1),
@@ -556,6 +624,21 @@ class Calibration:
                 for a in range(c.shape[0])
                 for r in range(c.shape[1])
             ]
+            c = self.counts.arrival[k]
+            held = np.zeros(c.shape[:1] + c.shape[2:3]) if dyn.arrival is None else dyn.arrival[k]
+            rec["arrival"] = [
+                {
+                    "obstructed": o,
+                    "start": a,
+                    "commanded": r,
+                    "rate": float(held[o, r]),
+                    "expected": float(c[o, a, r, 0]),
+                    "kept": float(c[o, a, r, 1]),
+                }
+                for o in range(2)
+                for a in range(c.shape[1])
+                for r in range(1, c.shape[2])
+            ]
             rec["speed"] = [
                 {
                     "context": context,
@@ -602,12 +685,11 @@ def _rate_table(dyn: Dynamics) -> dict[str, np.ndarray]:
     return {
         "entry": dyn.entry,
         "start": dyn.start,
-        "appear_moving": dyn.appear[:, MOVING],
-        "appear_standing": dyn.appear[:, STANDING],
-        "clear_moving": dyn.clear[:, MOVING],
-        "clear_standing": dyn.clear[:, STANDING],
-        "appear_line": dyn.appear[:, LINE],
-        "clear_line": dyn.clear[:, LINE],
+        **{
+            f"{kind}_{name}": getattr(dyn, kind)[:, i]
+            for kind in ("appear", "clear")
+            for i, name in enumerate(CONTEXTS)
+        },
         "turns_red": dyn.signal[:, 0],
         "turns_green": dyn.signal[:, 1],
         "hold": dyn.hold,
@@ -668,6 +750,11 @@ def load_calibration(
             for r in rec["pace"] if version >= 2 else ():  # none in a version-1 file
                 a, b = _level(r["start"], ns), _level(r["reached"], ns)
                 counts.pace[k, a, b] = (float(r["rule_bins"]), float(r["bins"]))
+            if version >= 3 and len(rec["arrival"]) != 2 * ns * (ns - 1):
+                raise ValueError(f"approach {k}: {len(rec['arrival'])} arrival records")
+            for r in rec["arrival"] if version >= 3 else ():  # none before version 3
+                o, a, b = _level(r["obstructed"], 2), _level(r["start"], ns), _level(r["commanded"], ns)
+                counts.arrival[k, o, a, b] = (float(r["expected"]), float(r["kept"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:
                 raise ValueError(f"approach {k}: {len(speed)} speed records")
@@ -695,6 +782,11 @@ def load_calibration(
                 a, b = int(r["start"]), int(r["reached"])
                 stored[f"pace {a} -> {b}"] = [float(r["rate"])]
                 wanted[f"pace {a} -> {b}"] = [1.0 if dyn.pace is None else float(dyn.pace[k, a, b])]
+            for r in rec["arrival"] if version >= 3 else ():
+                o, b = int(r["obstructed"]), int(r["commanded"])
+                name = f"arrival, obstructed {o}, from {r['start']}, commanded {b}"
+                stored[name] = [float(r["rate"])]
+                wanted[name] = [0.0 if dyn.arrival is None else float(dyn.arrival[k, o, b])]
             for r in rec["speed"]:
                 i, c = SPEED_CONTEXTS.index(r["context"]), int(r["commanded"])
                 stored[f"speed {r['context']}, commanded {c}"] = [float(v) for v in r["rate"]]

@@ -133,7 +133,13 @@ class AVConfig:
     standing in the near zone before the line, not the pace of motion); those runs keyed the pace
     by the level read at the period's end, it is now keyed by the level reached as the speed
     counts read it (at most the command), not re-measured with the flag on. The counts are in
-    every calibration of format version 2."""
+    every calibration of format version 2 or later."""
+    arrival_hold: bool = True
+    """Whether a car that arrives in the stop-line bin at its commanded level as the junction
+    appears obstructed is held back a level with the calibration's ``arrival`` probability (a
+    world's car brakes for the obstruction within the period; the MDP's yield rule acts only at
+    the next decision). No effect without a calibration that counted it (format version 3).
+    Measured in session 34 (docs/av.md)."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""

@@ -17,7 +17,10 @@ Dynamics of one step (``decision_period`` seconds, reward ``-decision_period``):
   length L / NX that is a fractional number b of bins, realised as floor(b) or floor(b) + 1 bins
   with probabilities 1 - frac(b), frac(b) (stochastic rounding keeps the expected travel time
   right on approaches of any length); the move stops at the stop-line bin x = NX - 1, where the
-  junction is *reached*;
+  junction is *reached*; with ``AVConfig.arrival_hold`` a car that reaches it from the near zone
+  at its commanded level s' > 0 as the junction appears obstructed (o = 1 after the step) is
+  held back to s' - 1 with the calibrated ``Dynamics.arrival`` (a world's car brakes for the
+  obstruction within the period, the yield rule here acts at decisions);
 * the junction can only be seen from the *near zone*, the last ``near_bins`` bins (stop line
   included): o = 0 before it; on entering it o = 1 with the approach's ``entry`` probability;
   inside it o is a two-state process, an apparent obstruction appearing (``appear``) and
@@ -93,8 +96,6 @@ from av_clpf.road.network import RoadGraph, approaches_into, reachable_from
 
 ACCELERATE, NOTHING, SOFT_BRAKE, HARD_BRAKE = (int(m) for m in Modulation)
 LEFT, STRAIGHT, RIGHT, UTURN = (int(d) for d in Direction)
-SIGNAL_OUTCOMES = 8
-"""Successor slots per reached speed level: 2 position x 2 obstruction x 2 signal outcomes."""
 
 
 @dataclass(frozen=True)
@@ -263,12 +264,19 @@ class _Model:
         return self.dyn.pace if self.config.pace else None
 
     @property
+    def arrival(self) -> np.ndarray | None:
+        """The calibration's arrival hold [E, 2, NS] where ``AVConfig.arrival_hold`` asks for it,
+        else None."""
+        return self.dyn.arrival if self.config.arrival_hold else None
+
+    @property
     def shape(self) -> tuple[int, int, int, int, int]:
         return (self.graph.num_approaches, 2, 2, self.config.num_speeds, self.config.position_bins)
 
 
 def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Successors and probabilities, [..., NS * 8] each (block indices), of commanding speed level
+    """Successors and probabilities, [..., K] each (block indices; K = NS x 8 slots, 4 more per level
+    above 0 with ``Dynamics.arrival``), of commanding speed level
     ``s_new`` from state (e, o, pr, s, x) with direction d (used only when crossing), broadcast.
 
     One motion model for the AV's actions and the human's brake: the speed level reached (the
@@ -318,6 +326,11 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
         # otherwise: ``calibration.CONTEXTS``); never seen on entering the next approach (x = 0).
         context = np.where(at_line, np.where((s == 0) & (r == 0), STANDING, LINE), MOVING)
         inside = np.where(o == 1, 1.0 - dyn.clear[e, context], dyn.appear[e, context])
+        # Arriving in the stop-line bin from the zone at the commanded level as the junction
+        # appears obstructed: held back a level with the calibrated probability (a world's car
+        # brakes for it within the period, ``Dynamics.arrival``)
+        arrives = (x >= zone) & ~at_line & (r == s_new) & (r > 0)
+        drop = 0.0 if model.arrival is None else np.where(arrives, model.arrival[e, o, r], 0.0)
         for ix in range(2):
             # Leaving the line moving: outcome 0 crosses, outcome 1 is the dwell short of the line
             # (at the line both rounding outcomes are the line itself).
@@ -329,11 +342,16 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
             q = np.where(crossing | (x_to < zone), 0.0, np.where(x < zone, dyn.entry[e], inside))
             p_x = np.where(cross, np.where(crossing, 1.0 - dwell, dwell), px[ix])
             p_x = np.where(roll, np.where(crossing, over, 1.0 - over), p_x)
+            held = np.where(x_to == nx - 1, drop, 0.0)
             for o_to, po in ((1, q), (0, 1.0 - q)):
                 p_r = held_back[..., o_to, r]
                 for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
+                    p = p_x * po * p_r * pp
                     succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r) * nx) + x_to)
-                    prob.append(p_x * po * p_r * pp)
+                    prob.append(p * (1.0 - held) if o_to == 1 else p)
+                    if o_to == 1 and r > 0 and model.arrival is not None:  # the level below
+                        succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r - 1) * nx) + x_to)
+                        prob.append(p * held)
     full = np.broadcast_shapes(*(np.shape(p) for p in prob))
     return (
         np.stack([np.broadcast_to(a, full) for a in succ], axis=-1),
@@ -390,12 +408,12 @@ def _block_validity(model: _Model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _block_dynamics(model: _Model) -> tuple[np.ndarray, np.ndarray]:
-    """Successors and probabilities of every (state, action) of one block, [B, A, NS * 8] each."""
+    """Successors and probabilities of every (state, action) of one block, [B, A, K] each."""
     g, cfg = model.graph, model.config
     e, o, pr, s, x, a = _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)
     succ, prob = outcomes(model, e, o, pr, s, x, new_speed(s, modulation_of(a), cfg), direction_of(a))
     b = int(np.prod(model.shape))
-    k = cfg.num_speeds * SIGNAL_OUTCOMES
+    k = succ.shape[-1]
     return succ.reshape(b, NUM_ACTIONS, k), prob.reshape(b, NUM_ACTIONS, k)
 
 
@@ -408,7 +426,7 @@ def human_brake_level(s, config: AVConfig):
 
 
 def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
-    """The human's brake in one block: successors and probabilities, [B, NS * 8] each.
+    """The human's brake in one block: successors and probabilities, [B, K] each.
 
     Before the stop line they brake for one decision period (:func:`human_brake_level`: toward
     the crawl, never to a stop); at the stop line they brake to a stop. The motion is the MDP's
@@ -423,7 +441,7 @@ def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     d = canonical_direction(g.movements)[e]
     succ, prob = outcomes(model, e, o, pr, s, x, s_new, d, rolls=False)
     b = int(np.prod(model.shape))
-    k = cfg.num_speeds * SIGNAL_OUTCOMES
+    k = succ.shape[-1]
     return succ.reshape(b, k), prob.reshape(b, k)
 
 
