@@ -76,6 +76,7 @@ def random_counts(rng: np.random.Generator, num_approaches: int) -> Counts:
             continue
         c[:, 0] = rng.integers(0, 400, num_approaches)
         c[:, 1] = np.floor(c[:, 0] * rng.random(num_approaches))
+    counts.speed[...] = counts.speed_from.sum(axis=2)  # the same periods, as a world's counts are
     return counts
 
 
@@ -145,6 +146,8 @@ def test_the_mdp_follows_the_rates_of_a_calibrations_counts(base, seed, strength
     # the step: held back to c - 1 with the calibrated arrival probability (against the same
     # model without the hold, which the checks of the level reached and the pace below read)
     assert dyn.arrival is not None
+    env.mdp.check()  # every row a distribution, the human's brake's too
+    assert np.allclose(env.meta.road.intervention.probabilities.sum(axis=-1), 1.0, atol=1e-9)
     unheld = environment_from_graph(
         m.graph, replace(config, arrival_hold=False), base.name, {"network_file": m.network_file}, dyn
     )
@@ -272,9 +275,10 @@ def test_counting_the_mdps_own_transitions_recovers_its_rates(base):
     # line_roll's speed reached [E, context, start, commanded] (before the hold on arriving, which
     # the estimate takes out by the motion rule without the pace)
     n = unpaced_seen.speed_from.sum(axis=-1)
-    for r in range(3):
-        got, want = unpaced.speed_from[..., 2, r].ravel(), truth.speed_from[..., 2, r].ravel()
-        close(got, want, n[..., 2].ravel(), f"speed from the start level {r}")
+    for c in (1, 2):
+        for r in range(c + 1):
+            got, want = unpaced.speed_from[..., c, r].ravel(), truth.speed_from[..., c, r].ravel()
+            close(got, want, n[..., c].ravel(), f"speed from the start level, commanded {c}, reached {r}")
 
 
 def test_the_dwell_at_the_line_follows_the_calibration_only_with_line_dwell(base):
@@ -483,6 +487,10 @@ def damage(path: Path, how: str) -> None:
         del data["approaches"][1]["clear_line"]
     elif how == "arrival":  # a version-3 file without its arrival-hold records
         del data["approaches"][1]["arrival"]
+    elif how == "arrival level":  # one of them for a command of 0 (there is no level below)
+        data["approaches"][1]["arrival"][0]["commanded"] = 0
+    elif how == "arrival twice":  # one cell twice (another left out)
+        data["approaches"][1]["arrival"][1] = dict(data["approaches"][1]["arrival"][0])
     elif how == "version":
         data["version"] = 4
     elif how == "level":  # a pace record of a speed level the discretization does not have
@@ -503,6 +511,8 @@ def damage(path: Path, how: str) -> None:
         "discretization",
         "line",
         "arrival",
+        "arrival level",
+        "arrival twice",
         "version",
         "level",
         "negative",

@@ -50,7 +50,7 @@ def test_sizes(train):
     # held back on arriving at the line (AVConfig.arrival_hold) 2 positions x 2 signal outcomes
     # more per level above 0; the slots no (state, action) uses cut off
     slots = train.mdp.transitions.successors.shape[2]
-    assert train.mdp.num_actions == 16 and 3 * 8 <= slots <= 3 * 8 + 2 * 4
+    assert train.mdp.num_actions == 16 and 3 * 8 < slots <= 3 * 8 + 2 * 4
     plain = load_environment("train", config=AVConfig(arrival_hold=False))
     assert plain.mdp.transitions.successors.shape[2] == 3 * 8
     assert (layout.num_speeds, layout.num_positions) == (3, 8)

@@ -351,7 +351,7 @@ def count_transitions(
     reached = np.minimum(s2, commanded)
     # the pace: bins advanced before the line against the motion rule at the level reached
     rule = per_speed * (v[s] + v[reached])
-    # (and not one that ended there: held back a level on arriving, it moved at the faster one's)
+    # (nor one that ended in the stop-line bin all the same: faster than the bound, or cut short)
     free = same & (x > 0) & (x + np.floor(PACE_BOUNDS[1] * rule) + 1 <= line - 1) & (rule > 0) & (x2 < line)
     np.add.at(out.pace[:, :, :, 0], (e[free], s[free], reached[free]), rule[free])
     np.add.at(out.pace[:, :, :, 1], (e[free], s[free], reached[free]), (x2 - x)[free].astype(np.float64))
@@ -471,8 +471,10 @@ def held_on_arrival(counts: Counts, floor: float) -> tuple[np.ndarray | None, np
             moved = np.minimum(kept * (1.0 - u) / u, cell[..., cmd - 1])
             by_start[:, ctx, :, cmd, cmd] += moved
             by_start[:, ctx, :, cmd, cmd - 1] -= moved
-            speed[:, ctx, cmd, cmd] += moved.sum(axis=1)
-            speed[:, ctx, cmd, cmd - 1] -= moved.sum(axis=1)
+            # the same periods without the start level (a world's counts: speed_from summed)
+            moved = np.minimum(moved.sum(axis=1), speed[:, ctx, cmd, cmd - 1])
+            speed[:, ctx, cmd, cmd] += moved
+            speed[:, ctx, cmd, cmd - 1] -= moved
     return np.clip(held, 0.0, 1.0 - floor), speed, by_start
 
 
@@ -752,8 +754,12 @@ def load_calibration(
                 counts.pace[k, a, b] = (float(r["rule_bins"]), float(r["bins"]))
             if version >= 3 and len(rec["arrival"]) != 2 * ns * (ns - 1):
                 raise ValueError(f"approach {k}: {len(rec['arrival'])} arrival records")
+            seen = set()
             for r in rec["arrival"] if version >= 3 else ():  # none before version 3
                 o, a, b = _level(r["obstructed"], 2), _level(r["start"], ns), _level(r["commanded"], ns)
+                if b == 0 or (o, a, b) in seen:
+                    raise ValueError(f"approach {k}: arrival record {(o, a, b)} (commanded 0, or twice)")
+                seen.add((o, a, b))
                 counts.arrival[k, o, a, b] = (float(r["expected"]), float(r["kept"]))
             speed = {(r["context"], int(r["commanded"])): r for r in rec["speed"]}
             if len(speed) != len(SPEED_CONTEXTS) * ns:

@@ -138,8 +138,9 @@ class AVConfig:
     """Whether a car that arrives in the stop-line bin at its commanded level as the junction
     appears obstructed is held back a level with the calibration's ``arrival`` probability (a
     world's car brakes for the obstruction within the period; the MDP's yield rule acts only at
-    the next decision). No effect without a calibration that counted it (format version 3).
-    Measured in session 34 (docs/av.md)."""
+    the next decision; it holds whoever brakes, the human's brake too). No effect without a
+    calibration that counted it (format version 3). The calibration estimates it under the motion
+    rule without ``pace`` (the default). Measured in session 34 (docs/av.md)."""
     features: str = "paper"
     """Feature map phi(s, a) of the constraint model: ``paper`` (the paper's state tuple without
     ids, and the action) or ``compact`` (a diagnostic: the constraints' own predicates)."""
@@ -181,8 +182,9 @@ class AVConfig:
             problems.append("line_roll must be true or false")
         elif self.line_roll and not self.line_dwell:
             problems.append("line_roll needs line_dwell (it rolls the stops a dwell leaves at the line)")
-        if not isinstance(self.pace, bool):
-            problems.append("pace must be true or false")
+        for flag in ("pace", "arrival_hold"):
+            if not isinstance(getattr(self, flag), bool):
+                problems.append(f"{flag} must be true or false")
         if self.features not in FEATURE_SETS:
             problems.append(f"features must be {' or '.join(map(repr, FEATURE_SETS))}, got {self.features!r}")
         if problems:

@@ -276,7 +276,8 @@ class _Model:
 
 def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Successors and probabilities, [..., K] each (block indices; K = NS x 8 slots, 4 more per level
-    above 0 with ``Dynamics.arrival``), of commanding speed level
+    above 0 with ``AVConfig.arrival_hold`` and a calibrated ``Dynamics.arrival``), of commanding
+    speed level
     ``s_new`` from state (e, o, pr, s, x) with direction d (used only when crossing), broadcast.
 
     One motion model for the AV's actions and the human's brake: the speed level reached (the
@@ -432,7 +433,8 @@ def intervention_outcomes(model: _Model) -> tuple[np.ndarray, np.ndarray]:
     the crawl, never to a stop); at the stop line they brake to a stop. The motion is the MDP's
     (:func:`outcomes`), so the AV is handed back on the same approach, in the same or the next
     position bin (the next but one only on approaches shorter than a bin per braking step), at a
-    lower speed (at or below the crawl: the same).
+    lower speed (at or below the crawl: the same; arriving at the stop line as the junction appears
+    obstructed, the world's car is held back as it is under the AV's command, ``AVConfig.arrival_hold``).
     """
     g, cfg = model.graph, model.config
     e, o, pr, s, x = (v[..., 0] for v in _grid(g.num_approaches, cfg.num_speeds, cfg.position_bins)[:5])
