@@ -358,8 +358,7 @@ def count_transitions(
     # arriving in the stop-line bin from the zone as the junction appears obstructed: the chance
     # that the motion rule at the commanded level carries the car there (stochastic rounding, as
     # the MDP moves it), and whether it reached the command and arrived
-    rule_c = per_speed * (v[s] + v[commanded])
-    k0, frac = np.floor(rule_c), rule_c - np.floor(rule_c)
+    k0, frac = np.floor(bins), bins - np.floor(bins)  # bins: the rule at the commanded level
     could = (1.0 - frac) * (x + k0 >= line) + frac * (x + k0 + 1 >= line)
     seen = same & (x >= max(zone, 1)) & (x < line) & (o2 == 1) & (commanded > 0)
     key = (e[seen], o[seen], s[seen], commanded[seen])

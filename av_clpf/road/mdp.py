@@ -348,10 +348,11 @@ def outcomes(model: _Model, e, o, pr, s, x, s_new, d, rolls: bool = True) -> tup
                 p_r = held_back[..., o_to, r]
                 for pr_to, pp in ((1, p_green), (0, 1.0 - p_green)):
                     p = p_x * po * p_r * pp
-                    succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r) * nx) + x_to)
+                    index = (((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r) * nx + x_to
+                    succ.append(index)
                     prob.append(p * (1.0 - held) if o_to == 1 else p)
                     if o_to == 1 and r > 0 and model.arrival is not None:  # the level below
-                        succ.append(((((e_to * 2 + o_to) * 2 + pr_to) * cfg.num_speeds + r - 1) * nx) + x_to)
+                        succ.append(index - nx)  # the same state a speed level lower
                         prob.append(p * held)
     full = np.broadcast_shapes(*(np.shape(p) for p in prob))
     return (
